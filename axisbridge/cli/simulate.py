@@ -4,7 +4,8 @@
 :class:`axisbridge_simulator.AxisNeuronSimulator`). Further targets register
 themselves: a module ``axisbridge.cli.simulate_<name>`` for each name in
 :data:`TARGETS` with ``register(targets) -> argparse.ArgumentParser`` is
-added to the ``simulate`` subcommands when it exists (``sensors`` is next).
+added to the ``simulate`` subcommands when it exists: ``sensors`` (raw IMU packets)
+and ``walk`` (a walk whose feet do not slide, written to a BVH file).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from axisbridge.errors import ConfigError
 __all__ = ["register", "TARGETS", "run_axis"]
 
 #: optional simulator targets living in their own modules ``axisbridge.cli.simulate_<name>``
-TARGETS = ("sensors",)
+TARGETS = ("sensors", "walk")
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
@@ -31,7 +32,7 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "simulate",
         help="stand-ins for Axis Neuron and the sensors",
-        description="Stand-ins for the hardware: an Axis Neuron broadcaster (axis), and more targets as they are added.",
+        description="Stand-ins for the hardware: an Axis Neuron broadcaster (axis), the raw packets of 17 IMU modules (sensors), and a walk whose feet do not slide for measuring the hip drift (walk).",
     )
     targets = parser.add_subparsers(dest="target", metavar="TARGET")
     targets.required = True

@@ -1,0 +1,63 @@
+"""``axisbridge simulate walk``: write a walk whose feet do not slide (a consistent truth for the hip drift).
+
+Registered into the ``simulate`` group by :mod:`axisbridge.cli.simulate`
+(its ``TARGETS``). The motion: :func:`axisbridge_simulator.gait.walk_take`
+(heel and toe rockers about still points, two-bone leg inverse kinematics,
+a straight line or laps of a circle). Feed the file to ``simulate sensors
+--file`` to measure the solver's hip drift against a truth that does not
+slide its feet, as captured walks do.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from axisbridge.errors import ConfigError
+
+__all__ = ["register", "run_walk"]
+
+
+def register(targets: Any) -> argparse.ArgumentParser:
+    from axisbridge.cli.simulate import _positive_float
+
+    p = targets.add_parser(
+        "walk",
+        help="write a walk whose feet roll on still points (BVH), for the hip drift",
+        description=(
+            "Write a BVH walk on the Axis Neuron skeleton in which every foot contact is a pure roll: the heel and "
+            "toe points the stance tracker pins stay still in the world, so a solver's hip drift is measured against a "
+            "truth that does not slide its feet. Straight, or laps of a circle with --radius. Reproducible from --seed."
+        ),
+    )
+    p.add_argument("--out", "-o", required=True, metavar="WALK.bvh", help="file to write")
+    p.add_argument("--seconds", type=_positive_float, default=60.0, help="length of the walk (default 60)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the per-step variation (default 0)")
+    p.add_argument("--speed", type=_positive_float, default=1.15, help="walking speed in m/s (default 1.15)")
+    p.add_argument("--cycle", type=_positive_float, default=1.06, help="gait cycle (two steps) in s (default 1.06)")
+    p.add_argument("--radius", type=float, default=0.0, metavar="CM",
+                   help="walk laps of a circle of this radius in cm, turning left (default 0: a straight line)")
+    p.add_argument("--skeleton", metavar="AVATAR.bvh", help="avatar whose bone lengths to use (default the Axis Neuron template)")
+    p.set_defaults(func=run_walk)
+    return p
+
+
+def run_walk(args: argparse.Namespace) -> int:
+    from axisbridge.formats.bvh import write_bvh
+    from axisbridge_simulator.gait import WalkParameters, walk_take
+
+    if not args.radius >= 0:
+        raise ConfigError(f"must be 0 (straight) or a positive radius in cm, got {args.radius}", key="--radius")
+    skeleton = None
+    if args.skeleton:
+        from axisbridge.cli.simulate import _load_take
+
+        skeleton = _load_take(args.skeleton).skeleton
+    params = WalkParameters(speed=args.speed, cycle_s=args.cycle, radius_cm=args.radius)
+    take = walk_take(args.seconds, seed=args.seed, params=params, skeleton=skeleton)
+    write_bvh(take, args.out)
+    path = "straight" if args.radius == 0 else f"laps of a {args.radius:g} cm circle"
+    print(f"axisbridge simulate walk: {take.n_frames} frames at {1 / take.frame_time:g} Hz ({args.seconds:g} s, {path}, "
+          f"{args.speed:g} m/s, seed {args.seed}) -> {args.out}", file=sys.stderr)
+    return 0
