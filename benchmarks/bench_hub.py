@@ -24,7 +24,7 @@ import multiprocessing as mp
 import platform
 import resource
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
 from _timing import free_port
@@ -83,28 +83,40 @@ def _subscriber(port: int, seconds: float, q: mp.Queue) -> None:
     ctx.term()
 
 
+def _start_subscriber(port: int, seconds: float) -> tuple[mp.Process, mp.Queue]:
+    """The subscriber process (counts the messages it receives over ``seconds``) and the queue it answers on."""
+    q: mp.Queue = mp.get_context("spawn").Queue()
+    sub = mp.get_context("spawn").Process(target=_subscriber, args=(port, seconds, q))
+    sub.start()
+    return sub, q
+
+
+async def _measured_window(seconds: float, frames_sent: Callable[[], int]) -> tuple[float, float, int]:
+    """After 1 s of warm-up, this process's CPU seconds, wall seconds and frames sent over ``seconds``."""
+    await asyncio.sleep(1.0)  # warm-up: converters built, subscriber connected
+    r0, w0, n0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter(), frames_sent()
+    await asyncio.sleep(seconds)
+    r1, w1, n1 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter(), frames_sent()
+    return (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), w1 - w0, n1 - n0
+
+
+def _result(cpu: float, wall: float, frames: int, received: int, dropped: int) -> dict[str, float]:
+    return {"cpu_pct": 100 * cpu / wall, "fps": frames / wall, "us_per_frame": 1e6 * cpu / max(frames, 1), "received": received,
+            "dropped": dropped}
+
+
 async def measure(take: Take, actors: int, rate: float, with_calc: bool, seconds: float, body_only: bool = False) -> dict[str, float]:
     port = free_port()
     calc = take.to_calc() if with_calc else None
     sources = [TakeSource(take, f"actor{k}", rate, calc) for k in range(actors)]
     sink = sink_from_uri(f"zmq+tcp://127.0.0.1:{port}")
-    q: mp.Queue = mp.get_context("spawn").Queue()
-    sub = mp.get_context("spawn").Process(target=_subscriber, args=(port, seconds + 3.0, q))
-    sub.start()
+    sub, q = _start_subscriber(port, seconds + 3.0)
     hub = Hub(sources, [sink], freeze_gc=True, pipeline=Pipeline(body_only=body_only))  # as axisbridge serve runs it
     task = asyncio.create_task(hub.run(seconds + 1.0))
-    await asyncio.sleep(1.0)  # warm-up: converters built, subscriber connected
-    r0, w0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
-    frames0 = sum(a.frames for a in hub._actors.values())
-    await asyncio.sleep(seconds)
-    r1, w1 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
-    frames1 = sum(a.frames for a in hub._actors.values())
+    cpu, wall, frames = await _measured_window(seconds, lambda: sum(a.frames for a in hub._actors.values()))
     await task
     sub.join()
-    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-    wall = w1 - w0
-    frames = frames1 - frames0
-    return {"cpu_pct": 100 * cpu / wall, "fps": frames / wall, "us_per_frame": 1e6 * cpu / max(frames, 1), "received": q.get(), "dropped": sum(hub.status()["dropped"].values())}
+    return _result(cpu, wall, frames, q.get(), sum(hub.status()["dropped"].values()))
 
 
 async def measure_floor(take: Take, actors: int, rate: float, seconds: float) -> dict[str, float]:
@@ -128,9 +140,7 @@ async def measure_floor(take: Take, actors: int, rate: float, seconds: float) ->
     pub = ctx.socket(zmq.PUB)
     pub.setsockopt(zmq.LINGER, 0)
     pub.bind(f"tcp://127.0.0.1:{port}")
-    q: mp.Queue = mp.get_context("spawn").Queue()
-    sub = mp.get_context("spawn").Process(target=_subscriber, args=(port, seconds + 3.0, q))
-    sub.start()
+    sub, q = _start_subscriber(port, seconds + 3.0)
     ticks: asyncio.Queue[int] = asyncio.Queue()
     loop = asyncio.get_running_loop()
     period = 1.0 / rate
@@ -158,10 +168,7 @@ async def measure_floor(take: Take, actors: int, rate: float, seconds: float) ->
                 sent[0] += 1
 
     tasks = [asyncio.create_task(waker()) for _ in range(actors)] + [asyncio.create_task(sender())]
-    await asyncio.sleep(1.0)
-    r0, w0, n0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter(), sent[0]
-    await asyncio.sleep(seconds)
-    r1, w1, n1 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter(), sent[0]
+    cpu, wall, frames = await _measured_window(seconds, lambda: sent[0])
     for t in tasks:
         t.cancel()
     for result in await asyncio.gather(*tasks, return_exceptions=True):
@@ -170,10 +177,7 @@ async def measure_floor(take: Take, actors: int, rate: float, seconds: float) ->
     sub.join()
     pub.close(0)
     ctx.term()
-    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)
-    wall = w1 - w0
-    frames = n1 - n0
-    return {"cpu_pct": 100 * cpu / wall, "fps": frames / wall, "us_per_frame": 1e6 * cpu / max(frames, 1), "received": q.get(), "dropped": 0}
+    return _result(cpu, wall, frames, q.get(), 0)
 
 
 def main() -> None:

@@ -7,7 +7,10 @@ Takes: the bundled demo walk (meredith_walk retargeted) and the other two
 real takes of ../shared/data retargeted onto the Axis skeleton with
 axisbridge.kinematics.retarget (neither is a walk: mixamo_zyx is a short
 in-place motion at 30 Hz, mocapbank_zxy a bending / crouching motion at 30 Hz;
-both are resampled to 120 Hz by the simulator). Noise: ``realistic``
+both are resampled to 120 Hz by the simulator); and two minutes of
+``axisbridge_simulator.gait`` walks (seed 100, which no test uses), one
+straight and one in laps of a 2.5 m circle, whose feet roll on still points,
+so their hip drift is the solver's, not the capture's foot sliding. Noise: ``realistic``
 (simulator/sensors.py), seeds 0..N-1. Metrics over the take (after the
 T-pose and the transition):
 
@@ -52,6 +55,7 @@ from axisbridge.presets import CALC_BONES_21
 from axisbridge.solver.accuracy import pose_errors
 from axisbridge.solver.body import BodySolver
 from axisbridge.take import Take
+from axisbridge_simulator.gait import WalkParameters, walk_take
 from axisbridge_simulator.sensors import CALIBRATION_POSES, SensorSimulation
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,18 +64,25 @@ if not DATA.is_dir():
     DATA = ROOT / "tests" / "data"
 
 
+WALK_SEED = 100
+"""The generated walks' seed: no test uses it."""
+
+
 def takes() -> dict[str, Take]:
     out = {"demo_walk (meredith, 120 Hz)": read_bvh(demo_path())}
     for f, label in (("mixamo_zyx.bvh", "mixamo_zyx (30 Hz)"), ("mocapbank_zxy.bvh", "mocapbank_zxy (30 Hz)")):
         if (DATA / f).is_file():
             out[label] = retarget_to_axis(read_bvh(DATA / f))
+    out["walk, straight (no foot slide, 1.15 m/s)"] = walk_take(60.0, seed=WALK_SEED)
+    out["walk, laps of a 2.5 m circle (no foot slide)"] = walk_take(60.0, seed=WALK_SEED, params=WalkParameters(radius_cm=250.0))
     return out
 
 
 def score(sk, truth_motion: np.ndarray, frames: np.ndarray, g: np.ndarray, pos: np.ndarray, frame_time: float) -> dict[str, object]:
     """Errors of solved global rotations ``g`` and positions ``pos`` (len(frames), joints, ...) against the truth frames."""
-    orient, ee = pose_errors(sk, truth_motion, frames, g, pos)
-    tp = forward_kinematics(sk, truth_motion)[0]
+    truth_fk = forward_kinematics(sk, truth_motion)
+    orient, ee = pose_errors(sk, truth_motion, frames, g, pos, truth_fk=truth_fk)
+    tp = truth_fk[0]
     herr = pos[:, 0, [0, 2]] - tp[frames][:, 0, [0, 2]]
     minutes = (frames[-1] - frames[0] + 1) * frame_time / 60
     drift = float(np.linalg.norm(herr[-1] - herr[0]) / minutes)
@@ -249,13 +260,14 @@ def main() -> None:
                     "(the vendor's T,A,S only), 9d-tpose / 6d-tpose (T-pose only; 6d-tpose is the previous solver), "
                     "9d-sway / 6d-sway / 9d-tpose-sway / 6d-tpose-sway (noise realistic-sway: the subject sways in the poses)")
     ap.add_argument("--e2e", type=int, default=0, metavar="SEEDS", help="also run the CLI end to end (UDP and serial) for this many seeds")
+    ap.add_argument("--takes", default="", help="comma separated words; only the takes whose label contains one (default all)")
     args = ap.parse_args()
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     header = ("| take | seconds | orientation mean (deg) | orientation p95 (deg) | end effector mean (cm) | end effector p95 (cm) | "
               "hip drift vs truth (cm/min) | hip drift vs noise-free solve (cm/min) |")
     lines = [
         "## Sensor solver accuracy", "",
-        f"`python benchmarks/bench_solver.py --seeds {args.seeds} --modes {args.modes}{f' --e2e {args.e2e}' if args.e2e else ''}"
+        f"`python benchmarks/bench_solver.py --seeds {args.seeds} --modes {args.modes}{f' --e2e {args.e2e}' if args.e2e else ''}{f' --takes {args.takes}' if args.takes else ''}"
         f"{' --latency' if args.latency else ''}{f' --plot {args.plot}' if args.plot else ''}` on {platform.machine()} / "
         f"Python {platform.python_version()}, {datetime.date.today()}. Simulated 17-module suit "
         "(`simulator/sensors.py`, noise `realistic`: gyro bias sigma 0.5 deg/s + random walk, MPU-9250-class white noise, "
@@ -269,6 +281,9 @@ def main() -> None:
     first: dict[str, object] = {}
     costs: dict[str, float] = {}
     all_takes = takes()
+    if args.takes:
+        words = [w.strip() for w in args.takes.split(",") if w.strip()]
+        all_takes = {k: v for k, v in all_takes.items() if any(w in k for w in words)}
     mode_args = {"9d": (True, CALIBRATION_POSES), "6d": (False, CALIBRATION_POSES), "6d-tpose": (False, ("T",)),
                  "9d-tpose": (True, ("T",)), "9d-tas": (True, ("T", "A", "S")), "6d-tas": (False, ("T", "A", "S")),
                  "9d-sway": (True, CALIBRATION_POSES), "6d-sway": (False, CALIBRATION_POSES),

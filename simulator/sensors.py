@@ -418,13 +418,11 @@ class SensorSimulation:
             for freq in (rng.uniform(0.12, 0.2), rng.uniform(0.2, 0.3)):
                 rv[:, axis] += np.radians(self.noise.sway_deg) * 0.5 * np.sin(2 * np.pi * freq * t + rng.uniform(0, 2 * np.pi))
         r = quat_from_rotvec(rv)
-        chain = chain_matrix(sk)
         feet = [sk.index(n) for n in ("LeftFoot", "RightFoot")]
         g, h = g.copy(), h.copy()
-        for f in range(end):
-            pivot = h[f] + positions_from_globals(sk, g[f], chain)[feet].mean(axis=0)
-            h[f] = pivot + quat_rotate(r[f], h[f] - pivot)
-            g[f] = quat_mul(r[f], g[f])
+        pivot = h[:end] + positions_from_globals(sk, g[:end], chain_matrix(sk))[:, feet].mean(axis=1)
+        h[:end] = pivot + quat_rotate(r, h[:end] - pivot)
+        g[:end] = quat_mul(r[:, None], g[:end])
         return g, h
 
     def readings(self, start: int, count: int) -> tuple[np.ndarray, np.ndarray]:

@@ -23,7 +23,7 @@ END_EFFECTORS = ("Head", "LeftHand", "RightHand", "LeftFoot", "RightFoot")
 
 
 def pose_errors(skeleton: Skeleton, truth_motion: np.ndarray, frames: np.ndarray, globals_: np.ndarray,
-                positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                positions: np.ndarray, truth_fk: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Orientation errors (len(frames), 21) in degrees and end-effector errors (len(frames), 5) in cm.
 
     Args:
@@ -32,8 +32,9 @@ def pose_errors(skeleton: Skeleton, truth_motion: np.ndarray, frames: np.ndarray
         frames: which truth frames the solved rows are (solved row i = truth frame ``frames[i]``).
         globals_: (len(frames), joints, 4) solved global rotations.
         positions: (len(frames), joints, 3) solved global joint positions, cm.
+        truth_fk: ``forward_kinematics(skeleton, truth_motion)`` when the caller has it already.
     """
-    true_pos, true_rot = forward_kinematics(skeleton, truth_motion)
+    true_pos, true_rot = truth_fk if truth_fk is not None else forward_kinematics(skeleton, truth_motion)
     true_pos, true_rot = true_pos[frames], true_rot[frames]
     bones = [skeleton.index(b) for b in CALC_BONES_21]
     orient = np.degrees(quat_angle(globals_[:, bones], true_rot[:, bones]))

@@ -151,18 +151,19 @@ def chain_matrix(skeleton: Skeleton) -> np.ndarray:
 
 def positions_from_globals(skeleton: Skeleton, global_quats: np.ndarray, chain: np.ndarray | None = None,
                            root: np.ndarray | None = None) -> np.ndarray:
-    """(joints, 3) joint positions in cm from one pose's global rotations (joints, 4).
+    """(..., joints, 3) joint positions in cm from global rotations (..., joints, 4): one pose or a batch of poses.
 
     ``p_j = p_parent + R(g_parent) offset_j``: every offset is rotated at once, then summed
     down the chains with :func:`chain_matrix` (one matrix product, no loop over joints).
+    ``root``: (..., 3) position added to every joint (default: the root at 0).
     """
     parents = np.asarray(skeleton.parents)
-    rotated = np.zeros((skeleton.n_joints, 3))
+    rotated = np.zeros(global_quats.shape[:-1] + (3,))
     child = parents >= 0
-    rotated[child] = quat_rotate(global_quats[parents[child]], skeleton.offsets[child])
+    rotated[..., child, :] = quat_rotate(global_quats[..., parents[child], :], skeleton.offsets[child])
     pos = (chain if chain is not None else chain_matrix(skeleton)) @ rotated
     if root is not None:
-        pos += root
+        pos += np.asarray(root)[..., None, :]
     return pos
 
 
