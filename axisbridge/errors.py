@@ -96,6 +96,7 @@ class ConfigError(AxisBridgeError, ValueError):
     def __init__(self, message: str, path: str | PathLike[str] | None = None, key: str | None = None) -> None:
         self.path = None if path is None else str(path)
         self.key = key
+        self.reason = message
         where = ""
         if self.path is not None:
             where += self.path + ": "

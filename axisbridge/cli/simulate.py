@@ -107,7 +107,8 @@ def register_axis(targets: Any) -> argparse.ArgumentParser:
     return p
 
 
-def _load_take(path: str | None) -> Any:
+def _load_take(path: str | None, option: str = "--file") -> Any:
+    """The take at ``path`` (.bvh, .calc, .mcap; None: the bundled demo); errors name ``option``."""
     from axisbridge.data import demo_path
 
     if path is None:
@@ -116,7 +117,7 @@ def _load_take(path: str | None) -> Any:
             raise ConfigError(f"the bundled demo take is missing ({demo}); pass a take with --file", key="--file")
         path = str(demo)
     if not Path(path).is_file():
-        raise ConfigError(f"no such file {path!r}", key="--file")
+        raise ConfigError(f"no such file {path!r}", key=option)
     if path.lower().endswith(".bvh"):
         from axisbridge.formats.bvh import read_bvh
 

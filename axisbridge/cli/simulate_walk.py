@@ -18,8 +18,12 @@ from axisbridge.errors import ConfigError
 
 __all__ = ["register", "run_walk"]
 
+#: walk parameter -> the option that sets it, so an error names what the user typed
+_OPTIONS = {"seconds": "--seconds", "seed": "--seed", "speed": "--speed", "cycle_s": "--cycle", "radius_cm": "--radius"}
+
 
 def register(targets: Any) -> argparse.ArgumentParser:
+    """Add ``simulate walk`` to the ``simulate`` targets."""
     from axisbridge.cli.simulate import _positive_float
 
     p = targets.add_parser(
@@ -37,25 +41,27 @@ def register(targets: Any) -> argparse.ArgumentParser:
     p.add_argument("--speed", type=_positive_float, default=1.15, help="walking speed in m/s (default 1.15)")
     p.add_argument("--cycle", type=_positive_float, default=1.06, help="gait cycle (two steps) in s (default 1.06)")
     p.add_argument("--radius", type=float, default=0.0, metavar="CM",
-                   help="walk laps of a circle of this radius in cm, turning left (default 0: a straight line)")
+                   help="walk laps of a circle of this radius in cm (at least 100), turning left (default 0: a straight line)")
     p.add_argument("--skeleton", metavar="AVATAR.bvh", help="avatar whose bone lengths to use (default the Axis Neuron template)")
     p.set_defaults(func=run_walk)
     return p
 
 
 def run_walk(args: argparse.Namespace) -> int:
+    """Write the walk; returns the exit status (0). Bad options raise ConfigError naming the option."""
     from axisbridge.formats.bvh import write_bvh
     from axisbridge_simulator.gait import WalkParameters, walk_take
 
-    if not args.radius >= 0:
-        raise ConfigError(f"must be 0 (straight) or a positive radius in cm, got {args.radius}", key="--radius")
     skeleton = None
     if args.skeleton:
         from axisbridge.cli.simulate import _load_take
 
-        skeleton = _load_take(args.skeleton).skeleton
-    params = WalkParameters(speed=args.speed, cycle_s=args.cycle, radius_cm=args.radius)
-    take = walk_take(args.seconds, seed=args.seed, params=params, skeleton=skeleton)
+        skeleton = _load_take(args.skeleton, option="--skeleton").skeleton
+    try:
+        params = WalkParameters(speed=args.speed, cycle_s=args.cycle, radius_cm=args.radius)
+        take = walk_take(args.seconds, seed=args.seed, params=params, skeleton=skeleton)
+    except ConfigError as err:  # the same reason, named by the option the user typed
+        raise ConfigError(err.reason, key=_OPTIONS.get(err.key or "", err.key)) from None
     write_bvh(take, args.out)
     path = "straight" if args.radius == 0 else f"laps of a {args.radius:g} cm circle"
     print(f"axisbridge simulate walk: {take.n_frames} frames at {1 / take.frame_time:g} Hz ({args.seconds:g} s, {path}, "
