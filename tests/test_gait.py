@@ -141,8 +141,9 @@ def test_a_skeleton_the_walk_cannot_use_is_refused() -> None:
 
 def test_noise_free_solve_of_the_walk_keeps_the_hip_on_the_truth() -> None:
     # with a truth whose feet do not slide, the stance tracker's hip follows it: what is left is the solver's own
-    # (measured 2.0-2.4 cm over these 10 s and 11.5 m on walk seeds 0-5, mostly forward: the stance tracker holds a
-    # rising toe a little after toe-off; the demo walk, whose feet slide, ends 11 cm off in 8.9 s)
+    # (measured 2.0-2.4 cm over these 10 s and 11.5 m on walk seeds 0-5, mostly forward: the fused orientations' small
+    # tilt errors under the walk's accelerations, 0.4 deg, lengthen the strides by 0.2 %; pinning the truth's own still
+    # points with the solved orientations ends as far off. The demo walk, whose feet slide, ends 11 cm off in 8.9 s)
     sim = SensorSimulation(walk_take(10.0, seed=2), noise="none", seed=0)
     solver = BodySolver(sim.truth.skeleton)
     poses = {pose.sequence: pose for p in sim.packets() if (pose := solver.solve(p)) is not None}
