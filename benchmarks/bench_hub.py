@@ -101,6 +101,7 @@ async def _measured_window(seconds: float, frames_sent: Callable[[], int]) -> tu
 
 
 def _result(cpu: float, wall: float, frames: int, received: int, dropped: int) -> dict[str, float]:
+    """One table row: CPU % of one core, frames/s, CPU us per frame, messages the subscriber got, frames dropped."""
     return {"cpu_pct": 100 * cpu / wall, "fps": frames / wall, "us_per_frame": 1e6 * cpu / max(frames, 1), "received": received,
             "dropped": dropped}
 
