@@ -8,6 +8,7 @@ sink are found through real entry-point discovery: a temporary
 from __future__ import annotations
 
 import json
+import re
 import signal
 import socket
 import subprocess
@@ -186,6 +187,16 @@ def test_serve_with_config_file(env: dict[str, str], tmp_path: Path) -> None:
     r = cli(["serve", "-c", str(cfg), "--sink", f"example-jsonl:{out2}"], env)
     assert r.returncode == 0, r.stderr
     assert len(out2.read_text().splitlines()) == 40 and len(out.read_text().splitlines()) == 40
+
+
+def test_serve_says_what_it_connects_and_what_it_published_in_a_log(env: dict[str, str]) -> None:
+    # not a TTY (a log, a service): one line at the start, one at the stop
+    r = cli(["serve", "--source", "gen:p?rate=100", "--sink", "collect:", "--duration", "1.5"], env)
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.splitlines()
+    assert lines[0] == "axisbridge serve: gen:p -> collect (Ctrl-C stops)", lines
+    stop = re.fullmatch(r"axisbridge serve: stopped \(collect (\d+) published, 0 dropped\)", lines[-1])
+    assert stop is not None and int(stop.group(1)) >= 100, lines  # 1.5 s at 100 Hz, frames and their messages
 
 
 def test_replay_a_bvh_file_once_then_stop(env: dict[str, str], tmp_path: Path) -> None:

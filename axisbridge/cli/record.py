@@ -31,4 +31,4 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 def _record(args: argparse.Namespace) -> int:
     sink = load_sink("record").from_options({"path": args.out}, path="record OUT.mcap")
     sources, sinks, hub = resolve(None, args.source, (), sinks=[sink])  # type: ignore[list-item]
-    return run_hub(sources, sinks, with_cli_options(hub, args), args.duration, status_line=not args.no_status)
+    return run_hub(sources, sinks, with_cli_options(hub, args), args.duration, status_line=not args.no_status, command="record")

@@ -43,4 +43,4 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 def _replay(args: argparse.Namespace) -> int:
     source = load_source("replay").from_options({"path": args.file, "speed": args.speed, "loop": args.loop}, path="replay FILE")
     sources, sinks, hub = resolve(None, (), args.sink, sources=[source])  # type: ignore[list-item]
-    return run_hub(sources, sinks, with_cli_options(hub, args), args.duration, status_line=not args.no_status)
+    return run_hub(sources, sinks, with_cli_options(hub, args), args.duration, status_line=not args.no_status, command="replay")

@@ -15,6 +15,7 @@ import argparse
 import asyncio
 import contextlib
 import signal
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -126,8 +127,6 @@ def resolve(
 
 def recalibrate_sources(sources: Sequence[Source]) -> int:
     """Call ``recalibrate()`` on every source that has one (SIGUSR1); returns how many."""
-    import sys
-
     count = 0
     for src in sources:
         fn = getattr(src, "recalibrate", None)
@@ -139,12 +138,18 @@ def recalibrate_sources(sources: Sequence[Source]) -> int:
     return count
 
 
-def run_hub(sources: Sequence[Source], sinks: Sequence[Sink], hub_options: dict[str, Any], duration: float | None, status_line: bool = True) -> int:
-    """Run a hub to completion in a fresh event loop; SIGINT / SIGTERM stop it gracefully. Returns 0."""
-    return asyncio.run(_run(list(sources), list(sinks), hub_options, duration, status_line))
+def run_hub(sources: Sequence[Source], sinks: Sequence[Sink], hub_options: dict[str, Any], duration: float | None, status_line: bool = True,
+            command: str = "serve") -> int:
+    """Run a hub to completion in a fresh event loop; SIGINT / SIGTERM stop it gracefully. Returns 0.
+
+    Says on stderr what it connects when it starts and what each sink published when it
+    stops, as ``axisbridge COMMAND: ...`` (the live status line only draws on a terminal).
+    """
+    return asyncio.run(_run(list(sources), list(sinks), hub_options, duration, status_line, command))
 
 
-async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], duration: float | None, status_line: bool) -> int:
+async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], duration: float | None, status_line: bool,
+               command: str) -> int:
     from axisbridge.hub.hub import Hub
     from axisbridge.hub.pipeline import Pipeline
     from axisbridge.hub.status import StatusLine
@@ -169,10 +174,14 @@ async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], d
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(signal.SIGUSR1, recalibrate_sources, sources)
             installed.append(signal.SIGUSR1)
+    print(f"axisbridge {command}: {hub.describe()} (Ctrl-C stops)", file=sys.stderr, flush=True)
     try:
         await hub.run(duration)
     finally:
         for sig in installed:
             loop.remove_signal_handler(sig)
         line.close()
+    sinks = hub.status()["sinks"]
+    sent = ", ".join(f"{name} {info['published']} published, {info['dropped']} dropped" for name, info in sinks.items())
+    print(f"axisbridge {command}: stopped ({sent or 'no sinks'})", file=sys.stderr, flush=True)
     return 0
