@@ -306,7 +306,7 @@ def walk_take(seconds: float = 60.0, seed: int = 0, params: WalkParameters | Non
                   for i in range(len(feet[side].cycles)))
     mid_t, mid_arc = np.array(mids).T
     pelvis_arc = _smoothed_path(t, mid_t, mid_arc, 0.3)
-    left_step, left_u = feet["Left"].cycle_fraction(t)
+    _, left_u = feet["Left"].cycle_fraction(t)
     phase = 2 * np.pi * left_u  # 0 at the left heel strike
     yaw = walk.pelvis_yaw_deg * np.cos(phase)  # about -Y: the left hip forward at the left heel strike
     sway = walk.sway_cm * np.sin(phase - 0.12 * np.pi)  # toward the left foot (+X) in its single support
