@@ -32,21 +32,20 @@ from bench_solver import takes
 
 from axisbridge.kinematics.calc_convert import foot_joints
 from axisbridge.kinematics.fk import forward_kinematics
-from axisbridge.kinematics.rotations import quat_rotate
-from axisbridge.solver.stance import contact_points
+from axisbridge.solver.stance import StanceTracker
 from axisbridge.take import Take
 
 
-def truth_steps(take: Take) -> tuple[np.ndarray, np.ndarray]:
-    """(frames - 1, 4, 2) world X, Z motion (cm) of the 4 contact points over each step, and (frames, 4) their heights."""
+def truth_steps(take: Take) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(frames - 1, 4, 2) world X, Z motion (cm) of the 4 contact points over each step, (frames, 4) their heights
+    and (frames, 2) the hip's world X, Z."""
     sk = take.skeleton
     feet = foot_joints(sk)
     if feet is None:
         raise SystemExit(f"{take.name}: no feet")
     pos, quat = forward_kinematics(sk, take.motion)
-    joints, offsets = contact_points(sk, feet)
-    points = pos[:, joints] + quat_rotate(quat[:, joints], offsets)
-    return np.diff(points[..., [0, 2]], axis=0), points[..., 1]
+    points = StanceTracker(sk, feet).points(pos, quat)
+    return np.diff(points[..., [0, 2]], axis=0), points[..., 1], pos[:, 0, [0, 2]]
 
 
 def charge(steps: np.ndarray, pins: np.ndarray, seconds: float) -> dict[str, float]:
@@ -56,11 +55,16 @@ def charge(steps: np.ndarray, pins: np.ndarray, seconds: float) -> dict[str, flo
     return {"slide": float(np.linalg.norm(motion, axis=1).sum()), "end": end, "per_min": end / (seconds / 60)}
 
 
+def slower_foot(steps: np.ndarray) -> np.ndarray:
+    """Per step, the foot (0 left, 1 right) whose better contact point moves less."""
+    return np.linalg.norm(steps, axis=-1).reshape(-1, 2, 2).min(axis=2).argmin(axis=1)
+
+
 def oracle_rules(steps: np.ndarray, heights: np.ndarray) -> dict[str, np.ndarray]:
     """Per step, the point each oracle pins."""
     n = steps.shape[0]
     moved = np.linalg.norm(steps, axis=-1)  # (steps, 4) cm
-    foot = moved.reshape(n, 2, 2).min(axis=2).argmin(axis=1)  # the foot whose better point moves less
+    foot = slower_foot(steps)
     lower = heights[1:].reshape(n, 2, 2)[np.arange(n), foot].argmin(axis=1)
     return {"slower foot, lower point": 2 * foot + lower, "least-moving point": moved.argmin(axis=1)}
 
@@ -88,25 +92,19 @@ def main() -> None:
     print("| take | seconds | hip path (cm) | pins | charged points' path (cm) | end error (cm) | per minute (cm/min) |")
     print("|---|---:|---:|---|---:|---:|---:|")
     for name, take in takes().items():
-        steps, heights = truth_steps(take)
+        steps, heights, hip = truth_steps(take)
         seconds = take.n_frames * take.frame_time
-        hip = forward_kinematics(take.skeleton, take.motion)[0][:, 0, [0, 2]]
         hip_path = float(np.linalg.norm(np.diff(hip, axis=0), axis=1).sum())
         rows = {label: charge(steps, pins, seconds) for label, pins in oracle_rules(steps, heights).items()}
         if args.solver:
             pins, truth, frame_time = solver_pins(take)
-            steps, heights = truth_steps(truth)
+            steps, heights, _ = truth_steps(truth)
             seconds = truth.n_frames * frame_time
             pins = pins[1:]  # the pin in force at frame t carries the hip over step t-1 -> t
-            moved = np.linalg.norm(steps, axis=-1).reshape(-1, 2, 2).min(axis=2)
-            slower = (pins // 2) == moved.argmin(axis=1)
-            total = charge(steps, pins, seconds)
-            rows["solver, noise-free"] = total
+            slower = (pins // 2) == slower_foot(steps)
+            rows["solver, noise-free"] = charge(steps, pins, seconds)
             for label, mask in (("solver, steps its foot moves less", slower), ("solver, steps its foot moves more", ~slower)):
-                part = steps[np.flatnonzero(mask), pins[mask]]
-                rows[f"{label} ({100 * mask.mean():.0f} %)"] = {
-                    "slide": float(np.linalg.norm(part, axis=1).sum()), "end": float(np.linalg.norm(part.sum(axis=0))),
-                    "per_min": float(np.linalg.norm(part.sum(axis=0))) / (seconds / 60)}
+                rows[f"{label} ({100 * mask.mean():.0f} %)"] = charge(steps[mask], pins[mask], seconds)
         for label, r in rows.items():
             print(f"| {name} | {seconds:.1f} | {hip_path:.0f} | {label} | {r['slide']:.1f} | {r['end']:.1f} | {r['per_min']:.1f} |")
 

@@ -130,7 +130,6 @@ async def measure_floor(take: Take, actors: int, rate: float, seconds: float) ->
     """
     import zmq
 
-    from axisbridge.hub.frame import Frame
     from axisbridge.protocols import payload
 
     port = free_port()

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from axisbridge.errors import ConfigError, SkeletonMismatchError
-from axisbridge.kinematics.fk import motion_from_pose
+from axisbridge.kinematics.fk import global_rotations, motion_from_pose
 from axisbridge.kinematics.rotations import matrix_to_quat, quat_from_axis_angle, quat_mul, quat_rotate, slerp
 from axisbridge.presets import axis_neuron_skeleton
 from axisbridge.skeleton import Skeleton
@@ -142,10 +142,9 @@ def _smooth(x: np.ndarray) -> np.ndarray:
     return x * x * x * (10.0 - 15.0 * x + 6.0 * x * x)
 
 
-def _turn(axis: np.ndarray, deg: np.ndarray | float, n: int | None = None) -> np.ndarray:
-    """Quaternions (..., 4) turning by ``deg`` degrees about the unit ``axis``; ``n`` repeats a scalar angle."""
-    angle = np.radians(np.full(n, deg) if n is not None else np.asarray(deg, dtype=np.float64))
-    return quat_from_axis_angle(np.broadcast_to(axis, angle.shape + (3,)), angle)
+def _turn(axis: np.ndarray, deg: np.ndarray | float) -> np.ndarray:
+    """Quaternions (..., 4) turning by ``deg`` degrees about the unit ``axis``."""
+    return quat_from_axis_angle(axis, np.radians(deg))
 
 
 def _frames(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -289,8 +288,8 @@ def walk_take(seconds: float = 60.0, seed: int = 0, params: WalkParameters | Non
     left_strikes = -1.5 * walk.cycle_s + np.concatenate([[0.0], np.cumsum(cycles)])
     steps = 0.5 * walk.speed * 100.0 * cycles[:, None] * (1.0 + walk.step_jitter * rng.standard_normal((n_cycles, 2))).clip(0.8, 1.2)
     left_arc = np.concatenate([[0.0], np.cumsum(steps.sum(axis=1))])  # along the centre line, cm
-    strikes = {"Left": left_strikes, "Right": np.append(left_strikes[:-1] + 0.5 * cycles, left_strikes[-1] + 0.5 * cycles[-1])}
-    arc = {"Left": left_arc, "Right": np.append(left_arc[:-1] + steps[:, 0], left_arc[-1] + steps[-1, 0])}
+    strikes = {"Left": left_strikes, "Right": left_strikes + 0.5 * np.append(cycles, cycles[-1])}
+    arc = {"Left": left_arc, "Right": left_arc + np.append(steps[:, 0], steps[-1, 0])}
     path = _Path(walk.radius_cm)
     feet: dict[str, _Foot] = {}
     for j, side in enumerate(sides):
@@ -317,7 +316,7 @@ def walk_take(seconds: float = 60.0, seed: int = 0, params: WalkParameters | Non
 
     # the highest bobbing pelvis from which both legs reach their planned ankles in every frame
     ankles = {side: feet[side].pose(t) for side in sides}
-    hip_offset = {side: quat_rotate(pelvis_q, np.broadcast_to(sk.offsets[legs[side][0]], (n, 3))) for side in sides}
+    hip_offset = {side: quat_rotate(pelvis_q, sk.offsets[legs[side][0]]) for side in sides}
     height = np.inf
     for side in sides:
         d = ankles[side][0] - pelvis - hip_offset[side]
@@ -342,14 +341,11 @@ def walk_take(seconds: float = 60.0, seed: int = 0, params: WalkParameters | Non
     local[:, idx["Neck"]] = _turn(_Y, -0.5 * yaw)
     for side, sign in (("Left", -1.0), ("Right", 1.0)):
         swing = -sign * walk.arm_swing_deg * np.cos(phase)  # about +X: the left arm back while the left leg leads
-        local[:, idx[f"{side}Arm"]] = quat_mul(_turn(_X, swing), _turn(_Z, 80.0 * sign, n))
-        local[:, idx[f"{side}ForeArm"]] = _turn(_Y, 20.0 * sign, n)  # elbow bent forward
-    g = local.copy()
-    for j, parent in enumerate(sk.parents):  # parents come first in a BVH
-        if parent >= 0:
-            g[:, j] = quat_mul(g[:, parent], local[:, j])
+        local[:, idx[f"{side}Arm"]] = quat_mul(_turn(_X, swing), _turn(_Z, 80.0 * sign))
+        local[:, idx[f"{side}ForeArm"]] = _turn(_Y, 20.0 * sign)  # elbow bent forward
+    g = global_rotations(sk, local)
     # legs: two-bone IK from each hip joint to its planned ankle, the knee forward; the foot as planned
-    forward = quat_rotate(pelvis_q, np.broadcast_to(_Z, (n, 3)))
+    forward = quat_rotate(pelvis_q, _Z)
     for side, (thigh, shank, foot) in legs.items():
         ankle, foot_q = ankles[side]
         hip = pelvis + hip_offset[side]

@@ -58,7 +58,7 @@ from typing import Any
 import numpy as np
 
 from axisbridge.errors import ConfigError, SkeletonMismatchError
-from axisbridge.kinematics.fk import forward_kinematics, motion_from_pose
+from axisbridge.kinematics.fk import forward_kinematics, global_rotations, motion_from_pose
 from axisbridge.kinematics.rotations import (
     quat_conj,
     quat_continuous,
@@ -214,11 +214,7 @@ def pose_globals(skeleton: Any, pose: str) -> np.ndarray:
     for name, (axis, deg) in _POSE_LOCAL[pose].items():
         if name in skeleton.joints:
             local[skeleton.index(name)] = quat_from_axis_angle(np.asarray(axis, dtype=np.float64), np.radians(deg))
-    g = local.copy()
-    for j, parent in enumerate(skeleton.parents):  # parents come first in a BVH
-        if parent >= 0:
-            g[j] = quat_mul(g[parent], local[j])
-    return g
+    return global_rotations(skeleton, local)
 
 
 def _pose_hip(skeleton: Any, g: np.ndarray, t_hip: np.ndarray) -> np.ndarray:

@@ -19,7 +19,7 @@ from axisbridge.kinematics.rotations import quat_rotate
 from axisbridge.presets import axis_neuron_skeleton
 from axisbridge.skeleton import Skeleton
 from axisbridge.solver.body import BodySolver
-from axisbridge.solver.stance import contact_points
+from axisbridge.solver.stance import StanceTracker
 from axisbridge.take import Take
 from axisbridge_simulator.gait import WalkParameters, walk_take
 from axisbridge_simulator.sensors import SensorSimulation
@@ -29,8 +29,7 @@ def _contacts(take: Take) -> tuple[np.ndarray, np.ndarray]:
     """World hip (frames, 3) and the four heel / toe points (frames, 4, 3) of a take, cm."""
     sk = take.skeleton
     pos, rot = forward_kinematics(sk, take.motion)
-    joints, offsets = contact_points(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))
-    return pos[:, 0], pos[:, joints] + quat_rotate(rot[:, joints], offsets)
+    return pos[:, 0], StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot"))).points(pos, rot)
 
 
 def _bent_skeleton() -> Skeleton:

@@ -306,8 +306,10 @@ def test_pipeline_keeps_one_history_per_actor_and_skeleton() -> None:
     np.testing.assert_allclose(b0.calc.X[0, 0], 0.0)
     a1 = pipe.process(Frame.now("a", sk1, 1, 0.01, values=v1.copy()))
     np.testing.assert_allclose(a1.calc.X[0, 0], [0.12, 0.0, 0.0], atol=1e-12)
-    # a new skeleton object for "a" restarts its history: a new origin
-    a2 = pipe.process(Frame.now("a", sk2, 2, 0.02, values=v0.copy()))
+    # a new skeleton object for "a" restarts its history: a new origin (its hip moved on, yet X starts at 0 again)
+    v2 = v0.copy()
+    v2[0] = 30.0
+    a2 = pipe.process(Frame.now("a", sk2, 2, 0.02, values=v2))
     np.testing.assert_allclose(a2.calc.X[0, 0], 0.0, atol=1e-12)
     assert pipe.converter(sk2) is not conv
 

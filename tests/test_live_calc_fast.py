@@ -155,7 +155,7 @@ def test_pruned_small_batch_fk_is_the_full_one_on_the_joints_it_keeps(sk: Skelet
     motion = random_walk(sk, 3, seed=7)
     full = SmallBatchFk(sk)
     pruned = SmallBatchFk(sk, joints)
-    want = {j for name in joints for j in [sk.index(name)]}
+    want: set[int] = set()
     for name in joints:  # the closure: the joints and every ancestor, nothing else
         j = sk.index(name)
         while j >= 0:

@@ -260,7 +260,8 @@ def test_simulate_sensors_retargets_a_take_on_another_skeleton(tmp_path: Path, s
     tpose = round(0.2 / take.frame_time)
     span = round((source.n_frames - 1) * source.frame_time / take.frame_time) + 1  # the take's frames at 120 Hz
     assert take.n_frames - tpose >= span - 2  # after the T-pose
-    assert np.ptp(take.motion[:tpose], axis=0).max() < 1e-6 < 10 < np.ptp(take.motion[tpose:], axis=0).max()  # still, then it moves
+    assert np.ptp(take.motion[:tpose], axis=0).max() < 1e-6  # still in the T-pose
+    assert np.ptp(take.motion[tpose:], axis=0).max() > 10  # then it moves
 
 
 def test_simulate_sensors_refuses_a_take_it_cannot_map(tmp_path: Path) -> None:

@@ -200,6 +200,7 @@ def test_positions_from_globals_match_forward_kinematics(demo: Take) -> None:
     for f in range(5):
         p = positions_from_globals(demo.skeleton, quat[f], root=pos[f, 0])
         assert np.allclose(p, pos[f], atol=1e-9)
+    assert np.allclose(positions_from_globals(demo.skeleton, quat, root=pos[:, 0]), pos, atol=1e-9)  # all 5 at once
 
 
 def test_a_skeleton_without_the_sensored_segments_is_refused() -> None:
@@ -276,7 +277,7 @@ def test_leg_modules_follow_a_magnetic_disturbance_more_slowly() -> None:
         q0 = fusion.update(gyro, accel, field(0.0))
     for _ in range(3 * 120):
         q1 = fusion.update(gyro, accel, field(20.0))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="must be positive"):
         ModuleFusion(2, 1 / 120, tau_mag=[9.0, 0.0])
     with pytest.raises(ValueError, match="one value or 2"):
         ModuleFusion(2, 1 / 120, tau_mag=[9.0, 9.0, 9.0])

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from axisbridge.errors import ConfigError
-from axisbridge.hub.config import HubConfig, load_config
+from axisbridge.hub.config import HUB_OPTIONS, HubConfig, load_config
 from axisbridge.hub.plugin import Sink, Source
 
 __all__ = ["register", "with_cli_options", "add_duration", "add_sink_uris", "add_source_uris", "recalibrate_sources", "resolve", "run_hub"]
@@ -40,7 +40,7 @@ def add_duration(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=_positive_seconds, metavar="SECONDS", help="stop after this many seconds (default: run until Ctrl-C)")
     parser.add_argument("--no-status", action="store_true", help="do not draw the live status line on the terminal")
     parser.add_argument(
-        "--calc-bones", choices=("all", "body"), default=None,
+        "--calc-bones", choices=HUB_OPTIONS["calc_bones"].choices, default=None,
         help="calc computed from BVH frames: all bones (default; 59 with fingers for Axis Neuron) or the 21 body segments "
         "(overrides [hub] calc_bones)",
     )
@@ -181,7 +181,7 @@ async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], d
         for sig in installed:
             loop.remove_signal_handler(sig)
         line.close()
-    sinks = hub.status()["sinks"]
-    sent = ", ".join(f"{name} {info['published']} published, {info['dropped']} dropped" for name, info in sinks.items())
+    sink_stats = hub.status()["sinks"]
+    sent = ", ".join(f"{name} {info['published']} published, {info['dropped']} dropped" for name, info in sink_stats.items())
     print(f"axisbridge {command}: stopped ({sent or 'no sinks'})", file=sys.stderr, flush=True)
     return 0

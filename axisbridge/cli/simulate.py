@@ -114,7 +114,7 @@ def _load_take(path: str | None, option: str = "--file") -> Any:
     if path is None:
         demo = demo_path()
         if not demo.is_file():
-            raise ConfigError(f"the bundled demo take is missing ({demo}); pass a take with --file", key="--file")
+            raise ConfigError(f"the bundled demo take is missing ({demo}); pass a take with {option}", key=option)
         path = str(demo)
     if not Path(path).is_file():
         raise ConfigError(f"no such file {path!r}", key=option)

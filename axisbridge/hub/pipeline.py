@@ -160,12 +160,7 @@ class Pipeline:
         assert first is not None
         if all(c is not None and c.bones == first.bones and c.n_frames == 1 for c in calcs):
             X, V, Q, A, W, contact = (np.concatenate([getattr(c, key) for c in calcs]) for key in ("X", "V", "Q", "A", "W", "contact"))
-            stacked = CalcData(
-                first.bones, X, V, Q, A, W, contact,
-                frame_time=first.frame_time,
-                name=first.name,
-                origin=first.origin,
-            )
+            stacked = CalcData.trusted(first.bones, X, V, Q, A, W, contact, first.frame_time, [], first.name, first.origin)
             try:
                 values = conv.push_many(stacked)
             except SkeletonMismatchError as err:

@@ -128,10 +128,7 @@ def _pruned_plan(skeleton: Skeleton, plan: _Plan, joints: Sequence[int]) -> _Pla
     new = np.full(skeleton.n_joints, -1, dtype=np.intp)  # old depth-order position -> new one
     new[kept] = np.arange(kept.size)
 
-    def sub(positions: np.ndarray) -> np.ndarray:
-        return new[positions][new[positions] >= 0]
-
-    groups = tuple((o, sub(pos), cols[new[pos] >= 0]) for o, pos, cols in plan.rot_groups if np.any(new[pos] >= 0))
+    groups = tuple((o, new[pos][k], cols[k]) for o, pos, cols in plan.rot_groups if (k := new[pos] >= 0).any())
     partial = tuple((int(new[p]), full, cols) for p, full, cols in plan.partial if new[p] >= 0)
     pos_keep = new[plan.pos_joints] >= 0
     levels = []
@@ -268,6 +265,17 @@ def end_site_positions(
     offsets = np.stack([skeleton.end_sites[n] for n in names])
     ends = positions[..., idx, :] + quat_rotate(quats[..., idx, :], offsets)
     return {n: ends[..., k, :] for k, n in enumerate(names)}
+
+
+def global_rotations(skeleton: Skeleton, local_quats: np.ndarray) -> np.ndarray:
+    """Global rotations (..., joints, 4) from parent-relative ones: ``Q_global = Q_parent_global Q_local``; the inverse of
+    :func:`local_rotations` (a loop down the BVH order, parents first, each step vectorised over the leading axes)."""
+    local = np.asarray(local_quats, dtype=np.float64)
+    g = local.copy()
+    for j, parent in enumerate(skeleton.parents):
+        if parent >= 0:
+            g[..., j, :] = quat_mul(g[..., parent, :], local[..., j, :])
+    return g
 
 
 def local_rotations(skeleton: Skeleton, global_quats: np.ndarray) -> np.ndarray:

@@ -23,7 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from axisbridge.errors import SkeletonMismatchError
-from axisbridge.kinematics.axes import CM_PER_M, GRAVITY, UP_BVH
+from axisbridge.kinematics.axes import CM_PER_M, GRAVITY, UP_BVH, bvh_to_ned
 from axisbridge.kinematics.calc_convert import CONTACT_HEIGHT_CM, CONTACT_SPEED_M_S, calc_to_take, foot_joints
 from axisbridge.kinematics.fk import SmallBatchFk
 from axisbridge.kinematics.rotations import quat_conj, quat_mul, quat_to_matrix
@@ -56,10 +56,8 @@ for _r, (_idx, _row_signs) in enumerate(zip(((0, 1, 2, 3), (1, 0, 3, 2), (2, 3, 
                                              ((1, 1, 1, 1), (-1, 1, 1, -1), (-1, -1, 1, 1), (-1, 1, -1, 1)))):
     for _col, (_i, _g) in enumerate(zip(_idx, _row_signs)):
         _CONJ_MUL[_i, 4 * _r + _col] = _g
-_UP = np.asarray(UP_BVH, dtype=np.float64)  # g up / g
-_NED_CM = np.zeros((3, 3))  # BVH cm -> N-E-D m: x -> N, z -> E, -y -> D
-for _i, (_j, _axis_sign) in enumerate(zip((0, 2, 1), (1.0, 1.0, -1.0))):
-    _NED_CM[_j, _i] = _axis_sign / CM_PER_M
+_GRAVITY_UP = GRAVITY * UP_BVH
+_NED_CM = bvh_to_ned(np.eye(3)) + 0.0  # BVH cm -> N-E-D m as a right factor (+ 0.0: no -0 entries)
 
 
 class LiveCalc:
@@ -139,7 +137,7 @@ class LiveCalc:
         # axes) of the bones then the feet, X (m, N-E-D from the origin), raw global rotations, per bone the
         # sign of q . q_previous (+1 for a first frame) and the floor (cm, the lowest foot point so far)
         self._cols = (3 * m, 3 * m + 3 * n, 3 * m + 7 * n, 3 * m + 8 * n)  # starts of X, q, sign, floor
-        self._width = 3 * m + 8 * n + 1
+        self._width = self._cols[3] + 1
         self._win = np.zeros((2, 0, self._width))
         self._origin = np.zeros((0, 3))
         self._xmap = np.zeros((0, 4, 3))  # per slot: homogeneous position (cm) -> X (m, N-E-D from the origin)
@@ -180,16 +178,16 @@ class LiveCalc:
         key = tuple(actors)
         if not key:
             raise ValueError("push_many needs at least one actor")
-        plan = self._batches.get(key)
-        if plan is None:
-            plan = self._batch_plan(key)
-        slot_list, order, inverse, sel, slots_sorted = plan
         values = np.asarray(values, dtype=np.float64)
         if values.shape != (len(key), self.skeleton.n_channels):
             raise SkeletonMismatchError(
                 f"push_many: values have shape {values.shape}; {len(key)} actor(s) of skeleton "
                 f"{self.skeleton.name or 'unnamed'!r} need ({len(key)}, {self.skeleton.n_channels})"
             )
+        plan = self._batches.get(key)
+        if plan is None:
+            plan = self._batch_plan(key)
+        slot_list, order, inverse, sel, slots_sorted = plan
         if inverse is not None:
             values = values[order]
         out = self._step(values, sel, slots_sorted)
@@ -296,7 +294,7 @@ class LiveCalc:
         np.subtract(x2, accel, out=accel)
         accel += x0
         accel /= ft * ft
-        accel += GRAVITY * _UP
+        accel += _GRAVITY_UP
         accel /= GRAVITY
         A = np.einsum("...k,...ki->...i", accel, tb[..., :3, :3])  # R^T f
         if self._mount_matrix is not None:
@@ -307,7 +305,6 @@ class LiveCalc:
         W = _rotvec(rel, step, 1.0 / ft)
         if self._feet is None:
             contact = np.zeros((b, 2))
-            row[:, cf] = np.inf
         else:
             y = tf[..., 1, :]  # the feet's Y rows: the joint's height and, with the End Site offset, the toe's
             heights = np.minimum(y[..., 3], np.einsum("afk,fk->af", y, self._feet_ends), out=ramp[..., 0])
@@ -321,10 +318,7 @@ class LiveCalc:
             np.minimum(ramp, 1.0, out=ramp)
             contact = ramp[..., 0] * ramp[..., 1]
         # the window moves on: the previous frame becomes the oldest (only its positions are read), this one the previous
-        if isinstance(sel, slice):
-            win[0, sel, : 3 * n] = win[1, sel, : 3 * n]
-        else:
-            win[0, sel, : 3 * n] = old[1, :, : 3 * n]
+        win[0, sel, : 3 * n] = old[1, :, : 3 * n]
         win[1, sel] = row
         return X, V, Q, A, W, contact
 

@@ -357,9 +357,10 @@ class BodySolver:
                 log.info("%s: calibrated from a still T-pose (calibration %d)", self.actor, self.counters["calibrations"])
         if not cal.calibrated:
             return None
-        pose = self._pose(packet, cal.segment_quats(q_fused))
+        modules = quat_mul(cal.left, q_fused)  # the modules' orientations in global BVH axes
+        pose = self._pose(packet, quat_mul(modules, cal.right))  # = cal.segment_quats(q_fused), sharing the left product
         if self.compensate:
-            self._compensation(pose.positions[self.plan.sensor_joints], quat_mul(cal.left, q_fused))
+            self._compensation(pose.positions[self.plan.sensor_joints], modules)
         return pose
 
     def _refine(self) -> np.ndarray:

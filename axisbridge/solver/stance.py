@@ -85,8 +85,11 @@ class StanceTracker:
         self.hip = np.array([hip_xz[0], 0.0, hip_xz[1]])
 
     def points(self, pos_rel: np.ndarray, quats: np.ndarray) -> np.ndarray:
-        """(4, 3) contact points relative to the hip (cm, BVH axes) from a pose solved with the hip at 0."""
-        return pos_rel[self.joints] + quat_rotate(quats[self.joints], self.offsets)
+        """(..., 4, 3) contact points (cm, BVH axes) from joint positions (..., joints, 3) and global rotations (..., joints, 4).
+
+        Relative to the hip for a pose solved with the hip at 0; in the world for world positions.
+        """
+        return pos_rel[..., self.joints, :] + quat_rotate(quats[..., self.joints, :], self.offsets)
 
     def update(self, pos_rel: np.ndarray, quats: np.ndarray, foot_rates: np.ndarray | None = None,
                foot_accel_g: np.ndarray | None = None) -> np.ndarray:

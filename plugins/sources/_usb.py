@@ -52,8 +52,10 @@ def usb_uri_options(uri: str, scheme: str) -> dict[str, Any]:
 
 
 class UsbAddressed:
-    """Mixin of a source read from a USB bulk IN endpoint: the parsed :data:`USB_OPTIONS` and its transport."""
+    """Mixin of a source read from a USB bulk IN endpoint: the parsed :data:`USB_OPTIONS`, its URI
+    (``USB_SCHEME:VID:PID``), its name and its transport. List it before the source's base class."""
 
+    USB_SCHEME: str = "usb"
     vid: int
     pid: int
     endpoint: int | None
@@ -67,9 +69,12 @@ class UsbAddressed:
         self.interface = interface
         self.backend = backend  # a pyusb backend; None = libusb
 
-    def _usb_name(self, scheme: str) -> str:
-        return f"{scheme}:{self.vid:04x}:{self.pid:04x}"
+    def describe(self) -> str:
+        return f"{self.USB_SCHEME}:{self.vid:04x}:{self.pid:04x}"
 
-    def _usb_transport(self) -> UsbTransport:
-        return UsbTransport(self.vid, self.pid, self.endpoint, self.interface, backend=self.backend,
-                            name=self.describe())  # type: ignore[attr-defined]
+    @classmethod
+    def options_from_uri(cls, uri: str) -> dict[str, Any]:
+        return usb_uri_options(uri, cls.USB_SCHEME)
+
+    def _make_transport(self) -> UsbTransport:
+        return UsbTransport(self.vid, self.pid, self.endpoint, self.interface, backend=self.backend, name=self.describe())

@@ -32,7 +32,7 @@ from axisbridge.hub.plugin import Option, Source, SourceState, host_port, split_
 from axisbridge.protocols.crc import make_crc8
 from axisbridge.protocols.hub_frame import HubFrame, HubFrameDecoder
 from axisbridge.sensors.transport import PacketTransport, UdpTransport
-from axisbridge_plugins.sources._usb import USB_OPTIONS, UsbAddressed, int_option, usb_uri_options
+from axisbridge_plugins.sources._usb import USB_OPTIONS, UsbAddressed, int_option
 
 __all__ = ["HubUdpCaptureSource", "HubUsbCaptureSource", "HubRawWriter", "RAW_TOPIC"]
 
@@ -199,6 +199,7 @@ class HubUdpCaptureSource(_HubCaptureSource):
 class HubUsbCaptureSource(UsbAddressed, _HubCaptureSource):
     """``hub+usb:VID:PID?out=PATH.mcap``: vendor hub frames from a USB bulk IN endpoint."""
 
+    USB_SCHEME = "hub+usb"
     OPTIONS = {
         **USB_OPTIONS,
         **_CAPTURE_OPTIONS,
@@ -210,12 +211,3 @@ class HubUsbCaptureSource(UsbAddressed, _HubCaptureSource):
         self._set_usb(vid, pid, endpoint, interface, backend)
         super().__init__(out, crc8)
 
-    def describe(self) -> str:
-        return self._usb_name("hub+usb")
-
-    @classmethod
-    def options_from_uri(cls, uri: str) -> dict[str, Any]:
-        return usb_uri_options(uri, "hub+usb")
-
-    def _make_transport(self) -> PacketTransport:
-        return self._usb_transport()

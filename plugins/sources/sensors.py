@@ -33,7 +33,7 @@ from axisbridge.protocols.sensor_packet import RATE_HZ
 from axisbridge.sensors.transport import PacketTransport, SerialTransport, UdpTransport
 from axisbridge.skeleton import Skeleton
 from axisbridge.solver.body import BodySolver
-from axisbridge_plugins.sources._usb import USB_OPTIONS, UsbAddressed, usb_uri_options
+from axisbridge_plugins.sources._usb import USB_OPTIONS, UsbAddressed
 
 __all__ = ["SerialSensorSource", "UsbSensorSource", "UdpSensorSource", "SensorSource"]
 
@@ -166,6 +166,7 @@ class SerialSensorSource(SensorSource):
 class UsbSensorSource(UsbAddressed, SensorSource):
     """``usb:VID:PID``: packets from a USB bulk IN endpoint (pyusb, libusb)."""
 
+    USB_SCHEME = "usb"
     OPTIONS = {
         **USB_OPTIONS,
         **_COMMON,
@@ -174,16 +175,6 @@ class UsbSensorSource(UsbAddressed, SensorSource):
     def __init__(self, vid: str, pid: str, endpoint: str = "", interface: int = 0, backend: Any = None, **common: Any) -> None:
         self._set_usb(vid, pid, endpoint, interface, backend)
         super().__init__(**common)
-
-    def describe(self) -> str:
-        return self._usb_name("usb")
-
-    @classmethod
-    def options_from_uri(cls, uri: str) -> dict[str, Any]:
-        return usb_uri_options(uri, "usb")
-
-    def _make_transport(self) -> PacketTransport:
-        return self._usb_transport()
 
 
 class UdpSensorSource(SensorSource):
