@@ -19,7 +19,7 @@ from axisbridge.presets import SENSORED_BONES, axis_neuron_skeleton
 from axisbridge.protocols.sensor_packet import SEGMENT_MODULES, SensorPacket, SensorRecord
 from axisbridge.solver.accuracy import pose_errors
 from axisbridge.solver.body import BodySolver, SegmentPlan, positions_from_globals
-from axisbridge.solver.calibration import PoseSequence, twist_about_y
+from axisbridge.solver.calibration import PoseSequence, facing_from_pose_rotations, twist_about_y, yaw_quat
 from axisbridge.take import Take
 from axisbridge_simulator.sensors import NoiseModel, SensorSimulation
 
@@ -84,6 +84,52 @@ def test_calibration_recovers_the_whole_mounting_in_9d(demo: Take) -> None:
     assert np.degrees(quat_angle(rel[0], np.array([1.0, 0, 0, 0]))) < 3.0
     yaw_6d = np.degrees(quat_angle(twist_about_y(sim.mounting), np.array([1.0, 0, 0, 0])))
     assert yaw_6d.max() > 5.0  # the yaws really differ: a 6D calibration would miss them
+
+
+def test_the_pose_axes_fix_the_facing_that_the_mountings_yaw_biases_in_9d(demo: Take) -> None:
+    # every module strapped on turned 8 deg the same way about the vertical (plus a random tilt): the T-pose alone
+    # cannot tell that from the subject facing 8 deg off; the segments' rotation axes into the S / A / L poses can
+    rng = np.random.default_rng(11)
+    tilt_axes = rng.normal(size=(17, 3))
+    tilt_axes[:, 1] = 0.0
+    tilt = quat_from_axis_angle(tilt_axes, np.radians(rng.uniform(0, 10, size=17)))
+    mounting = quat_mul(yaw_quat(np.radians(8.0)), tilt)
+    sim = SensorSimulation(demo.slice(0, 10), noise="none", seed=2, mounting=mounting)
+    solver = BodySolver(sim.truth.skeleton)
+    packets = sim.packets(count=sim.take_start)
+    for p in packets:
+        solver.solve(p)
+        if p.sequence == sim.tpose_frames - 1:
+            rel = quat_mul(solver.calibration.mounting, quat_conj(mounting))
+            assert np.degrees(quat_angle(rel, np.array([1.0, 0, 0, 0]))).min() > 7.0  # the modules' mean: 8 deg off
+    assert solver.counters["calibration_poses"] == 3
+    assert solver.calibration.facing_from_poses >= 10
+    rel = quat_mul(solver.calibration.mounting, quat_conj(mounting))
+    err = np.degrees(quat_angle(rel, np.array([1.0, 0, 0, 0])))
+    assert err.max() < 0.3, err
+
+
+def test_facing_from_pose_rotations_reads_lateral_and_forward_axes() -> None:
+    facing = np.radians(30.0)
+    n = 6
+    rng = np.random.default_rng(4)
+    q_t = quat_mul(yaw_quat(facing + np.radians(rng.uniform(-6, 6, size=n))), quat_from_axis_angle(rng.normal(size=(n, 3)), np.full(n, 0.1)))
+    lateral = quat_rotate(yaw_quat(facing), np.array([1.0, 0.0, 0.0]))
+    forward = quat_rotate(yaw_quat(facing), np.array([0.0, 0.0, 1.0]))
+    up = np.array([0.0, 1.0, 0.0])
+
+    def about(world_axes: np.ndarray, deg: np.ndarray) -> np.ndarray:  # world axis -> rotation in module axes
+        return quat_from_axis_angle(quat_rotate(quat_conj(q_t), world_axes), np.radians(deg))
+
+    squat = about(np.tile(lateral, (n, 1)), np.array([25.0, -50, 40, 25, -50, 40]))
+    lean = about(np.tile(-forward, (n, 1)), np.array([12.0, 12, 12, 5, 5, 5]))  # the last three below 10 deg: skipped
+    turn = about(np.tile(up, (n, 1)), np.full(n, 30.0))  # about the vertical: skipped
+    est, used = facing_from_pose_rotations(q_t, [squat, lean, turn], np.radians(24.0))  # type: ignore[misc]
+    assert used == 9
+    assert abs(np.degrees(est - facing)) < 1e-6
+    few = about(np.tile(forward, (n, 1)), np.array([12.0, 12, 5, 5, 5, 5]))  # two usable axes
+    assert facing_from_pose_rotations(q_t, [turn, few], np.radians(24.0), min_axes=3) is None
+    assert facing_from_pose_rotations(q_t, [squat], np.radians(50.0)) is None  # every axis outside the window
 
 
 def test_calibration_poses_estimate_the_accelerometer_bias(demo: Take) -> None:

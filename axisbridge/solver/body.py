@@ -374,11 +374,12 @@ class BodySolver:
         if hard is not None:
             self.mag_offset = hard
         q_cal = self.fusion.replay(gyro, accel - bias, (mag - self.mag_offset) if self.use_mag else None, end - start + 1)
-        self.calibration.calibrate(q_cal, self.fusion.nine_d)
+        self.calibration.calibrate(q_cal, self.fusion.nine_d, seq.pose_rotations())
         self.accel_bias = bias
         self.counters["calibration_poses"] = len(seq.poses)
-        log.info("%s: calibration refined with %d further pose(s); accelerometer bias up to %.0f mg", self.actor, len(seq.poses),
-                 1e3 * float(np.abs(bias).max()))
+        log.info("%s: calibration refined with %d further pose(s); accelerometer bias up to %.0f mg; facing from %s", self.actor,
+                 len(seq.poses), 1e3 * float(np.abs(bias).max()),
+                 f"{self.calibration.facing_from_poses} rotation axes" if self.calibration.facing_from_poses else "the modules' mean")
         return self.fusion.quats()
 
     def _compensation(self, module_pos_cm: np.ndarray, module_quats: np.ndarray) -> None:

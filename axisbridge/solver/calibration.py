@@ -32,11 +32,13 @@ arm hanging down. docs/solver.md quantifies it.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
-from axisbridge.kinematics.rotations import quat_conj, quat_from_rotvec, quat_mul, quat_normalize, quat_to_dcm
+from axisbridge.kinematics.rotations import quat_conj, quat_from_rotvec, quat_mul, quat_normalize, quat_rotate, quat_to_dcm, quat_to_rotvec
 
-__all__ = ["StillnessDetector", "Calibration", "twist_about_y", "yaw_quat"]
+__all__ = ["StillnessDetector", "Calibration", "twist_about_y", "yaw_quat", "facing_from_pose_rotations"]
 
 
 def yaw_quat(angle_rad: np.ndarray | float) -> np.ndarray:
@@ -55,6 +57,53 @@ def twist_about_y(q: np.ndarray) -> np.ndarray:
     t[..., 0] = q[..., 0]
     t[..., 2] = q[..., 2]
     return quat_normalize(t)
+
+
+def facing_from_pose_rotations(q_tpose: np.ndarray, pose_rotations: Sequence[np.ndarray], prior_rad: float,
+                               min_angle_deg: float = 10.0, max_tilt_deg: float = 30.0, window_deg: float = 10.0,
+                               min_axes: int = 3) -> tuple[float, int] | None:
+    """The direction the subject faced in the T-pose, from how the segments turned into the further poses.
+
+    Functional calibration: the calibration poses turn segments about the body's own axes (the
+    vendor's S pose, a squat, turns the pelvis, legs, feet, trunk and head about the lateral
+    axis; an A pose or a side lean turns arms, pelvis and feet about the forward axis). A
+    segment's rotation between two still poses, expressed in the world, does not depend on how
+    its module is strapped on (``q_module = q_segment * q_mount``: the mounting cancels), so its
+    axis shows the body's axes, and with them the facing, without the mountings' yaw.
+
+    Args:
+        q_tpose: (modules, 4) module orientations in the T-pose, global BVH axes (one common
+            earth frame: 9D).
+        pose_rotations: per pose, (modules, 4) the rotation from the module axes in the
+            T-pose to those in the pose (gyroscope, module axes).
+        prior_rad: the facing estimated otherwise (radians about BVH Y from +Z): each axis is
+            read as lateral or forward, whichever is within ``window_deg`` of it.
+        min_angle_deg: smaller rotations are skipped (their axis is noise).
+        max_tilt_deg: axes further than this from the horizontal are skipped (a turn about the
+            vertical says nothing of the facing).
+        min_axes: fewer usable axes than this: None.
+
+    Returns:
+        ``(facing_rad, axes_used)``, the median over the usable axes, or None.
+    """
+    q_t = np.asarray(q_tpose, dtype=np.float64)
+    found: list[float] = []
+    half_window = np.radians(window_deg)
+    for rotation in pose_rotations:
+        rotvec = quat_to_rotvec(np.asarray(rotation, dtype=np.float64))
+        angle = np.linalg.norm(rotvec, axis=-1)
+        axis = quat_rotate(q_t, rotvec / np.maximum(angle, 1e-12)[:, None])  # world axes
+        horizontal = np.hypot(axis[:, 0], axis[:, 2])
+        usable = (angle > np.radians(min_angle_deg)) & (horizontal > np.cos(np.radians(max_tilt_deg)))
+        for ax, az in axis[usable][:, [0, 2]]:
+            # +Z turned by f about Y is (sin f, 0, cos f) (forward), +X is (cos f, 0, -sin f) (lateral)
+            for facing in (np.arctan2(-az, ax), np.arctan2(ax, az)):
+                d = (facing - prior_rad + 0.5 * np.pi) % np.pi - 0.5 * np.pi  # an axis has no sign: modulo 180 deg
+                if abs(d) < half_window:
+                    found.append(float(d))
+    if len(found) < min_axes:
+        return None
+    return float(prior_rad + np.median(found)), len(found)
 
 
 class StillnessDetector:
@@ -124,6 +173,8 @@ class Calibration:
         self.calibrated = False
         self.pending = True
         self.count = 0
+        self.facing_from_poses = 0
+        """How many pose rotation axes fixed the common 9D heading at the last calibration (0: the modules' mean twist)."""
         self._in_run = False
 
     def recalibrate(self) -> None:
@@ -151,13 +202,20 @@ class Calibration:
             self.detector.reset()
         return False
 
-    def calibrate(self, q_fused: np.ndarray, nine_d: np.ndarray | None = None) -> None:
+    def calibrate(self, q_fused: np.ndarray, nine_d: np.ndarray | None = None,
+                  pose_rotations: Sequence[np.ndarray] | None = None) -> None:
         """Compute every module's heading and mounting from the fused orientations (modules, 4) in the T-pose.
 
         ``nine_d`` marks the modules fused with their magnetometer: their headings share one
-        earth frame, so one common heading ``H`` (the mean of their twists: every segment faces
-        the same way in the T-pose) serves them all and each one's full mounting, yaw included,
-        is observed. The others (6D) get the no-yaw mounting of the module docstring.
+        earth frame, so one common heading ``H`` serves them all and each one's full mounting,
+        yaw included, is observed. ``H`` is the direction the subject faced in that frame: by
+        default the mean of the modules' twists (every segment faces the same way in the T-pose,
+        but each module's own yaw on its segment, up to 15 degrees, enters the mean: 1-3 degrees
+        off with 17 modules); with ``pose_rotations`` (per further still pose, (modules, 4): the
+        rotation from the module axes in the T-pose to those in the pose, from the gyroscope),
+        :func:`facing_from_pose_rotations` takes it from the segments' rotation axes instead,
+        which no mounting enters. The others (6D) get the no-yaw mounting of the module
+        docstring.
         """
         q = quat_normalize(q_fused)
         twist = twist_about_y(q)
@@ -167,9 +225,15 @@ class Calibration:
         self.right = quat_conj(swing)
         self.left = quat_mul(facing, quat_conj(twist))  # H_m^-1 = Y(facing) * T^-1
         m9 = np.zeros(len(q), dtype=bool) if nine_d is None else np.asarray(nine_d, dtype=bool)
+        self.facing_from_poses = 0
         if np.count_nonzero(m9) >= 3:
             yaw = 2.0 * np.arctan2(twist[m9, 2], twist[m9, 0])
-            common = yaw_quat(np.arctan2(np.sin(yaw).mean(), np.cos(yaw).mean()))  # H * Y(facing)
+            facing_fused = float(np.arctan2(np.sin(yaw).mean(), np.cos(yaw).mean()))
+            if pose_rotations:
+                found = facing_from_pose_rotations(q[m9], [r[m9] for r in pose_rotations], facing_fused)
+                if found is not None:
+                    facing_fused, self.facing_from_poses = found
+            common = yaw_quat(facing_fused)  # H * Y(facing)
             self.mounting[m9] = quat_mul(quat_conj(common), q[m9])
             self.right[m9] = quat_conj(self.mounting[m9])
             self.left[m9] = quat_mul(facing, quat_conj(common))
@@ -331,6 +395,10 @@ class PoseSequence:
         q = np.array(self.rot[a:b])  # (samples, modules, 4), continuous: integrated step by step
         m = q.mean(axis=0)
         return m / np.linalg.norm(m, axis=-1, keepdims=True)
+
+    def pose_rotations(self) -> list[np.ndarray]:
+        """Per pose recorded so far, (modules, 4) the rotation from the module axes at the end of the T-pose to those in the pose."""
+        return [self._mean_rot(run) for run in self.poses]
 
     def accel_bias(self) -> np.ndarray:
         """(modules, 3) bias estimate from the T-pose and the poses recorded so far."""
