@@ -258,7 +258,8 @@ def main() -> None:
     ap.add_argument("--append", type=Path, help="append the markdown section to this file")
     ap.add_argument("--modes", default="9d,6d", help="comma separated: 9d (magnetometer, poses T,A,S,L), 6d, 9d-tas / 6d-tas "
                     "(the vendor's T,A,S only), 9d-tpose / 6d-tpose (T-pose only; 6d-tpose is the previous solver), "
-                    "9d-sway / 6d-sway / 9d-tpose-sway / 6d-tpose-sway (noise realistic-sway: the subject sways in the poses)")
+                    "9d-sway / 6d-sway / 9d-tpose-sway / 6d-tpose-sway (noise realistic-sway: the subject sways in the poses), "
+                    "9d-sloppy / 6d-sloppy (noise realistic-sloppy: the A, S, L poses taken up to 5 deg off at every joint)")
     ap.add_argument("--e2e", type=int, default=0, metavar="SEEDS", help="also run the CLI end to end (UDP and serial) for this many seeds")
     ap.add_argument("--takes", default="", help="comma separated words; only the takes whose label contains one (default all)")
     args = ap.parse_args()
@@ -287,10 +288,11 @@ def main() -> None:
     mode_args = {"9d": (True, CALIBRATION_POSES), "6d": (False, CALIBRATION_POSES), "6d-tpose": (False, ("T",)),
                  "9d-tpose": (True, ("T",)), "9d-tas": (True, ("T", "A", "S")), "6d-tas": (False, ("T", "A", "S")),
                  "9d-sway": (True, CALIBRATION_POSES), "6d-sway": (False, CALIBRATION_POSES),
-                 "9d-tpose-sway": (True, ("T",)), "6d-tpose-sway": (False, ("T",))}
+                 "9d-tpose-sway": (True, ("T",)), "6d-tpose-sway": (False, ("T",)),
+                 "9d-sloppy": (True, CALIBRATION_POSES), "6d-sloppy": (False, CALIBRATION_POSES)}
     for mode in modes:
         mag, poses = mode_args[mode]
-        noise = "realistic-sway" if mode.endswith("-sway") else "realistic"
+        noise = {"sway": "realistic-sway", "sloppy": "realistic-sloppy"}.get(mode.rsplit("-", 1)[-1], "realistic")
         lines += [f"**{mode}** ({'magnetometer fused' if mag else 'no magnetometer'}, calibration poses {','.join(poses)}, "
                   f"noise {noise}):", "", header, "|---|---:|---:|---:|---:|---:|---:|---:|"]
         for label, take in all_takes.items():

@@ -71,13 +71,13 @@ from axisbridge.kinematics.rotations import (
     slerp,
 )
 from axisbridge.kinematics.sensor import virtual_imu
-from axisbridge.presets import SENSORED_BONES
+from axisbridge.presets import CALC_BONES_21, SENSORED_BONES
 from axisbridge.protocols.sensor_packet import RATE_HZ, SEGMENT_MODULES, SensorPacket, SensorRecord
 from axisbridge.take import Take
 
 __all__ = ["NoiseModel", "SensorSimulation", "resample_take", "NOISE_PROFILES"]
 
-NOISE_PROFILES = ("realistic", "none", "realistic-sway")
+NOISE_PROFILES = ("realistic", "none", "realistic-sway", "realistic-sloppy")
 
 
 @dataclass(frozen=True)
@@ -98,6 +98,10 @@ class NoiseModel:
         sway_deg: the subject's postural sway while holding the calibration poses: the whole
             body turns about the feet by up to this angle about each horizontal axis (two
             sines of 0.12-0.3 Hz per axis, quiet standing), 0 = perfectly still.
+        pose_error_deg: how imprecisely the subject takes the further calibration poses (A, S, L):
+            every body joint's local rotation in each such pose is turned about a random axis by an
+            angle uniform in 0..this (its own random stream), so no segment turns about exactly the
+            body's lateral or forward axis; 0 = the poses as defined.
     """
 
     gyro_bias_deg_s: float = 0.0
@@ -111,6 +115,7 @@ class NoiseModel:
     mag_soft_iron: float = 0.0
     mag_disturbance_ut: float = 0.0
     sway_deg: float = 0.0
+    pose_error_deg: float = 0.0
 
     @classmethod
     def realistic(cls) -> NoiseModel:
@@ -120,6 +125,11 @@ class NoiseModel:
     def realistic_sway(cls) -> NoiseModel:
         """``realistic`` plus a subject who sways while holding the calibration poses (up to 0.5 deg per axis)."""
         return dataclasses.replace(cls.realistic(), sway_deg=0.5)
+
+    @classmethod
+    def realistic_sloppy(cls) -> NoiseModel:
+        """``realistic`` plus a subject who takes the A, S, L poses imprecisely (every joint up to 5 deg off)."""
+        return dataclasses.replace(cls.realistic(), pose_error_deg=5.0)
 
     @classmethod
     def none(cls) -> NoiseModel:
@@ -133,6 +143,8 @@ class NoiseModel:
             return cls.none()
         if name == "realistic-sway":
             return cls.realistic_sway()
+        if name == "realistic-sloppy":
+            return cls.realistic_sloppy()
         raise ConfigError(f"noise must be one of {', '.join(NOISE_PROFILES)}, got {name!r}", key="noise")
 
 
@@ -207,13 +219,21 @@ CALIBRATION_POSES = POSES
 """The default calibration sequence: the vendor's T-pose, A (steady) pose and S-pose, then a side lean (L)."""
 
 
-def pose_globals(skeleton: Any, pose: str) -> np.ndarray:
-    """(joints, 4) global rotations of a calibration pose on ``skeleton`` (facing +Z)."""
+def pose_globals(skeleton: Any, pose: str, error_deg: float = 0.0, rng: np.random.Generator | None = None) -> np.ndarray:
+    """(joints, 4) global rotations of a calibration pose on ``skeleton`` (facing +Z).
+
+    ``error_deg`` > 0 (with ``rng``): every body joint (``CALC_BONES_21``) of the pose turned about a random axis by
+    an angle uniform in 0..error_deg, as a subject takes the pose (:attr:`NoiseModel.pose_error_deg`).
+    """
     local = np.zeros((skeleton.n_joints, 4))
     local[:, 0] = 1.0
     for name, (axis, deg) in _POSE_LOCAL[pose].items():
         if name in skeleton.joints:
             local[skeleton.index(name)] = quat_from_axis_angle(np.asarray(axis, dtype=np.float64), np.radians(deg))
+    if error_deg > 0 and rng is not None:
+        body = [skeleton.index(b) for b in CALC_BONES_21 if b in skeleton.joints]
+        off = quat_from_axis_angle(rng.normal(size=(len(body), 3)), np.radians(rng.uniform(0.0, error_deg, size=len(body))))
+        local[body] = quat_mul(local[body], off)
     return global_rotations(skeleton, local)
 
 
@@ -361,8 +381,9 @@ class SensorSimulation:
         # the rest of the calibration sequence: a smooth transition into each pose, then a still hold
         last_q, last_hip = ident, t_hip
         n_p = int(round(self.pose_seconds * self.rate_hz))
+        pose_rng = np.random.Generator(np.random.PCG64([self.seed, 31]))  # its own stream, like the sway
         for name in self.calibration_poses[1:]:
-            g_p = pose_globals(sk, name)
+            g_p = pose_globals(sk, name, self.noise.pose_error_deg, pose_rng)
             h_p = _pose_hip(sk, g_p, t_hip)
             if n_b:
                 w = _smoothstep(n_b)[:, None]

@@ -109,6 +109,25 @@ def test_the_pose_axes_fix_the_facing_that_the_mountings_yaw_biases_in_9d(demo: 
     assert err.max() < 0.3, err
 
 
+def test_the_pose_axes_give_each_6d_module_its_yaw_on_the_segment(demo: Take) -> None:
+    sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0), seed=3, magnetometer=False)
+    solver = BodySolver(sim.truth.skeleton)
+    for p in sim.packets(count=sim.take_start):
+        solver.solve(p)
+        if p.sequence == sim.tpose_frames - 1:
+            before = np.degrees(quat_angle(solver.calibration.mounting, sim.mounting))
+    cal = solver.calibration
+    after = np.degrees(quat_angle(cal.mounting, sim.mounting))
+    turned = cal.mount_yaw_from_poses
+    assert turned.all()
+    assert before.max() > 5.0  # a yaw the T-pose could not see
+    # each segment turns about one body axis in each pose, but the shoulders, which shrug (5 deg about their forward
+    # axis) in the S pose while the trunk bends 35 deg: their axis is 8 deg off the lateral one, half of it in the yaw
+    shoulders = np.isin(SENSORED_BONES, ("LeftShoulder", "RightShoulder"))
+    assert after[~shoulders].max() < 0.05, after
+    assert after[shoulders].max() < 4.5, after
+
+
 def test_facing_from_pose_rotations_reads_lateral_and_forward_axes() -> None:
     facing = np.radians(30.0)
     n = 6
@@ -124,9 +143,10 @@ def test_facing_from_pose_rotations_reads_lateral_and_forward_axes() -> None:
     squat = about(np.tile(lateral, (n, 1)), np.array([25.0, -50, 40, 25, -50, 40]))
     lean = about(np.tile(-forward, (n, 1)), np.array([12.0, 12, 12, 5, 5, 5]))  # the last three below 10 deg: skipped
     turn = about(np.tile(up, (n, 1)), np.full(n, 30.0))  # about the vertical: skipped
-    est, used = facing_from_pose_rotations(q_t, [squat, lean, turn], np.radians(24.0))  # type: ignore[misc]
+    est, used, standard_error = facing_from_pose_rotations(q_t, [squat, lean, turn], np.radians(24.0))  # type: ignore[misc]
     assert used == 9
     assert abs(np.degrees(est - facing)) < 1e-6
+    assert standard_error < 1e-9  # every axis agrees
     few = about(np.tile(forward, (n, 1)), np.array([12.0, 12, 5, 5, 5, 5]))  # two usable axes
     assert facing_from_pose_rotations(q_t, [turn, few], np.radians(24.0), min_axes=3) is None
     assert facing_from_pose_rotations(q_t, [squat], np.radians(50.0)) is None  # every axis outside the window
@@ -302,6 +322,26 @@ def test_a_swaying_subject_still_calibrates_from_every_pose(demo: Take) -> None:
     assert 0.2 < sway.max() < 1.0  # the hips are not perfectly still in the T-pose
     solver = BodySolver(sim.truth.skeleton)
     for p in sim.packets(count=sim.take_start):
+        solver.solve(p)
+    assert solver.calibrated and solver.counters["calibration_poses"] == 3
+
+
+def test_a_sloppy_subject_takes_each_pose_a_few_degrees_off(demo: Take) -> None:
+    exact = SensorSimulation(demo.slice(0, 10), noise="realistic", seed=1)
+    sloppy = SensorSimulation(demo.slice(0, 10), noise="realistic-sloppy", seed=1)
+    again = SensorSimulation(demo.slice(0, 10), noise="realistic-sloppy", seed=1)
+    sk = exact.truth.skeleton
+    holds = [s + int(exact.pose_seconds * exact.rate_hz) // 2 for s in exact.pose_starts[1:]]  # the middle of each held pose
+    _p, q_exact = forward_kinematics(sk, exact.truth.motion[holds])
+    _p, q_sloppy = forward_kinematics(sk, sloppy.truth.motion[holds])
+    body = [sk.index(b) for b in SENSORED_BONES]
+    off = np.degrees(quat_angle(q_exact[:, body], q_sloppy[:, body]))
+    assert 2.0 < off.max() < 5.0 * 8, off.max()  # up to 5 deg at each joint, compounded down the chains
+    assert np.array_equal(sloppy.truth.motion, again.truth.motion)  # from the seed
+    _p, q_t = forward_kinematics(sk, sloppy.truth.motion[: sloppy.tpose_frames])
+    assert np.allclose(q_t[:, body], forward_kinematics(sk, exact.truth.motion[: exact.tpose_frames])[1][:, body])  # T as defined
+    solver = BodySolver(sk)
+    for p in sloppy.packets(count=sloppy.take_start):
         solver.solve(p)
     assert solver.calibrated and solver.counters["calibration_poses"] == 3
 

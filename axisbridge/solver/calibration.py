@@ -27,7 +27,11 @@ axis perpendicular to Y)::
 A yaw misalignment ``d`` about the vertical thus shows up, later, as the
 segment's movement turned by ``d`` about its T-pose vertical axis
 (``q_est = Y(d) q_true Y(-d)``): nothing at the T-pose, about ``d`` for an
-arm hanging down. docs/solver.md quantifies it.
+arm hanging down. docs/solver.md quantifies it. The further calibration
+poses observe it (functional calibration, :func:`facing_from_pose_rotations`):
+a segment turned about the body's lateral or forward axis shows, in its
+module's gyroscope, an axis that the no-yaw mounting places ``d`` off the
+body's axis.
 """
 
 from __future__ import annotations
@@ -59,9 +63,18 @@ def twist_about_y(q: np.ndarray) -> np.ndarray:
     return quat_normalize(t)
 
 
+MOUNT_YAW_SD_DEG = 5.0
+"""The least standard deviation (deg) assumed for the modules' yaw on their segments when the mean of their twists is
+weighed against the pose axes: their twists may agree because the straps sit turned alike, not because they are right."""
+
+MOUNT_YAW_WINDOW_DEG = 25.0
+"""How far (deg) a 6D module's rotation axis may point from the body's lateral or forward axis to be read as one: a
+mounting misaligned up to 15 deg about any axis turns it by less; 45 deg would confuse the two."""
+
+
 def facing_from_pose_rotations(q_tpose: np.ndarray, pose_rotations: Sequence[np.ndarray], prior_rad: float,
                                min_angle_deg: float = 10.0, max_tilt_deg: float = 30.0, window_deg: float = 10.0,
-                               min_axes: int = 3) -> tuple[float, int] | None:
+                               min_axes: int = 3) -> tuple[float, int, float] | None:
     """The direction the subject faced in the T-pose, from how the segments turned into the further poses.
 
     Functional calibration: the calibration poses turn segments about the body's own axes (the
@@ -84,7 +97,8 @@ def facing_from_pose_rotations(q_tpose: np.ndarray, pose_rotations: Sequence[np.
         min_axes: fewer usable axes than this: None.
 
     Returns:
-        ``(facing_rad, axes_used)``, the median over the usable axes, or None.
+        ``(facing_rad, axes_used, standard_error_rad)``: the median over the usable axes and its
+        standard error (from their median absolute deviation), or None.
     """
     q_t = np.asarray(q_tpose, dtype=np.float64)
     found: list[float] = []
@@ -103,7 +117,10 @@ def facing_from_pose_rotations(q_tpose: np.ndarray, pose_rotations: Sequence[np.
                     found.append(float(d))
     if len(found) < min_axes:
         return None
-    return float(prior_rad + np.median(found)), len(found)
+    d = np.asarray(found)
+    centre = float(np.median(d))
+    spread = 1.4826 * float(np.median(np.abs(d - centre)))  # the robust standard deviation of one axis
+    return float(prior_rad + centre), len(found), spread / np.sqrt(len(found))
 
 
 class StillnessDetector:
@@ -175,6 +192,8 @@ class Calibration:
         self.count = 0
         self.facing_from_poses = 0
         """How many pose rotation axes fixed the common 9D heading at the last calibration (0: the modules' mean twist)."""
+        self.mount_yaw_from_poses = np.zeros(n_modules, dtype=bool)
+        """Per 6D module: its yaw on the segment came from its rotation axes into the further poses (else 0)."""
         self._in_run = False
 
     def recalibrate(self) -> None:
@@ -215,16 +234,33 @@ class Calibration:
         rotation from the module axes in the T-pose to those in the pose, from the gyroscope),
         :func:`facing_from_pose_rotations` takes it from the segments' rotation axes instead,
         which no mounting enters. The others (6D) get the no-yaw mounting of the module
-        docstring.
+        docstring, unless ``pose_rotations`` show their yaw on the segment: a module whose own
+        rotation axis (with the no-yaw mounting) points ``psi`` off the body's lateral or forward
+        axis (within :data:`MOUNT_YAW_WINDOW_DEG`) sits turned by ``psi`` about the segment's
+        vertical: ``q_mount = Y(psi) * S``, ``H_m = T_Y * Y(psi)^-1 * Y(facing)^-1``.
         """
         q = quat_normalize(q_fused)
         twist = twist_about_y(q)
         swing = quat_mul(quat_conj(twist), q)
-        facing = yaw_quat(np.radians(self.facing_deg))
-        self.mounting = swing
-        self.right = quat_conj(swing)
-        self.left = quat_mul(facing, quat_conj(twist))  # H_m^-1 = Y(facing) * T^-1
+        facing_rad = np.radians(self.facing_deg)
+        facing = yaw_quat(facing_rad)
         m9 = np.zeros(len(q), dtype=bool) if nine_d is None else np.asarray(nine_d, dtype=bool)
+        # 6D: the mounting's yaw on the segment, psi, is unobserved in the T-pose (attributed to the heading) but shows
+        # in the module's own rotation axes into the further poses: read with psi = 0 they point psi off the body's axes
+        yaw_on_segment = np.zeros(len(q))
+        self.mount_yaw_from_poses = np.zeros(len(q), dtype=bool)
+        if pose_rotations:
+            world = quat_mul(facing, swing)  # the modules in the T-pose as the no-yaw calibration has them
+            for k in np.flatnonzero(~m9):
+                found = facing_from_pose_rotations(world[k:k + 1], [r[k:k + 1] for r in pose_rotations], facing_rad,
+                                                   window_deg=MOUNT_YAW_WINDOW_DEG, min_axes=1)
+                if found is not None:
+                    yaw_on_segment[k] = facing_rad - found[0]
+                    self.mount_yaw_from_poses[k] = True
+        mount_yaw = yaw_quat(yaw_on_segment)
+        self.mounting = quat_mul(mount_yaw, swing)
+        self.right = quat_conj(self.mounting)
+        self.left = quat_mul(quat_mul(facing, mount_yaw), quat_conj(twist))  # H_m^-1 = Y(facing) * Y(psi) * T^-1
         self.facing_from_poses = 0
         if np.count_nonzero(m9) >= 3:
             yaw = 2.0 * np.arctan2(twist[m9, 2], twist[m9, 0])
@@ -232,7 +268,14 @@ class Calibration:
             if pose_rotations:
                 found = facing_from_pose_rotations(q[m9], [r[m9] for r in pose_rotations], facing_fused)
                 if found is not None:
-                    facing_fused, self.facing_from_poses = found
+                    # each estimate weighted by the inverse of its variance: the twists' spread is the mountings'
+                    # yaw, the axes' spread how far the poses were from turning about the body's own axes
+                    from_axes, self.facing_from_poses, se_axes = found
+                    d_yaw = (yaw - facing_fused + np.pi) % (2 * np.pi) - np.pi
+                    spread = max(float(np.sqrt(np.mean(d_yaw**2))), np.radians(MOUNT_YAW_SD_DEG))  # straps turned alike
+                    se_mean = spread / np.sqrt(len(yaw))
+                    w = se_mean**2 / max(se_mean**2 + se_axes**2, 1e-12)
+                    facing_fused += w * (from_axes - facing_fused)
             common = yaw_quat(facing_fused)  # H * Y(facing)
             self.mounting[m9] = quat_mul(quat_conj(common), q[m9])
             self.right[m9] = quat_conj(self.mounting[m9])
