@@ -128,6 +128,19 @@ def test_the_pose_axes_give_each_6d_module_its_yaw_on_the_segment(demo: Take) ->
     assert after[shoulders].max() < 4.5, after
 
 
+def test_two_modules_with_a_magnetometer_are_calibrated_as_6d_ones(demo: Take) -> None:
+    # one common 9D frame needs 3 modules at least; fewer are each calibrated on their own, yaw from the poses included
+    sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0), seed=3)
+    solver = BodySolver(sim.truth.skeleton)
+    with_mag = {SEGMENT_MODULES["Hips"], SEGMENT_MODULES["Head"]}
+    for p in sim.packets(count=sim.take_start):
+        records = [SensorRecord(r.module_id, r.accel, r.gyro, r.mag if r.module_id in with_mag else None) for r in p.records]
+        solver.solve(SensorPacket(p.version, p.hub_id, p.sequence, p.timestamp_us, records))
+    cal = solver.calibration
+    assert not cal.nine_d.any() and cal.facing_from_poses == 0
+    assert cal.mount_yaw_from_poses[[SENSORED_BONES.index("Hips"), SENSORED_BONES.index("Head")]].all()
+
+
 def test_facing_from_pose_rotations_reads_lateral_and_forward_axes() -> None:
     facing = np.radians(30.0)
     n = 6

@@ -232,8 +232,8 @@ class Calibration:
         but each module's own yaw on its segment, up to 15 degrees, enters the mean: 1-3 degrees
         off with 17 modules); with ``pose_rotations`` (per further still pose, (modules, 4): the
         rotation from the module axes in the T-pose to those in the pose, from the gyroscope),
-        :func:`facing_from_pose_rotations` takes it from the segments' rotation axes instead,
-        which no mounting enters. The others (6D) get the no-yaw mounting of the module
+        it is weighed with the facing :func:`facing_from_pose_rotations` reads from the segments'
+        rotation axes, which no mounting enters (:meth:`_common_facing`). The others (6D) get the no-yaw mounting of the module
         docstring, unless ``pose_rotations`` show their yaw on the segment: a module whose own
         rotation axis (with the no-yaw mounting) points ``psi`` off the body's lateral or forward
         axis (within :data:`MOUNT_YAW_WINDOW_DEG`) sits turned by ``psi`` about the segment's
@@ -245,38 +245,16 @@ class Calibration:
         facing_rad = np.radians(self.facing_deg)
         facing = yaw_quat(facing_rad)
         m9 = np.zeros(len(q), dtype=bool) if nine_d is None else np.asarray(nine_d, dtype=bool)
-        # 6D: the mounting's yaw on the segment, psi, is unobserved in the T-pose (attributed to the heading) but shows
-        # in the module's own rotation axes into the further poses: read with psi = 0 they point psi off the body's axes
-        yaw_on_segment = np.zeros(len(q))
-        self.mount_yaw_from_poses = np.zeros(len(q), dtype=bool)
-        if pose_rotations:
-            world = quat_mul(facing, swing)  # the modules in the T-pose as the no-yaw calibration has them
-            for k in np.flatnonzero(~m9):
-                found = facing_from_pose_rotations(world[k:k + 1], [r[k:k + 1] for r in pose_rotations], facing_rad,
-                                                   window_deg=MOUNT_YAW_WINDOW_DEG, min_axes=1)
-                if found is not None:
-                    yaw_on_segment[k] = facing_rad - found[0]
-                    self.mount_yaw_from_poses[k] = True
-        mount_yaw = yaw_quat(yaw_on_segment)
+        if np.count_nonzero(m9) < 3:
+            m9 = np.zeros_like(m9)  # too few to share a frame: each module on its own, as in 6D
+        mount_yaw = yaw_quat(self._yaw_on_segments(quat_mul(facing, swing), ~m9, pose_rotations))
         self.mounting = quat_mul(mount_yaw, swing)
         self.right = quat_conj(self.mounting)
         self.left = quat_mul(quat_mul(facing, mount_yaw), quat_conj(twist))  # H_m^-1 = Y(facing) * Y(psi) * T^-1
         self.facing_from_poses = 0
-        if np.count_nonzero(m9) >= 3:
-            yaw = 2.0 * np.arctan2(twist[m9, 2], twist[m9, 0])
-            facing_fused = float(np.arctan2(np.sin(yaw).mean(), np.cos(yaw).mean()))
-            if pose_rotations:
-                found = facing_from_pose_rotations(q[m9], [r[m9] for r in pose_rotations], facing_fused)
-                if found is not None:
-                    # each estimate weighted by the inverse of its variance: the twists' spread is the mountings'
-                    # yaw, the axes' spread how far the poses were from turning about the body's own axes
-                    from_axes, self.facing_from_poses, se_axes = found
-                    d_yaw = (yaw - facing_fused + np.pi) % (2 * np.pi) - np.pi
-                    spread = max(float(np.sqrt(np.mean(d_yaw**2))), np.radians(MOUNT_YAW_SD_DEG))  # straps turned alike
-                    se_mean = spread / np.sqrt(len(yaw))
-                    w = se_mean**2 / max(se_mean**2 + se_axes**2, 1e-12)
-                    facing_fused += w * (from_axes - facing_fused)
-            common = yaw_quat(facing_fused)  # H * Y(facing)
+        if m9.any():
+            poses9 = [r[m9] for r in pose_rotations] if pose_rotations else None
+            common = yaw_quat(self._common_facing(q[m9], twist[m9], poses9))  # H * Y(facing)
             self.mounting[m9] = quat_mul(quat_conj(common), q[m9])
             self.right[m9] = quat_conj(self.mounting[m9])
             self.left[m9] = quat_mul(facing, quat_conj(common))
@@ -284,6 +262,45 @@ class Calibration:
         self.calibrated = True
         self.pending = False
         self.count += 1
+
+    def _yaw_on_segments(self, no_yaw_world: np.ndarray, modules: np.ndarray,
+                         pose_rotations: Sequence[np.ndarray] | None) -> np.ndarray:
+        """(modules,) each selected module's yaw on its segment (rad) from its rotation axes into the poses, else 0.
+
+        The yaw ``psi`` is unobserved in the T-pose (6D: attributed to the heading), but the module's own rotation
+        axes, read with the no-yaw mounting (``no_yaw_world``: the modules in the T-pose as it has them), point
+        ``psi`` off the body's axes.
+        """
+        yaw = np.zeros(len(no_yaw_world))
+        self.mount_yaw_from_poses = np.zeros(len(no_yaw_world), dtype=bool)
+        if not pose_rotations:
+            return yaw
+        facing_rad = float(np.radians(self.facing_deg))
+        for k in np.flatnonzero(modules):
+            found = facing_from_pose_rotations(no_yaw_world[k:k + 1], [r[k:k + 1] for r in pose_rotations], facing_rad,
+                                               window_deg=MOUNT_YAW_WINDOW_DEG, min_axes=1)
+            if found is not None:
+                yaw[k] = facing_rad - found[0]
+                self.mount_yaw_from_poses[k] = True
+        return yaw
+
+    def _common_facing(self, q9: np.ndarray, twist9: np.ndarray, pose_rotations: Sequence[np.ndarray] | None) -> float:
+        """The direction (rad about Y) the subject faced in the 9D modules' earth frame.
+
+        The circular mean of their twists, weighed, when the poses give one, with the facing of their rotation
+        axes: each by the inverse of its variance (the twists' spread is the mountings' yaw, taken as at least
+        :data:`MOUNT_YAW_SD_DEG` because straps may sit turned alike; the axes' spread is how far the poses were from
+        turning about the body's own axes).
+        """
+        yaw = 2.0 * np.arctan2(twist9[:, 2], twist9[:, 0])
+        mean = float(np.arctan2(np.sin(yaw).mean(), np.cos(yaw).mean()))
+        found = facing_from_pose_rotations(q9, pose_rotations, mean) if pose_rotations else None
+        if found is None:
+            return mean
+        from_axes, self.facing_from_poses, se_axes = found
+        d_yaw = (yaw - mean + np.pi) % (2 * np.pi) - np.pi
+        se_mean = max(float(np.sqrt(np.mean(d_yaw**2))), np.radians(MOUNT_YAW_SD_DEG)) / np.sqrt(len(yaw))
+        return mean + se_mean**2 / max(se_mean**2 + se_axes**2, 1e-12) * (from_axes - mean)
 
     def segment_quats(self, q_fused: np.ndarray) -> np.ndarray:
         """(modules, 4) segment orientations in global BVH axes."""
