@@ -359,6 +359,29 @@ def test_a_sloppy_subject_takes_each_pose_a_few_degrees_off(demo: Take) -> None:
     assert solver.calibrated and solver.counters["calibration_poses"] == 3
 
 
+def test_the_gyro_bias_from_the_tpose_is_not_fooled_by_sway(demo: Take) -> None:
+    # a person standing still sways: VQF's estimate at rest takes the sway's rate for bias, the T-pose estimate does not
+    from vqf import VQF
+
+    sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(gyro_bias_deg_s=0.5, sway_deg=0.5), seed=1)
+    accel, gyro = sim.readings(0, sim.take_start)
+    seq = PoseSequence(17, sim.frame_time, tpose_samples=240)
+    for a, g in zip(accel, gyro):
+        if seq.append(g, a, np.full((17, 3), np.nan)) == "tpose_end":
+            break
+    assert seq.t_run is not None
+    err = np.degrees(np.linalg.norm(seq.gyro_bias() - sim.gyro_bias, axis=-1))
+    assert err.max() < 0.1, err  # deg/s
+    n = seq.t_run[1] + 1
+    vqf_err = []
+    for k in range(17):
+        f = VQF(sim.frame_time)
+        f.updateBatch(np.ascontiguousarray(gyro[:n, k]), np.ascontiguousarray(accel[:n, k]) * 9.80665)
+        vqf_err.append(np.degrees(np.linalg.norm(f.getBiasEstimate()[0] - sim.gyro_bias[k])))
+    assert min(vqf_err) > 0.2, vqf_err  # the sway's rate taken for bias
+    assert np.all(err < 0.5 * np.array(vqf_err))
+
+
 def test_leg_modules_follow_a_magnetic_disturbance_more_slowly() -> None:
     from axisbridge.solver.body import TAU_MAG_LEGS
     from axisbridge.solver.fusion import TAU_MAG, ModuleFusion

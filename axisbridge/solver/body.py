@@ -341,10 +341,14 @@ class BodySolver:
         event = None
         for _ in range(repeats):
             q_fused = self.fusion.update(gyro, fuse_accel, fuse_mag, present=present)
-            if seq.active and self.multi_pose:
+            if seq.active:
                 event = seq.append(gyro, accel, self._mag) or event
         if event == "tpose_end":
-            seq.start_poses(self.fusion.bias())
+            bias = seq.gyro_bias()
+            self.fusion.set_bias(bias)
+            seq.start_poses(bias)
+            if not self.multi_pose:
+                seq.finish()  # the T-pose bias was all it was kept for
         elif event == "pose":
             q_fused = self._refine()
         cal = self.calibration
@@ -373,6 +377,7 @@ class BodySolver:
         hard = seq.mag_offset() if self.use_mag else None
         if hard is not None:
             self.mag_offset = hard
+        self.fusion.set_bias(seq.gyro_bias())  # from the T-pose and every pose held so far
         q_cal = self.fusion.replay(gyro, accel - bias, (mag - self.mag_offset) if self.use_mag else None, end - start + 1)
         self.calibration.calibrate(q_cal, self.fusion.nine_d, seq.pose_rotations())
         self.accel_bias = bias

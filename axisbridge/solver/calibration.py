@@ -456,6 +456,34 @@ class PoseSequence:
         m = q.mean(axis=0)
         return m / np.linalg.norm(m, axis=-1, keepdims=True)
 
+    def gyro_bias(self, edge_seconds: float = 0.25) -> np.ndarray:
+        """(modules, 3) gyroscope bias (rad/s, module axes) from the still runs so far (the T-pose, then each pose).
+
+        Per run, the mean rate less the rotation the subject made meanwhile: a person standing
+        still sways about the feet, and the mean rate of that sway is what the accelerometer's
+        gravity direction turned by between the run's first and last ``edge_seconds``:
+        ``a_end - a_start = (a x w) T``, so the rate's part across the vertical is
+        ``w_perp = -a x (a_end - a_start) / (|a|^2 T)``. The part about the vertical (a turn about
+        one's own axis) is not seen by the accelerometer and is left to the mean rate. The runs
+        are averaged weighted by their length.
+        """
+        assert self.t_run is not None
+        runs = [self.t_run] + list(self.poses)
+        total = np.zeros((self.n, 3))
+        weight = 0.0
+        for first, last in runs:
+            start, end = max(first - self.offset, 0), last - self.offset + 1
+            gyro = np.asarray(self.gyro[start:end])
+            accel = np.asarray(self.accel[start:end])
+            k = max(1, min(int(round(edge_seconds / self.dt)), len(gyro) // 2))
+            a0, a1 = accel[:k].mean(axis=0), accel[-k:].mean(axis=0)
+            span = max(len(gyro) - k, 1) * self.dt  # between the centres of the two edge windows
+            a = 0.5 * (a0 + a1)
+            w_perp = -np.cross(a, a1 - a0) / (np.einsum("ij,ij->i", a, a)[:, None] * span)
+            total += len(gyro) * (gyro.mean(axis=0) - w_perp)
+            weight += len(gyro)
+        return total / weight
+
     def pose_rotations(self) -> list[np.ndarray]:
         """Per pose recorded so far, (modules, 4) the rotation from the module axes at the end of the T-pose to those in the pose."""
         return [self._mean_rot(run) for run in self.poses]

@@ -19,10 +19,16 @@ Frames and conventions:
   is the module orientation in BVH axes, exact in 9D, and exact up to a
   heading rotation about BVH Y per module in 6D. That heading is fixed by
   the T-pose calibration (:mod:`axisbridge.solver.calibration`).
-* VQF estimates the gyroscope bias at rest (all three axes) and in motion
-  (the axes that are horizontal at the time), which keeps the 6D heading
-  drift of a consumer MEMS gyro (0.1-1 deg/s raw bias) to a small fraction
-  of a degree per second after a few seconds of stillness.
+* The gyroscope bias: VQF's own estimate at rest is switched off. It takes
+  the low-passed rate of a sensor lying still as the bias, but a person
+  standing still sways (0.1-0.3 Hz, a few tenths of a degree): on a
+  simulated sway of 0.5 deg that estimate was 0.1-0.5 deg/s off and the hip
+  drifted 27 cm/min round a room with perfect sensors (3 cm/min with it
+  off). The body solver instead estimates each module's bias from the still
+  T-pose (:meth:`axisbridge.solver.calibration.PoseSequence.gyro_bias`:
+  the mean rate less the tilt the accelerometer saw over each still hold) and sets
+  it (:meth:`ModuleFusion.set_bias`); VQF's estimate in motion (the axes that
+  are horizontal at the time) refines it from there.
 
 Until :meth:`ModuleFusion.settle` is switched off the accelerometer time
 constant is short (``tau_acc_settle``) so the inclination converges within
@@ -50,6 +56,9 @@ TAU_ACC = 3.0
 
 TAU_MAG = 9.0
 """VQF's default magnetometer time constant (s)."""
+
+BIAS_SIGMA = np.radians(0.1)
+"""Standard deviation (rad/s) VQF is given for a bias set by :meth:`ModuleFusion.set_bias` (the T-pose estimate)."""
 
 
 class ModuleFusion:
@@ -85,6 +94,9 @@ class ModuleFusion:
         self.use_mag = use_mag
         self.tau_mag = taus.copy()
         self._filters = [VQF(self.frame_time, tauAcc=tau_acc_settle, tauMag=float(t)) for t in self.tau_mag]
+        for f in self._filters:
+            f.setRestBiasEstEnabled(False)  # a standing subject sways: see the module docstring
+        self._bias: np.ndarray | None = None
         self._settling = True
         self._quats = np.zeros((n_modules, 4))
         self._quats[:, 0] = 1.0
@@ -106,8 +118,18 @@ class ModuleFusion:
         for f in self._filters:
             f.setTauAcc(tau)
 
+    def set_bias(self, bias: np.ndarray) -> None:
+        """Give every filter the gyroscope bias (modules, 3) in rad/s, module axes (kept by :meth:`replay` too).
+
+        VQF then refines the components that motion observes (the axes that are horizontal at the time).
+        """
+        self._bias = np.array(bias, dtype=np.float64).reshape(self.n_modules, 3)
+        for f, b in zip(self._filters, self._bias):
+            f.setBiasEstimate(b, BIAS_SIGMA)
+
     def reset(self) -> None:
         """Forget every filter's state (orientation, bias); back to settling."""
+        self._bias = None
         for f in self._filters:
             f.resetState()
         self._settling = False
@@ -163,6 +185,8 @@ class ModuleFusion:
         use_mag = self.use_mag and mag is not None
         for j, f in enumerate(self._filters):
             f.resetState()
+            if self._bias is not None:
+                f.setBiasEstimate(self._bias[j], BIAS_SIGMA)
             f.setTauAcc(self.tau_acc_settle)
             g = np.ascontiguousarray(gyro[:, j], dtype=np.float64)
             a = np.ascontiguousarray(accel_g[:, j], dtype=np.float64) * GRAVITY
