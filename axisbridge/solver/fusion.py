@@ -214,7 +214,3 @@ class ModuleFusion:
     def bias(self) -> np.ndarray:
         """(modules, 3) current gyroscope bias estimates, rad/s, module axes."""
         return np.array([f.getBiasEstimate()[0] for f in self._filters])
-
-    def rest(self) -> np.ndarray:
-        """(modules,) VQF's rest detection per module."""
-        return np.array([f.getRestDetected() for f in self._filters], dtype=bool)
