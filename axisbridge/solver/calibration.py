@@ -498,7 +498,7 @@ class PoseSequence:
 
         The weight falls with the square of the time between the two windows (1 up to 3 s apart,
         as consecutive poses are; the ridge keeps its meaning): a residual gyro
-        bias (VQF's rest estimate from a swaying subject can be off by 0.1-0.5 deg/s) turns the
+        bias (:meth:`gyro_bias` from a swaying subject is 0.03-0.09 deg/s off) turns the
         integrated rotation by an angle growing with that time, so close pairs count most.
         """
         windows = [self._t_window()] + list(self.poses)

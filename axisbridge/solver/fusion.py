@@ -22,11 +22,11 @@ Frames and conventions:
 * The gyroscope bias: VQF's own estimate at rest is switched off. It takes
   the low-passed rate of a sensor lying still as the bias, but a person
   standing still sways (0.1-0.3 Hz, a few tenths of a degree): on a
-  simulated sway of 0.5 deg that estimate was 0.1-0.5 deg/s off and the hip
+  simulated sway of 0.5 deg that estimate was 0.25 deg/s off and the hip
   drifted 27 cm/min round a room with perfect sensors (3 cm/min with it
   off). The body solver instead estimates each module's bias from the still
-  T-pose (:meth:`axisbridge.solver.calibration.PoseSequence.gyro_bias`:
-  the mean rate less the tilt the accelerometer saw over each still hold) and sets
+  calibration holds (:meth:`axisbridge.solver.calibration.PoseSequence.gyro_bias`:
+  the mean rate less the tilt the accelerometer saw over each hold) and sets
   it (:meth:`ModuleFusion.set_bias`); VQF's estimate in motion (the axes that
   are horizontal at the time) refines it from there.
 
@@ -58,7 +58,7 @@ TAU_MAG = 9.0
 """VQF's default magnetometer time constant (s)."""
 
 BIAS_SIGMA = np.radians(0.1)
-"""Standard deviation (rad/s) VQF is given for a bias set by :meth:`ModuleFusion.set_bias` (the T-pose estimate)."""
+"""Standard deviation (rad/s) VQF is given for a bias set by :meth:`ModuleFusion.set_bias` (the calibration holds' estimate)."""
 
 
 class ModuleFusion:
