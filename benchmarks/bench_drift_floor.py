@@ -55,16 +55,16 @@ def charge(steps: np.ndarray, pins: np.ndarray, seconds: float) -> dict[str, flo
     return {"slide": float(np.linalg.norm(motion, axis=1).sum()), "end": end, "per_min": end / (seconds / 60)}
 
 
-def slower_foot(steps: np.ndarray) -> np.ndarray:
-    """Per step, the foot (0 left, 1 right) whose better contact point moves less."""
-    return np.linalg.norm(steps, axis=-1).reshape(-1, 2, 2).min(axis=2).argmin(axis=1)
+def slower_foot(moved: np.ndarray) -> np.ndarray:
+    """Per step, the foot (0 left, 1 right) whose better contact point moves less; ``moved``: (steps, 4) cm."""
+    return moved.reshape(-1, 2, 2).min(axis=2).argmin(axis=1)
 
 
 def oracle_rules(steps: np.ndarray, heights: np.ndarray) -> dict[str, np.ndarray]:
     """Per step, the point each oracle pins."""
     n = steps.shape[0]
     moved = np.linalg.norm(steps, axis=-1)  # (steps, 4) cm
-    foot = slower_foot(steps)
+    foot = slower_foot(moved)
     lower = heights[1:].reshape(n, 2, 2)[np.arange(n), foot].argmin(axis=1)
     return {"slower foot, lower point": 2 * foot + lower, "least-moving point": moved.argmin(axis=1)}
 
@@ -101,7 +101,7 @@ def main() -> None:
             steps, heights, _ = truth_steps(truth)
             seconds = truth.n_frames * frame_time
             pins = pins[1:]  # the pin in force at frame t carries the hip over step t-1 -> t
-            slower = (pins // 2) == slower_foot(steps)
+            slower = (pins // 2) == slower_foot(np.linalg.norm(steps, axis=-1))
             rows["solver, noise-free"] = charge(steps, pins, seconds)
             for label, mask in (("solver, steps its foot moves less", slower), ("solver, steps its foot moves more", ~slower)):
                 rows[f"{label} ({100 * mask.mean():.0f} %)"] = charge(steps[mask], pins[mask], seconds)

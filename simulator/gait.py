@@ -50,7 +50,7 @@ import numpy as np
 
 from axisbridge.errors import ConfigError, SkeletonMismatchError
 from axisbridge.kinematics.fk import global_rotations, motion_from_pose
-from axisbridge.kinematics.rotations import matrix_to_quat, quat_from_axis_angle, quat_mul, quat_rotate, slerp
+from axisbridge.kinematics.rotations import matrix_to_quat, quat_from_axis_angle, quat_identity, quat_mul, quat_rotate, slerp
 from axisbridge.presets import axis_neuron_skeleton
 from axisbridge.skeleton import Skeleton
 from axisbridge.solver.stance import contact_points
@@ -193,13 +193,9 @@ class _Foot:
         self.strikes, self.cycles, self.flat_ankle, self.heading = strikes, np.diff(strikes), flat_ankle, heading
         self.heel, self.toe, self.params = heel, toe, params
 
-    def step(self, t: np.ndarray) -> np.ndarray:
-        """Index of the step (heel strike) each time ``t`` (s) belongs to."""
-        return np.clip(np.searchsorted(self.strikes, t, side="right") - 1, 0, len(self.cycles) - 1)
-
     def cycle_fraction(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Step index and fraction of its cycle (0 at the heel strike) at times ``t``."""
-        k = self.step(t)
+        """Step index (the heel strike each time ``t``, s, belongs to) and fraction of its cycle (0 at the heel strike)."""
+        k = np.clip(np.searchsorted(self.strikes, t, side="right") - 1, 0, len(self.cycles) - 1)
         return k, (t - self.strikes[k]) / self.cycles[k]
 
     def _stance(self, k: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -334,8 +330,7 @@ def walk_take(seconds: float = 60.0, seed: int = 0, params: WalkParameters | Non
     pelvis[:, 1] = height + bob
 
     # upper body: trunk counter-rotation, head facing the walk, arms hanging and swinging
-    local = np.zeros((n, sk.n_joints, 4))
-    local[..., 0] = 1.0
+    local = quat_identity((n, sk.n_joints))
     local[:, idx["Hips"]] = pelvis_q
     local[:, idx["Spine"]] = _turn(_Y, 1.5 * yaw)
     local[:, idx["Neck"]] = _turn(_Y, -0.5 * yaw)

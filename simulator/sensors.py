@@ -137,14 +137,11 @@ class NoiseModel:
 
     @classmethod
     def named(cls, name: str) -> NoiseModel:
-        if name == "realistic":
-            return cls.realistic()
-        if name == "none":
-            return cls.none()
-        if name == "realistic-sway":
-            return cls.realistic_sway()
-        if name == "realistic-sloppy":
-            return cls.realistic_sloppy()
+        """The profile ``name`` (one of :data:`NOISE_PROFILES`)."""
+        make = {"realistic": cls.realistic, "none": cls.none, "realistic-sway": cls.realistic_sway,
+                "realistic-sloppy": cls.realistic_sloppy}.get(name)
+        if make is not None:
+            return make()
         raise ConfigError(f"noise must be one of {', '.join(NOISE_PROFILES)}, got {name!r}", key="noise")
 
 

@@ -33,6 +33,17 @@ def _run(sim: SensorSimulation, solver: BodySolver) -> dict[int, object]:
     return {pose.sequence: pose for p in sim.packets() if (pose := solver.solve(p)) is not None}
 
 
+def _solve(sim: SensorSimulation, count: int) -> tuple[BodySolver, np.ndarray | None]:
+    """A solver fed the first ``count`` packets, and its mountings right after the T-pose (None if not reached)."""
+    solver = BodySolver(sim.truth.skeleton)
+    at_tpose = None
+    for p in sim.packets(count=count):
+        solver.solve(p)
+        if p.sequence == sim.tpose_frames - 1:
+            at_tpose = solver.calibration.mounting.copy()
+    return solver, at_tpose
+
+
 def _errors(sim: SensorSimulation, poses: dict[int, object]) -> tuple[np.ndarray, np.ndarray]:
     """(frames, 21) orientation errors in degrees and (frames, 5) end-effector errors in cm, over the take."""
     frames = np.arange(sim.take_start, sim.n_frames)
@@ -47,9 +58,7 @@ def test_calibration_recovers_a_known_tilt_mounting_on_noise_free_data(demo: Tak
     axes[:, 1] = 0.0  # tilts only: the part a static T-pose can observe without a magnetometer
     mounting = quat_from_axis_angle(axes, np.radians(rng.uniform(5, 15, size=17)))
     sim = SensorSimulation(demo.slice(0, 10), noise="none", seed=1, mounting=mounting)
-    solver = BodySolver(sim.truth.skeleton)
-    for p in sim.packets(count=sim.tpose_frames):
-        solver.solve(p)
+    solver, _ = _solve(sim, sim.tpose_frames)
     assert solver.calibrated
     err = np.degrees(quat_angle(solver.calibration.mounting, mounting))
     assert err.max() < 1.0, err
@@ -57,9 +66,7 @@ def test_calibration_recovers_a_known_tilt_mounting_on_noise_free_data(demo: Tak
 
 def test_calibration_recovers_the_tilt_of_any_mounting_in_6d(demo: Take) -> None:
     sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0), seed=3, magnetometer=False)
-    solver = BodySolver(sim.truth.skeleton)
-    for p in sim.packets(count=sim.tpose_frames):
-        solver.solve(p)
+    solver, _ = _solve(sim, sim.tpose_frames)
     est = solver.calibration.mounting
     # the module's up axis in bone axes (the gravity direction at the T-pose) is recovered exactly;
     # its twist about the bone's vertical is not observable and is set to zero (docs/solver.md)
@@ -74,9 +81,7 @@ def test_calibration_recovers_the_tilt_of_any_mounting_in_6d(demo: Take) -> None
 def test_calibration_recovers_the_whole_mounting_in_9d(demo: Take) -> None:
     # with the magnetometer every module's heading is in one earth frame: its yaw on the segment is observed too
     sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0), seed=3)
-    solver = BodySolver(sim.truth.skeleton)
-    for p in sim.packets(count=sim.tpose_frames):
-        solver.solve(p)
+    solver, _ = _solve(sim, sim.tpose_frames)
     assert solver.calibration.nine_d.all()
     rel = quat_mul(solver.calibration.mounting, quat_conj(sim.mounting))  # = one common heading error
     spread = np.degrees(quat_angle(rel, rel[:1]))
@@ -95,13 +100,10 @@ def test_the_pose_axes_fix_the_facing_that_the_mountings_yaw_biases_in_9d(demo: 
     tilt = quat_from_axis_angle(tilt_axes, np.radians(rng.uniform(0, 10, size=17)))
     mounting = quat_mul(yaw_quat(np.radians(8.0)), tilt)
     sim = SensorSimulation(demo.slice(0, 10), noise="none", seed=2, mounting=mounting)
-    solver = BodySolver(sim.truth.skeleton)
-    packets = sim.packets(count=sim.take_start)
-    for p in packets:
-        solver.solve(p)
-        if p.sequence == sim.tpose_frames - 1:
-            rel = quat_mul(solver.calibration.mounting, quat_conj(mounting))
-            assert np.degrees(quat_angle(rel, np.array([1.0, 0, 0, 0]))).min() > 7.0  # the modules' mean: 8 deg off
+    solver, at_tpose = _solve(sim, sim.take_start)
+    assert at_tpose is not None
+    rel = quat_mul(at_tpose, quat_conj(mounting))
+    assert np.degrees(quat_angle(rel, np.array([1.0, 0, 0, 0]))).min() > 7.0  # the modules' mean: 8 deg off
     assert solver.counters["calibration_poses"] == 3
     assert solver.calibration.facing_from_poses >= 10
     rel = quat_mul(solver.calibration.mounting, quat_conj(mounting))
@@ -111,11 +113,9 @@ def test_the_pose_axes_fix_the_facing_that_the_mountings_yaw_biases_in_9d(demo: 
 
 def test_the_pose_axes_give_each_6d_module_its_yaw_on_the_segment(demo: Take) -> None:
     sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0), seed=3, magnetometer=False)
-    solver = BodySolver(sim.truth.skeleton)
-    for p in sim.packets(count=sim.take_start):
-        solver.solve(p)
-        if p.sequence == sim.tpose_frames - 1:
-            before = np.degrees(quat_angle(solver.calibration.mounting, sim.mounting))
+    solver, at_tpose = _solve(sim, sim.take_start)
+    assert at_tpose is not None
+    before = np.degrees(quat_angle(at_tpose, sim.mounting))
     cal = solver.calibration
     after = np.degrees(quat_angle(cal.mounting, sim.mounting))
     turned = cal.mount_yaw_from_poses
@@ -167,9 +167,7 @@ def test_facing_from_pose_rotations_reads_lateral_and_forward_axes() -> None:
 
 def test_calibration_poses_estimate_the_accelerometer_bias(demo: Take) -> None:
     sim = SensorSimulation(demo.slice(0, 10), noise="realistic", seed=6)
-    solver = BodySolver(sim.truth.skeleton)
-    for p in sim.packets(count=sim.take_start):
-        solver.solve(p)
+    solver, _ = _solve(sim, sim.take_start)
     assert solver.counters["calibration_poses"] == len(sim.calibration_poses) - 1 == 3
     err = np.linalg.norm(solver.accel_bias - sim.accel_bias, axis=-1)
     raw = np.linalg.norm(sim.accel_bias, axis=-1)
@@ -333,9 +331,7 @@ def test_a_swaying_subject_still_calibrates_from_every_pose(demo: Take) -> None:
     _pos, q = forward_kinematics(sim.truth.skeleton, sim.truth.motion[: sim.tpose_frames])
     sway = np.degrees(quat_angle(q[:, 0], np.array([1.0, 0, 0, 0])))
     assert 0.2 < sway.max() < 1.0  # the hips are not perfectly still in the T-pose
-    solver = BodySolver(sim.truth.skeleton)
-    for p in sim.packets(count=sim.take_start):
-        solver.solve(p)
+    solver, _ = _solve(sim, sim.take_start)
     assert solver.calibrated and solver.counters["calibration_poses"] == 3
 
 
@@ -353,9 +349,7 @@ def test_a_sloppy_subject_takes_each_pose_a_few_degrees_off(demo: Take) -> None:
     assert np.array_equal(sloppy.truth.motion, again.truth.motion)  # from the seed
     _p, q_t = forward_kinematics(sk, sloppy.truth.motion[: sloppy.tpose_frames])
     assert np.allclose(q_t[:, body], forward_kinematics(sk, exact.truth.motion[: exact.tpose_frames])[1][:, body])  # T as defined
-    solver = BodySolver(sk)
-    for p in sloppy.packets(count=sloppy.take_start):
-        solver.solve(p)
+    solver, _ = _solve(sloppy, sloppy.take_start)
     assert solver.calibrated and solver.counters["calibration_poses"] == 3
 
 

@@ -346,8 +346,9 @@ class BodySolver:
         if event == "tpose_end":
             bias = seq.gyro_bias()
             self.fusion.set_bias(bias)
-            seq.start_poses(bias)
-            if not self.multi_pose:
+            if self.multi_pose:
+                seq.start_poses(bias)
+            else:
                 seq.finish()  # the T-pose bias was all it was kept for
         elif event == "pose":
             q_fused = self._refine()

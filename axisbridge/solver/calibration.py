@@ -233,8 +233,8 @@ class Calibration:
         off with 17 modules); with ``pose_rotations`` (per further still pose, (modules, 4): the
         rotation from the module axes in the T-pose to those in the pose, from the gyroscope),
         it is weighed with the facing :func:`facing_from_pose_rotations` reads from the segments'
-        rotation axes, which no mounting enters (:meth:`_common_facing`). The others (6D) get the no-yaw mounting of the module
-        docstring, unless ``pose_rotations`` show their yaw on the segment: a module whose own
+        rotation axes, which no mounting enters (:meth:`_common_facing`). The others (6D) get
+        the no-yaw mounting of the module docstring, unless ``pose_rotations`` show their yaw on the segment: a module whose own
         rotation axis (with the no-yaw mounting) points ``psi`` off the body's lateral or forward
         axis (within :data:`MOUNT_YAW_WINDOW_DEG`) sits turned by ``psi`` about the segment's
         vertical: ``q_mount = Y(psi) * S``, ``H_m = T_Y * Y(psi)^-1 * Y(facing)^-1``.
@@ -242,12 +242,12 @@ class Calibration:
         q = quat_normalize(q_fused)
         twist = twist_about_y(q)
         swing = quat_mul(quat_conj(twist), q)
-        facing_rad = np.radians(self.facing_deg)
+        facing_rad = float(np.radians(self.facing_deg))
         facing = yaw_quat(facing_rad)
         m9 = np.zeros(len(q), dtype=bool) if nine_d is None else np.asarray(nine_d, dtype=bool)
         if np.count_nonzero(m9) < 3:
             m9 = np.zeros_like(m9)  # too few to share a frame: each module on its own, as in 6D
-        mount_yaw = yaw_quat(self._yaw_on_segments(quat_mul(facing, swing), ~m9, pose_rotations))
+        mount_yaw = yaw_quat(self._yaw_on_segments(quat_mul(facing, swing), ~m9, pose_rotations, facing_rad))
         self.mounting = quat_mul(mount_yaw, swing)
         self.right = quat_conj(self.mounting)
         self.left = quat_mul(quat_mul(facing, mount_yaw), quat_conj(twist))  # H_m^-1 = Y(facing) * Y(psi) * T^-1
@@ -264,7 +264,7 @@ class Calibration:
         self.count += 1
 
     def _yaw_on_segments(self, no_yaw_world: np.ndarray, modules: np.ndarray,
-                         pose_rotations: Sequence[np.ndarray] | None) -> np.ndarray:
+                         pose_rotations: Sequence[np.ndarray] | None, facing_rad: float) -> np.ndarray:
         """(modules,) each selected module's yaw on its segment (rad) from its rotation axes into the poses, else 0.
 
         The yaw ``psi`` is unobserved in the T-pose (6D: attributed to the heading), but the module's own rotation
@@ -275,7 +275,6 @@ class Calibration:
         self.mount_yaw_from_poses = np.zeros(len(no_yaw_world), dtype=bool)
         if not pose_rotations:
             return yaw
-        facing_rad = float(np.radians(self.facing_deg))
         for k in np.flatnonzero(modules):
             found = facing_from_pose_rotations(no_yaw_world[k:k + 1], [r[k:k + 1] for r in pose_rotations], facing_rad,
                                                window_deg=MOUNT_YAW_WINDOW_DEG, min_axes=1)
