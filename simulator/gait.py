@@ -111,7 +111,7 @@ class WalkParameters:
     def __post_init__(self) -> None:
         for name in ("speed", "cycle_s", "rate_hz", "clearance_cm"):
             _check(name, getattr(self, name), low=0.0, low_open=True)
-        for name in ("step_jitter", "width_cm", "width_jitter_cm", "knee_margin_cm", "bob_cm", "sway_cm", "pelvis_yaw_deg",
+        for name in ("width_cm", "width_jitter_cm", "knee_margin_cm", "bob_cm", "sway_cm", "pelvis_yaw_deg",
                      "arm_swing_deg", "radius_cm"):
             _check(name, getattr(self, name), low=0.0)
         _check("heel_strike_deg", self.heel_strike_deg, low=0.0, high=30.0)

@@ -55,7 +55,7 @@ def test_the_walk_always_stands_on_still_points_of_the_floor(speed: float, cycle
     assert heights.min() > -1e-6  # none is below it
     step = np.linalg.norm(np.diff(c[:, :, [0, 2]], axis=0), axis=-1)  # (frames-1, 4) cm a frame
     planted = (heights[:-1] < 1e-6) & (heights[1:] < 1e-6)  # on the floor in both frames
-    assert planted.any(axis=1).mean() > 0.9
+    assert planted.any(axis=1).all()  # every frame step has a point on the floor in both of its frames
     assert step[planted].max() < 1e-6, step[planted].max()  # every point on the floor stays where it is
     # ... while the walk covers the ground at its speed
     path = np.linalg.norm(np.diff(hip[:, [0, 2]], axis=0), axis=-1).sum()
