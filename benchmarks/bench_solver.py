@@ -116,6 +116,17 @@ def evaluate(take: Take, seed: int, magnetometer: bool = True, noise: str = "rea
     return out
 
 
+HIP_DRIFT_TARGET = 10.0
+"""The issue's hip drift target, cm per minute of walking."""
+
+
+def _drift_by_seed(label: str, drift: list[float]) -> str:
+    """One markdown bullet: the median, how many seeds are within the target, every seed's value."""
+    within = sum(d <= HIP_DRIFT_TARGET for d in drift)
+    return (f"* {label}: median {np.median(drift):.1f}, {within} of {len(drift)} within {HIP_DRIFT_TARGET:g}; "
+            + " ".join(f"{d:.1f}" for d in drift))
+
+
 def latency(n: int = 1200) -> tuple[np.ndarray, np.ndarray]:
     import zmq
 
@@ -295,6 +306,7 @@ def main() -> None:
         noise = {"sway": "realistic-sway", "sloppy": "realistic-sloppy"}.get(mode.rsplit("-", 1)[-1], "realistic")
         lines += [f"**{mode}** ({'magnetometer fused' if mag else 'no magnetometer'}, calibration poses {','.join(poses)}, "
                   f"noise {noise}):", "", header, "|---|---:|---:|---:|---:|---:|---:|---:|"]
+        by_seed = []
         for label, take in all_takes.items():
             ref = evaluate(take, 0, magnetometer=mag, noise="none", poses=poses)["hip"]
             rows = [evaluate(take, s, magnetometer=mag, poses=poses, reference=ref, noise=noise) for s in range(args.seeds)]  # type: ignore[arg-type]
@@ -303,7 +315,8 @@ def main() -> None:
             per_bone[f"{label}, {mode}"] = np.mean([r["per_bone"] for r in rows], axis=0)
             lines.append(_row(label, rows))
             print(lines[-1], flush=True)
-        lines.append("")
+            by_seed.append(_drift_by_seed(label, [float(r["drift"]) for r in rows]))  # type: ignore[arg-type]
+        lines += ["", f"Hip drift vs truth by seed, {mode} (cm/min, seeds 0-{args.seeds - 1}):", ""] + by_seed + [""]
     lines.append("Solver cost (in-process `BodySolver.solve`, median us/packet): " + ", ".join(f"{m} {c:.0f}" for m, c in costs.items()) + ".")
     if args.e2e:
         lines += ["", "**End to end** (`axisbridge simulate sensors --file TAKE --truth T.bvh --seed N` into `axisbridge serve --source "
