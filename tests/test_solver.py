@@ -21,6 +21,7 @@ from axisbridge.solver.accuracy import pose_errors
 from axisbridge.solver.body import BodySolver, SegmentPlan, positions_from_globals
 from axisbridge.solver.calibration import PoseSequence, facing_from_pose_rotations, twist_about_y, yaw_quat
 from axisbridge.take import Take
+from axisbridge_simulator.gait import WalkParameters, walk_take
 from axisbridge_simulator.sensors import NoiseModel, SensorSimulation
 
 
@@ -222,6 +223,41 @@ def test_hip_does_not_drift_while_standing() -> None:
     travel = np.linalg.norm(hips[-1, [0, 2]] - hips[0, [0, 2]])
     assert travel < 1.0, travel  # cm over 20 s standing
     assert np.ptp(hips[:, 1]) < 2.0
+
+
+def _hip_drift(sim: SensorSimulation, poses: dict[int, object]) -> float:
+    """cm per minute of take: how far the hip's horizontal error to the truth moved from the take's first frame to its last."""
+    frames = np.arange(sim.take_start, sim.n_frames)
+    solved = np.stack([poses[i].positions[0] for i in frames])  # type: ignore[attr-defined]
+    truth = forward_kinematics(sim.truth.skeleton, sim.truth.motion)[0][frames, 0]
+    err = (solved - truth)[:, [0, 2]]
+    return float(np.linalg.norm(err[-1] - err[0]) / (len(frames) * sim.frame_time / 60.0))
+
+
+@pytest.fixture(scope="module")
+def laps() -> Take:
+    """20 s of laps of a 2.5 m circle whose feet roll on still points (walk seed 7: neither the benchmark's nor other tests')."""
+    return walk_take(20.0, seed=7, params=WalkParameters(radius_cm=250.0))
+
+
+@pytest.mark.parametrize("magnetometer", [True, False], ids=["9d", "6d"])
+def test_the_hip_follows_a_walk_whose_feet_do_not_slide(laps: Take, magnetometer: bool) -> None:
+    # noise-free packets: the drift left is the solver's own (measured 3.3 cm/min in 9D, 2.5 in 6D); a hip that
+    # did not follow the stance foot would be 69 m/min off
+    sim = SensorSimulation(laps, noise="none", seed=0, magnetometer=magnetometer)
+    drift = _hip_drift(sim, _run(sim, BodySolver(sim.truth.skeleton)))
+    assert drift < 5.0, drift
+
+
+def test_hip_drift_round_a_room_meets_the_target_in_6d(laps: Take) -> None:
+    # realistic noise, seeds 0-2: measured 7.3, 6.7, 7.9 cm/min. In 9D a walk this short drifts more (the legs'
+    # heading settles onto the magnetometer's over VQF's 20 s; 16.8 cm/min over seeds 0-4 here against 8.2 over a
+    # minute), and a straight line misses the target in both modes: docs/benchmarks.md, "Hip drift over 20 seeds"
+    drift = []
+    for seed in range(3):
+        sim = SensorSimulation(laps, noise="realistic", seed=seed, magnetometer=False)
+        drift.append(_hip_drift(sim, _run(sim, BodySolver(sim.truth.skeleton))))
+    assert np.mean(drift) <= 10.0 and max(drift) <= 12.0, drift
 
 
 def test_frames_carry_the_sequence_number_and_bridge_lost_packets(demo: Take) -> None:
