@@ -435,3 +435,39 @@ def test_leg_modules_follow_a_magnetic_disturbance_more_slowly() -> None:
         ModuleFusion(2, 1 / 120, tau_mag=[9.0, 9.0, 9.0])
     turned = np.degrees(quat_angle(q1, q0))
     assert 2.0 < turned[0] < 10.0 and 0.5 < turned[1] < 0.7 * turned[0], turned
+
+
+def test_leg_modules_fuse_the_magnetometer_only_near_their_calibration_attitude() -> None:
+    from axisbridge.solver.body import MAG_GATE_DEG_LEGS
+    from axisbridge.solver.fusion import EARTH_TO_BVH, MAG_GATE_GAP_S, ModuleFusion
+
+    solver = BodySolver()
+    legs = [solver.bones.index(b) for b in ("LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot")]
+    assert np.all(solver.fusion.mag_gate_deg[legs] == MAG_GATE_DEG_LEGS) and np.all(np.isinf(np.delete(solver.fusion.mag_gate_deg, legs)))
+    # three still modules pitched 30 deg in one field: 0 gated and given a flat calibration attitude (30 deg away),
+    # 1 not gated, 2 gated and given its own attitude; then the horizontal field turns by 20 deg (about the vertical)
+    fusion = ModuleFusion(3, 1 / 120, use_mag=True, mag_gate_deg=[MAG_GATE_DEG_LEGS, np.inf, MAG_GATE_DEG_LEGS])
+    fusion.settle(False)
+    up = np.array([0.0, np.sin(np.radians(30.0)), -np.cos(np.radians(30.0))])  # module axes (Z down through the LED face)
+    gyro, accel = np.zeros((3, 3)), np.tile(up, (3, 1))  # at rest the accelerometer reads +1 g along up
+    north = np.cross(up, [1.0, 0.0, 0.0])
+    def field(deg: float) -> np.ndarray:  # 20 uT horizontal (turned by deg about the vertical), 40 uT down
+        turn = quat_from_axis_angle(up, np.radians(deg))
+        return np.tile(20.0 * quat_rotate(turn, north / np.linalg.norm(north)) - 40.0 * up, (3, 1))
+    for _ in range(30 * 120):
+        q0 = fusion.update(gyro, accel, field(0.0))
+    attitude = q0.copy()
+    attitude[0] = quat_mul(EARTH_TO_BVH, np.array([0.0, 1.0, 0.0, 0.0]))  # flat: the LED face down, Z toward the earth
+    fusion.set_attitude(attitude)
+    fused = fusion.mag_fused.copy()
+    for _ in range(3 * 120):
+        q1 = fusion.update(gyro, accel, field(20.0))
+    turned = np.degrees(quat_angle(q1, q0))
+    assert turned[0] < 0.01 and turned[1] > 2.0 and turned[2] == pytest.approx(turned[1], abs=1e-9), turned
+    assert list(fusion.mag_fused - fused) == [0, 360, 360] and fusion.nine_d.all()
+    # kept away from it for MAG_GATE_GAP_S (a subject sitting), module 0 fuses every sample again
+    for _ in range(int(MAG_GATE_GAP_S * 120) + 3 * 120):
+        q2 = fusion.update(gyro, accel, field(20.0))
+    assert np.degrees(quat_angle(q2[0], q0[0])) > 2.0
+    with pytest.raises(ValueError, match="must be positive"):
+        ModuleFusion(2, 1 / 120, mag_gate_deg=[10.0, 0.0])

@@ -71,6 +71,15 @@ seen (a 1/n gain), so that figure is mostly the start-up average; the steady 20 
 been checked for orientation error over 69 s (unchanged), not yet for drift.
 """
 
+MAG_GATE_DEG_LEGS = 10.0
+"""How far (deg) a thigh, shank or foot module's vertical may be from its calibration attitude for its magnetometer to
+be fused (:class:`~axisbridge.solver.fusion.ModuleFusion`, ``mag_gate_deg``): the stance leg passes near the T-pose's
+attitude every step, where the residual hard and soft iron turn the magnetic heading as they did when the mounting was
+calibrated. Simulated minute-long walks, 9D, seeds 0-9 (docs/benchmarks.md): hip drift round a room 8.7 -> 4.1 cm/min
+(worst seed 18.9 -> 9.9), on a straight line 47.9 -> 38.8; 15 deg: 4.2 and 39.3; 25 deg: 4.8 and 40.9; orientation
+error unchanged. The other modules fuse every sample (gating them too changed nothing measurable).
+"""
+
 
 @dataclass(frozen=True)
 class SegmentPlan:
@@ -247,7 +256,7 @@ class BodySolver:
         self.use_mag = use_mag
         leg = [b in LEG_BONES for b in self.bones]
         self.fusion = ModuleFusion(len(self.bones), self.frame_time, use_mag=use_mag,
-                                   tau_mag=np.where(leg, TAU_MAG_LEGS, TAU_MAG))
+                                   tau_mag=np.where(leg, TAU_MAG_LEGS, TAU_MAG), mag_gate_deg=np.where(leg, MAG_GATE_DEG_LEGS, np.inf))
         self.calibration = Calibration(len(self.bones), self.frame_time, calibrate_seconds, facing_deg)
         self.multi_pose = multi_pose
         self.sequence = PoseSequence(len(self.bones), self.frame_time, self.calibration.needed)
@@ -356,6 +365,7 @@ class BodySolver:
         first = cal.pending
         if cal.observe(gyro, accel):
             cal.calibrate(q_fused, self.fusion.nine_d)
+            self.fusion.set_attitude(q_fused)
             self.fusion.settle(False)
             if first:
                 self.counters["calibrations"] += 1
@@ -381,6 +391,7 @@ class BodySolver:
         self.fusion.set_bias(seq.gyro_bias())  # from the T-pose and every pose held so far
         q_cal = self.fusion.replay(gyro, accel - bias, (mag - self.mag_offset) if self.use_mag else None, end - start + 1)
         self.calibration.calibrate(q_cal, self.fusion.nine_d, seq.pose_rotations())
+        self.fusion.set_attitude(q_cal)
         self.accel_bias = bias
         self.counters["calibration_poses"] = len(seq.poses)
         log.info("%s: calibration refined with %d further pose(s); accelerometer bias up to %.0f mg; facing from %s", self.actor,

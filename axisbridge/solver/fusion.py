@@ -30,6 +30,19 @@ Frames and conventions:
   it (:meth:`ModuleFusion.set_bias`); VQF's estimate in motion (the axes that
   are horizontal at the time) refines it from there.
 
+* The magnetometer near the calibration attitude only (``mag_gate_deg``, the
+  body solver's leg modules): a module's residual hard and soft iron turn its
+  magnetic heading by an amount that depends on its attitude (1-3 deg per
+  module in the simulated suit). The calibration absorbs the amount of the
+  T-pose attitude; a walking leg swings through others, and a filter fusing
+  every sample settles on their mean, so its stance heading errs by the
+  difference. So a gated module fuses the magnetometer only while its
+  vertical (the earth's up in module axes) is within ``mag_gate_deg`` of the
+  one it had at the calibration (:meth:`ModuleFusion.set_attitude`) and
+  follows the gyroscope between (the stance leg passes near it every step).
+  A module kept away from it for ``MAG_GATE_GAP_S`` (a subject who sits or
+  crouches) fuses every sample again until it comes back.
+
 Until :meth:`ModuleFusion.settle` is switched off the accelerometer time
 constant is short (``tau_acc_settle``) so the inclination converges within
 the first second of the calibration pose; afterwards VQF's default (3 s)
@@ -44,9 +57,20 @@ import numpy as np
 
 from axisbridge.errors import SkeletonMismatchError
 from axisbridge.kinematics.axes import GRAVITY
-from axisbridge.kinematics.rotations import matrix_to_quat, quat_mul
+from axisbridge.kinematics.rotations import matrix_to_quat, quat_conj, quat_mul, quat_rotate
 
-__all__ = ["ModuleFusion", "EARTH_TO_BVH"]
+__all__ = ["ModuleFusion", "EARTH_TO_BVH", "MAG_GATE_GAP_S"]
+
+_UP = np.array([0.0, 0.0, 1.0])
+"""The earth frame's up (VQF's z)."""
+
+
+def _per_module(name: str, value: float | Sequence[float] | np.ndarray, n_modules: int) -> np.ndarray:
+    """``value`` as (n_modules,) float64: one value for all, or one per module."""
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim > 1 or arr.size not in (1, n_modules):
+        raise ValueError(f"{name}: one value or {n_modules} (one per module), got shape {arr.shape}")
+    return np.broadcast_to(arr.reshape(-1), (n_modules,)).copy()
 
 EARTH_TO_BVH = matrix_to_quat(np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]))
 """Rotation re-expressing VQF's z-up earth frame (E-N-U in 9D) in global BVH axes: x_E -> Z, y_E -> X, z_E -> Y."""
@@ -56,6 +80,12 @@ TAU_ACC = 3.0
 
 TAU_MAG = 9.0
 """VQF's default magnetometer time constant (s)."""
+
+MAG_GATE_GAP_S = 10.0
+"""Seconds a gated module may stay away from its calibration attitude before it fuses every magnetometer sample again."""
+
+_NO_MAG = np.zeros(3)
+"""A magnetometer sample VQF skips (it ignores [0, 0, 0]): the update of a gated module."""
 
 BIAS_SIGMA = np.radians(0.1)
 """Standard deviation (rad/s) VQF is given for a bias set by :meth:`ModuleFusion.set_bias` (the calibration holds' estimate)."""
@@ -74,20 +104,24 @@ class ModuleFusion:
             moves through is averaged over more of the path, while the residual gyro bias turns
             the heading by about bias x tau_mag). VQF starts every filter with a 1/n gain (the
             mean of the headings seen so far) until that falls below frame_time / tau_mag.
+        mag_gate_deg: per module (or one for all), how far (deg) its vertical may be from the one at
+            the calibration (:meth:`set_attitude`) for a magnetometer sample to be fused; inf (the
+            default) fuses every sample. See the module docstring.
     """
 
     def __init__(self, n_modules: int, frame_time: float, tau_acc_settle: float = 0.3, use_mag: bool = False,
-                 tau_mag: float | Sequence[float] | np.ndarray = TAU_MAG) -> None:
+                 tau_mag: float | Sequence[float] | np.ndarray = TAU_MAG,
+                 mag_gate_deg: float | Sequence[float] | np.ndarray = np.inf) -> None:
         from vqf import VQF
 
         if not (np.isfinite(frame_time) and frame_time > 0):
             raise ValueError(f"frame_time must be a positive number of seconds, got {frame_time!r}")
-        taus = np.asarray(tau_mag, dtype=np.float64)
-        if taus.ndim > 1 or taus.size not in (1, n_modules):
-            raise ValueError(f"tau_mag: one value or {n_modules} (one per module), got shape {taus.shape}")
-        taus = np.broadcast_to(taus.reshape(-1), (n_modules,))
+        taus = _per_module("tau_mag", tau_mag, n_modules)
         if not np.all(np.isfinite(taus) & (taus > 0)):
             raise ValueError(f"tau_mag must be positive seconds (one, or one per module), got {tau_mag!r}")
+        gates = _per_module("mag_gate_deg", mag_gate_deg, n_modules)
+        if not np.all(gates > 0):  # NaN fails too
+            raise ValueError(f"mag_gate_deg must be positive degrees or inf (one, or one per module), got {mag_gate_deg!r}")
         self.n_modules = n_modules
         self.frame_time = float(frame_time)
         self.tau_acc_settle = tau_acc_settle
@@ -96,12 +130,21 @@ class ModuleFusion:
         self._filters = [VQF(self.frame_time, tauAcc=tau_acc_settle, tauMag=float(t)) for t in self.tau_mag]
         for f in self._filters:
             f.setRestBiasEstEnabled(False)  # a standing subject sways: see the module docstring
+        self.mag_gate_deg = gates
+        """Per module: the gate of its magnetometer around the calibration attitude (deg; inf: every sample fused)."""
+        self._gate_cos = np.where(np.isfinite(gates), np.cos(np.radians(np.minimum(gates, 180.0))), -2.0)
+        self._gated = bool(np.any(np.isfinite(gates)))
+        self._up_ref: np.ndarray | None = None  # the earth's up in module axes at the calibration, (modules, 3)
+        self._near_at = np.zeros(n_modules)  # the last sample each module was near that attitude
+        self._gap_samples = MAG_GATE_GAP_S / self.frame_time
         self._bias: np.ndarray | None = None
         self._settling = True
         self._quats = np.zeros((n_modules, 4))
         self._quats[:, 0] = 1.0
         self.nine_d = np.zeros(n_modules, dtype=bool)
-        """Per module: its last update fused the magnetometer (heading in the common E-N-U frame)."""
+        """Per module: its last update had a magnetometer sample (heading in the common E-N-U frame), fused or gated."""
+        self.mag_fused = np.zeros(n_modules, dtype=np.int64)
+        """Per module: magnetometer samples fused by :meth:`update` (a gated one counts only those near its calibration attitude)."""
         self.samples = 0
 
     @property
@@ -127,14 +170,22 @@ class ModuleFusion:
         for f, b in zip(self._filters, self._bias):
             f.setBiasEstimate(b, BIAS_SIGMA)
 
+    def set_attitude(self, q_bvh: np.ndarray) -> None:
+        """The calibration attitude: (modules, 4) orientations in BVH axes (as :meth:`update` returns them), for the gate."""
+        q = quat_mul(quat_conj(EARTH_TO_BVH), np.asarray(q_bvh, dtype=np.float64))
+        self._up_ref = quat_rotate(quat_conj(q), _UP)
+        self._near_at[:] = self.samples
+
     def reset(self) -> None:
-        """Forget every filter's state (orientation, bias); back to settling."""
+        """Forget every filter's state (orientation, bias) and the calibration attitude; back to settling."""
         self._bias = None
+        self._up_ref = None
         for f in self._filters:
             f.resetState()
         self._settling = False
         self.settle(True)
         self.nine_d[:] = False
+        self.mag_fused[:] = 0
         self.samples = 0
 
     def update(self, gyro: np.ndarray, accel_g: np.ndarray, mag: np.ndarray | None = None,
@@ -156,11 +207,16 @@ class ModuleFusion:
         if use_mag:
             mag = np.ascontiguousarray(mag, dtype=np.float64)
         out = self._quats
+        gated = self._gate(out) if use_mag and self._gated and self._up_ref is not None else None
         for k, f in enumerate(self._filters):
             if present is not None and not present[k]:
                 continue
             if use_mag and np.all(np.isfinite(mag[k])):  # type: ignore[index]
-                f.update(gyro[k], acc[k], mag[k])  # type: ignore[index]
+                if gated is not None and gated[k]:
+                    f.update(gyro[k], acc[k], _NO_MAG)
+                else:
+                    f.update(gyro[k], acc[k], mag[k])  # type: ignore[index]
+                    self.mag_fused[k] += 1
                 out[k] = f.getQuat9D()
                 self.nine_d[k] = True
             else:
@@ -169,6 +225,13 @@ class ModuleFusion:
                 self.nine_d[k] = False
         self.samples += 1
         return quat_mul(EARTH_TO_BVH, out)
+
+    def _gate(self, q_vqf: np.ndarray) -> np.ndarray:
+        """Per module: skip this magnetometer sample (away from the calibration attitude, and not for long)."""
+        up = quat_rotate(quat_conj(q_vqf), _UP)  # the last orientation's vertical, module axes
+        near = np.einsum("ij,ij->i", up, self._up_ref) > self._gate_cos  # type: ignore[arg-type]
+        self._near_at[near] = self.samples
+        return ~near & (self.samples - self._near_at < self._gap_samples)
 
     def replay(self, gyro: np.ndarray, accel_g: np.ndarray, mag: np.ndarray | None, settle_samples: int) -> np.ndarray:
         """Run every filter again from scratch over buffered samples; returns the orientations after ``settle_samples``.
