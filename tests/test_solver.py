@@ -242,7 +242,7 @@ def laps() -> Take:
 
 @pytest.mark.parametrize("magnetometer", [True, False], ids=["9d", "6d"])
 def test_the_hip_follows_a_walk_whose_feet_do_not_slide(laps: Take, magnetometer: bool) -> None:
-    # noise-free packets: the drift left is the solver's own (measured 3.3 cm/min in 9D, 2.5 in 6D); a hip that
+    # noise-free packets: the drift left is the solver's own (measured 3.0 cm/min in 9D, 2.5 in 6D); a hip that
     # did not follow the stance foot would be 69 m/min off
     sim = SensorSimulation(laps, noise="none", seed=0, magnetometer=magnetometer)
     drift = _hip_drift(sim, _run(sim, BodySolver(sim.truth.skeleton)))
@@ -250,9 +250,9 @@ def test_the_hip_follows_a_walk_whose_feet_do_not_slide(laps: Take, magnetometer
 
 
 def test_hip_drift_round_a_room_meets_the_target_in_6d(laps: Take) -> None:
-    # realistic noise, seeds 0-2: measured 7.3, 6.7, 7.9 cm/min. In 9D a walk this short drifts more (the legs'
-    # heading settles onto the magnetometer's over VQF's 20 s; 16.8 cm/min over seeds 0-4 here against 8.2 over a
-    # minute), and a straight line misses the target in both modes: docs/benchmarks.md, "Hip drift over 20 seeds"
+    # realistic noise, seeds 0-2: measured 7.3, 6.7, 7.9 cm/min. In 9D a walk this short drifts more (16.9 cm/min
+    # over seeds 0-4 here against 5.3 over a minute; not explained), and a straight line misses the target in both
+    # modes: docs/benchmarks.md, "Hip drift over 20 seeds"
     drift = []
     for seed in range(3):
         sim = SensorSimulation(laps, noise="realistic", seed=seed, magnetometer=False)

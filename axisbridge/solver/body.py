@@ -75,9 +75,11 @@ MAG_GATE_DEG_LEGS = 10.0
 """How far (deg) a thigh, shank or foot module's vertical may be from its calibration attitude for its magnetometer to
 be fused (:class:`~axisbridge.solver.fusion.ModuleFusion`, ``mag_gate_deg``): the stance leg passes near the T-pose's
 attitude every step, where the residual hard and soft iron turn the magnetic heading as they did when the mounting was
-calibrated. Simulated minute-long walks, 9D, seeds 0-9 (docs/benchmarks.md): hip drift round a room 8.7 -> 4.1 cm/min
-(worst seed 18.9 -> 9.9), on a straight line 47.9 -> 38.8; 15 deg: 4.2 and 39.3; 25 deg: 4.8 and 40.9; orientation
-error unchanged. The other modules fuse every sample (gating them too changed nothing measurable).
+calibrated. Simulated minute-long walks, 9D (docs/benchmarks.md, "Hip drift over 20 seeds"): chosen on seeds 0-9
+(round a room 8.7 -> 4.1 cm/min, on a straight line 47.9 -> 38.8; 15 deg: 4.2 and 39.3; 25 deg: 4.8 and 40.9); on
+seeds 10-19, held out, 7.6 -> 6.6 round a room but 80.1 -> 89.6 on the straight line, where the gyroscope's vertical
+bias, which a gated leg follows for longer, weighs as much. Orientation error unchanged. The other modules fuse every
+sample (gating them too changed nothing measurable).
 """
 
 
