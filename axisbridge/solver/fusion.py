@@ -41,7 +41,10 @@ Frames and conventions:
   one it had at the calibration (:meth:`ModuleFusion.set_attitude`) and
   follows the gyroscope between (the stance leg passes near it every step).
   A module kept away from it for ``MAG_GATE_GAP_S`` (a subject who sits or
-  crouches) fuses every sample again until it comes back.
+  crouches) fuses every sample again until it comes back. VQF accepts a
+  field as its reference only from fused samples turning faster than
+  20 deg/s, so a gated leg's field is accepted later (10-25 s into a walk
+  instead of a few seconds) and its disturbance rejection holds longer.
 
 Until :meth:`ModuleFusion.settle` is switched off the accelerometer time
 constant is short (``tau_acc_settle``) so the inclination converges within
