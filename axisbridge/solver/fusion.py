@@ -44,7 +44,8 @@ Frames and conventions:
   crouches) fuses every sample again until it comes back. VQF accepts a
   field as its reference only from fused samples turning faster than
   20 deg/s, so a gated leg's field is accepted later (10-25 s into a walk
-  instead of a few seconds) and its disturbance rejection holds longer.
+  instead of a few seconds) and its disturbance rejection holds longer
+  (docs/benchmarks.md: that is not where the gate's gain comes from).
 
 Until :meth:`ModuleFusion.settle` is switched off the accelerometer time
 constant is short (``tau_acc_settle``) so the inclination converges within
