@@ -52,7 +52,7 @@ from axisbridge.formats.bvh import read_bvh, write_bvh
 from axisbridge.kinematics.fk import forward_kinematics, motion_from_pose
 from axisbridge.kinematics.retarget import retarget_to_axis
 from axisbridge.presets import CALC_BONES_21
-from axisbridge.solver.accuracy import pose_errors
+from axisbridge.solver.accuracy import hip_drift, pose_errors
 from axisbridge.solver.body import BodySolver
 from axisbridge.take import Take
 from axisbridge_simulator.gait import WalkParameters, walk_take
@@ -82,10 +82,7 @@ def score(sk, truth_motion: np.ndarray, frames: np.ndarray, g: np.ndarray, pos: 
     """Errors of solved global rotations ``g`` and positions ``pos`` (len(frames), joints, ...) against the truth frames."""
     truth_fk = forward_kinematics(sk, truth_motion)
     orient, ee = pose_errors(sk, truth_motion, frames, g, pos, truth_fk=truth_fk)
-    tp = truth_fk[0]
-    herr = pos[:, 0, [0, 2]] - tp[frames][:, 0, [0, 2]]
-    minutes = (frames[-1] - frames[0] + 1) * frame_time / 60
-    drift = float(np.linalg.norm(herr[-1] - herr[0]) / minutes)
+    drift = hip_drift(pos[:, 0], truth_fk[0][frames, 0], (frames[-1] - frames[0] + 1) * frame_time)
     return {"orient": orient, "ee": ee, "drift": drift, "per_bone": orient.mean(axis=0), "hip": pos[:, 0],
             "seconds": len(frames) * frame_time}
 

@@ -64,6 +64,7 @@ from axisbridge.kinematics.rotations import (
     quat_continuous,
     quat_from_axis_angle,
     quat_from_rotvec,
+    quat_identity,
     quat_mul,
     quat_normalize,
     quat_rotate,
@@ -222,8 +223,7 @@ def pose_globals(skeleton: Any, pose: str, error_deg: float = 0.0, rng: np.rando
     ``error_deg`` > 0 (with ``rng``): every body joint (``CALC_BONES_21``) of the pose turned about a random axis by
     an angle uniform in 0..error_deg, as a subject takes the pose (:attr:`NoiseModel.pose_error_deg`).
     """
-    local = np.zeros((skeleton.n_joints, 4))
-    local[:, 0] = 1.0
+    local = quat_identity((skeleton.n_joints,))
     for name, (axis, deg) in _POSE_LOCAL[pose].items():
         if name in skeleton.joints:
             local[skeleton.index(name)] = quat_from_axis_angle(np.asarray(axis, dtype=np.float64), np.radians(deg))

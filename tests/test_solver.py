@@ -17,7 +17,7 @@ from axisbridge.kinematics.fk import forward_kinematics
 from axisbridge.kinematics.rotations import quat_angle, quat_conj, quat_from_axis_angle, quat_mul, quat_rotate
 from axisbridge.presets import SENSORED_BONES, axis_neuron_skeleton
 from axisbridge.protocols.sensor_packet import SEGMENT_MODULES, SensorPacket, SensorRecord
-from axisbridge.solver.accuracy import pose_errors
+from axisbridge.solver.accuracy import hip_drift, pose_errors
 from axisbridge.solver.body import BodySolver, SegmentPlan, positions_from_globals
 from axisbridge.solver.calibration import PoseSequence, facing_from_pose_rotations, twist_about_y, yaw_quat
 from axisbridge.take import Take
@@ -226,12 +226,10 @@ def test_hip_does_not_drift_while_standing() -> None:
 
 
 def _hip_drift(sim: SensorSimulation, poses: dict[int, object]) -> float:
-    """cm per minute of take: how far the hip's horizontal error to the truth moved from the take's first frame to its last."""
+    """cm per minute of take (:func:`hip_drift`), from the take's first frame to its last."""
     frames = np.arange(sim.take_start, sim.n_frames)
     solved = np.stack([poses[i].positions[0] for i in frames])  # type: ignore[attr-defined]
-    truth = forward_kinematics(sim.truth.skeleton, sim.truth.motion)[0][frames, 0]
-    err = (solved - truth)[:, [0, 2]]
-    return float(np.linalg.norm(err[-1] - err[0]) / (len(frames) * sim.frame_time / 60.0))
+    return hip_drift(solved, forward_kinematics(sim.truth.skeleton, sim.truth.motion)[0][frames, 0], len(frames) * sim.frame_time)
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,7 @@ from axisbridge.kinematics.rotations import quat_angle, quat_rotate
 from axisbridge.presets import CALC_BONES_21
 from axisbridge.skeleton import Skeleton
 
-__all__ = ["END_EFFECTORS", "pose_errors"]
+__all__ = ["END_EFFECTORS", "pose_errors", "hip_drift"]
 
 END_EFFECTORS = ("Head", "LeftHand", "RightHand", "LeftFoot", "RightFoot")
 
@@ -43,3 +43,13 @@ def pose_errors(skeleton: Skeleton, truth_motion: np.ndarray, frames: np.ndarray
     est = positions[:, ends] + quat_rotate(globals_[:, ends], tips) - positions[:, :1]
     true = true_pos[:, ends] + quat_rotate(true_rot[:, ends], tips) - true_pos[:, :1]
     return orient, np.linalg.norm(est - true, axis=-1)
+
+
+def hip_drift(solved_hip: np.ndarray, true_hip: np.ndarray, seconds: float) -> float:
+    """Hip drift in cm per minute: how far the horizontal (X, Z) hip error moved from the first frame to the last.
+
+    ``solved_hip``, ``true_hip``: (frames, 3) cm; ``seconds``: the time those frames span (first frame to one
+    frame time past the last).
+    """
+    err = solved_hip[:, [0, 2]] - true_hip[:, [0, 2]]
+    return float(np.linalg.norm(err[-1] - err[0]) / (seconds / 60))
