@@ -379,7 +379,7 @@ def test_a_sloppy_subject_takes_each_pose_a_few_degrees_off(demo: Take) -> None:
     _p, q_sloppy = forward_kinematics(sk, sloppy.truth.motion[holds])
     body = [sk.index(b) for b in SENSORED_BONES]
     off = np.degrees(quat_angle(q_exact[:, body], q_sloppy[:, body]))
-    assert 2.0 < off.max() < 5.0 * 8, off.max()  # up to 5 deg at each joint, compounded down the chains
+    assert np.all(off.max(axis=1) > 2.0) and off.max() < 5.0 * 8, off.max(axis=1)  # each pose; up to 5 deg a joint, compounded
     assert np.array_equal(sloppy.truth.motion, again.truth.motion)  # from the seed
     _p, q_t = forward_kinematics(sk, sloppy.truth.motion[: sloppy.tpose_frames])
     assert np.allclose(q_t[:, body], forward_kinematics(sk, exact.truth.motion[: exact.tpose_frames])[1][:, body])  # T as defined
