@@ -129,6 +129,50 @@ def test_the_pose_axes_give_each_6d_module_its_yaw_on_the_segment(demo: Take) ->
     assert after[shoulders].max() < 4.5, after
 
 
+def test_the_legs_heading_comes_from_the_poses_not_from_the_floor_field_in_9d(demo: Take) -> None:
+    # the floor's field disturbance (4 uT at the floor, nothing else off but the mountings) turns the leg modules'
+    # magnetic heading at the calibration spot by up to 10 deg on this seed (the feet most); a 9D calibration that kept
+    # it would start the take with the legs that far off and then watch VQF turn them away as the field averages out
+    sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0, mag_disturbance_ut=4.0), seed=2)
+    solver, _ = _solve(sim, sim.take_start)
+    cal = solver.calibration
+    legs = cal.floor_modules
+    assert list(np.asarray(SENSORED_BONES)[legs]) == ["RightUpLeg", "RightLeg", "RightFoot", "LeftUpLeg", "LeftLeg", "LeftFoot"]
+    assert cal.nine_d.all() and cal.mount_yaw_from_poses[legs].all()
+    turn = np.degrees(np.abs(cal.heading_turn))
+    assert turn[legs].max() > 5.0 and np.all(turn[~legs] == 0.0), turn
+    sk = sim.truth.skeleton
+    true_modules = quat_mul(forward_kinematics(sk, sim.truth.motion)[1][sim.take_start - 1, [sk.index(b) for b in SENSORED_BONES]], sim.mounting)
+    off = quat_mul(quat_mul(cal.left, solver.fusion.quats()), quat_conj(true_modules))  # solved vs true module, world
+    heading_err = np.degrees(np.abs((2 * np.arctan2(off[:, 2], off[:, 0]) + np.pi) % (2 * np.pi) - np.pi))
+    assert heading_err[legs].max() < 0.5, heading_err  # measured 0.24 (the left foot); kept in the mountings: 2.0-10.4
+    assert np.degrees(quat_angle(cal.mounting[legs], sim.mounting[legs])).max() < 0.5
+
+
+def test_the_fusion_turns_a_magnetic_heading_from_the_calibration_instant() -> None:
+    from axisbridge.solver.fusion import ModuleFusion
+
+    # two still flat modules in one field: the turn applies to the heading at the calibration instant of the replay
+    fusion = ModuleFusion(2, 1 / 120, use_mag=True)
+    n = 4 * 120
+    gyro = np.zeros((n, 2, 3))
+    accel = np.tile([0.0, 0.0, -1.0], (n, 2, 1))
+    mag = np.tile([20.0, 0.0, -40.0], (n, 2, 1))
+    mag[:, 1] = np.nan  # module 1 has no magnetometer: 6D
+    fusion.replay(gyro, accel, mag, 2 * 120)
+    before = fusion.quats()
+    fusion.turn_heading(np.array([np.radians(10.0), 0.0]))
+    after = fusion.quats()
+    assert np.degrees(quat_angle(after[0], before[0])) == pytest.approx(10.0, abs=0.01)
+    assert np.allclose(after[1], before[1])
+    turn_axis = quat_mul(after[0], quat_conj(before[0]))[1:]
+    assert abs(turn_axis[1]) == pytest.approx(np.linalg.norm(turn_axis))  # about BVH Y, the vertical
+    fusion.turn_heading(np.array([np.radians(10.0), 0.0]))  # from the calibration instant again, not on top
+    assert np.allclose(fusion.quats(), after)
+    with pytest.raises(ValueError, match="module 1: no magnetic heading"):
+        fusion.turn_heading(np.array([0.0, 0.1]))
+
+
 def test_two_modules_with_a_magnetometer_are_calibrated_as_6d_ones(demo: Take) -> None:
     # one common 9D frame needs 3 modules at least; fewer are each calibrated on their own, yaw from the poses included
     sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0), seed=3)
@@ -256,13 +300,14 @@ def test_the_hip_follows_a_walk_whose_feet_do_not_slide(walk: str, magnetometer:
     assert drift < 5.0, drift
 
 
-def test_hip_drift_round_a_room_meets_the_target_in_6d(laps: Take) -> None:
-    # realistic noise, seeds 0-2: measured 9.3, 4.4, 7.3 cm/min. In 9D a walk this short drifts more (16.6 cm/min
-    # over seeds 0-4 here against 5.3 over a minute: the 9D calibration's mountings, docs/benchmarks.md), and a
-    # straight line misses the target in both modes: docs/benchmarks.md, "Hip drift over 20 seeds"
+@pytest.mark.parametrize("magnetometer", [True, False], ids=["9d", "6d"])
+def test_hip_drift_round_a_room_meets_the_target(laps: Take, magnetometer: bool) -> None:
+    # realistic noise, seeds 0-2: measured 9D 8.1, 2.7, 8.7 cm/min (16.3, 11.6, 33.2 while the 9D calibration kept
+    # the legs' magnetic heading at the calibration spot), 6D 9.3, 4.4, 7.3. A straight line misses the target in
+    # both modes: docs/benchmarks.md, "Hip drift over 20 seeds"
     drift = []
     for seed in range(3):
-        sim = SensorSimulation(laps, noise="realistic", seed=seed, magnetometer=False)
+        sim = SensorSimulation(laps, noise="realistic", seed=seed, magnetometer=magnetometer)
         drift.append(_hip_drift(sim, _run(sim, BodySolver(sim.truth.skeleton))))
     assert np.mean(drift) <= 10.0 and max(drift) <= 12.0, drift
 

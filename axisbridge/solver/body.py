@@ -259,7 +259,7 @@ class BodySolver:
         leg = [b in LEG_BONES for b in self.bones]
         self.fusion = ModuleFusion(len(self.bones), self.frame_time, use_mag=use_mag,
                                    tau_mag=np.where(leg, TAU_MAG_LEGS, TAU_MAG), mag_gate_deg=np.where(leg, MAG_GATE_DEG_LEGS, np.inf))
-        self.calibration = Calibration(len(self.bones), self.frame_time, calibrate_seconds, facing_deg)
+        self.calibration = Calibration(len(self.bones), self.frame_time, calibrate_seconds, facing_deg, floor_modules=leg)
         self.multi_pose = multi_pose
         self.sequence = PoseSequence(len(self.bones), self.frame_time, self.calibration.needed)
         self.accel_bias = np.zeros((len(self.bones), 3))
@@ -392,13 +392,18 @@ class BodySolver:
             self.mag_offset = hard
         self.fusion.set_bias(seq.gyro_bias())  # from the T-pose and every pose held so far
         q_cal = self.fusion.replay(gyro, accel - bias, (mag - self.mag_offset) if self.use_mag else None, end - start + 1)
-        self.calibration.calibrate(q_cal, self.fusion.nine_d, seq.pose_rotations())
+        cal = self.calibration
+        cal.calibrate(q_cal, self.fusion.nine_d, seq.pose_rotations())
+        self.fusion.turn_heading(cal.heading_turn)
         self.fusion.set_attitude(q_cal)
         self.accel_bias = bias
         self.counters["calibration_poses"] = len(seq.poses)
-        log.info("%s: calibration refined with %d further pose(s); accelerometer bias up to %.0f mg; facing from %s", self.actor,
+        turned = np.flatnonzero(cal.heading_turn)
+        log.info("%s: calibration refined with %d further pose(s); accelerometer bias up to %.0f mg; facing from %s%s", self.actor,
                  len(seq.poses), 1e3 * float(np.abs(bias).max()),
-                 f"{self.calibration.facing_from_poses} rotation axes" if self.calibration.facing_from_poses else "the modules' mean")
+                 f"{cal.facing_from_poses} rotation axes" if cal.facing_from_poses else "the modules' mean",
+                 f"; {len(turned)} leg module(s)' magnetic heading set from the poses (up to "
+                 f"{np.degrees(np.abs(cal.heading_turn).max()):.1f} deg off at the calibration spot)" if len(turned) else "")
         return self.fusion.quats()
 
     def _compensation(self, module_pos_cm: np.ndarray, module_quats: np.ndarray) -> None:

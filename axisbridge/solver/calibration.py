@@ -32,6 +32,20 @@ poses observe it (functional calibration, :func:`facing_from_pose_rotations`):
 a segment turned about the body's lateral or forward axis shows, in its
 module's gyroscope, an axis that the no-yaw mounting places ``d`` off the
 body's axis.
+
+With a magnetometer (9D) every module's heading ``H_m`` is the one magnetic
+frame, so the T-pose observes the whole mounting, yaw included, but only as
+well as the field at the calibration spot is uniform. Near the floor it is
+not (reinforcement steel, pipes): the leg modules (``floor_modules``) can read
+their heading several degrees off there (the simulated suit's feet up to 9
+degrees) and the field they later walk through averages it out. So in 9D a
+leg module whose yaw on the segment the poses show is calibrated like a 6D
+one (mounting ``Y(psi) * S``), and the difference between its magnetic
+heading and the one the body's geometry gives it is handed back to the
+fusion as :attr:`Calibration.heading_turn`, to be removed from its fused
+heading (:meth:`axisbridge.solver.fusion.ModuleFusion.turn_heading`) rather
+than kept in the calibration; the common facing is read from the modules off
+the floor.
 """
 
 from __future__ import annotations
@@ -172,9 +186,12 @@ class Calibration:
         calibrate_seconds: how long the subject must stand still in the T-pose.
         facing_deg: the direction the subject faces in the T-pose, degrees
             about the vertical from the avatar's rest facing (BVH +Z, east).
+        floor_modules: per module, whether it sits near the floor (thigh, shank, foot), where
+            the magnetic field at the calibration spot is not trusted (module docstring).
     """
 
-    def __init__(self, n_modules: int, frame_time: float, calibrate_seconds: float = 2.0, facing_deg: float = 0.0) -> None:
+    def __init__(self, n_modules: int, frame_time: float, calibrate_seconds: float = 2.0, facing_deg: float = 0.0,
+                 floor_modules: Sequence[bool] | np.ndarray | None = None) -> None:
         if not calibrate_seconds > 0:
             raise ValueError(f"calibrate_seconds must be positive, got {calibrate_seconds!r}")
         self.n_modules = n_modules
@@ -192,8 +209,14 @@ class Calibration:
         self.count = 0
         self.facing_from_poses = 0
         """How many pose rotation axes fixed the common 9D heading at the last calibration (0: the modules' mean twist)."""
+        self.floor_modules = np.zeros(n_modules, dtype=bool) if floor_modules is None else np.asarray(floor_modules, dtype=bool)
+        if self.floor_modules.shape != (n_modules,):
+            raise ValueError(f"floor_modules: one flag per module ({n_modules}), got shape {self.floor_modules.shape}")
         self.mount_yaw_from_poses = np.zeros(n_modules, dtype=bool)
-        """Per 6D module: its yaw on the segment came from its rotation axes into the further poses (else 0)."""
+        """Per 6D module, and per 9D floor module: its yaw on the segment came from its rotation axes into the further poses."""
+        self.heading_turn = np.zeros(n_modules)
+        """Per module: the turn (rad, about BVH Y) its fused heading needs at the calibration instant to agree with its
+        segment's (nonzero only for 9D floor modules whose yaw came from the poses; module docstring)."""
         self._in_run = False
 
     def recalibrate(self) -> None:
@@ -238,6 +261,9 @@ class Calibration:
         rotation axis (with the no-yaw mounting) points ``psi`` off the body's lateral or forward
         axis (within :data:`MOUNT_YAW_WINDOW_DEG`) sits turned by ``psi`` about the segment's
         vertical: ``q_mount = Y(psi) * S``, ``H_m = T_Y * Y(psi)^-1 * Y(facing)^-1``.
+        In 9D ``H`` is read from the modules off the floor, and a floor module whose ``psi`` the
+        poses show gets ``q_mount = Y(psi) * S`` too, the rest of its twist (its magnetic
+        heading's error at the calibration spot) going to :attr:`heading_turn` (module docstring).
         """
         q = quat_normalize(q_fused)
         twist = twist_about_y(q)
@@ -247,41 +273,56 @@ class Calibration:
         m9 = np.zeros(len(q), dtype=bool) if nine_d is None else np.asarray(nine_d, dtype=bool)
         if np.count_nonzero(m9) < 3:
             m9 = np.zeros_like(m9)  # too few to share a frame: each module on its own, as in 6D
-        mount_yaw = yaw_quat(self._yaw_on_segments(quat_mul(facing, swing), ~m9, pose_rotations, facing_rad))
+        no_yaw_world = quat_mul(facing, swing)
+        psi, self.mount_yaw_from_poses = self._yaw_on_segments(no_yaw_world, ~m9, pose_rotations, facing_rad)
+        mount_yaw = yaw_quat(psi)
         self.mounting = quat_mul(mount_yaw, swing)
         self.right = quat_conj(self.mounting)
         self.left = quat_mul(quat_mul(facing, mount_yaw), quat_conj(twist))  # H_m^-1 = Y(facing) * Y(psi) * T^-1
         self.facing_from_poses = 0
+        self.heading_turn = np.zeros(len(q))
         if m9.any():
-            poses9 = [r[m9] for r in pose_rotations] if pose_rotations else None
-            common = yaw_quat(self._common_facing(q[m9], twist[m9], poses9))  # H * Y(facing)
+            upper = m9 & ~self.floor_modules
+            ref = upper if np.count_nonzero(upper) >= 3 else m9  # the facing from the modules off the floor
+            poses_ref = [r[ref] for r in pose_rotations] if pose_rotations else None
+            common_rad = self._common_facing(q[ref], twist[ref], poses_ref)  # H * Y(facing)
+            common = yaw_quat(common_rad)
             self.mounting[m9] = quat_mul(quat_conj(common), q[m9])
             self.right[m9] = quat_conj(self.mounting[m9])
             self.left[m9] = quat_mul(facing, quat_conj(common))
+            psi9, found = self._yaw_on_segments(no_yaw_world, m9 & self.floor_modules, pose_rotations, facing_rad)
+            if found.any():  # the segment's yaw from the poses; its magnetic heading's error goes back to the fusion
+                twist_rad = 2.0 * np.arctan2(twist[:, 2], twist[:, 0])
+                off = (twist_rad - common_rad - psi9 + np.pi) % (2 * np.pi) - np.pi
+                self.heading_turn[found] = -off[found]
+                self.mounting[found] = quat_mul(yaw_quat(psi9[found]), swing[found])
+                self.right[found] = quat_conj(self.mounting[found])
+                self.mount_yaw_from_poses |= found
         self.nine_d = m9
         self.calibrated = True
         self.pending = False
         self.count += 1
 
-    def _yaw_on_segments(self, no_yaw_world: np.ndarray, modules: np.ndarray,
-                         pose_rotations: Sequence[np.ndarray] | None, facing_rad: float) -> np.ndarray:
-        """(modules,) each selected module's yaw on its segment (rad) from its rotation axes into the poses, else 0.
+    @staticmethod
+    def _yaw_on_segments(no_yaw_world: np.ndarray, modules: np.ndarray, pose_rotations: Sequence[np.ndarray] | None,
+                         facing_rad: float) -> tuple[np.ndarray, np.ndarray]:
+        """Each selected module's yaw on its segment (rad) from its rotation axes into the poses (else 0), and where found.
 
         The yaw ``psi`` is unobserved in the T-pose (6D: attributed to the heading), but the module's own rotation
         axes, read with the no-yaw mounting (``no_yaw_world``: the modules in the T-pose as it has them), point
         ``psi`` off the body's axes.
         """
         yaw = np.zeros(len(no_yaw_world))
-        self.mount_yaw_from_poses = np.zeros(len(no_yaw_world), dtype=bool)
+        found_at = np.zeros(len(no_yaw_world), dtype=bool)
         if not pose_rotations:
-            return yaw
+            return yaw, found_at
         for k in np.flatnonzero(modules):
             found = facing_from_pose_rotations(no_yaw_world[k:k + 1], [r[k:k + 1] for r in pose_rotations], facing_rad,
                                                window_deg=MOUNT_YAW_WINDOW_DEG, min_axes=1)
             if found is not None:
                 yaw[k] = facing_rad - found[0]
-                self.mount_yaw_from_poses[k] = True
-        return yaw
+                found_at[k] = True
+        return yaw, found_at
 
     def _common_facing(self, q9: np.ndarray, twist9: np.ndarray, pose_rotations: Sequence[np.ndarray] | None) -> float:
         """The direction (rad about Y) the subject faced in the 9D modules' earth frame.

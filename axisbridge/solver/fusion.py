@@ -142,6 +142,7 @@ class ModuleFusion:
         self._near_at = np.zeros(n_modules)  # the last sample each module was near that attitude
         self._gap_samples = MAG_GATE_GAP_S / self.frame_time
         self._bias: np.ndarray | None = None
+        self._delta_at_cal = np.full(n_modules, np.nan)  # VQF's heading correction at the last replay's calibration instant
         self._settling = True
         self._quats = np.zeros((n_modules, 4))
         self._quats[:, 0] = 1.0
@@ -184,6 +185,7 @@ class ModuleFusion:
         """Forget every filter's state (orientation, bias) and the calibration attitude; back to settling."""
         self._bias = None
         self._up_ref = None
+        self._delta_at_cal[:] = np.nan
         for f in self._filters:
             f.resetState()
         self._settling = False
@@ -264,6 +266,7 @@ class ModuleFusion:
             key = "quat9D" if m is not None else "quat6D"
             out = f.updateBatch(g[:k], a[:k], m[:k] if m is not None else None)
             at[j] = out[key][-1]
+            self._delta_at_cal[j] = out["delta"][-1] if m is not None else np.nan
             last = at[j]
             f.setTauAcc(TAU_ACC)
             if k < n:
@@ -273,6 +276,29 @@ class ModuleFusion:
             self.nine_d[j] = m is not None
         self._settling = False
         return quat_mul(EARTH_TO_BVH, at)
+
+    def turn_heading(self, turn_rad: np.ndarray) -> None:
+        """Turn 9D modules' fused heading about the vertical, as the calibration asks (its ``heading_turn``).
+
+        Per module, ``turn_rad`` (rad about BVH Y; 0: left alone) is applied to its heading as it was at the
+        calibration instant of the last :meth:`replay` (VQF's magnetic heading correction ``delta`` set to the one it
+        had then, plus the turn; what the gyroscope turned it since is kept), and VQF's start-up averaging of the
+        magnetometer (a 1/n gain over every heading seen) ends for it, so that from here its heading follows the
+        magnetometer only through ``tau_mag``, away from the field at the calibration spot.
+
+        Raises:
+            ValueError: a turn for a module that the last replay fused without a magnetometer (or no replay yet).
+        """
+        turn = np.asarray(turn_rad, dtype=np.float64).reshape(self.n_modules)
+        for j in np.flatnonzero(turn):
+            if not np.isfinite(self._delta_at_cal[j]):
+                raise ValueError(f"module {j}: no magnetic heading to turn (not fused with a magnetometer in a replay)")
+            f = self._filters[j]
+            state = f.state
+            state["delta"] = float((self._delta_at_cal[j] + turn[j] + np.pi) % (2 * np.pi) - np.pi)
+            state["kMagInit"] = 0.0
+            f.state = state
+            self._quats[j] = f.getQuat9D()
 
     def quats(self) -> np.ndarray:
         """(modules, 4) the orientations after the last sample fused (update or replay), BVH axes."""
