@@ -67,8 +67,10 @@ the disturbance over more of the path (demo walk, 9D: sensor-induced hip drift 2
 cm/min over 5 seeds, docs/benchmarks.md) at the cost of about (residual vertical gyro bias x
 20 s) of heading: 0.4 deg at VQF's 0.02 deg/s after a still T-pose. Caveat: the simulated
 sessions last about 22 s, and VQF's first ``tau`` seconds after a reset average every heading
-seen (a 1/n gain), so that figure is mostly the start-up average; the steady 20 s constant has
-been checked for orientation error over 69 s (unchanged), not yet for drift.
+seen (a 1/n gain), so that figure is mostly the start-up average. Once the calibration poses
+show a leg module's yaw on its segment, its heading is set from the body's geometry and that
+average ends (:meth:`~axisbridge.solver.fusion.ModuleFusion.turn_heading`): from there the
+20 s constant alone carries it.
 """
 
 MAG_GATE_DEG_LEGS = 10.0

@@ -47,6 +47,13 @@ Frames and conventions:
   instead of a few seconds) and its disturbance rejection holds longer
   (docs/benchmarks.md: that is not where the gate's gain comes from).
 
+* A module's heading set from the calibration (:meth:`ModuleFusion.turn_heading`): in 9D the
+  floor's field at the calibration spot turns a leg module's magnetic heading by up to 10 deg,
+  and the field along the path averages it out; the calibration gives such a module its heading
+  from the body's geometry instead (:mod:`axisbridge.solver.calibration`), and the fusion turns
+  VQF's heading correction to it and ends VQF's start-up average, so that the magnetometer
+  corrects it only through ``tau_mag`` from there.
+
 Until :meth:`ModuleFusion.settle` is switched off the accelerometer time
 constant is short (``tau_acc_settle``) so the inclination converges within
 the first second of the calibration pose; afterwards VQF's default (3 s)
