@@ -149,6 +149,22 @@ def test_the_legs_heading_comes_from_the_poses_not_from_the_floor_field_in_9d(de
     assert np.degrees(quat_angle(cal.mounting[legs], sim.mounting[legs])).max() < 0.5
 
 
+@pytest.mark.parametrize("noise, poses", [("realistic-sloppy", ("T", "A", "S", "L")), ("realistic", ("T", "A", "S"))],
+                         ids=["loose-poses", "no-side-lean"])
+def test_the_legs_keep_their_magnetic_yaw_when_the_poses_cannot_be_trusted(demo: Take, noise: str, poses: tuple[str, ...]) -> None:
+    # poses taken up to 5 deg off at every joint give the legs' yaw worse than the magnetometer does (their own two
+    # axes disagree by more than AXIS_SD_TRUST_DEG); without the side lean no leg turns about a second axis to tell
+    from axisbridge.solver.calibration import AXIS_SD_TRUST_DEG
+
+    sim = SensorSimulation(demo.slice(0, 10), noise=noise, seed=1, calibration_poses=poses)
+    cal = _solve(sim, sim.take_start)[0].calibration
+    assert cal.nine_d.all() and not cal.heading_turn.any()
+    if "L" in poses:
+        assert cal.floor_axis_sd is not None and np.degrees(cal.floor_axis_sd) > AXIS_SD_TRUST_DEG
+    else:
+        assert cal.floor_axis_sd is None
+
+
 def test_the_fusion_turns_a_magnetic_heading_from_the_calibration_instant() -> None:
     from axisbridge.solver.fusion import ModuleFusion
 

@@ -81,6 +81,19 @@ MOUNT_YAW_SD_DEG = 5.0
 """The least standard deviation (deg) assumed for the modules' yaw on their segments when the mean of their twists is
 weighed against the pose axes: their twists may agree because the straps sit turned alike, not because they are right."""
 
+FLOOR_MAG_YAW_SD_DEG = 3.0
+"""The standard deviation (deg) assumed for a floor module's yaw on its segment read off its magnetometer in the T-pose:
+the field at the calibration spot near the floor (the simulated suit's leg modules: 2.4 deg rms, the feet up to 6 deg,
+realistic noise, seeds 0-4). Weighed against the yaw from the poses (:meth:`Calibration.calibrate`)."""
+
+AXIS_SD_MIN_DEG = 0.5
+"""The least standard deviation (deg) assumed for one pose rotation axis: the gyroscope's and the poses' own noise."""
+
+AXIS_SD_TRUST_DEG = 1.5
+"""The most (deg) one pose rotation axis of the legs may stray (pooled over their modules' own pairs of axes) for the
+poses' yaw to be weighed against the magnetometer's at all: exact poses give 0.3-0.9, a swaying subject 0.3-1.7, one
+who takes each joint up to 5 deg off 2.7-10 (realistic noise, seeds 0-4). Looser poses keep the magnetometer's yaw."""
+
 MOUNT_YAW_WINDOW_DEG = 25.0
 """How far (deg) a 6D module's rotation axis may point from the body's lateral or forward axis to be read as one: a
 mounting misaligned up to 15 deg about any axis turns it by less; 45 deg would confuse the two."""
@@ -214,6 +227,8 @@ class Calibration:
             raise ValueError(f"floor_modules: one flag per module ({n_modules}), got shape {self.floor_modules.shape}")
         self.mount_yaw_from_poses = np.zeros(n_modules, dtype=bool)
         """Per 6D module, and per 9D floor module: its yaw on the segment came from its rotation axes into the further poses."""
+        self.floor_axis_sd: float | None = None
+        """How far one pose rotation axis of the legs strayed at the last 9D calibration (rad; :meth:`_floor_weights`)."""
         self.heading_turn = np.zeros(n_modules)
         """Per module: the turn (rad, about BVH Y) its fused heading needs at the calibration instant to agree with its
         segment's (nonzero only for 9D floor modules whose yaw came from the poses; module docstring)."""
@@ -262,8 +277,10 @@ class Calibration:
         axis (within :data:`MOUNT_YAW_WINDOW_DEG`) sits turned by ``psi`` about the segment's
         vertical: ``q_mount = Y(psi) * S``, ``H_m = T_Y * Y(psi)^-1 * Y(facing)^-1``.
         In 9D ``H`` is read from the modules off the floor, and a floor module whose ``psi`` the
-        poses show gets ``q_mount = Y(psi) * S`` too, the rest of its twist (its magnetic
-        heading's error at the calibration spot) going to :attr:`heading_turn` (module docstring).
+        poses show weighs it against the yaw its magnetometer gives (``T_Y`` less ``H``), each by
+        the inverse of its variance (:meth:`_floor_weights`): the share of the difference given to
+        the poses' yaw is its magnetic heading's error at the calibration spot, and goes to
+        :attr:`heading_turn` rather than into the mounting (module docstring).
         """
         q = quat_normalize(q_fused)
         twist = twist_about_y(q)
@@ -274,30 +291,35 @@ class Calibration:
         if np.count_nonzero(m9) < 3:
             m9 = np.zeros_like(m9)  # too few to share a frame: each module on its own, as in 6D
         no_yaw_world = quat_mul(facing, swing)
-        psi, self.mount_yaw_from_poses = self._yaw_on_segments(no_yaw_world, ~m9, pose_rotations, facing_rad)
+        psi, self.mount_yaw_from_poses, _, _ = self._yaw_on_segments(no_yaw_world, ~m9, pose_rotations, facing_rad)
         mount_yaw = yaw_quat(psi)
         self.mounting = quat_mul(mount_yaw, swing)
         self.right = quat_conj(self.mounting)
         self.left = quat_mul(quat_mul(facing, mount_yaw), quat_conj(twist))  # H_m^-1 = Y(facing) * Y(psi) * T^-1
         self.facing_from_poses = 0
         self.heading_turn = np.zeros(len(q))
+        self.floor_axis_sd = None
         if m9.any():
+            psi9, found, n_axes, spread = self._yaw_on_segments(no_yaw_world, m9 & self.floor_modules, pose_rotations, facing_rad)
+            w = self._floor_weights(n_axes, spread, found)
+            turned = w > 0.0
             upper = m9 & ~self.floor_modules
-            ref = upper if np.count_nonzero(upper) >= 3 else m9  # the facing from the modules off the floor
+            # the facing from the modules off the floor, once the legs' yaw comes from the poses (else every module's
+            # twist and axes, which their number makes worth the floor's error: docs/benchmarks.md)
+            ref = upper if turned.any() and np.count_nonzero(upper) >= 3 else m9
             poses_ref = [r[ref] for r in pose_rotations] if pose_rotations else None
             common_rad = self._common_facing(q[ref], twist[ref], poses_ref)  # H * Y(facing)
             common = yaw_quat(common_rad)
             self.mounting[m9] = quat_mul(quat_conj(common), q[m9])
             self.right[m9] = quat_conj(self.mounting[m9])
             self.left[m9] = quat_mul(facing, quat_conj(common))
-            psi9, found = self._yaw_on_segments(no_yaw_world, m9 & self.floor_modules, pose_rotations, facing_rad)
-            if found.any():  # the segment's yaw from the poses; its magnetic heading's error goes back to the fusion
+            if turned.any():  # the poses' share of the yaw; that of the magnetic heading's error goes back to the fusion
                 twist_rad = 2.0 * np.arctan2(twist[:, 2], twist[:, 0])
-                off = (twist_rad - common_rad - psi9 + np.pi) % (2 * np.pi) - np.pi
-                self.heading_turn[found] = -off[found]
-                self.mounting[found] = quat_mul(yaw_quat(psi9[found]), swing[found])
-                self.right[found] = quat_conj(self.mounting[found])
-                self.mount_yaw_from_poses |= found
+                off = (twist_rad - common_rad - psi9 + np.pi) % (2 * np.pi) - np.pi  # magnetic yaw less the poses'
+                self.heading_turn[turned] = -w[turned] * off[turned]
+                self.mounting[turned] = quat_mul(yaw_quat(psi9[turned] + (1.0 - w[turned]) * off[turned]), swing[turned])
+                self.right[turned] = quat_conj(self.mounting[turned])
+                self.mount_yaw_from_poses |= turned
         self.nine_d = m9
         self.calibrated = True
         self.pending = False
@@ -305,24 +327,50 @@ class Calibration:
 
     @staticmethod
     def _yaw_on_segments(no_yaw_world: np.ndarray, modules: np.ndarray, pose_rotations: Sequence[np.ndarray] | None,
-                         facing_rad: float) -> tuple[np.ndarray, np.ndarray]:
-        """Each selected module's yaw on its segment (rad) from its rotation axes into the poses (else 0), and where found.
+                         facing_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Each selected module's yaw on its segment (rad) from its rotation axes into the poses (else 0), where found,
+        from how many axes, and their spread (rad, the robust standard deviation of one axis; 0 from a single axis).
 
         The yaw ``psi`` is unobserved in the T-pose (6D: attributed to the heading), but the module's own rotation
         axes, read with the no-yaw mounting (``no_yaw_world``: the modules in the T-pose as it has them), point
         ``psi`` off the body's axes.
         """
-        yaw = np.zeros(len(no_yaw_world))
-        found_at = np.zeros(len(no_yaw_world), dtype=bool)
+        n = len(no_yaw_world)
+        yaw, spread = np.zeros(n), np.zeros(n)
+        found_at, n_axes = np.zeros(n, dtype=bool), np.zeros(n, dtype=np.intp)
         if not pose_rotations:
-            return yaw, found_at
+            return yaw, found_at, n_axes, spread
         for k in np.flatnonzero(modules):
             found = facing_from_pose_rotations(no_yaw_world[k:k + 1], [r[k:k + 1] for r in pose_rotations], facing_rad,
                                                window_deg=MOUNT_YAW_WINDOW_DEG, min_axes=1)
             if found is not None:
                 yaw[k] = facing_rad - found[0]
                 found_at[k] = True
-        return yaw, found_at
+                n_axes[k] = found[1]
+                spread[k] = found[2] * np.sqrt(found[1])
+        return yaw, found_at, n_axes, spread
+
+    def _floor_weights(self, n_axes: np.ndarray, spread: np.ndarray, found: np.ndarray) -> np.ndarray:
+        """Per floor module, the weight (0..1) of its yaw from the poses against the one from its magnetometer.
+
+        Inverse variances: the magnetometer's yaw :data:`FLOOR_MAG_YAW_SD_DEG`; the poses' ``sd_axis / sqrt(axes)``,
+        ``sd_axis`` being how far one axis strays, pooled over the floor modules that turned about two axes (the
+        S squat and the L lean): the difference of a module's own axes, which neither its mounting nor its magnetic
+        heading enters; at least :data:`AXIS_SD_MIN_DEG`. Exact poses give the poses' yaw 0.96-0.98 of the weight.
+        No module turned about two axes (the vendor's T, A, S alone), or ``sd_axis`` over :data:`AXIS_SD_TRUST_DEG`
+        (a subject who takes the poses a few degrees off, whose axes give the legs' yaw worse than the magnetometer
+        does: docs/benchmarks.md): weight 0, the magnetometer's yaw kept.
+        """
+        several = found & (n_axes >= 2)
+        if not several.any():
+            return np.zeros(len(found))
+        sd_axis = max(float(np.sqrt(np.mean(spread[several] ** 2))), float(np.radians(AXIS_SD_MIN_DEG)))
+        self.floor_axis_sd = sd_axis
+        if sd_axis > np.radians(AXIS_SD_TRUST_DEG):
+            return np.zeros(len(found))
+        var_poses = sd_axis**2 / np.maximum(n_axes, 1)
+        var_mag = float(np.radians(FLOOR_MAG_YAW_SD_DEG)) ** 2
+        return np.where(found, var_mag / (var_mag + var_poses), 0.0)
 
     def _common_facing(self, q9: np.ndarray, twist9: np.ndarray, pose_rotations: Sequence[np.ndarray] | None) -> float:
         """The direction (rad about Y) the subject faced in the 9D modules' earth frame.
