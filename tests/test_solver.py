@@ -138,7 +138,7 @@ def test_the_legs_heading_comes_from_the_poses_not_from_the_floor_field_in_9d(de
     cal = solver.calibration
     legs = cal.floor_modules
     assert list(np.asarray(SENSORED_BONES)[legs]) == ["RightUpLeg", "RightLeg", "RightFoot", "LeftUpLeg", "LeftLeg", "LeftFoot"]
-    assert cal.nine_d.all() and cal.mount_yaw_from_poses[legs].all()
+    assert cal.nine_d.all() and cal.mount_yaw_from_poses[legs].all() and solver.stats()["legs_heading_from_poses"] == 6
     turn = np.degrees(np.abs(cal.heading_turn))
     assert turn[legs].max() > 5.0 and np.all(turn[~legs] == 0.0), turn
     sk = sim.truth.skeleton
@@ -157,8 +157,9 @@ def test_the_legs_keep_their_magnetic_yaw_when_the_poses_cannot_be_trusted(demo:
     from axisbridge.solver.calibration import AXIS_SD_TRUST_DEG
 
     sim = SensorSimulation(demo.slice(0, 10), noise=noise, seed=1, calibration_poses=poses)
-    cal = _solve(sim, sim.take_start)[0].calibration
-    assert cal.nine_d.all() and not cal.heading_turn.any()
+    solver = _solve(sim, sim.take_start)[0]
+    cal = solver.calibration
+    assert cal.nine_d.all() and not cal.heading_turn.any() and solver.stats()["legs_heading_from_poses"] == 0
     if "L" in poses:
         assert cal.floor_axis_sd is not None and np.degrees(cal.floor_axis_sd) > AXIS_SD_TRUST_DEG
     else:

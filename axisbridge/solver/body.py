@@ -307,7 +307,8 @@ class BodySolver:
         self.sequence.reset()
 
     def stats(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"solver": self.state, **self.counters, "modules_seen": int(self._seen.sum())}
+        out: dict[str, Any] = {"solver": self.state, **self.counters, "modules_seen": int(self._seen.sum()),
+                               "legs_heading_from_poses": int(self.calibration.heading_from_poses.sum())}
         return out
 
     # ------------------------------------------------------------------ input
@@ -400,7 +401,7 @@ class BodySolver:
         self.fusion.set_attitude(q_cal)
         self.accel_bias = bias
         self.counters["calibration_poses"] = len(seq.poses)
-        turned = np.flatnonzero(cal.heading_turn)
+        turned = np.flatnonzero(cal.heading_from_poses)
         log.info("%s: calibration refined with %d further pose(s); accelerometer bias up to %.0f mg; facing from %s%s", self.actor,
                  len(seq.poses), 1e3 * float(np.abs(bias).max()),
                  f"{cal.facing_from_poses} rotation axes" if cal.facing_from_poses else "the modules' mean",
