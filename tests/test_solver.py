@@ -149,11 +149,12 @@ def test_the_legs_heading_comes_from_the_poses_not_from_the_floor_field_in_9d(de
     assert np.degrees(quat_angle(cal.mounting[legs], sim.mounting[legs])).max() < 0.5
 
 
-@pytest.mark.parametrize("noise, poses", [("realistic-sloppy", ("T", "A", "S", "L")), ("realistic", ("T", "A", "S"))],
-                         ids=["loose-poses", "no-side-lean"])
+@pytest.mark.parametrize("noise, poses", [("realistic-sloppy", ("T", "A", "S", "L")), ("realistic", ("T", "A", "S")),
+                                         ("realistic", ("T", "A", "S", "A", "S"))], ids=["loose-poses", "no-side-lean", "squat-twice"])
 def test_the_legs_keep_their_magnetic_yaw_when_the_poses_cannot_be_trusted(demo: Take, noise: str, poses: tuple[str, ...]) -> None:
     # poses taken up to 5 deg off at every joint give the legs' yaw worse than the magnetometer does (their own two
-    # axes disagree by more than AXIS_SD_TRUST_DEG); without the side lean no leg turns about a second axis to tell
+    # axes disagree by more than AXIS_SD_TRUST_DEG); without the side lean no leg turns about a second axis to tell,
+    # and a squat taken twice gives two readings of one axis, which agree whatever its error
     from axisbridge.solver.calibration import AXIS_SD_TRUST_DEG
 
     sim = SensorSimulation(demo.slice(0, 10), noise=noise, seed=1, calibration_poses=poses)
@@ -175,19 +176,28 @@ def test_the_fusion_turns_a_magnetic_heading_from_the_calibration_instant() -> N
     gyro = np.zeros((n, 2, 3))
     accel = np.tile([0.0, 0.0, -1.0], (n, 2, 1))
     mag = np.tile([20.0, 0.0, -40.0], (n, 2, 1))
+    mag[n // 2:, 0] = [20.0 * np.cos(np.radians(30.0)), 20.0 * np.sin(np.radians(30.0)), -40.0]  # after the instant: a turned field
     mag[:, 1] = np.nan  # module 1 has no magnetometer: 6D
-    fusion.replay(gyro, accel, mag, 2 * 120)
-    before = fusion.quats()
+    at_calibration = fusion.replay(gyro, accel, mag, n // 2)
+    end = fusion.quats()
+    assert np.degrees(quat_angle(end[0], at_calibration[0])) > 1.0  # VQF began to follow the turned field
     fusion.turn_heading(np.array([np.radians(10.0), 0.0]))
     after = fusion.quats()
-    assert np.degrees(quat_angle(after[0], before[0])) == pytest.approx(10.0, abs=0.01)
-    assert np.allclose(after[1], before[1])
-    turn_axis = quat_mul(after[0], quat_conj(before[0]))[1:]
-    assert abs(turn_axis[1]) == pytest.approx(np.linalg.norm(turn_axis))  # about BVH Y, the vertical
+    assert np.degrees(quat_angle(after[0], at_calibration[0])) == pytest.approx(10.0, abs=0.01)  # from the instant
+    assert np.allclose(after[1], end[1])
+    turn = quat_mul(after[0], quat_conj(at_calibration[0]))
+    turn *= np.sign(turn[0])
+    assert turn[2] > 0 and turn[2] == pytest.approx(np.linalg.norm(turn[1:]))  # +10 deg about BVH Y, the vertical
     fusion.turn_heading(np.array([np.radians(10.0), 0.0]))  # from the calibration instant again, not on top
     assert np.allclose(fusion.quats(), after)
     with pytest.raises(ValueError, match="module 1: no magnetic heading"):
         fusion.turn_heading(np.array([0.0, 0.1]))
+    with pytest.raises(ValueError, match="finite"):
+        fusion.turn_heading(np.array([np.nan, 0.0]))
+    assert np.allclose(fusion.quats(), after)  # a refused turn changes nothing
+    fusion.update(gyro[0], accel[0], mag[-1])
+    with pytest.raises(ValueError, match="right after a replay"):
+        fusion.turn_heading(np.array([0.1, 0.0]))
 
 
 def test_two_modules_with_a_magnetometer_are_calibrated_as_6d_ones(demo: Take) -> None:

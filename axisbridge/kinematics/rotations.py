@@ -21,6 +21,7 @@ import numpy as np
 
 __all__ = [
     "ORDERS",
+    "wrap_angle",
     "check_order",
     "euler_to_quat",
     "quat_to_euler",
@@ -345,6 +346,11 @@ def quat_from_rotvec(r: np.ndarray) -> np.ndarray:
     # sin(half)/angle, with its limit 1/2 at 0
     k = np.where(angle > 1e-12, np.sin(half) / np.where(angle > 1e-12, angle, 1.0), 0.5 - angle**2 / 48.0)
     return np.concatenate((np.cos(half)[..., None], r * k[..., None]), axis=-1)
+
+
+def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:
+    """Angle(s) in radians wrapped into [-pi, pi)."""
+    return (np.asarray(angle_rad, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
 
 
 def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -68,7 +68,8 @@ cm/min over 5 seeds, docs/benchmarks.md) at the cost of about (residual vertical
 20 s) of heading: 0.4 deg at VQF's 0.02 deg/s after a still T-pose. Caveat: the simulated
 sessions last about 22 s, and VQF's first ``tau`` seconds after a reset average every heading
 seen (a 1/n gain), so that figure is mostly the start-up average. Once the calibration poses
-show a leg module's yaw on its segment, its heading is set from the body's geometry and that
+give a leg module its yaw on the segment (when they can be trusted: docs/solver.md, step 3), its
+heading is turned by the poses' share of its magnetic error at the calibration spot and that
 average ends (:meth:`~axisbridge.solver.fusion.ModuleFusion.turn_heading`): from there the
 20 s constant alone carries it.
 """
@@ -397,7 +398,7 @@ class BodySolver:
         q_cal = self.fusion.replay(gyro, accel - bias, (mag - self.mag_offset) if self.use_mag else None, end - start + 1)
         cal = self.calibration
         cal.calibrate(q_cal, self.fusion.nine_d, seq.pose_rotations())
-        self.fusion.turn_heading(cal.heading_turn)
+        self.fusion.turn_heading(cal.heading_turn, cal.heading_from_poses)
         self.fusion.set_attitude(q_cal)
         self.accel_bias = bias
         self.counters["calibration_poses"] = len(seq.poses)

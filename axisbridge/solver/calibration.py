@@ -38,7 +38,7 @@ frame, so the T-pose observes the whole mounting, yaw included, but only as
 well as the field at the calibration spot is uniform. Near the floor it is
 not (reinforcement steel, pipes): the leg modules (``floor_modules``) can read
 their heading several degrees off there (the simulated suit's feet up to 9
-degrees) and the field they later walk through averages it out. So in 9D a
+degrees, up to 10 on some seeds) and the field they later walk through averages it out. So in 9D a
 leg module whose yaw on the segment the poses show is calibrated like a 6D
 one (mounting ``Y(psi) * S``), and the difference between its magnetic
 heading and the one the body's geometry gives it is handed back to the
@@ -51,12 +51,23 @@ the floor.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
-from axisbridge.kinematics.rotations import quat_conj, quat_from_rotvec, quat_mul, quat_normalize, quat_rotate, quat_to_dcm, quat_to_rotvec
+from axisbridge.kinematics.rotations import (
+    quat_conj,
+    quat_from_rotvec,
+    quat_mul,
+    quat_normalize,
+    quat_rotate,
+    quat_to_dcm,
+    quat_to_rotvec,
+    wrap_angle,
+)
 
-__all__ = ["StillnessDetector", "Calibration", "twist_about_y", "yaw_quat", "facing_from_pose_rotations"]
+__all__ = ["StillnessDetector", "Calibration", "twist_about_y", "twist_angle", "yaw_quat", "facing_from_pose_rotations",
+           "pose_axis_offsets"]
 
 
 def yaw_quat(angle_rad: np.ndarray | float) -> np.ndarray:
@@ -75,6 +86,12 @@ def twist_about_y(q: np.ndarray) -> np.ndarray:
     t[..., 0] = q[..., 0]
     t[..., 2] = q[..., 2]
     return quat_normalize(t)
+
+
+def twist_angle(q: np.ndarray) -> np.ndarray:
+    """The angle (rad) of the twist about Y of ``q`` (:func:`twist_about_y`), in (-pi, pi]."""
+    q = np.asarray(q, dtype=np.float64)
+    return wrap_angle(2.0 * np.arctan2(q[..., 2], q[..., 0]))
 
 
 MOUNT_YAW_SD_DEG = 5.0
@@ -127,8 +144,24 @@ def facing_from_pose_rotations(q_tpose: np.ndarray, pose_rotations: Sequence[np.
         ``(facing_rad, axes_used, standard_error_rad)``: the median over the usable axes and its
         standard error (from their median absolute deviation), or None.
     """
+    d, _ = pose_axis_offsets(q_tpose, pose_rotations, prior_rad, min_angle_deg, max_tilt_deg, window_deg)
+    if len(d) < min_axes:
+        return None
+    centre, spread = _median_and_spread(d)
+    return float(prior_rad + centre), len(d), spread / np.sqrt(len(d))
+
+
+def pose_axis_offsets(q_tpose: np.ndarray, pose_rotations: Sequence[np.ndarray], prior_rad: float, min_angle_deg: float = 10.0,
+                      max_tilt_deg: float = 30.0, window_deg: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+    """The usable rotation axes of :func:`facing_from_pose_rotations` (same arguments), one value per axis.
+
+    Returns:
+        ``(offset_rad, lateral)``: how far (rad) the facing each axis shows lies from ``prior_rad``, and
+        whether the axis was read as the body's lateral one (else its forward one).
+    """
     q_t = np.asarray(q_tpose, dtype=np.float64)
-    found: list[float] = []
+    offsets: list[float] = []
+    lateral: list[bool] = []
     half_window = np.radians(window_deg)
     for rotation in pose_rotations:
         rotvec = quat_to_rotvec(np.asarray(rotation, dtype=np.float64))
@@ -138,16 +171,31 @@ def facing_from_pose_rotations(q_tpose: np.ndarray, pose_rotations: Sequence[np.
         usable = (angle > np.radians(min_angle_deg)) & (horizontal > np.cos(np.radians(max_tilt_deg)))
         for ax, az in axis[usable][:, [0, 2]]:
             # +Z turned by f about Y is (sin f, 0, cos f) (forward), +X is (cos f, 0, -sin f) (lateral)
-            for facing in (np.arctan2(-az, ax), np.arctan2(ax, az)):
+            for is_lateral, facing in ((True, np.arctan2(-az, ax)), (False, np.arctan2(ax, az))):
                 d = (facing - prior_rad + 0.5 * np.pi) % np.pi - 0.5 * np.pi  # an axis has no sign: modulo 180 deg
                 if abs(d) < half_window:
-                    found.append(float(d))
-    if len(found) < min_axes:
-        return None
-    d = np.asarray(found)
+                    offsets.append(float(d))
+                    lateral.append(is_lateral)
+    return np.asarray(offsets, dtype=np.float64), np.asarray(lateral, dtype=bool)
+
+
+def _median_and_spread(d: np.ndarray) -> tuple[float, float]:
+    """The median of ``d`` and the robust standard deviation of one value about it (1.4826 x the median absolute deviation)."""
     centre = float(np.median(d))
-    spread = 1.4826 * float(np.median(np.abs(d - centre)))  # the robust standard deviation of one axis
-    return float(prior_rad + centre), len(found), spread / np.sqrt(len(found))
+    return centre, 1.4826 * float(np.median(np.abs(d - centre)))
+
+
+class SegmentYaws(NamedTuple):
+    """Per module, its yaw on the segment from its own rotation axes into the poses (:meth:`Calibration._yaw_on_segments`)."""
+
+    yaw: np.ndarray
+    """(modules,) rad; 0 where not found"""
+    found: np.ndarray
+    """(modules,) bool: at least one usable axis"""
+    both_axes: np.ndarray
+    """(modules,) bool: it turned about the body's lateral axis (the squat) and about its forward one (the side lean)"""
+    spread: np.ndarray
+    """(modules,) rad: the robust standard deviation of one of its axes (0 from a single axis)"""
 
 
 class StillnessDetector:
@@ -230,7 +278,9 @@ class Calibration:
         self.heading_from_poses = np.zeros(n_modules, dtype=bool)
         """Per module: a 9D floor module whose yaw (and heading, :attr:`heading_turn`) came from the poses at the last calibration."""
         self.floor_axis_sd: float | None = None
-        """How far one pose rotation axis of the legs strayed at the last 9D calibration (rad; :meth:`_floor_weights`)."""
+        """How far one pose rotation axis of the legs strayed at the last 9D calibration (rad, at least
+        :data:`AXIS_SD_MIN_DEG`; :meth:`_floor_weights`). None when no leg module turned about both the body's lateral
+        and forward axes (T-pose or T, A, S alone, or 6D)."""
         self.heading_turn = np.zeros(n_modules)
         """Per module: the turn (rad, about BVH Y) its fused heading needs at the calibration instant to agree with its
         segment's (nonzero only for 9D floor modules whose yaw came from the poses; module docstring)."""
@@ -278,11 +328,12 @@ class Calibration:
         rotation axis (with the no-yaw mounting) points ``psi`` off the body's lateral or forward
         axis (within :data:`MOUNT_YAW_WINDOW_DEG`) sits turned by ``psi`` about the segment's
         vertical: ``q_mount = Y(psi) * S``, ``H_m = T_Y * Y(psi)^-1 * Y(facing)^-1``.
-        In 9D ``H`` is read from the modules off the floor, and a floor module whose ``psi`` the
-        poses show weighs it against the yaw its magnetometer gives (``T_Y`` less ``H``), each by
-        the inverse of its variance (:meth:`_floor_weights`): the share of the difference given to
-        the poses' yaw is its magnetic heading's error at the calibration spot, and goes to
-        :attr:`heading_turn` rather than into the mounting (module docstring).
+        In 9D a floor module whose ``psi`` the poses show weighs it against the yaw its
+        magnetometer gives (``T_Y`` less ``H``), each by the inverse of its variance
+        (:meth:`_floor_weights`): the share of the difference given to the poses' yaw is its
+        magnetic heading's error at the calibration spot, and goes to :attr:`heading_turn` rather
+        than into the mounting (module docstring); ``H`` is then read from the modules off the
+        floor (if 3 or more; with no floor module turned, from every 9D module as before).
         """
         q = quat_normalize(q_fused)
         twist = twist_about_y(q)
@@ -293,8 +344,9 @@ class Calibration:
         if np.count_nonzero(m9) < 3:
             m9 = np.zeros_like(m9)  # too few to share a frame: each module on its own, as in 6D
         no_yaw_world = quat_mul(facing, swing)
-        psi, self.mount_yaw_from_poses, _, _ = self._yaw_on_segments(no_yaw_world, ~m9, pose_rotations, facing_rad)
-        mount_yaw = yaw_quat(psi)
+        own = self._yaw_on_segments(no_yaw_world, ~m9, pose_rotations, facing_rad)
+        self.mount_yaw_from_poses = own.found
+        mount_yaw = yaw_quat(own.yaw)
         self.mounting = quat_mul(mount_yaw, swing)
         self.right = quat_conj(self.mounting)
         self.left = quat_mul(quat_mul(facing, mount_yaw), quat_conj(twist))  # H_m^-1 = Y(facing) * Y(psi) * T^-1
@@ -303,8 +355,8 @@ class Calibration:
         self.heading_from_poses = np.zeros(len(q), dtype=bool)
         self.floor_axis_sd = None
         if m9.any():
-            psi9, found, n_axes, spread = self._yaw_on_segments(no_yaw_world, m9 & self.floor_modules, pose_rotations, facing_rad)
-            w = self._floor_weights(n_axes, spread, found)
+            floor = self._yaw_on_segments(no_yaw_world, m9 & self.floor_modules, pose_rotations, facing_rad)
+            w, self.floor_axis_sd = self._floor_weights(floor)
             turned = w > 0.0
             upper = m9 & ~self.floor_modules
             # the facing from the modules off the floor, once the legs' yaw comes from the poses (else every module's
@@ -317,10 +369,9 @@ class Calibration:
             self.right[m9] = quat_conj(self.mounting[m9])
             self.left[m9] = quat_mul(facing, quat_conj(common))
             if turned.any():  # the poses' share of the yaw; that of the magnetic heading's error goes back to the fusion
-                twist_rad = 2.0 * np.arctan2(twist[:, 2], twist[:, 0])
-                off = (twist_rad - common_rad - psi9 + np.pi) % (2 * np.pi) - np.pi  # magnetic yaw less the poses'
+                off = wrap_angle(twist_angle(twist) - common_rad - floor.yaw)  # the magnetometer's yaw less the poses'
                 self.heading_turn[turned] = -w[turned] * off[turned]
-                self.mounting[turned] = quat_mul(yaw_quat(psi9[turned] + (1.0 - w[turned]) * off[turned]), swing[turned])
+                self.mounting[turned] = quat_mul(yaw_quat(floor.yaw[turned] + (1.0 - w[turned]) * off[turned]), swing[turned])
                 self.right[turned] = quat_conj(self.mounting[turned])
                 self.mount_yaw_from_poses |= turned
                 self.heading_from_poses = turned
@@ -331,50 +382,51 @@ class Calibration:
 
     @staticmethod
     def _yaw_on_segments(no_yaw_world: np.ndarray, modules: np.ndarray, pose_rotations: Sequence[np.ndarray] | None,
-                         facing_rad: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Each selected module's yaw on its segment (rad) from its rotation axes into the poses (else 0), where found,
-        from how many axes, and their spread (rad, the robust standard deviation of one axis; 0 from a single axis).
+                         facing_rad: float) -> SegmentYaws:
+        """Each selected module's yaw on its segment from its own rotation axes into the poses.
 
         The yaw ``psi`` is unobserved in the T-pose (6D: attributed to the heading), but the module's own rotation
         axes, read with the no-yaw mounting (``no_yaw_world``: the modules in the T-pose as it has them), point
-        ``psi`` off the body's axes.
+        ``psi`` off the body's axes: the median over its axes.
         """
         n = len(no_yaw_world)
-        yaw, spread = np.zeros(n), np.zeros(n)
-        found_at, n_axes = np.zeros(n, dtype=bool), np.zeros(n, dtype=np.intp)
+        out = SegmentYaws(np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool), np.zeros(n))
         if not pose_rotations:
-            return yaw, found_at, n_axes, spread
+            return out
         for k in np.flatnonzero(modules):
-            found = facing_from_pose_rotations(no_yaw_world[k:k + 1], [r[k:k + 1] for r in pose_rotations], facing_rad,
-                                               window_deg=MOUNT_YAW_WINDOW_DEG, min_axes=1)
-            if found is not None:
-                yaw[k] = facing_rad - found[0]
-                found_at[k] = True
-                n_axes[k] = found[1]
-                spread[k] = found[2] * np.sqrt(found[1])
-        return yaw, found_at, n_axes, spread
+            d, lateral = pose_axis_offsets(no_yaw_world[k:k + 1], [r[k:k + 1] for r in pose_rotations], facing_rad,
+                                           window_deg=MOUNT_YAW_WINDOW_DEG)
+            if len(d):
+                centre, out.spread[k] = _median_and_spread(d)
+                out.yaw[k] = -centre
+                out.found[k] = True
+                out.both_axes[k] = bool(lateral.any() and not lateral.all())
+        return out
 
-    def _floor_weights(self, n_axes: np.ndarray, spread: np.ndarray, found: np.ndarray) -> np.ndarray:
-        """Per floor module, the weight (0..1) of its yaw from the poses against the one from its magnetometer.
+    @staticmethod
+    def _floor_weights(floor: SegmentYaws) -> tuple[np.ndarray, float | None]:
+        """Per floor module, the weight (0..1) of its yaw from the poses against the one from its magnetometer, and
+        ``sd_axis`` (rad; None if no module turned about both axes).
 
-        Inverse variances: the magnetometer's yaw :data:`FLOOR_MAG_YAW_SD_DEG`; the poses' ``sd_axis / sqrt(axes)``,
-        ``sd_axis`` being how far one axis strays, pooled over the floor modules that turned about two axes (the
-        S squat and the L lean): the difference of a module's own axes, which neither its mounting nor its magnetic
-        heading enters; at least :data:`AXIS_SD_MIN_DEG`. Exact poses give the poses' yaw 0.96-0.98 of the weight.
-        No module turned about two axes (the vendor's T, A, S alone), or ``sd_axis`` over :data:`AXIS_SD_TRUST_DEG`
-        (a subject who takes the poses a few degrees off, whose axes give the legs' yaw worse than the magnetometer
-        does: docs/benchmarks.md): weight 0, the magnetometer's yaw kept.
+        Inverse variances: the magnetometer's yaw :data:`FLOOR_MAG_YAW_SD_DEG`; the poses' ``sd_axis / sqrt(2)``
+        (``sd_axis`` alone for a module with one axis, the feet), ``sd_axis`` being how far one axis strays, pooled
+        over the floor modules that turned about the body's lateral axis (the S squat) and its forward one (the L
+        lean): the difference of a module's own axes, which neither its mounting nor its magnetic heading enters;
+        at least :data:`AXIS_SD_MIN_DEG`. Exact poses give the poses' yaw 0.96-0.98 of the weight. No module turned
+        about both axes (the vendor's T, A, S alone, or one pose taken twice), or ``sd_axis`` over
+        :data:`AXIS_SD_TRUST_DEG` (a subject who takes the poses a few degrees off, whose axes give the legs' yaw
+        worse than the magnetometer does: docs/benchmarks.md): weight 0, the magnetometer's yaw kept.
         """
-        several = found & (n_axes >= 2)
-        if not several.any():
-            return np.zeros(len(found))
-        sd_axis = max(float(np.sqrt(np.mean(spread[several] ** 2))), float(np.radians(AXIS_SD_MIN_DEG)))
-        self.floor_axis_sd = sd_axis
+        both = floor.found & floor.both_axes
+        none = np.zeros(len(floor.found))
+        if not both.any():
+            return none, None
+        sd_axis = max(float(np.sqrt(np.mean(floor.spread[both] ** 2))), float(np.radians(AXIS_SD_MIN_DEG)))
         if sd_axis > np.radians(AXIS_SD_TRUST_DEG):
-            return np.zeros(len(found))
-        var_poses = sd_axis**2 / np.maximum(n_axes, 1)
+            return none, sd_axis
+        var_poses = sd_axis**2 / np.where(floor.both_axes, 2.0, 1.0)
         var_mag = float(np.radians(FLOOR_MAG_YAW_SD_DEG)) ** 2
-        return np.where(found, var_mag / (var_mag + var_poses), 0.0)
+        return np.where(floor.found, var_mag / (var_mag + var_poses), 0.0), sd_axis
 
     def _common_facing(self, q9: np.ndarray, twist9: np.ndarray, pose_rotations: Sequence[np.ndarray] | None) -> float:
         """The direction (rad about Y) the subject faced in the 9D modules' earth frame.
@@ -384,13 +436,13 @@ class Calibration:
         :data:`MOUNT_YAW_SD_DEG` because straps may sit turned alike; the axes' spread is how far the poses were from
         turning about the body's own axes).
         """
-        yaw = 2.0 * np.arctan2(twist9[:, 2], twist9[:, 0])
+        yaw = twist_angle(twist9)
         mean = float(np.arctan2(np.sin(yaw).mean(), np.cos(yaw).mean()))
         found = facing_from_pose_rotations(q9, pose_rotations, mean) if pose_rotations else None
         if found is None:
             return mean
         from_axes, self.facing_from_poses, se_axes = found
-        d_yaw = (yaw - mean + np.pi) % (2 * np.pi) - np.pi
+        d_yaw = wrap_angle(yaw - mean)
         se_mean = max(float(np.sqrt(np.mean(d_yaw**2))), np.radians(MOUNT_YAW_SD_DEG)) / np.sqrt(len(yaw))
         return mean + se_mean**2 / max(se_mean**2 + se_axes**2, 1e-12) * (from_axes - mean)
 

@@ -48,7 +48,8 @@ Frames and conventions:
   (docs/benchmarks.md: that is not where the gate's gain comes from).
 
 * A module's heading set from the calibration (:meth:`ModuleFusion.turn_heading`): in 9D the
-  floor's field at the calibration spot turns a leg module's magnetic heading by up to 10 deg,
+  floor's field at the calibration spot turns a leg module's magnetic heading by several degrees
+  (the simulated suit's feet up to 10 deg on some seeds),
   and the field along the path averages it out; the calibration gives such a module its heading
   from the body's geometry instead (:mod:`axisbridge.solver.calibration`), and the fusion turns
   VQF's heading correction to it and ends VQF's start-up average, so that the magnetometer
@@ -68,7 +69,7 @@ import numpy as np
 
 from axisbridge.errors import SkeletonMismatchError
 from axisbridge.kinematics.axes import GRAVITY
-from axisbridge.kinematics.rotations import matrix_to_quat, quat_conj, quat_mul, quat_rotate
+from axisbridge.kinematics.rotations import matrix_to_quat, quat_conj, quat_mul, quat_rotate, wrap_angle
 
 __all__ = ["ModuleFusion", "EARTH_TO_BVH", "MAG_GATE_GAP_S"]
 
@@ -150,6 +151,7 @@ class ModuleFusion:
         self._gap_samples = MAG_GATE_GAP_S / self.frame_time
         self._bias: np.ndarray | None = None
         self._delta_at_cal = np.full(n_modules, np.nan)  # VQF's heading correction at the last replay's calibration instant
+        self._replayed = False  # no update since the last replay: its calibration instant's heading still applies
         self._settling = True
         self._quats = np.zeros((n_modules, 4))
         self._quats[:, 0] = 1.0
@@ -193,6 +195,7 @@ class ModuleFusion:
         self._bias = None
         self._up_ref = None
         self._delta_at_cal[:] = np.nan
+        self._replayed = False
         for f in self._filters:
             f.resetState()
         self._settling = False
@@ -237,6 +240,7 @@ class ModuleFusion:
                 out[k] = f.getQuat6D()
                 self.nine_d[k] = False
         self.samples += 1
+        self._replayed = False
         return quat_mul(EARTH_TO_BVH, out)
 
     def _gate(self, q_vqf: np.ndarray) -> np.ndarray:
@@ -282,27 +286,38 @@ class ModuleFusion:
             self._quats[j] = last
             self.nine_d[j] = m is not None
         self._settling = False
+        self._replayed = True
         return quat_mul(EARTH_TO_BVH, at)
 
-    def turn_heading(self, turn_rad: np.ndarray) -> None:
+    def turn_heading(self, turn_rad: np.ndarray, modules: np.ndarray | None = None) -> None:
         """Turn 9D modules' fused heading about the vertical, as the calibration asks (its ``heading_turn``).
 
-        Per module, ``turn_rad`` (rad about BVH Y; 0: left alone) is applied to its heading as it was at the
-        calibration instant of the last :meth:`replay` (VQF's magnetic heading correction ``delta`` set to the one it
-        had then, plus the turn; what the gyroscope turned it since is kept), and VQF's start-up averaging of the
-        magnetometer (a 1/n gain over every heading seen) ends for it, so that from here its heading follows the
-        magnetometer only through ``tau_mag``, away from the field at the calibration spot.
+        Right after a :meth:`replay` only. Per selected module (``modules``, a (modules,) bool mask; default
+        where ``turn_rad`` is not 0), ``turn_rad`` (rad about BVH Y) is applied to its heading as it was at the
+        replay's calibration instant (VQF's magnetic heading correction ``delta`` set to the one it had then, plus
+        the turn; what the gyroscope turned it since is kept), and VQF's start-up averaging of the magnetometer (a
+        1/n gain over every heading seen) ends for it, so that from here its heading follows the magnetometer only
+        through ``tau_mag``, away from the field at the calibration spot. Nothing is changed unless every selected
+        module can be turned.
 
         Raises:
-            ValueError: a turn for a module that the last replay fused without a magnetometer (or no replay yet).
+            ValueError: a turn that is not finite, for a module that the replay fused without a magnetometer, or
+                not right after a replay (an :meth:`update` since, or none yet).
         """
         turn = np.asarray(turn_rad, dtype=np.float64).reshape(self.n_modules)
-        for j in np.flatnonzero(turn):
+        selected = turn != 0.0 if modules is None else np.asarray(modules, dtype=bool).reshape(self.n_modules)
+        chosen = np.flatnonzero(selected)
+        if chosen.size and not self._replayed:
+            raise ValueError("turn_heading: only right after a replay (the calibration instant's heading is gone)")
+        for j in chosen:
+            if not np.isfinite(turn[j]):
+                raise ValueError(f"module {j}: the heading turn must be a finite angle, got {turn[j]!r}")
             if not np.isfinite(self._delta_at_cal[j]):
-                raise ValueError(f"module {j}: no magnetic heading to turn (not fused with a magnetometer in a replay)")
+                raise ValueError(f"module {j}: no magnetic heading to turn (fused without a magnetometer in the replay)")
+        for j in chosen:
             f = self._filters[j]
             state = f.state
-            state["delta"] = float((self._delta_at_cal[j] + turn[j] + np.pi) % (2 * np.pi) - np.pi)
+            state["delta"] = float(wrap_angle(self._delta_at_cal[j] + turn[j]))
             state["kMagInit"] = 0.0
             f.state = state
             self._quats[j] = f.getQuat9D()
