@@ -24,6 +24,7 @@ from axisbridge.kinematics.rotations import (
     quat_to_matrix,
     quat_to_rotvec,
     slerp,
+    wrap_angle,
 )
 
 HIP_Q = [
@@ -168,3 +169,19 @@ def test_structure_of_arrays_matrix_to_quat_matches_scipy() -> None:
     oracle = rot.as_quat(scalar_first=True)
     oracle = np.where(oracle[:, :1] < 0, -oracle, oracle)
     np.testing.assert_allclose(q, oracle, atol=1e-12)
+
+
+def test_wrap_angle_folds_into_minus_pi_to_pi() -> None:
+    angles = np.array([0.0, 0.5, np.pi - 1e-9, np.pi, -np.pi, 3 * np.pi + 0.25, -2 * np.pi - 0.25, 1e3])
+    wrapped = wrap_angle(angles)
+    assert np.all((wrapped >= -np.pi) & (wrapped < np.pi))
+    assert np.allclose(np.cos(wrapped), np.cos(angles)) and np.allclose(np.sin(wrapped), np.sin(angles))
+    assert wrapped[1] == 0.5 and wrapped[3] == pytest.approx(-np.pi) and wrapped[5] == pytest.approx(-np.pi + 0.25)
+
+
+def test_twist_angle_is_the_yaw_of_a_heading_turn() -> None:
+    from axisbridge.solver.calibration import twist_angle, yaw_quat
+
+    yaw = np.radians([-170.0, -20.0, 0.0, 35.0, 179.0])
+    tilt = quat_from_rotvec(np.array([[0.3, 0.0, -0.2]] * 5))  # a swing about a horizontal axis, applied first
+    assert np.allclose(twist_angle(quat_mul(yaw_quat(yaw), tilt)), yaw)
