@@ -19,7 +19,7 @@ from axisbridge.presets import SENSORED_BONES, axis_neuron_skeleton
 from axisbridge.protocols.sensor_packet import SEGMENT_MODULES, SensorPacket, SensorRecord
 from axisbridge.solver.accuracy import hip_drift, pose_errors
 from axisbridge.solver.body import BodySolver, SegmentPlan, positions_from_globals
-from axisbridge.solver.calibration import PoseSequence, facing_from_pose_rotations, twist_about_y, yaw_quat
+from axisbridge.solver.calibration import PoseSequence, facing_from_pose_rotations, twist_about_y, twist_angle, yaw_quat
 from axisbridge.take import Take
 from axisbridge_simulator.gait import WalkParameters, walk_take
 from axisbridge_simulator.sensors import NoiseModel, SensorSimulation
@@ -43,6 +43,11 @@ def _solve(sim: SensorSimulation, count: int) -> tuple[BodySolver, np.ndarray | 
         if p.sequence == sim.tpose_frames - 1:
             at_tpose = solver.calibration.mounting.copy()
     return solver, at_tpose
+
+
+def _heading_deg(q: np.ndarray) -> np.ndarray:
+    """|twist about the vertical| (deg) of rotations (..., 4): a heading error."""
+    return np.degrees(np.abs(twist_angle(q)))
 
 
 def _errors(sim: SensorSimulation, poses: dict[int, object]) -> tuple[np.ndarray, np.ndarray]:
@@ -144,9 +149,36 @@ def test_the_legs_heading_comes_from_the_poses_not_from_the_floor_field_in_9d(de
     sk = sim.truth.skeleton
     true_modules = quat_mul(forward_kinematics(sk, sim.truth.motion)[1][sim.take_start - 1, [sk.index(b) for b in SENSORED_BONES]], sim.mounting)
     off = quat_mul(quat_mul(cal.left, solver.fusion.quats()), quat_conj(true_modules))  # solved vs true module, world
-    heading_err = np.degrees(np.abs((2 * np.arctan2(off[:, 2], off[:, 0]) + np.pi) % (2 * np.pi) - np.pi))
+    heading_err = _heading_deg(off)
     assert heading_err[legs].max() < 0.5, heading_err  # measured 0.24 (the left foot); kept in the mountings: 2.0-10.4
     assert np.degrees(quat_angle(cal.mounting[legs], sim.mounting[legs])).max() < 0.5
+
+
+def test_a_recalibration_gives_the_legs_their_heading_from_its_own_poses(demo: Take) -> None:
+    # the looping simulator offers the sequence again; recalibrate() during the first pass's take: its T-pose alone
+    # keeps the magnetometer's yaw for the legs, its poses give them the poses' yaw and heading again
+    sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0, mag_disturbance_ut=4.0), seed=2, loop=True)
+    cycle = sim.n_frames
+    sk = sim.truth.skeleton
+    true_modules = quat_mul(forward_kinematics(sk, sim.truth.motion)[1][:, [sk.index(b) for b in SENSORED_BONES]], sim.mounting[None])
+    solver = BodySolver(sk)
+    legs = solver.calibration.floor_modules
+
+    def legs_heading_err(sequence: int) -> float:
+        off = quat_mul(quat_mul(solver.calibration.left, solver.fusion.quats()), quat_conj(true_modules[sequence % cycle]))
+        return float(_heading_deg(off)[legs].max())
+
+    seen = {}
+    for p in sim.packets(count=2 * cycle):
+        solver.solve(p)
+        if p.sequence in (cycle - 30, cycle + sim.tpose_frames - 1, cycle + sim.take_start - 1):
+            seen[p.sequence] = (solver.counters["calibrations"], solver.stats()["legs_heading_from_poses"], legs_heading_err(p.sequence))
+        if p.sequence == cycle - 30:
+            solver.recalibrate()
+    assert seen[cycle - 30][:2] == (1, 6)
+    assert seen[cycle + sim.tpose_frames - 1][:2] == (2, 0)  # the new T-pose: the magnetometer's yaw until the poses
+    count, turned, err = seen[cycle + sim.take_start - 1]
+    assert (count, turned) == (2, 6) and err < 1.0, err  # measured 0.50 deg
 
 
 @pytest.mark.parametrize("noise, poses", [("realistic-sloppy", ("T", "A", "S", "L")), ("realistic", ("T", "A", "S")),
