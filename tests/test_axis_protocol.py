@@ -7,7 +7,7 @@ import struct
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from axisbridge.errors import AxisBridgeError, ProtocolError
@@ -295,11 +295,34 @@ def test_reset_drops_the_partial_packet() -> None:
     assert len(dec.feed(pk)) == 1
 
 
+def test_a_packet_whose_tail_may_hold_a_header_waits_for_its_bytes() -> None:
+    # the last value's bytes are a start token (FF DD): a header could begin there, cutting this packet short,
+    # so the packet is complete only once that header's 64 bytes have come (62 of the next packet here), or the
+    # stream or datagram ends
+    values = _values(180)
+    values[-1] = np.frombuffer(b"\x00\x00\xff\xdd", dtype="<f4")[0]
+    held = an.encode_bvh_binary(values, 0, "A", 1)
+    assert held[-2:] == b"\xff\xdd"
+    nxt = an.encode_bvh_binary(_values(180, 1), 0, "A", 2)
+    dec = an.StreamDecoder()
+    assert dec.feed(held) == [] and dec.buffered == len(held)
+    assert _ids(dec.feed(nxt[:61])) == []  # the candidate header's bytes are not all in yet
+    assert _ids(dec.feed(nxt[61:])) == [("bvh", 0, 1), ("bvh", 0, 2)]
+    assert _ids(dec.flush()) == [] and dec.buffered == 0
+    dec = an.StreamDecoder()
+    assert dec.feed(held) == [] and _ids(dec.flush()) == [("bvh", 0, 1)]  # the stream ended: nothing could cut it
+    assert _ids(an.StreamDecoder().decode_datagram(held)) == [("bvh", 0, 1)]
+    np.testing.assert_array_equal(an.StreamDecoder().decode_datagram(held)[0].values, values)
+
+
 @settings(max_examples=80, deadline=None)
 @given(
     parts=st.lists(st.tuples(st.sampled_from(["bvh", "calc", "cut", "garbage", "wrong"]), st.integers(0, 10_000)), min_size=1, max_size=12),
     cuts=st.lists(st.integers(min_value=0, max_value=100_000), max_size=30),
 )
+# found by a fresh clone's run: a header in the garbage began in the last byte of a cut packet, which the whole
+# stream saw and a chunk ending before that header's 64 bytes did not
+@example(parts=[("bvh", 0), ("garbage", 1316), ("cut", 183), ("garbage", 237), ("garbage", 1499), ("bvh", 0)], cuts=[1746])
 def test_damaged_stream_in_random_chunks_decodes_like_the_whole(parts: list[tuple[str, int]], cuts: list[int]) -> None:
     chunks = []
     for i, (what, seed) in enumerate(parts):
@@ -315,12 +338,13 @@ def test_damaged_stream_in_random_chunks_decodes_like_the_whole(parts: list[tupl
             chunks.append(np.random.default_rng(seed).integers(0, 256, seed % 300, dtype=np.uint8).tobytes())
     data = b"".join(chunks)
     whole = an.StreamDecoder()
-    want = _ids(whole.feed(data))
+    want = _ids(whole.feed(data) + whole.flush())
     bounds = sorted({c % (len(data) + 1) for c in cuts} | {0, len(data)})
     dec = an.StreamDecoder()
     got: list[an.AxisPacket] = []
     for a, b in zip(bounds, bounds[1:]):
         got += dec.feed(data[a:b])
+    got += dec.flush()
     assert _ids(got) == want
     assert dec.counters() == whole.counters() and dec.buffered == whole.buffered
     good = [(k, 0 if k == "bvh" else 1, i) for i, (k, _s) in enumerate(parts) if k in ("bvh", "calc")]

@@ -230,6 +230,19 @@ async def test_reconnects_after_the_server_drops_the_connection() -> None:
     assert stats["skipped_bytes"] == 2 * 150 and stats["bad_packets"] == 0
 
 
+async def test_the_last_packet_before_the_server_closes_is_not_lost() -> None:
+    # its last value's bytes read as a start token (FF DD), so the decoder holds it for a header that might begin
+    # there; the closed connection completes it
+    values = _values(180)
+    values[-1] = np.frombuffer(b"\x00\x00\xff\xdd", dtype="<f4")[0]
+    last = an.encode_bvh_binary(values, 0, "A", 7)
+    async with _server(_writer_of([an.encode_bvh_binary(_values(180, 1), 0, "A", 6), last], close=True)) as (_srv, port):
+        src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.5")
+        frames = await _collect(src, 2)
+    assert [f.frame for f in frames] == [6, 7]
+    assert src.stats()["skipped_bytes"] == 0 and src.stats()["bad_packets"] == 0
+
+
 async def test_waits_with_backoff_for_a_server_that_is_not_there_yet() -> None:
     port = _free_port()
     src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.01&reconnect_max=0.05")

@@ -434,7 +434,21 @@ class StreamDecoder(_Counting):
         self._scanned = 0
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[AxisPacket]:
-        """Add ``data`` to the stream; return the packets completed by it, in order."""
+        """Add ``data`` to the stream; return the packets completed by it, in order.
+
+        A packet is complete once its bytes are in and so are those of any header that may start inside it (a
+        start token in its last 63 bytes; none of the demo take's 1064 frames has one): whether it was cut short
+        then does not depend on how the stream was chunked. :meth:`flush` when the stream ends.
+        """
+        return self._feed(data, final=False)
+
+    def flush(self) -> list[AxisPacket]:
+        """The stream ended (connection closed): return the packets held only for a header that could have started in
+        their tail; a partial packet stays buffered (:meth:`reset` drops it)."""
+        return self._feed(b"", final=True)
+
+    def _feed(self, data: bytes | bytearray | memoryview, final: bool) -> list[AxisPacket]:
+        """:meth:`feed`; ``final``: no byte follows (a datagram's end), so a header cannot start in a packet's tail."""
         buf = self._buf
         buf += data
         out: list[AxisPacket] = []
@@ -469,7 +483,8 @@ class StreamDecoder(_Counting):
                 self._bad(f"packet at stream byte {self._offset + pos} cut short by the next header at byte {self._offset + inner}")
                 pos = inner
                 continue
-            if end < pos + length:
+            if end < pos + length or (not final and _find_start(buf, max(pos + 2, n - HEADER_SIZE + 1), end) >= 0):
+                # the rest of the packet is still to come, or the rest of a header that may start inside it
                 self._scanned = max(2, n - HEADER_SIZE + 1 - pos)
                 break
             packet = decode_binary(memoryview(buf)[pos:pos + length])
@@ -482,7 +497,7 @@ class StreamDecoder(_Counting):
 
     def decode_datagram(self, data: bytes | bytearray | memoryview) -> list[AxisPacket]:
         """Decode one whole UDP datagram; an incomplete trailing packet is a bad packet."""
-        out = self.feed(data)
+        out = self._feed(data, final=True)
         if self._buf:
             if len(self._buf) >= HEADER_SIZE and _plausible_header(self._buf, 0):
                 self._bad(f"datagram ends inside a packet ({len(self._buf)} of its bytes received)")

@@ -284,6 +284,8 @@ class AxisTcpSource(_AxisSource):
             finally:
                 writer.close()
                 self._writer = None
+            for frame in self._frames_of(self.decoder.flush(), time.time_ns()):  # what the closed stream completed
+                yield frame
             self.decoder.reset()
             self.count("disconnects")
             self.state = SourceState.RECONNECTING
