@@ -45,9 +45,13 @@ def _solve(sim: SensorSimulation, count: int) -> tuple[BodySolver, np.ndarray | 
     return solver, at_tpose
 
 
-def _heading_deg(q: np.ndarray) -> np.ndarray:
-    """|twist about the vertical| (deg) of rotations (..., 4): a heading error."""
-    return np.degrees(np.abs(twist_angle(q)))
+def _module_heading_errors(sim: SensorSimulation, solver: BodySolver, sequence: int) -> np.ndarray:
+    """(modules,) deg: how far each module's solved heading (calibration's left times the fused orientation) is from
+    the true module's at packet ``sequence`` (modulo the cycle of a looping simulation)."""
+    sk = sim.truth.skeleton
+    true_segments = forward_kinematics(sk, sim.truth.motion[sequence % sim.n_frames][None])[1][0, [sk.index(b) for b in SENSORED_BONES]]
+    off = quat_mul(quat_mul(solver.calibration.left, solver.fusion.quats()), quat_conj(quat_mul(true_segments, sim.mounting)))
+    return np.degrees(np.abs(twist_angle(off)))
 
 
 def _errors(sim: SensorSimulation, poses: dict[int, object]) -> tuple[np.ndarray, np.ndarray]:
@@ -146,10 +150,7 @@ def test_the_legs_heading_comes_from_the_poses_not_from_the_floor_field_in_9d(de
     assert cal.nine_d.all() and cal.mount_yaw_from_poses[legs].all() and solver.stats()["legs_heading_from_poses"] == 6
     turn = np.degrees(np.abs(cal.heading_turn))
     assert turn[legs].max() > 5.0 and np.all(turn[~legs] == 0.0), turn
-    sk = sim.truth.skeleton
-    true_modules = quat_mul(forward_kinematics(sk, sim.truth.motion)[1][sim.take_start - 1, [sk.index(b) for b in SENSORED_BONES]], sim.mounting)
-    off = quat_mul(quat_mul(cal.left, solver.fusion.quats()), quat_conj(true_modules))  # solved vs true module, world
-    heading_err = _heading_deg(off)
+    heading_err = _module_heading_errors(sim, solver, sim.take_start - 1)
     assert heading_err[legs].max() < 0.5, heading_err  # measured 0.24 (the left foot); kept in the mountings: 2.0-10.4
     assert np.degrees(quat_angle(cal.mounting[legs], sim.mounting[legs])).max() < 0.5
 
@@ -159,20 +160,14 @@ def test_a_recalibration_gives_the_legs_their_heading_from_its_own_poses(demo: T
     # keeps the magnetometer's yaw for the legs, its poses give them the poses' yaw and heading again
     sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0, mag_disturbance_ut=4.0), seed=2, loop=True)
     cycle = sim.n_frames
-    sk = sim.truth.skeleton
-    true_modules = quat_mul(forward_kinematics(sk, sim.truth.motion)[1][:, [sk.index(b) for b in SENSORED_BONES]], sim.mounting[None])
-    solver = BodySolver(sk)
+    solver = BodySolver(sim.truth.skeleton)
     legs = solver.calibration.floor_modules
-
-    def legs_heading_err(sequence: int) -> float:
-        off = quat_mul(quat_mul(solver.calibration.left, solver.fusion.quats()), quat_conj(true_modules[sequence % cycle]))
-        return float(_heading_deg(off)[legs].max())
-
     seen = {}
     for p in sim.packets(count=2 * cycle):
         solver.solve(p)
         if p.sequence in (cycle - 30, cycle + sim.tpose_frames - 1, cycle + sim.take_start - 1):
-            seen[p.sequence] = (solver.counters["calibrations"], solver.stats()["legs_heading_from_poses"], legs_heading_err(p.sequence))
+            seen[p.sequence] = (solver.counters["calibrations"], solver.stats()["legs_heading_from_poses"],
+                                _module_heading_errors(sim, solver, p.sequence)[legs].max())
         if p.sequence == cycle - 30:
             solver.recalibrate()
     assert seen[cycle - 30][:2] == (1, 6)

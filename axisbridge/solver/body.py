@@ -402,12 +402,12 @@ class BodySolver:
         self.fusion.set_attitude(q_cal)
         self.accel_bias = bias
         self.counters["calibration_poses"] = len(seq.poses)
-        turned = np.flatnonzero(cal.heading_from_poses)
+        turned = int(cal.heading_from_poses.sum())
         log.info("%s: calibration refined with %d further pose(s); accelerometer bias up to %.0f mg; facing from %s%s", self.actor,
                  len(seq.poses), 1e3 * float(np.abs(bias).max()),
                  f"{cal.facing_from_poses} rotation axes" if cal.facing_from_poses else "the modules' mean",
-                 f"; {len(turned)} leg module(s)' magnetic heading set from the poses (up to "
-                 f"{np.degrees(np.abs(cal.heading_turn).max()):.1f} deg off at the calibration spot)" if len(turned) else "")
+                 f"; {turned} leg module(s)' magnetic heading set from the poses (up to "
+                 f"{np.degrees(np.abs(cal.heading_turn).max()):.1f} deg off at the calibration spot)" if turned else "")
         return self.fusion.quats()
 
     def _compensation(self, module_pos_cm: np.ndarray, module_quats: np.ndarray) -> None:

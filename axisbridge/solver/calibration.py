@@ -275,8 +275,6 @@ class Calibration:
             raise ValueError(f"floor_modules: one flag per module ({n_modules}), got shape {self.floor_modules.shape}")
         self.mount_yaw_from_poses = np.zeros(n_modules, dtype=bool)
         """Per 6D module, and per 9D floor module: its yaw on the segment came from its rotation axes into the further poses."""
-        self.heading_from_poses = np.zeros(n_modules, dtype=bool)
-        """Per module: a 9D floor module whose yaw (and heading, :attr:`heading_turn`) came from the poses at the last calibration."""
         self.floor_axis_sd: float | None = None
         """How far one pose rotation axis of the legs strayed at the last 9D calibration (rad, at least
         :data:`AXIS_SD_MIN_DEG`; :meth:`_floor_weights`). None when no leg module turned about both the body's lateral
@@ -285,6 +283,11 @@ class Calibration:
         """Per module: the turn (rad, about BVH Y) its fused heading needs at the calibration instant to agree with its
         segment's (nonzero only for 9D floor modules whose yaw came from the poses; module docstring)."""
         self._in_run = False
+
+    @property
+    def heading_from_poses(self) -> np.ndarray:
+        """Per module: a 9D (floor) module whose yaw, and heading (:attr:`heading_turn`), came from the poses at the last calibration."""
+        return self.mount_yaw_from_poses & self.nine_d
 
     def recalibrate(self) -> None:
         """Ask for a new calibration at the next still T-pose of ``calibrate_seconds`` (tracking goes on meanwhile)."""
@@ -352,7 +355,6 @@ class Calibration:
         self.left = quat_mul(quat_mul(facing, mount_yaw), quat_conj(twist))  # H_m^-1 = Y(facing) * Y(psi) * T^-1
         self.facing_from_poses = 0
         self.heading_turn = np.zeros(len(q))
-        self.heading_from_poses = np.zeros(len(q), dtype=bool)
         self.floor_axis_sd = None
         if m9.any():
             floor = self._yaw_on_segments(no_yaw_world, m9 & self.floor_modules, pose_rotations, facing_rad)
@@ -374,7 +376,6 @@ class Calibration:
                 self.mounting[turned] = quat_mul(yaw_quat(floor.yaw[turned] + (1.0 - w[turned]) * off[turned]), swing[turned])
                 self.right[turned] = quat_conj(self.mounting[turned])
                 self.mount_yaw_from_poses |= turned
-                self.heading_from_poses = turned
         self.nine_d = m9
         self.calibrated = True
         self.pending = False
