@@ -151,7 +151,9 @@ def test_the_legs_heading_comes_from_the_poses_not_from_the_floor_field_in_9d(de
     turn = np.degrees(np.abs(cal.heading_turn))
     assert turn[legs].max() > 5.0 and np.all(turn[~legs] == 0.0), turn
     heading_err = _module_heading_errors(sim, solver, sim.take_start - 1)
-    assert heading_err[legs].max() < 0.5, heading_err  # measured 0.24 (the left foot); kept in the mountings: 2.0-10.4
+    # measured 0.73 (the left foot, which fuses the spot's field at VQF's full gain from the calibration on: 0.24 at
+    # the half gain VQF gives a field it has no reference for); kept in the mountings: 2.0-10.4
+    assert heading_err[legs].max() < 1.0, heading_err
     assert np.degrees(quat_angle(cal.mounting[legs], sim.mounting[legs])).max() < 0.5
 
 
@@ -225,6 +227,71 @@ def test_the_fusion_turns_a_magnetic_heading_from_the_calibration_instant() -> N
     fusion.update(gyro[0], accel[0], mag[-1])
     with pytest.raises(ValueError, match="right after a replay"):
         fusion.turn_heading(np.array([0.1, 0.0]))
+
+
+def test_the_field_at_the_calibration_is_the_reference_a_disturbance_is_rejected_against() -> None:
+    from axisbridge.solver.fusion import ModuleFusion
+
+    # two still flat modules in one field (20 uT north, 40 uT down, +Z: the LED face is up); 0 is given the field at the calibration as its
+    # reference, 1 is left to VQF, which takes a first reference only from 5 s of turning faster than 20 deg/s
+    n = 3 * 120
+    gyro, accel = np.zeros((n, 2, 3)), np.tile([0.0, 0.0, -1.0], (n, 2, 1))
+    room = np.array([20.0, 0.0, 40.0])
+    fusion = ModuleFusion(2, 1 / 120, use_mag=True)
+    fusion.replay(gyro, accel, np.tile(room, (n, 2, 1)), n)
+    assert list(fusion.field_disturbed()) == [True, True]  # VQF on its own: no reference yet
+    fusion.accept_field()
+    assert list(fusion.field_disturbed()) == [False, False]
+    state = fusion._filters[0].state
+    assert state["magRefNorm"] == pytest.approx(np.linalg.norm(room), rel=1e-3)
+    assert np.degrees(state["magRefDip"]) == pytest.approx(np.degrees(np.arctan2(40.0, 20.0)), abs=0.1)
+
+    # the same again with only module 0 accepted, then 10 s beside a steel cabinet: 30 uT more, sideways (20 % on the norm)
+    fusion = ModuleFusion(2, 1 / 120, use_mag=True)
+    fusion.replay(gyro, accel, np.tile(room, (n, 2, 1)), n)
+    fusion.accept_field()
+    state = fusion._filters[1].state
+    state.update(magRefNorm=0.0, magRefDip=0.0, magDistDetected=True, magRejectT=60.0)  # VQF's start-up state
+    fusion._filters[1].state = state
+    before = fusion.quats()
+    cabinet = np.tile(room + [0.0, 30.0, 0.0], (2, 1))
+    for _ in range(10 * 120):
+        during = fusion.update(gyro[0], accel[0], cabinet)
+    assert list(fusion.field_disturbed()) == [True, True]
+    turned = np.degrees(quat_angle(during, before))
+    assert turned[0] < 1.0 and turned[1] > 10.0, turned  # rejected against the reference (but for the few samples VQF
+    # takes to see it); fused at half gain without
+    for _ in range(3 * 120):
+        fusion.update(gyro[0], accel[0], np.tile(room, (2, 1)))
+    assert not fusion.field_disturbed()[0]  # back in the room's field: fused again
+    with_no_mag = ModuleFusion(2, 1 / 120, use_mag=True)
+    with_no_mag.accept_field()  # nothing fused yet: nothing to accept, and no module is disturbed
+    assert not with_no_mag.field_disturbed().any()
+
+
+def test_the_solver_rejects_a_field_disturbance_during_the_take(demo: Take) -> None:
+    # the demo with a magnet passing the whole body for 2 s (every module's field 1.5 times stronger and 15 uT more
+    # along its own X: at least 10 uT, 20 %, off the room's norm, which VQF calls a disturbance): the solved
+    # orientations stay where they are without it, and the status counts the disturbed modules (a leg only once it
+    # fuses a sample: near its calibration attitude)
+    sim = SensorSimulation(demo.slice(0, 960), noise="realistic", seed=1)
+    start = sim.take_start + 60
+    clean, disturbed = BodySolver(sim.truth.skeleton), BodySolver(sim.truth.skeleton)
+    worst, seen = 0.0, 0
+    for p in sim.packets():
+        a = clean.solve(p)
+        if start <= p.sequence < start + 240:
+            p = SensorPacket(p.version, p.hub_id, p.sequence, p.timestamp_us,
+                             [SensorRecord(r.module_id, r.accel, r.gyro, 1.5 * r.mag + [15.0, 0.0, 0.0], r.quat) for r in p.records])
+        b = disturbed.solve(p)
+        if p.sequence == sim.take_start:
+            assert clean.stats()["mag_disturbed"] == 0
+        if a is not None and b is not None and p.sequence >= start:
+            worst = max(worst, float(np.degrees(quat_angle(a.globals, b.globals)).max()))
+            seen = max(seen, disturbed.stats()["mag_disturbed"])
+    gated = np.isfinite(disturbed.fusion.mag_gate_deg)  # the legs: they see the room's field again once they fuse it
+    assert seen >= 11 and not disturbed.fusion.field_disturbed()[~gated].any(), seen
+    assert worst < 0.6, worst  # measured 0.38 deg; 1.27 with VQF left to find its reference itself
 
 
 def test_two_modules_with_a_magnetometer_are_calibrated_as_6d_ones(demo: Take) -> None:

@@ -309,7 +309,8 @@ class BodySolver:
 
     def stats(self) -> dict[str, Any]:
         out: dict[str, Any] = {"solver": self.state, **self.counters, "modules_seen": int(self._seen.sum()),
-                               "legs_heading_from_poses": int(self.calibration.heading_from_poses.sum())}
+                               "legs_heading_from_poses": int(self.calibration.heading_from_poses.sum()),
+                               "mag_disturbed": int(self.fusion.field_disturbed().sum())}
         return out
 
     # ------------------------------------------------------------------ input
@@ -372,6 +373,7 @@ class BodySolver:
         if cal.observe(gyro, accel):
             cal.calibrate(q_fused, self.fusion.nine_d)
             self.fusion.set_attitude(q_fused)
+            self.fusion.accept_field()
             self.fusion.settle(False)
             if first:
                 self.counters["calibrations"] += 1
@@ -400,6 +402,7 @@ class BodySolver:
         cal.calibrate(q_cal, self.fusion.nine_d, seq.pose_rotations())
         self.fusion.turn_heading(cal.heading_turn, cal.heading_from_poses)
         self.fusion.set_attitude(q_cal)
+        self.fusion.accept_field()
         self.accel_bias = bias
         self.counters["calibration_poses"] = len(seq.poses)
         turned = int(cal.heading_from_poses.sum())

@@ -47,6 +47,17 @@ Frames and conventions:
   instead of a few seconds) and its disturbance rejection holds longer
   (docs/benchmarks.md: that is not where the gate's gain comes from).
 
+* The field at the calibration is VQF's undisturbed reference (:meth:`ModuleFusion.accept_field`).
+  VQF flags every field as a disturbance until it has a reference (its norm and dip), and it
+  takes the first one only from 5 s of samples turning faster than 20 deg/s. A subject holding
+  still poses never does, and a pelvis or head seldom does while walking in a line, so VQF
+  alone fuses every field at half gain, disturbed or not, and never rejects one (measured: no
+  module of the simulated suit had a reference 60 s into a straight walk). The field the
+  modules read while the subject holds the T-pose is the room's, so the calibration gives it
+  to VQF as the reference. From then on a field whose norm is 10 % off it or whose dip is
+  10 deg off (a steel cabinet, a magnet) is not fused for up to 60 s (VQF's defaults), and
+  an undisturbed field is fused at full gain.
+
 * A module's heading set from the calibration (:meth:`ModuleFusion.turn_heading`): in 9D the
   floor's field at the calibration spot turns a leg module's magnetic heading by several degrees
   (the simulated suit's feet up to 10 deg on some seeds),
@@ -321,6 +332,35 @@ class ModuleFusion:
             state["kMagInit"] = 0.0
             f.state = state
             self._quats[j] = f.getQuat9D()
+
+    def accept_field(self) -> None:
+        """Take the field each 9D module reads now as its undisturbed reference (VQF's ``magRefNorm``, ``magRefDip``).
+
+        Called at the calibration, while the subject holds still in the room's own field (module docstring). The
+        reference is VQF's candidate: the field's norm and dip low-passed over 20 s for as long as they stayed within
+        VQF's thresholds (else the current norm and dip). VQF's start-up average of the heading (a 1/n gain, which
+        would override the rejection) ends too, as in :meth:`turn_heading`. A module with no magnetometer sample
+        fused yet is left as it is; VQF then goes on finding its reference itself.
+        """
+        for j, f in enumerate(self._filters):
+            if not self.nine_d[j]:
+                continue
+            state = f.state
+            norm, dip = float(state["magCandidateNorm"]), float(state["magCandidateDip"])
+            if not norm > 0.0:
+                norm, dip = (float(x) for x in state["magNormDip"])
+            if not (norm > 0.0 and np.isfinite(dip)):
+                continue
+            state.update(magRefNorm=norm, magRefDip=dip, magDistDetected=False, magRejectT=0.0,
+                         magUndisturbedT=float(f.params["magMinUndisturbedTime"]), kMagInit=0.0)
+            f.state = state
+
+    def field_disturbed(self) -> np.ndarray:
+        """(modules,) bool: VQF currently takes the module's field for a disturbance (not fused, or at half gain).
+
+        False for a module without a magnetometer.
+        """
+        return np.array([bool(d) and bool(f.getMagDistDetected()) for f, d in zip(self._filters, self.nine_d)])
 
     def quats(self) -> np.ndarray:
         """(modules, 4) the orientations after the last sample fused (update or replay), BVH axes."""
