@@ -19,7 +19,14 @@ from axisbridge.presets import SENSORED_BONES, axis_neuron_skeleton
 from axisbridge.protocols.sensor_packet import SEGMENT_MODULES, SensorPacket, SensorRecord
 from axisbridge.solver.accuracy import hip_drift, pose_errors
 from axisbridge.solver.body import BodySolver, SegmentPlan, positions_from_globals
-from axisbridge.solver.calibration import PoseSequence, facing_from_pose_rotations, twist_about_y, twist_angle, yaw_quat
+from axisbridge.solver.calibration import (
+    GRAVITY_REF_SECONDS,
+    PoseSequence,
+    facing_from_pose_rotations,
+    twist_about_y,
+    twist_angle,
+    yaw_quat,
+)
 from axisbridge.take import Take
 from axisbridge_simulator.gait import WalkParameters, walk_take
 from axisbridge_simulator.sensors import NoiseModel, SensorSimulation
@@ -155,6 +162,24 @@ def test_the_legs_heading_comes_from_the_poses_not_from_the_floor_field_in_9d(de
     # the half gain VQF gives a field it has no reference for); kept in the mountings: 2.0-10.4
     assert heading_err[legs].max() < 1.0, heading_err
     assert np.degrees(quat_angle(cal.mounting[legs], sim.mounting[legs])).max() < 0.5
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_gravity_keeps_the_gyro_bias_out_of_the_legs_yaw_from_the_poses(demo: Take, seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    # the gyroscope's rotation into each pose, integrated for seconds with a bias 0.01-0.02 deg/s off, tilts the axis of
+    # the 12 deg side lean by up to a degree; turned so that the pose's gravity matches the T-pose's, it does not
+    own = PoseSequence.pose_rotations
+
+    def yaw_errors(gravity_seconds: float | None) -> np.ndarray:
+        monkeypatch.setattr(PoseSequence, "pose_rotations", lambda self, bias=None: own(self, bias, gravity_seconds))
+        sim = SensorSimulation(demo.slice(0, 10), noise="realistic", seed=seed)
+        solver, _ = _solve(sim, sim.take_start)
+        cal = solver.calibration
+        assert cal.mount_yaw_from_poses[cal.floor_modules].all()
+        return np.degrees(np.abs(twist_angle(quat_mul(cal.mounting, quat_conj(sim.mounting)))))[cal.floor_modules]
+
+    corrected, gyro_only = yaw_errors(GRAVITY_REF_SECONDS), yaw_errors(None)
+    assert corrected.max() < 0.25 and gyro_only.max() > 0.4, (corrected, gyro_only)  # measured 0.10-0.11 against 0.63-0.73
 
 
 def test_a_recalibration_gives_the_legs_their_heading_from_its_own_poses(demo: Take) -> None:
@@ -599,13 +624,13 @@ def test_the_gyro_bias_from_the_tpose_is_not_fooled_by_sway(demo: Take) -> None:
 
 
 def test_leg_modules_follow_a_magnetic_disturbance_more_slowly() -> None:
-    from axisbridge.solver.body import TAU_MAG_LEGS
+    from axisbridge.solver.body import TAU_MAG_BODY, TAU_MAG_LEGS
     from axisbridge.solver.fusion import TAU_MAG, ModuleFusion
 
     solver = BodySolver()
     legs = [solver.bones.index(b) for b in ("LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot")]
     assert np.all(solver.fusion.tau_mag[legs] == TAU_MAG_LEGS)
-    assert np.all(np.delete(solver.fusion.tau_mag, legs) == TAU_MAG) and TAU_MAG_LEGS > TAU_MAG
+    assert np.all(np.delete(solver.fusion.tau_mag, legs) == TAU_MAG_BODY) and TAU_MAG_LEGS > TAU_MAG
     # two still modules, flat, in the same field; after 30 s the horizontal field turns by 20 deg (a disturbance)
     fusion = ModuleFusion(2, 1 / 120, use_mag=True, tau_mag=[TAU_MAG, TAU_MAG_LEGS])
     fusion.settle(False)

@@ -23,7 +23,7 @@ import numpy as np
 
 from axisbridge.errors import SkeletonMismatchError
 from axisbridge.kinematics.fk import end_site_positions, forward_kinematics, motion_from_pose
-from axisbridge.kinematics.rotations import quat_mul, quat_normalize, slerp
+from axisbridge.kinematics.rotations import quat_between, quat_mul, slerp
 from axisbridge.presets import axis_neuron_skeleton
 from axisbridge.skeleton import Skeleton
 from axisbridge.take import Take
@@ -75,13 +75,6 @@ def guess_mapping(source: Skeleton) -> dict[str, str]:
     return out
 
 
-def _between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Shortest rotation taking direction a onto direction b."""
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    return quat_normalize(np.concatenate(([1.0 + a @ b], np.cross(a, b))))
-
-
 def _rest_positions(sk: Skeleton) -> np.ndarray:
     rest = np.zeros((1, sk.n_channels))
     for j in range(sk.n_joints):
@@ -117,7 +110,7 @@ def retarget_to_axis(source: Take, mapping: Mapping[str, str] | None = None, tar
             d_t = rt[axis.index(child)] - rt[axis.index(a_name)]
             d_s = rs[si(m[child])] - rs[si(s_name)]
             if np.linalg.norm(d_s) > 1e-9:
-                align = _between(d_t, d_s)
+                align = quat_between(d_t, d_s)
         g[:, axis.index(a_name)] = quat_mul(s_quat[:, si(s_name)], align)
     hips = g[:, axis.index("Hips")]
     chest = g[:, axis.index("Spine3")] if "Spine3" in m else s_quat[:, si(m["Hips"])]

@@ -39,6 +39,7 @@ __all__ = [
     "quat_from_axis_angle",
     "quat_to_rotvec",
     "quat_from_rotvec",
+    "quat_between",
     "quat_angle",
     "quat_canonical",
     "quat_continuous",
@@ -346,6 +347,18 @@ def quat_from_rotvec(r: np.ndarray) -> np.ndarray:
     # sin(half)/angle, with its limit 1/2 at 0
     k = np.where(angle > 1e-12, np.sin(half) / np.where(angle > 1e-12, angle, 1.0), 0.5 - angle**2 / 48.0)
     return np.concatenate((np.cos(half)[..., None], r * k[..., None]), axis=-1)
+
+
+def quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Shortest rotations taking directions ``a`` onto directions ``b`` (..., 3), as unit quaternions (..., 4).
+
+    Undefined for opposite directions (the axis is then any perpendicular one; the result is not finite).
+    """
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    return quat_normalize(np.concatenate(((1.0 + np.sum(a * b, axis=-1))[..., None], np.cross(a, b)), axis=-1))
 
 
 def wrap_angle(angle_rad: np.ndarray | float) -> np.ndarray:

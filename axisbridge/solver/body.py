@@ -49,7 +49,7 @@ from axisbridge.presets import LEG_BONES, SENSORED_BONES, axis_neuron_skeleton, 
 from axisbridge.protocols.sensor_packet import FLAG_CLOCK_RESET, SEGMENT_MODULES, SensorPacket, sequence_delta
 from axisbridge.skeleton import Skeleton
 from axisbridge.solver.calibration import Calibration, PoseSequence
-from axisbridge.solver.fusion import TAU_MAG, ModuleFusion
+from axisbridge.solver.fusion import ModuleFusion
 from axisbridge.solver.stance import StanceTracker
 from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
 
@@ -57,8 +57,18 @@ __all__ = ["BodySolver", "SolvedPose", "SegmentPlan", "positions_from_globals", 
 
 log = logging.getLogger(__name__)
 
+TAU_MAG_BODY = 18.0
+"""Magnetometer time constant (s) of the modules above the legs (pelvis, trunk, head, arms): twice VQF's default 9 s.
+
+Until the calibration gave VQF its magnetic reference (:meth:`~axisbridge.solver.fusion.ModuleFusion.accept_field`),
+VQF flagged every field as disturbed and fused it at half its gain, so that the default 9 s acted as 18 s, and the
+solver's other constants were chosen with that. At the full gain 9 s turned the modules after the field's errors (soft
+iron, the floor) twice as fast: 9D, seeds 0-4, mocapbank_zxy (bending, crouching) 0.95 -> 1.05 deg mean, p95 2.25 ->
+2.71; 18 s keeps the old numbers (docs/benchmarks.md).
+"""
+
 TAU_MAG_LEGS = 20.0
-"""Magnetometer time constant (s) of the thigh, shank and foot modules (VQF's default 9 s elsewhere).
+"""Magnetometer time constant (s) of the thigh, shank and foot modules (:data:`TAU_MAG_BODY` elsewhere).
 
 Indoor field disturbances are strongest near the floor (reinforcement steel), and a walking
 subject carries the leg modules through them at a wavelength every second or two; every
@@ -261,7 +271,7 @@ class BodySolver:
         self.use_mag = use_mag
         leg = [b in LEG_BONES for b in self.bones]
         self.fusion = ModuleFusion(len(self.bones), self.frame_time, use_mag=use_mag,
-                                   tau_mag=np.where(leg, TAU_MAG_LEGS, TAU_MAG), mag_gate_deg=np.where(leg, MAG_GATE_DEG_LEGS, np.inf))
+                                   tau_mag=np.where(leg, TAU_MAG_LEGS, TAU_MAG_BODY), mag_gate_deg=np.where(leg, MAG_GATE_DEG_LEGS, np.inf))
         self.calibration = Calibration(len(self.bones), self.frame_time, calibrate_seconds, facing_deg, floor_modules=leg)
         self.multi_pose = multi_pose
         self.sequence = PoseSequence(len(self.bones), self.frame_time, self.calibration.needed)
@@ -399,7 +409,7 @@ class BodySolver:
         self.fusion.set_bias(seq.gyro_bias())  # from the T-pose and every pose held so far
         q_cal = self.fusion.replay(gyro, accel - bias, (mag - self.mag_offset) if self.use_mag else None, end - start + 1)
         cal = self.calibration
-        cal.calibrate(q_cal, self.fusion.nine_d, seq.pose_rotations())
+        cal.calibrate(q_cal, self.fusion.nine_d, seq.pose_rotations(bias))
         self.fusion.turn_heading(cal.heading_turn, cal.heading_from_poses)
         self.fusion.set_attitude(q_cal)
         self.fusion.accept_field()

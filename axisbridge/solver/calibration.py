@@ -56,6 +56,7 @@ from typing import NamedTuple
 import numpy as np
 
 from axisbridge.kinematics.rotations import (
+    quat_between,
     quat_conj,
     quat_from_rotvec,
     quat_mul,
@@ -110,6 +111,11 @@ AXIS_SD_TRUST_DEG = 1.5
 """The most (deg) one pose rotation axis of the legs may stray (pooled over their modules' own pairs of axes) for the
 poses' yaw to be weighed against the magnetometer's at all: exact poses give 0.3-0.9, a swaying subject 0.3-1.7, one
 who takes each joint up to 5 deg off 2.7-10 (realistic noise, seeds 0-4). Looser poses keep the magnetometer's yaw."""
+
+GRAVITY_REF_SECONDS = 0.25
+"""The end of the T-pose (s) whose mean specific force is gravity's direction in module axes at the instant the gyroscope
+integration of the poses starts from (:meth:`PoseSequence.pose_rotations`): short, so that a subject's sway (0.1-0.3 Hz)
+has not moved the modules meanwhile, and long enough to average the accelerometer's noise (0.4 mg: 0.02 deg)."""
 
 MOUNT_YAW_WINDOW_DEG = 25.0
 """How far (deg) a 6D module's rotation axis may point from the body's lateral or forward axis to be read as one: a
@@ -629,9 +635,28 @@ class PoseSequence:
             weight += len(gyro)
         return total / weight
 
-    def pose_rotations(self) -> list[np.ndarray]:
-        """Per pose recorded so far, (modules, 4) the rotation from the module axes at the end of the T-pose to those in the pose."""
-        return [self._mean_rot(run) for run in self.poses]
+    def pose_rotations(self, accel_bias: np.ndarray | None = None, gravity_seconds: float | None = GRAVITY_REF_SECONDS) -> list[np.ndarray]:
+        """Per pose recorded so far, (modules, 4) the rotation from the module axes at the end of the T-pose to those in the pose.
+
+        The gyroscope's integrated rotation (:meth:`_mean_rot`), turned by the smallest rotation that brings the
+        pose's mean specific force onto the one of the T-pose's last ``gravity_seconds`` (each less ``accel_bias``,
+        default :meth:`accel_bias`): gravity is the same vector in both, and averaged over a hold the accelerometer
+        gives its direction to about 0.01 deg, whereas the gyroscope's residual bias turns the integrated rotation
+        by up to 0.2 deg over a sequence (the bias from the holds is 0.01-0.02 deg/s off: the accelerometer noise in
+        their sway correction, :meth:`gyro_bias`), which tilts the axis of a 12 deg side lean by up to 1 deg: a
+        leg module's yaw on its segment 0.6 deg off on some seeds, against 0.1 deg with the correction. What turns
+        about the vertical is left to the gyroscope. ``gravity_seconds`` None: the gyroscope's rotation alone.
+        """
+        rotations = [self._mean_rot(run) for run in self.poses]
+        if gravity_seconds is None or not rotations:
+            return rotations
+        assert self.t_run is not None
+        bias = self.accel_bias() if accel_bias is None else accel_bias
+        end = self.t_run[1]
+        start = max(self.t_run[0], end - max(1, int(round(gravity_seconds / self.dt))) + 1)
+        ref = self._mean(self.accel, (start, end), skip=0) - bias
+        return [quat_mul(quat_between(quat_rotate(q, self._mean(self.accel, run) - bias), ref), q)
+                for q, run in zip(rotations, self.poses)]
 
     def accel_bias(self) -> np.ndarray:
         """(modules, 3) bias estimate from the T-pose and the poses recorded so far."""
