@@ -113,6 +113,15 @@ def evaluate(take: Take, seed: int, magnetometer: bool = True, noise: str = "rea
     return out
 
 
+def _doc_link(path: Path) -> str:
+    """A plot's link in docs/benchmarks.md: relative to docs/ when the plot is in there, else its absolute path."""
+    path = path.resolve()
+    try:
+        return path.relative_to(ROOT / "docs").as_posix()
+    except ValueError:
+        return path.as_posix()
+
+
 HIP_DRIFT_TARGET = 10.0
 """The issue's hip drift target, cm per minute of walking."""
 
@@ -366,11 +375,10 @@ def main() -> None:
         ax.legend()
         fig.tight_layout()
         fig.savefig(args.plot / "solver_error.png", dpi=100)
-        rel = lambda p: p.relative_to(ROOT) if p.is_absolute() else p  # noqa: E731
-        lines += ["", f"![solver error over time]({Path(*rel(args.plot / 'solver_error.png').parts[1:])}) (matplotlib)", "",
+        lines += ["", f"![solver error over time]({_doc_link(args.plot / 'solver_error.png')}) (matplotlib)", "",
                   f"Solved vs true local rotations of LeftLeg, LeftArm, Hips (`axisbridge plot`): "
-                  f"![solved]({Path(*rel(args.plot / 'solver_demo_solved.png').parts[1:])}) "
-                  f"![truth]({Path(*rel(args.plot / 'solver_demo_truth.png').parts[1:])})"]
+                  f"![solved]({_doc_link(args.plot / 'solver_demo_solved.png')}) "
+                  f"![truth]({_doc_link(args.plot / 'solver_demo_truth.png')})"]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.append is not None:
