@@ -352,7 +352,8 @@ def quat_from_rotvec(r: np.ndarray) -> np.ndarray:
 def quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Shortest rotations taking directions ``a`` onto directions ``b`` (..., 3), as unit quaternions (..., 4).
 
-    Undefined for opposite directions (the axis is then any perpendicular one; the result is not finite).
+    Exactly opposite directions have no single shortest rotation: they give the identity (a zero quaternion,
+    normalised), not a half turn. Callers pass directions that are close (the gravity correction) or checked.
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)

@@ -337,8 +337,9 @@ class ModuleFusion:
         """Take the field each 9D module reads now as its undisturbed reference (VQF's ``magRefNorm``, ``magRefDip``).
 
         Called at the calibration, while the subject holds still in the room's own field (module docstring). The
-        reference is VQF's candidate: the field's norm and dip low-passed over 20 s for as long as they stayed within
-        VQF's thresholds (else the current norm and dip). VQF's start-up average of the heading (a 1/n gain, which
+        reference is the field's norm and dip now (VQF low-passes them over 0.05 s: 0.3 % and 0.2 deg of noise against
+        its 10 % and 10 deg thresholds); not VQF's candidate, a 20 s average since the field last changed, which
+        could still hold the field of where the subject walked in from. VQF's start-up average of the heading (a 1/n gain, which
         would override the rejection) ends too, as in :meth:`turn_heading`. A module with no magnetometer sample
         fused yet is left as it is; VQF then goes on finding its reference itself.
         """
@@ -346,9 +347,7 @@ class ModuleFusion:
             if not self.nine_d[j]:
                 continue
             state = f.state
-            norm, dip = float(state["magCandidateNorm"]), float(state["magCandidateDip"])
-            if not norm > 0.0:
-                norm, dip = (float(x) for x in state["magNormDip"])
+            norm, dip = (float(x) for x in state["magNormDip"])
             if not (norm > 0.0 and np.isfinite(dip)):
                 continue
             state.update(magRefNorm=norm, magRefDip=dip, magDistDetected=False, magRejectT=0.0,
