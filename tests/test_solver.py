@@ -263,10 +263,14 @@ def test_the_field_at_the_calibration_is_the_reference_a_disturbance_is_rejected
     gyro, accel = np.zeros((n, 2, 3)), np.tile([0.0, 0.0, -1.0], (n, 2, 1))
     room = np.array([20.0, 0.0, 40.0])
     fusion = ModuleFusion(2, 1 / 120, use_mag=True)
-    fusion.replay(gyro, accel, np.tile(room, (n, 2, 1)), n)
+    for k in range(n):
+        fusion.update(gyro[k], accel[k], np.tile(room, (2, 1)))
     assert list(fusion.field_disturbed()) == [True, True]  # VQF on its own: no reference yet
     fusion.accept_field()
     assert list(fusion.field_disturbed()) == [False, False]
+    replayed = ModuleFusion(2, 1 / 120, use_mag=True)
+    replayed.replay(gyro, accel, np.tile(room, (n, 2, 1)), n // 2)  # a replay takes it at its calibration instant
+    assert list(replayed.field_disturbed()) == [False, False]
     state = fusion._filters[0].state
     assert state["magRefNorm"] == pytest.approx(np.linalg.norm(room), rel=1e-3)
     assert np.degrees(state["magRefDip"]) == pytest.approx(np.degrees(np.arctan2(40.0, 20.0)), abs=0.1)

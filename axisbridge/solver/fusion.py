@@ -75,6 +75,7 @@ rejects the accelerations of movement.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -112,6 +113,17 @@ _NO_MAG = np.zeros(3)
 
 BIAS_SIGMA = np.radians(0.1)
 """Standard deviation (rad/s) VQF is given for a bias set by :meth:`ModuleFusion.set_bias` (the calibration holds' estimate)."""
+
+
+def _accept_reference(f: Any) -> None:
+    """Take the field the VQF filter ``f`` reads now as its undisturbed reference (:meth:`ModuleFusion.accept_field`)."""
+    state = f.state
+    norm, dip = (float(x) for x in state["magNormDip"])
+    if not (norm > 0.0 and np.isfinite(dip)):
+        return
+    state.update(magRefNorm=norm, magRefDip=dip, magDistDetected=False, magRejectT=0.0,
+                 magUndisturbedT=float(f.params["magMinUndisturbedTime"]), kMagInit=0.0)
+    f.state = state
 
 
 class ModuleFusion:
@@ -289,6 +301,8 @@ class ModuleFusion:
             out = f.updateBatch(g[:k], a[:k], m[:k] if m is not None else None)
             at[j] = out[key][-1]
             self._delta_at_cal[j] = out["delta"][-1] if m is not None else np.nan
+            if m is not None:
+                _accept_reference(f)  # the calibration instant's field, for the rest of the sequence too
             last = at[j]
             f.setTauAcc(TAU_ACC)
             if k < n:
@@ -344,15 +358,8 @@ class ModuleFusion:
         fused yet is left as it is; VQF then goes on finding its reference itself.
         """
         for j, f in enumerate(self._filters):
-            if not self.nine_d[j]:
-                continue
-            state = f.state
-            norm, dip = (float(x) for x in state["magNormDip"])
-            if not (norm > 0.0 and np.isfinite(dip)):
-                continue
-            state.update(magRefNorm=norm, magRefDip=dip, magDistDetected=False, magRejectT=0.0,
-                         magUndisturbedT=float(f.params["magMinUndisturbedTime"]), kMagInit=0.0)
-            f.state = state
+            if self.nine_d[j]:
+                _accept_reference(f)
 
     def field_disturbed(self) -> np.ndarray:
         """(modules,) bool: VQF currently takes the module's field for a disturbance (not fused, or at half gain).
