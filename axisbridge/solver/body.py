@@ -383,9 +383,9 @@ class BodySolver:
         if cal.observe(gyro, accel):
             cal.calibrate(q_fused, self.fusion.nine_d)
             self.fusion.set_attitude(q_fused)
-            self.fusion.accept_field()
             self.fusion.settle(False)
-            if first:
+            if first:  # the hold's field once (about 0.13 ms), not on every still sample after it
+                self.fusion.accept_field()
                 self.counters["calibrations"] += 1
                 log.info("%s: calibrated from a still T-pose (calibration %d)", self.actor, self.counters["calibrations"])
         if not cal.calibrated:
