@@ -140,9 +140,9 @@ def test_a_skeleton_the_walk_cannot_use_is_refused() -> None:
 
 def test_noise_free_solve_of_the_walk_keeps_the_hip_on_the_truth() -> None:
     # with a truth whose feet do not slide, the stance tracker's hip follows it: what is left is the solver's own
-    # (measured 2.0-2.4 cm over these 10 s and 11.5 m on walk seeds 0-5, mostly forward: the fused orientations' small
-    # tilt errors under the walk's accelerations, 0.4 deg, lengthen the strides by 0.2 %; pinning the truth's own still
-    # points with the solved orientations ends as far off. The demo walk, whose feet slide, ends 11 cm off in 8.9 s)
+    # (measured 1.4-1.7 cm over these 10 s and 11.5 m on walk seeds 0-5, mostly forward: the fused orientations' small
+    # tilt errors under the walk's accelerations lengthen the strides by 0.15 %; the tracker fed the truth's own
+    # orientations ends 2.4 cm off, tests/test_stance.py)
     sim = SensorSimulation(walk_take(10.0, seed=2), noise="none", seed=0)
     solver = BodySolver(sim.truth.skeleton)
     poses = {pose.sequence: pose for p in sim.packets() if (pose := solver.solve(p)) is not None}
@@ -154,7 +154,9 @@ def test_noise_free_solve_of_the_walk_keeps_the_hip_on_the_truth() -> None:
     assert travel > 900.0  # cm: it did walk
     assert np.linalg.norm(err[-1] - err[0]) < 4.0, err[-1] - err[0]
     steps = 2 * 10.0 / WalkParameters().cycle_s
-    assert solver.stance.switches >= 2 * steps  # heel to toe, and foot to foot, in every step
+    sides = [poses[i].stance for i in frames]
+    assert sum(a != b for a, b in zip(sides, sides[1:])) >= steps - 1  # foot to foot in every step
+    assert solver.stance.switches >= 1.2 * steps  # and heel to toe in many (a flat foot's toe and heel are both still)
 
 
 def test_simulate_walk_writes_the_walk_and_refuses_bad_options(run_cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]

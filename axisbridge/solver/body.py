@@ -57,6 +57,9 @@ __all__ = ["BodySolver", "SolvedPose", "SegmentPlan", "positions_from_globals", 
 
 log = logging.getLogger(__name__)
 
+_GRAVITY_UP_CM_S2 = np.array([0.0, GRAVITY * CM_PER_M, 0.0])
+"""What an accelerometer at rest reads, in global BVH axes (Y up), cm/s^2: the specific force less it is the acceleration."""
+
 TAU_MAG_BODY = 18.0
 """Magnetometer time constant (s) of the modules above the legs (pelvis, trunk, head, arms): twice VQF's default 9 s.
 
@@ -276,7 +279,7 @@ class BodySolver:
         names = (self.skeleton.joints[feet[0]], self.skeleton.joints[feet[1]])
         if not all(n in self.bones for n in names):
             raise SkeletonMismatchError(f"the foot joints {names} carry no sensor module")
-        self._foot_modules = np.array([self.bones.index(n) for n in names], dtype=np.intp)
+        self._hip_module = self.bones.index("Hips")  # the pelvis module: its accelerometer helps the stance tracker
         self.calc_bones = calc_bones_for(self.skeleton)
         self._calc_idx = np.array([self.skeleton.index(b) for b in self.calc_bones], dtype=np.intp)
         bone_pos = {b: i for i, b in enumerate(self.calc_bones)}
@@ -432,7 +435,8 @@ class BodySolver:
         if not cal.calibrated:
             return None
         modules = quat_mul(cal.left, q_fused)  # the modules' orientations in global BVH axes
-        pose = self._pose(packet, quat_mul(modules, cal.right))  # = cal.segment_quats(q_fused), sharing the left product
+        segments = quat_mul(modules, cal.right)  # = cal.segment_quats(q_fused), sharing the left product
+        pose = self._pose(packet, segments, modules[self._hip_module], repeats * self.frame_time)
         if self.compensate:
             self._compensation(pose.positions[self.plan.sensor_joints], modules)
         return pose
@@ -487,14 +491,16 @@ class BodySolver:
             diff = 2 * diff - (p[1] - 2 * p[2] + p[3])  # carried forward: 2 a[t-k] - a[t-2k]
         self._comp = quat_rotate(quat_conj(module_quats), diff / (CM_PER_M * (k * self.frame_time) ** 2) / GRAVITY)
 
-    def _pose(self, packet: SensorPacket, segments: np.ndarray) -> SolvedPose:
+    def _pose(self, packet: SensorPacket, segments: np.ndarray, hip_module: np.ndarray, dt: float) -> SolvedPose:
+        """The pose of ``segments`` (17, 4) global BVH rotations; ``hip_module`` (4,) the pelvis module's orientation
+        (global BVH axes), which turns its accelerometer into the hip's acceleration for the stance tracker;
+        ``dt`` the seconds since the last pose."""
         sk = self.skeleton
         g = self.plan.globals_from_segments(segments, sk.n_joints)
         rel = positions_from_globals(sk, g, self._chain)
-        fk = self._foot_modules
-        rates = np.sqrt(np.einsum("ij,ij->i", self._gyro[fk], self._gyro[fk]))
-        accs = np.sqrt(np.einsum("ij,ij->i", self._accel[fk], self._accel[fk]))
-        hip = self.stance.update(rel, g, rates, accs)
+        k = self._hip_module
+        specific_force = quat_rotate(hip_module, self._accel[k] - self.accel_bias[k]) * (GRAVITY * CM_PER_M)
+        hip = self.stance.update(rel, g, dt, specific_force - _GRAVITY_UP_CM_S2)
         pos = rel + hip
         values = motion_from_pose(sk, g[None], hip[None])[0]
         calc = self._calc(pos, g, self.stance.points_rel + hip)

@@ -1,0 +1,76 @@
+"""The stance tracker alone, fed the true poses of walks: which contact point it pins, and the hip it places.
+
+The bundled demo walk rolls on the heels and toes its capture planted, and
+often the still one is not the lower of a foot's two points; the generated
+walk (simulator/gait.py) rolls on still heel and toe rockers. The truth's
+own hip acceleration (second difference) stands in for the pelvis module's
+accelerometer.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from axisbridge.data import demo_path
+from axisbridge.formats.bvh import read_bvh
+from axisbridge.kinematics.fk import forward_kinematics
+from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.solver.stance import StanceTracker
+from axisbridge.take import Take
+from axisbridge_simulator.gait import walk_take
+
+
+def _follow(take: Take, step: int = 1, accel: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray, StanceTracker]:
+    """Feed every ``step``-th frame of ``take``: (hip placed, true hip, true point speeds cm/s per frame fed) and the tracker."""
+    sk = take.skeleton
+    pos, quat = forward_kinematics(sk, take.motion)
+    pos, quat = pos[::step], quat[::step]
+    dt = take.frame_time * step
+    hip = pos[:, 0]
+    hip_accel = np.zeros_like(hip)
+    hip_accel[1:-1] = (hip[2:] - 2 * hip[1:-1] + hip[:-2]) / dt**2
+    tracker = StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))
+    tracker.reset((float(hip[0, 0]), float(hip[0, 2])))
+    placed, pins = [], []
+    for i in range(len(hip)):
+        placed.append(tracker.update(pos[i] - hip[i], quat[i], dt, hip_accel[i] if accel else None))
+        pins.append(tracker.pin)
+    speeds = np.linalg.norm(np.diff(tracker.points(pos, quat), axis=0), axis=-1) / dt  # (frames - 1, 4): truth's points
+    pinned = speeds[np.arange(len(speeds)), np.array(pins[1:])]
+    return np.array(placed), hip, np.stack([pinned, speeds.min(axis=1)], axis=1), tracker
+
+
+@pytest.mark.parametrize(("take_name", "step", "end_cm"), [("demo", 1, 5.0), ("walk", 1, 3.0), ("walk", 2, 3.0)])
+def test_fed_the_true_poses_the_tracker_pins_a_still_point_and_follows_the_hip(take_name: str, step: int, end_cm: float) -> None:
+    # measured: the pinned point within 6 cm/s of the truth's slowest in 99.8 % (demo) and 99.4 % (walk) of the
+    # frames; the hip 3.6 cm off after the demo's 8.9 s, 2.4 cm after the walk's 11.5 m. The rule before (the lower
+    # of the stance foot's heel and toe) pinned the demo's still point in 67 % of the frames
+    take = read_bvh(demo_path()) if take_name == "demo" else walk_take(10.0, seed=2)
+    placed, hip, speeds, tracker = _follow(take, step)
+    near_slowest = speeds[:, 0] <= speeds[:, 1] + 6.0
+    assert near_slowest.mean() > 0.985, near_slowest.mean()
+    err = placed[:, [0, 2]] - hip[:, [0, 2]]
+    assert np.linalg.norm(err[-1] - err[0]) < end_cm, err[-1]
+    assert np.abs(placed[:, 1] - hip[:, 1]).max() < 3.0  # the lowest point on the floor: the truth's feet are on it
+    assert tracker.switches > 10  # it rolled heel to toe, foot to foot
+
+
+def test_a_still_subject_does_not_move_and_the_pin_does_not_hop() -> None:
+    sk = axis_neuron_skeleton()
+    pos, quat = forward_kinematics(sk, np.zeros((1, sk.n_channels)))
+    rng = np.random.default_rng(3)
+    tracker = StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))
+    tracker.reset((10.0, -5.0))
+    rel = pos[0] - pos[0, 0]
+    for _ in range(600):  # 5 s at 120 Hz, each joint shaking by 0.05 mm (the fused poses shake by about 0.01) and the accelerometer by 2 cm/s^2
+        hip = tracker.update(rel + rng.normal(0.0, 0.005, rel.shape), quat[0], 1 / 120, rng.normal(0.0, 2.0, 3))
+    assert np.hypot(hip[0] - 10.0, hip[2] + 5.0) < 1.0
+    assert tracker.switches <= 2
+    assert tracker.stance in ("left", "right")
+
+
+def test_a_bad_time_constant_is_refused() -> None:
+    sk = axis_neuron_skeleton()
+    with pytest.raises(ValueError, match="tau_s"):
+        StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")), tau_s=0.0)
