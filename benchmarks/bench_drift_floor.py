@@ -13,8 +13,8 @@ the sum of the charges is how far its hip ends from the truth's. Rules:
   cost, not a bound on the sum: charges of different steps can cancel);
 * ``--solver``: the points the BodySolver's stance tracker pinned on
   noise-free simulated packets, split into the steps where its foot was the
-  one moving less and the others (double support: it keeps the old stance
-  foot until the new one is clearly lower and still).
+  one moving less and the others (double support: it keeps the pinned
+  point until another is clearly closer to the hip velocity it predicts).
 
 Reported per take: total horizontal path of the charged points (cm), end
 error |sum| (cm) and per minute of take (the issue's hip drift unit), and
