@@ -477,14 +477,44 @@ def straight() -> Take:
 def test_the_hip_follows_a_walk_whose_feet_do_not_slide(walk: str, bound: float, magnetometer: bool,
                                                         request: pytest.FixtureRequest) -> None:
     # noise-free packets: the drift left is the solver's own (measured, laps 1.6 cm/min in 9D and 1.5 in 6D, straight
-    # 10.8 and 10.7: the fused orientations make the strides 0.17 % long, along the path. The stance tracker pins
-    # points the truth keeps still, 0.03 cm/s on average; the rule before, the lower of the stance foot's heel and toe,
-    # pinned ones moving 0.28 cm/s on average, which happened to cancel the strides' error there, 3.6 and 0.5 cm/min);
-    # a hip that did not follow the stance foot would be 69 m/min off
+    # 10.8 and 10.7, mostly along the path: the tracker fed this take's true poses ends 5.9 off, the fused
+    # orientations' strides, 0.17 % long, add the rest. The tracker pins points that move 0.03 cm/s on average; the
+    # rule before, the lower of the stance foot's heel and toe, pinned ones moving 0.28 cm/s, whose error happened to
+    # cancel the strides' here, 3.6 and 0.5 cm/min); a hip that did not follow the stance foot would be 69 m/min off
     take: Take = request.getfixturevalue(walk)
     sim = SensorSimulation(take, noise="none", seed=0, magnetometer=magnetometer)
     drift = _hip_drift(sim, _run(sim, BodySolver(sim.truth.skeleton)))
     assert drift < bound, drift
+
+
+def test_the_pelvis_accelerometer_tells_the_demo_walk_s_still_points(demo: Take) -> None:
+    # noise-free: the captured walk rolls on whichever of heel and toe the capture planted; measured 16.3 cm/min with
+    # the pelvis module's acceleration in the prediction, 31.3 without it, 61.2 with the rule before (the lower of the
+    # stance foot's heel and toe)
+    sim = SensorSimulation(demo, noise="none", seed=0)
+    assert _hip_drift(sim, _run(sim, BodySolver(sim.truth.skeleton))) < 22.0
+
+
+def test_a_silent_pelvis_module_does_not_steer_the_hip() -> None:
+    # the pelvis module misses 2.5 s of packets mid-walk: its held last reading must not predict the hip's velocity
+    # (measured: the hip ends 3.0 cm off after the 11.5 m, 1.4 with no packet missed; with the held reading as the
+    # prediction, 5.8)
+    sim = SensorSimulation(walk_take(10.0, seed=2), noise="none", seed=0)
+    hips = SEGMENT_MODULES["Hips"]
+    gone = range(sim.take_start + 360, sim.take_start + 660)
+    solver = BodySolver(sim.truth.skeleton)
+    poses = {}
+    for p in sim.packets():
+        if p.sequence in gone:
+            p = dataclasses.replace(p, records=[r for r in p.records if r.module_id != hips])
+        if (pose := solver.solve(p)) is not None:
+            poses[pose.sequence] = pose
+    frames = np.arange(sim.take_start, sim.n_frames)
+    hip = np.stack([poses[i].positions[0] for i in frames])
+    true_hip = forward_kinematics(sim.truth.skeleton, sim.truth.motion)[0][frames, 0]
+    err = (hip - true_hip)[:, [0, 2]]
+    assert np.linalg.norm(err[-1] - err[0]) < 4.0, err[-1] - err[0]
+    assert solver.counters["missing_records"] == len(gone)
 
 
 @pytest.mark.parametrize("magnetometer", [True, False], ids=["9d", "6d"])

@@ -16,7 +16,7 @@ Per packet (one sample period of every module):
    rotation;
 4. **BVH**: :func:`axisbridge.kinematics.fk.motion_from_pose` onto the
    avatar (offsets and channel layout from ``skeleton``), the hip from
-   :class:`.stance.StanceTracker` (the stance foot stays pinned);
+   :class:`.stance.StanceTracker` (the contact point that is still stays pinned);
 5. **calc**: X (N-E-D m, origin = the hip at the first solved frame), V
    (causal difference), Q (global BVH axes), contact (height and speed
    ramps of :func:`axisbridge.kinematics.calc_convert.feet_contact`), and A,
@@ -394,6 +394,7 @@ class BodySolver:
                             self._waiting * self.frame_time, missing)
             return None
         repeats = 1
+        periods = 1  # sample periods since the last packet (the stance tracker's dt)
         if packet.flags & FLAG_CLOCK_RESET:
             self.counters["clock_resets"] += 1
         elif self._last_seq is not None:
@@ -401,6 +402,7 @@ class BodySolver:
             if 0 < gap <= self.max_gap:
                 repeats += gap
                 self.counters["bridged_periods"] += gap
+            periods += max(0, gap)
         self._last_seq = packet.sequence
         gyro, accel = self._gyro, self._accel
         fuse_accel = accel - self.accel_bias
@@ -422,10 +424,12 @@ class BodySolver:
                 seq.finish()  # the T-pose bias was all it was kept for
         elif event == "pose":
             q_fused = self._refine()
+            self.stance.settle()
         cal = self.calibration
         first = cal.pending
         if cal.observe(gyro, accel):
             cal.calibrate(q_fused, self.fusion.nine_d)
+            self.stance.settle()
             self.fusion.set_attitude(q_fused)
             self.fusion.settle(False)
             if first:  # the hold's field once (about 0.13 ms), not on every still sample after it
@@ -436,7 +440,7 @@ class BodySolver:
             return None
         modules = quat_mul(cal.left, q_fused)  # the modules' orientations in global BVH axes
         segments = quat_mul(modules, cal.right)  # = cal.segment_quats(q_fused), sharing the left product
-        pose = self._pose(packet, segments, modules[self._hip_module], repeats * self.frame_time)
+        pose = self._pose(packet, segments, modules[self._hip_module], periods * self.frame_time)
         if self.compensate:
             self._compensation(pose.positions[self.plan.sensor_joints], modules)
         return pose
@@ -493,14 +497,17 @@ class BodySolver:
 
     def _pose(self, packet: SensorPacket, segments: np.ndarray, hip_module: np.ndarray, dt: float) -> SolvedPose:
         """The pose of ``segments`` (17, 4) global BVH rotations; ``hip_module`` (4,) the pelvis module's orientation
-        (global BVH axes), which turns its accelerometer into the hip's acceleration for the stance tracker;
-        ``dt`` the seconds since the last pose."""
+        (global BVH axes), which turns its accelerometer into the hip's acceleration for the stance tracker (the
+        module's, taken as the hip joint's: no lever arm); ``dt`` the seconds since the last packet (its sequence
+        number's step; one period after a clock reset)."""
         sk = self.skeleton
         g = self.plan.globals_from_segments(segments, sk.n_joints)
         rel = positions_from_globals(sk, g, self._chain)
         k = self._hip_module
-        specific_force = quat_rotate(hip_module, self._accel[k] - self.accel_bias[k]) * (GRAVITY * CM_PER_M)
-        hip = self.stance.update(rel, g, dt, specific_force - _GRAVITY_UP_CM_S2)
+        hip_accel = None  # a pelvis module that missed this packet holds its last reading: no prediction from it
+        if self._absent[k] == 0:
+            hip_accel = quat_rotate(hip_module, self._accel[k] - self.accel_bias[k]) * (GRAVITY * CM_PER_M) - _GRAVITY_UP_CM_S2
+        hip = self.stance.update(rel, g, dt, hip_accel)
         pos = rel + hip
         values = motion_from_pose(sk, g[None], hip[None])[0]
         calc = self._calc(pos, g, self.stance.points_rel + hip)

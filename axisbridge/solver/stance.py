@@ -18,19 +18,22 @@ to the hip):
   c_k(t-1))``; so each point implies a hip velocity ``v_k = -dc_k / dt``
   (cm/s);
 * **prediction**: the hip velocity the tracker holds, ``v``, plus the hip
-  module's linear acceleration (its accelerometer in the world, gravity
-  removed) times ``dt``; a swinging foot's points imply a velocity off it
-  by the foot's own speed;
+  module's linear acceleration at the previous pose (its accelerometer in
+  the world, gravity removed) times ``dt``; a swinging foot's points imply
+  a velocity off it by the foot's own speed;
 * **pinned point**: the candidate with the lowest score, ``|v_k - v_pred|``
   plus ``height_cm_s`` cm/s per cm it stands above the lowest point, among
   those within ``gate_cm`` of the lowest; the pin moves only when another
-  point scores lower by more than ``switch_cm_s`` (hysteresis, so noise
+  point scores lower by more than ``switch_cm_s``, or at once when the
+  pinned point rises above the gate (hysteresis, so noise
   does not make it hop between two points that are both still, as a flat
   foot's heel and toe); in a step it rolls from heel to toe, then to the
   other foot's heel, whichever of them the foot rolls on;
 * **velocity**: ``v`` follows the pinned point's ``v_k`` with the time
-  constant ``tau_s`` (0.25 s) from the prediction: the accelerometer
-  carries it over a frame, the contact holds it over a step. Following the
+  constant ``tau_s`` (0.25 s) from the prediction (a step of ``dt / tau_s``
+  of the difference, at most all of it): the accelerometer carries it over
+  a frame, the contact holds it over a step; a calibration zeroes it
+  (:meth:`StanceTracker.settle`). Following the
   pinned point alone (no accelerometer) would keep a wrongly pinned
   swinging toe pinned: its own velocity would be the prediction;
 * **horizontal**: the hip moves by the pinned point's implied displacement,
@@ -105,6 +108,13 @@ class StanceTracker:
         self.hip = np.array([hip_xz[0], 0.0, hip_xz[1]])
         self.velocity = np.zeros(3)
         self._accel = np.zeros(3)
+
+    def settle(self) -> None:
+        """The subject holds still now (a calibration): the held hip velocity is zero; the pin and the hip stay.
+
+        A calibration turns the segments at once; the contact points' jump would otherwise read as a velocity.
+        """
+        self.velocity[:] = 0.0
 
     def points(self, pos_rel: np.ndarray, quats: np.ndarray) -> np.ndarray:
         """(..., 4, 3) contact points (cm, BVH axes) from joint positions (..., joints, 3) and global rotations (..., joints, 4).
