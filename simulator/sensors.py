@@ -253,7 +253,7 @@ def pose_globals(skeleton: Any, pose: str, error_deg: float = 0.0, rng: np.rando
 
 def _pose_hip(skeleton: Any, g: np.ndarray, t_hip: np.ndarray) -> np.ndarray:
     """Hip position that keeps the toes where they are in the T-pose (on the floor)."""
-    from axisbridge.solver.body import positions_from_globals
+    from axisbridge.kinematics.fk import positions_from_globals
 
     ident = np.zeros_like(g)
     ident[:, 0] = 1.0
@@ -440,7 +440,7 @@ class SensorSimulation:
 
     def _sway(self, sk: Any, g: np.ndarray, h: np.ndarray, end: int) -> tuple[np.ndarray, np.ndarray]:
         """Postural sway over the calibration sequence (frames ``0..end``): the body turns about its feet."""
-        from axisbridge.solver.body import chain_matrix, positions_from_globals
+        from axisbridge.kinematics.fk import chain_matrix, positions_from_globals
 
         rng = np.random.Generator(np.random.PCG64([self.seed, 23]))  # its own stream, like the magnetometer
         t = np.arange(end) / self.rate_hz

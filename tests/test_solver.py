@@ -15,12 +15,12 @@ import pytest
 
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
-from axisbridge.kinematics.fk import forward_kinematics
+from axisbridge.kinematics.fk import forward_kinematics, positions_from_globals
 from axisbridge.kinematics.rotations import quat_angle, quat_conj, quat_from_axis_angle, quat_mul, quat_rotate
 from axisbridge.presets import SENSORED_BONES, axis_neuron_skeleton
 from axisbridge.protocols.sensor_packet import SEGMENT_MODULES, SensorPacket, SensorRecord
 from axisbridge.solver.accuracy import hip_drift, pose_errors
-from axisbridge.solver.body import BodySolver, SegmentPlan, positions_from_globals
+from axisbridge.solver.body import BodySolver, SegmentPlan
 from axisbridge.solver.calibration import (
     GRAVITY_REF_SECONDS,
     PoseSequence,

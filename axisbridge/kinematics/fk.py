@@ -41,6 +41,8 @@ __all__ = [
     "end_site_positions",
     "local_rotations",
     "motion_from_pose",
+    "chain_matrix",
+    "positions_from_globals",
 ]
 
 
@@ -520,3 +522,32 @@ class SmallBatchFk:
         for start, stop, parents in self._levels:
             np.matmul(glob[:, parents] if isinstance(parents, slice) else glob.take(parents, axis=1), local[:, start:stop], out=glob[:, start:stop])
         return glob
+
+
+def chain_matrix(skeleton: Skeleton) -> np.ndarray:
+    """(joints, joints) 0/1 matrix: row j marks j and its non-root ancestors (positions = M @ rotated offsets)."""
+    m = np.zeros((skeleton.n_joints, skeleton.n_joints))
+    for j in range(skeleton.n_joints):
+        k = j
+        while k >= 0 and skeleton.parents[k] >= 0:
+            m[j, k] = 1.0
+            k = skeleton.parents[k]
+    return m
+
+
+def positions_from_globals(skeleton: Skeleton, global_quats: np.ndarray, chain: np.ndarray | None = None,
+                           root: np.ndarray | None = None) -> np.ndarray:
+    """(..., joints, 3) joint positions in cm from global rotations (..., joints, 4): one pose or a batch of poses.
+
+    ``p_j = p_parent + R(g_parent) offset_j``: every offset is rotated at once, then summed
+    down the chains with :func:`chain_matrix` (one matrix product, no loop over joints).
+    ``root``: (..., 3) position added to every joint (default: the root at 0).
+    """
+    parents = np.asarray(skeleton.parents)
+    rotated = np.zeros(global_quats.shape[:-1] + (3,))
+    child = parents >= 0
+    rotated[..., child, :] = quat_rotate(global_quats[..., parents[child], :], skeleton.offsets[child])
+    pos = (chain if chain is not None else chain_matrix(skeleton)) @ rotated
+    if root is not None:
+        pos += np.asarray(root)[..., None, :]
+    return pos

@@ -31,7 +31,7 @@ import numpy as np
 
 from axisbridge.errors import SkeletonMismatchError
 from axisbridge.kinematics.calc_convert import contact_point_positions
-from axisbridge.kinematics.fk import end_site_positions, forward_kinematics, motion_from_pose
+from axisbridge.kinematics.fk import end_site_positions, forward_kinematics, motion_from_pose, positions_from_globals
 from axisbridge.kinematics.rotations import quat_between, quat_mul, slerp
 from axisbridge.presets import axis_neuron_skeleton
 from axisbridge.skeleton import Skeleton
@@ -160,9 +160,8 @@ def hip_on_planted_points(src: Skeleton, s_pos: np.ndarray, s_quat: np.ndarray, 
     lowest Axis contact point stands on the floor (y = 0)."""
     src_points = contact_point_positions(src, s_pos, s_quat, src_feet)[..., [0, 2]]  # (frames, 4, 2) cm
     pinned = np.linalg.norm(np.diff(src_points, axis=0), axis=-1).argmin(axis=1)
-    rel_pos, rel_quat = forward_kinematics(axis, motion_from_pose(axis, g, np.zeros((g.shape[0], 3))))
     feet = (axis.index("LeftFoot"), axis.index("RightFoot"))
-    points = contact_point_positions(axis, rel_pos, rel_quat, feet)  # relative to the hip
+    points = contact_point_positions(axis, positions_from_globals(axis, g), g, feet)  # relative to the hip
     steps = np.diff(points[..., [0, 2]], axis=0)[np.arange(pinned.size), pinned]  # the pinned point's move
     hip = np.zeros((g.shape[0], 3))
     hip[1:, [0, 2]] = -np.cumsum(steps, axis=0)

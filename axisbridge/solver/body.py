@@ -43,7 +43,7 @@ from axisbridge.errors import SkeletonMismatchError
 from axisbridge.hub.frame import Frame
 from axisbridge.kinematics.axes import CM_PER_M, GRAVITY, bvh_to_ned
 from axisbridge.kinematics.calc_convert import feet_contact, foot_joints
-from axisbridge.kinematics.fk import motion_from_pose
+from axisbridge.kinematics.fk import chain_matrix, motion_from_pose, positions_from_globals  # the last two re-exported
 from axisbridge.kinematics.rotations import quat_conj, quat_mul, quat_rotate, slerp
 from axisbridge.presets import LEG_BONES, SENSORED_BONES, axis_neuron_skeleton, calc_bones_for
 from axisbridge.protocols.sensor_packet import FLAG_CLOCK_RESET, SEGMENT_MODULES, SensorPacket, sequence_delta
@@ -176,35 +176,6 @@ class SegmentPlan:
         for joints, parents in self.inherit_levels:
             g[joints] = g[parents]
         return g
-
-
-def chain_matrix(skeleton: Skeleton) -> np.ndarray:
-    """(joints, joints) 0/1 matrix: row j marks j and its non-root ancestors (positions = M @ rotated offsets)."""
-    m = np.zeros((skeleton.n_joints, skeleton.n_joints))
-    for j in range(skeleton.n_joints):
-        k = j
-        while k >= 0 and skeleton.parents[k] >= 0:
-            m[j, k] = 1.0
-            k = skeleton.parents[k]
-    return m
-
-
-def positions_from_globals(skeleton: Skeleton, global_quats: np.ndarray, chain: np.ndarray | None = None,
-                           root: np.ndarray | None = None) -> np.ndarray:
-    """(..., joints, 3) joint positions in cm from global rotations (..., joints, 4): one pose or a batch of poses.
-
-    ``p_j = p_parent + R(g_parent) offset_j``: every offset is rotated at once, then summed
-    down the chains with :func:`chain_matrix` (one matrix product, no loop over joints).
-    ``root``: (..., 3) position added to every joint (default: the root at 0).
-    """
-    parents = np.asarray(skeleton.parents)
-    rotated = np.zeros(global_quats.shape[:-1] + (3,))
-    child = parents >= 0
-    rotated[..., child, :] = quat_rotate(global_quats[..., parents[child], :], skeleton.offsets[child])
-    pos = (chain if chain is not None else chain_matrix(skeleton)) @ rotated
-    if root is not None:
-        pos += np.asarray(root)[..., None, :]
-    return pos
 
 
 @dataclass(slots=True, eq=False)

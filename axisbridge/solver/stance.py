@@ -57,10 +57,7 @@ import numpy as np
 from axisbridge.kinematics.calc_convert import contact_points, place_points
 from axisbridge.skeleton import Skeleton
 
-__all__ = ["StanceTracker", "contact_points"]  # contact_points: the foot model, from axisbridge.kinematics.calc_convert
-
-POINT_NAMES = ("left heel", "left toe", "right heel", "right toe")
-"""The four contact points, in the order of :func:`contact_points`."""
+__all__ = ["StanceTracker"]
 
 
 class StanceTracker:
@@ -87,7 +84,7 @@ class StanceTracker:
         self.height_cm_s = height_cm_s
         self.tau_s = tau_s
         self.pin: int | None = None
-        """0..3: left heel, left toe, right heel, right toe (:data:`POINT_NAMES`); None before the first frame."""
+        """0..3: left heel, left toe, right heel, right toe (:func:`contact_points`' order); None before the first frame."""
         self.hip = np.zeros(3)
         self.velocity = np.zeros(3)
         """The hip velocity held (cm/s, BVH axes)."""
