@@ -4,9 +4,12 @@
                                       [--append docs/benchmarks.md]
 
 Takes: the bundled demo walk (meredith_walk retargeted with its contacts
-kept: the heel or toe the capture planted stays planted), the same capture
-retargeted with the hip path only scaled (``retarget_to_axis``, as the
-bundled demo was built until 2026-12-16: its planted points slide), and the
+kept: the heel or toe the capture planted stays still in 3D, and the ground
+levelled), the same capture retargeted as the demo was built from
+2026-12-16 to 2026-12-23 (``flat floor``: the planted point still only
+horizontally, the lowest point on the floor every frame) and with the hip
+path only scaled (``retarget_to_axis``, as the bundled demo was built until
+2026-12-16: its planted points slide), and the
 other two real takes of ../shared/data retargeted onto the Axis skeleton with
 axisbridge.kinematics.retarget (neither is a walk: mixamo_zyx is a short
 in-place motion at 30 Hz, mocapbank_zxy a bending / crouching motion at 30 Hz;
@@ -75,12 +78,14 @@ def takes() -> dict[str, Take]:
     out = {"demo_walk (meredith, 120 Hz)": read_bvh(demo_path())}
     if (DATA / "meredith_walk.bvh").is_file():  # the same capture with the hip path only scaled: its planted points slide
         out["demo walk, scaled retarget (meredith, 120 Hz)"] = retarget_to_axis(read_bvh(DATA / "meredith_walk.bvh"))
-        # the planted heel or toe still in 3D, not only horizontally (the ground then as even as the retarget makes it)
-        out["demo walk, planted in 3D (meredith, 120 Hz)"] = retarget_to_axis(read_bvh(DATA / "meredith_walk.bvh"), keep_contacts=True,
-                                                                              pin_vertical=True)
+        # the demo as it was built before 2026-12-23: the planted heel or toe still only horizontally, the lowest
+        # point on the floor every frame (so the planted point moves up and down)
+        out["demo walk, flat floor (meredith, 120 Hz)"] = retarget_to_axis(read_bvh(DATA / "meredith_walk.bvh"), keep_contacts=True)
     for f, label in (("mixamo_zyx.bvh", "mixamo_zyx (30 Hz)"), ("mocapbank_zxy.bvh", "mocapbank_zxy (30 Hz)")):
         if (DATA / f).is_file():
             out[label] = retarget_to_axis(read_bvh(DATA / f))
+    if (DATA / "mixamo_zyx.bvh").is_file():  # its feet slide in the capture; here the planted point still in 3D
+        out["mixamo_zyx, planted in 3D (30 Hz)"] = retarget_to_axis(read_bvh(DATA / "mixamo_zyx.bvh"), keep_contacts=True, pin_vertical=True)
     out["walk, straight (no foot slide, 1.15 m/s)"] = walk_take(60.0, seed=WALK_SEED)
     out["walk, laps of a 2.5 m circle (no foot slide)"] = walk_take(60.0, seed=WALK_SEED, params=WalkParameters(radius_cm=250.0))
     return out

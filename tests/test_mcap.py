@@ -5,12 +5,13 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 from mcap.reader import make_reader
 
 from axisbridge.errors import RecordingError
-from axisbridge.formats.mcap import RecordingReader, RecordingWriter, load_mcap, load_mcap_calc, save_mcap
+from axisbridge.formats.mcap import RecordingReader, RecordingWriter, load_mcap, load_mcap_calc, load_mcap_numbered, save_mcap
 from axisbridge.hub.frame import Frame
 from axisbridge.hub.messages import Message
 from axisbridge.presets import CALC_BONES_21, axis_neuron_skeleton
@@ -180,6 +181,26 @@ def test_load_picks_actor_and_names_the_choices(tmp_path: Path) -> None:
     RecordingWriter(empty).close()
     with pytest.raises(RecordingError, match="no skeleton"):
         load_mcap(empty)
+
+
+def test_frames_without_their_number_read_back_by_row(tmp_path: Path) -> None:
+    # another producer may leave out a bvh payload's "frame" (the decoder does not require it): the row stands in
+    numbered, bare = tmp_path / "numbered.mcap", tmp_path / "bare.mcap"
+    with RecordingWriter(numbered) as w_numbered, RecordingWriter(bare) as w_bare:
+        for m, pub in _messages(6):
+            if m.topic.startswith("bvh/"):  # the frames as the hub numbers them: a source's own count, from 100
+                body = msgpack.unpackb(pl.finish(m.body, pub))  # the whole payload as another producer might pack it
+                body["frame"] += 100
+                w_numbered.write_payload(m.topic, msgpack.packb(body), m.stamp_ns, pub)
+                del body["frame"]
+                w_bare.write_payload(m.topic, msgpack.packb(body), m.stamp_ns, pub)
+            else:
+                w_numbered.write(m, pub)
+                w_bare.write(m, pub)
+    (take, frames), (bare_take, bare_frames) = load_mcap_numbered(numbered), load_mcap_numbered(bare)
+    assert frames.tolist() == list(range(100, 106)) and bare_frames.tolist() == list(range(6))
+    np.testing.assert_array_equal(bare_take.motion, take.motion)
+    np.testing.assert_array_equal(load_mcap(bare).motion, take.motion)
 
 
 def test_save_with_calc_reads_back_calc(tmp_path: Path) -> None:

@@ -7,10 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.calc_convert import contact_point_positions, foot_joints
-from axisbridge.kinematics.fk import forward_kinematics
-from axisbridge.kinematics.retarget import retarget_to_axis
+from axisbridge.kinematics.fk import forward_kinematics, motion_from_pose
+from axisbridge.kinematics.retarget import level_ground, retarget_to_axis
+from axisbridge.kinematics.rotations import quat_angle, quat_from_axis_angle, quat_mul, quat_rotate
 from axisbridge.take import Take
 
 
@@ -50,13 +52,38 @@ def test_pinning_vertically_keeps_the_planted_point_still_in_3d(walk: Take) -> N
     flat, pinned_3d = retarget_to_axis(walk, keep_contacts=True), retarget_to_axis(walk, keep_contacts=True, pin_vertical=True)
     rise = [np.abs(np.diff(_points(t)[..., 1], axis=0)[np.arange(pinned.size), pinned]).sum() for t in (flat, pinned_3d)]
     assert rise[0] > 5.0 and rise[1] < 1e-6, rise  # the floor rule moves the planted point up and down; 3D pinning does not
-    heights = _points(pinned_3d)[..., 1]
-    lowest = heights.min(axis=1)  # per frame; the take is stood on the floor by its feet' joints and End Sites
-    assert abs(lowest.min()) < 1.0 and np.ptp(lowest) < 10.0, (lowest.min(), np.ptp(lowest))  # the ground under the walk: even
-    np.testing.assert_allclose(pinned_3d.motion[:, [0, 2]], flat.motion[:, [0, 2]], atol=1e-6)  # the same horizontal path
+    lowest = _points(pinned_3d)[..., 1].min(axis=1)  # per frame
+    # the ground under the walk: levelled, on the floor, even to within 5 cm (7 cm before levelling)
+    assert abs(lowest.mean()) < 0.05 and np.ptp(lowest) < 5.0, (lowest.mean(), np.ptp(lowest))
+    # the same horizontal path but for the levelling's turn of a fraction of a degree
+    assert np.abs(pinned_3d.motion[:, [0, 2]] - flat.motion[:, [0, 2]]).max() < 1.0
+
+
+def test_levelling_turns_a_walk_on_a_slope_back_onto_the_floor(walk: Take) -> None:
+    level = retarget_to_axis(walk, keep_contacts=True, pin_vertical=True)
+    sk = level.skeleton
+    pos, g = forward_kinematics(sk, level.motion)
+    slope = quat_from_axis_angle(np.array([1.0, 0.0, 0.3]) / np.hypot(1.0, 0.3), np.radians(3.0))  # a 3 deg slope
+    sloped_g, sloped_hip = quat_mul(slope, g), quat_rotate(slope, pos[:, 0]) + [10.0, 20.0, 30.0]
+    rise = np.ptp(_points(Take(sk, motion_from_pose(sk, sloped_g, sloped_hip), level.frame_time))[..., 1].min(axis=1))
+    g2, hip2 = level_ground(sk, sloped_g, sloped_hip)
+    back = Take(sk, motion_from_pose(sk, g2, hip2), level.frame_time)
+    assert rise > 20.0  # up the slope: 3 deg over the walk's 6 m
+    np.testing.assert_allclose(_points(back), _points(level), atol=0.01)  # the levelled take again, still points still
+    np.testing.assert_allclose(quat_angle(g2, g), 0.0, atol=1e-5)
 
 
 def test_kept_contacts_give_a_walk_a_foot_on_the_floor(walk: Take) -> None:
     scaled, kept = retarget_to_axis(walk), retarget_to_axis(walk, keep_contacts=True)
     off = [np.mean((t.to_calc().contact < 0.5).all(axis=1)) for t in (scaled, kept)]
     assert off[0] > 0.3 and off[1] < 0.05, off  # both feet "off": 60 % of the scaled retarget's frames, 2 % kept
+
+
+def test_the_bundled_demo_is_the_walk_with_its_planted_points_still_in_3d(walk: Take) -> None:
+    demo = read_bvh(demo_path())
+    built = retarget_to_axis(walk, keep_contacts=True, pin_vertical=True)
+    sk = demo.skeleton
+    curled = [j for j, name in enumerate(sk.joints) if "Hand" in name and name[-1] in "123"]  # the demo's fingers
+    body = [c for j in range(sk.n_joints) if j not in curled for c in (*sk.position_columns[j], *sk.rotation_columns[j]) if c >= 0]
+    assert len(curled) == 30 and len(body) == sk.n_channels - 90
+    np.testing.assert_allclose(demo.motion[:, body], built.motion[:, body], atol=1e-3)  # written to 4 decimals

@@ -62,8 +62,8 @@ def register(targets: Any) -> argparse.ArgumentParser:
     p.add_argument("--keep-contacts", nargs="?", const="horizontal", choices=("horizontal", "3d"), default=None,
                    help="a take retargeted from another skeleton keeps its contacts: the hip follows the heel or toe the "
                         "take planted and the lowest stands on the floor (walking, standing; not for jumps); '3d': the "
-                        "planted point keeps its height too, as a foot on the ground does, and the ground is as even as the "
-                        "retarget makes it; by default its hip path is scaled by the leg lengths, and its planted feet may slide")
+                        "planted point keeps its height too, as a foot on the ground does, and the take is levelled onto the "
+                        "floor as a whole (as the bundled demo is built); by default its hip path is scaled by the leg lengths, and its planted feet may slide")
     p.add_argument("--loop", action="store_true", help="repeat (back to the T-pose after each pass) until stopped")
     p.add_argument("--duration", type=positive_seconds, metavar="SECONDS", help="stop after this many seconds")
     p.add_argument("--hub-id", type=int, default=1, help="hub id in the packet headers (default 1)")

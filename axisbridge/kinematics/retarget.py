@@ -20,7 +20,14 @@ Method (global rotations, vectorised over frames):
   or toe of a foot, :func:`~axisbridge.kinematics.calc_convert.contact_points`)
   that moved least is pinned: the hip moves so that the same Axis point
   keeps its place; and the lowest of the four points stands on the floor
-  (walking and standing: no flight phase).
+  (walking and standing: no flight phase);
+* ``pin_vertical`` (with ``keep_contacts``): the pinned point keeps its
+  height too, so it stands still in 3D, as a foot on the ground does; the
+  heights of the points a retarget plants then differ a little from step
+  to step, so the take is turned and moved as a rigid whole onto the floor
+  (:func:`level_ground`; the demo walk: a 0.40 deg turn, its ground then
+  within about 2 cm of y = 0 over the 16 m). This is how the bundled demo
+  is built.
 """
 
 from __future__ import annotations
@@ -32,12 +39,12 @@ import numpy as np
 from axisbridge.errors import SkeletonMismatchError
 from axisbridge.kinematics.calc_convert import contact_point_positions
 from axisbridge.kinematics.fk import end_site_positions, forward_kinematics, motion_from_pose, positions_from_globals
-from axisbridge.kinematics.rotations import quat_between, quat_mul, slerp
+from axisbridge.kinematics.rotations import quat_between, quat_mul, quat_rotate, slerp
 from axisbridge.presets import axis_neuron_skeleton
 from axisbridge.skeleton import Skeleton
 from axisbridge.take import Take
 
-__all__ = ["retarget_to_axis", "hip_on_planted_points", "guess_mapping", "ALIASES", "LIMB_CHILD"]
+__all__ = ["retarget_to_axis", "hip_on_planted_points", "level_ground", "guess_mapping", "ALIASES", "LIMB_CHILD"]
 
 _LIMBS = ("Shoulder", "Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot")
 #: Axis joint -> names it goes by in other rigs (compared without a ``prefix:`` and case-insensitively)
@@ -143,6 +150,9 @@ def retarget_to_axis(source: Take, mapping: Mapping[str, str] | None = None, tar
     hip[:, [0, 2]] -= hip[0, [0, 2]]
     if keep_contacts:
         hip = hip_on_planted_points(src, s_pos, s_quat, (feet[0], feet[1]), axis, g, vertical=pin_vertical)
+    if keep_contacts and pin_vertical:
+        g, hip = level_ground(axis, g, hip)
+        return Take(axis, motion_from_pose(axis, g, hip), source.frame_time, name or source.name)
     motion = motion_from_pose(axis, g, hip)
     take = Take(axis, motion, source.frame_time, name or source.name)
     pos, quat = take.world()
@@ -150,6 +160,34 @@ def retarget_to_axis(source: Take, mapping: Mapping[str, str] | None = None, tar
     floor = min(pos[:, [axis.index("LeftFoot"), axis.index("RightFoot")], 1].min(), *(e[:, 1].min() for e in ends.values()))
     motion[:, axis.position_columns[0][1]] -= floor
     return Take(axis, motion, source.frame_time, name or source.name)
+
+
+def level_ground(axis: Skeleton, g: np.ndarray, hip: np.ndarray, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """The take turned and moved as a rigid whole so that the ground it walks on is the floor.
+
+    ``g``: (frames, joints, 4) global rotations, ``hip``: (frames, 3) hip position (cm) on ``axis``. The ground is
+    the plane nearest (total least squares) each frame's lowest heel or toe; the take is turned about the
+    horizontal axis that levels that plane (again from the turned take's lowest points, which a turn can change,
+    until the turn is below 1e-9 rad or after ``iterations``), then moved so that the plane is y = 0 and the hip
+    starts above the origin. A rigid motion of the whole take: what stood still in 3D still does. Returns the new
+    ``g`` and ``hip``.
+    """
+    feet = (axis.index("LeftFoot"), axis.index("RightFoot"))
+    relative = contact_point_positions(axis, positions_from_globals(axis, g), g, feet)  # (frames, 4, 3) from the hip
+    tilt = np.array([1.0, 0.0, 0.0, 0.0])
+    for _ in range(iterations):
+        points = quat_rotate(tilt, relative + hip[:, None])  # world, cm
+        lowest = points[np.arange(points.shape[0]), points[..., 1].argmin(axis=1)]  # (frames, 3)
+        normal = np.linalg.svd(lowest - lowest.mean(axis=0))[2][2]  # of the plane nearest the points
+        step = quat_between(normal * np.sign(normal[1]), np.array([0.0, 1.0, 0.0]))  # its normal onto +Y
+        tilt = quat_mul(step, tilt)
+        if np.linalg.norm(step[1:]) < 5e-10:
+            break
+    g = quat_mul(tilt, g)
+    hip = quat_rotate(tilt, hip)
+    hip[:, 1] -= lowest[:, 1].mean()
+    hip[:, [0, 2]] -= hip[0, [0, 2]]
+    return g, hip
 
 
 def hip_on_planted_points(src: Skeleton, s_pos: np.ndarray, s_quat: np.ndarray, src_feet: tuple[int, int],
@@ -161,7 +199,7 @@ def hip_on_planted_points(src: Skeleton, s_pos: np.ndarray, s_quat: np.ndarray, 
 
     ``vertical``: Y too from the planted point, which then keeps its place in 3D, as a foot on the ground does; the
     lowest point of the whole take stands on the floor, and the ground under the walk is as even as the retargeted
-    heights make it (the bundled demo's walk: within 5 cm over its 16 m)."""
+    heights make it (the demo walk: within 7 cm over its 16 m; :func:`level_ground` then levels it)."""
     src_points = contact_point_positions(src, s_pos, s_quat, src_feet)[..., [0, 2]]  # (frames, 4, 2) cm
     pinned = np.linalg.norm(np.diff(src_points, axis=0), axis=-1).argmin(axis=1)
     feet = (axis.index("LeftFoot"), axis.index("RightFoot"))
