@@ -504,11 +504,12 @@ def test_the_hip_follows_a_walk_whose_feet_do_not_slide(walk: str, bound: float,
 
 
 def test_the_pelvis_accelerometer_tells_the_demo_walk_s_still_points(demo: Take) -> None:
-    # noise-free: the captured walk rolls on whichever of heel and toe the capture planted; measured 16.3 cm/min with
-    # the pelvis module's acceleration in the prediction, 31.3 without it, 61.2 with the rule before (the lower of the
-    # stance foot's heel and toe)
+    # noise-free: the captured walk rolls on whichever of heel and toe the capture planted; measured 6.7 cm/min with
+    # the pelvis module's acceleration in the prediction, 37.0 without it (on the demo as built before 2026-12-23,
+    # whose planted point moved up and down: 16.3 and 31.3, and 61.2 with the rule before, the lower of the stance
+    # foot's heel and toe)
     sim = SensorSimulation(demo, noise="none", seed=0)
-    assert _hip_drift(sim, _run(sim, BodySolver(sim.truth.skeleton))) < 22.0
+    assert _hip_drift(sim, _run(sim, BodySolver(sim.truth.skeleton))) < 12.0
 
 
 def test_a_silent_pelvis_module_does_not_steer_the_hip() -> None:

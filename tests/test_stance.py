@@ -41,10 +41,11 @@ def _follow(take: Take, step: int = 1, accel: bool = True) -> tuple[np.ndarray, 
     return np.array(placed), hip, np.stack([pinned, speeds.min(axis=1)], axis=1), tracker
 
 
-@pytest.mark.parametrize(("take_name", "step", "end_cm"), [("demo", 1, 5.0), ("walk", 1, 3.0), ("walk", 2, 3.0)])
+@pytest.mark.parametrize(("take_name", "step", "end_cm"), [("demo", 1, 2.0), ("walk", 1, 3.0), ("walk", 2, 3.0)])
 def test_fed_the_true_poses_the_tracker_pins_a_still_point_and_follows_the_hip(take_name: str, step: int, end_cm: float) -> None:
-    # measured: the pinned point within 6 cm/s of the truth's slowest in 99.8 % (demo) and 99.4 % (walk) of the
-    # frames; the hip 3.6 cm off after the demo's 8.9 s, 2.4 cm after the walk's 11.5 m (1.6 at 60 Hz). The rule
+    # measured: the pinned point within 6 cm/s of the truth's slowest in 99.7 % (demo) and 99.3 % (walk) of the
+    # frames; the hip 0.5 cm off after the demo's 8.9 s (5.0 without the hip's acceleration; 3.6 on the demo as built
+    # before 2026-12-23, whose planted point moved up and down), 2.4 cm after the walk's 11.5 m (1.6 at 60 Hz). The rule
     # before (the lower of the stance foot's heel and toe) pinned the point the demo's truth keeps still in 67 % of
     # the frame steps of a noise-free solve
     take = read_bvh(demo_path()) if take_name == "demo" else walk_take(10.0, seed=2)
