@@ -11,7 +11,7 @@ from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.calc_convert import contact_point_positions, foot_joints
 from axisbridge.kinematics.fk import forward_kinematics, motion_from_pose
-from axisbridge.kinematics.retarget import level_ground, retarget_to_axis
+from axisbridge.kinematics.retarget import ground_gradient, level_ground, retarget_to_axis
 from axisbridge.kinematics.rotations import quat_angle, quat_from_axis_angle, quat_mul, quat_rotate
 from axisbridge.take import Take
 
@@ -52,11 +52,12 @@ def test_pinning_vertically_keeps_the_planted_point_still_in_3d(walk: Take) -> N
     flat, pinned_3d = retarget_to_axis(walk, keep_contacts=True), retarget_to_axis(walk, keep_contacts=True, pin_vertical=True)
     rise = [np.abs(np.diff(_points(t)[..., 1], axis=0)[np.arange(pinned.size), pinned]).sum() for t in (flat, pinned_3d)]
     assert rise[0] > 5.0 and rise[1] < 1e-6, rise  # the floor rule moves the planted point up and down; 3D pinning does not
-    lowest = _points(pinned_3d)[..., 1].min(axis=1)  # per frame
-    # the ground under the walk: levelled, on the floor, even to within 5 cm (7 cm before levelling)
-    assert abs(lowest.mean()) < 0.05 and np.ptp(lowest) < 5.0, (lowest.mean(), np.ptp(lowest))
-    # the same horizontal path but for the levelling's turn of a fraction of a degree
-    assert np.abs(pinned_3d.motion[:, [0, 2]] - flat.motion[:, [0, 2]]).max() < 1.0
+    points = _points(pinned_3d)
+    lowest = points[np.arange(points.shape[0]), points[..., 1].argmin(axis=1)]  # (frames, 3) per frame
+    # the ground under the walk: level, even to within 5 cm (7 cm before levelling)
+    assert np.abs(ground_gradient(lowest)).max() < 1e-6 and np.ptp(lowest[:, 1]) < 5.0, np.ptp(lowest[:, 1])
+    # the same horizontal path but for the levelling's turn of 0.4 deg (measured 0.065 cm apart)
+    assert np.abs(pinned_3d.motion[:, [0, 2]] - flat.motion[:, [0, 2]]).max() < 0.2
 
 
 def test_levelling_turns_a_walk_on_a_slope_back_onto_the_floor(walk: Take) -> None:
@@ -77,6 +78,30 @@ def test_kept_contacts_give_a_walk_a_foot_on_the_floor(walk: Take) -> None:
     scaled, kept = retarget_to_axis(walk), retarget_to_axis(walk, keep_contacts=True)
     off = [np.mean((t.to_calc().contact < 0.5).all(axis=1)) for t in (scaled, kept)]
     assert off[0] > 0.3 and off[1] < 0.05, off  # both feet "off": 60 % of the scaled retarget's frames, 2 % kept
+
+
+def test_a_take_in_place_is_not_turned(shared_data: Path) -> None:
+    # crouching and bending on the spot: the lowest points spread over a few cm, which say nothing of a slope (a plane
+    # fitted through them in 3D tipped this take 72 deg onto its side)
+    take = read_bvh(shared_data / "mocapbank_zxy.bvh")
+    pinned_3d, flat = retarget_to_axis(take, keep_contacts=True, pin_vertical=True), retarget_to_axis(take, keep_contacts=True)
+    sk = flat.skeleton
+    rotations = [c for j in range(sk.n_joints) for c in sk.rotation_columns[j] if c >= 0]
+    np.testing.assert_allclose(pinned_3d.motion[:, rotations], flat.motion[:, rotations], atol=1e-9)
+    hip_height = forward_kinematics(sk, pinned_3d.motion)[0][:, 0, 1]
+    assert 40.0 < hip_height.min() and hip_height.max() < 100.0  # standing and crouching, on the floor
+
+
+def test_ground_gradient_is_observed_only_along_the_directions_the_points_spread() -> None:
+    rng = np.random.default_rng(0)
+    along = np.column_stack([rng.uniform(0.0, 600.0, 400), np.zeros(400), rng.normal(0.0, 8.0, 400)])  # a straight walk in X
+    along[:, 1] = 0.02 * along[:, 0] + 0.5 * along[:, 2]  # up 2 cm per metre along it; across, 8 cm of spread only
+    np.testing.assert_allclose(ground_gradient(along), [0.02, 0.0], atol=1e-3)  # not the 0.5 across it
+    room = np.column_stack([rng.uniform(0.0, 400.0, 400), np.zeros(400), rng.uniform(0.0, 300.0, 400)])
+    room[:, 1] = -0.01 * room[:, 0] + 0.03 * room[:, 2] + 7.0
+    np.testing.assert_allclose(ground_gradient(room), [-0.01, 0.03], atol=1e-12)
+    spot = rng.normal(0.0, 5.0, (400, 3))
+    np.testing.assert_array_equal(ground_gradient(spot), [0.0, 0.0])
 
 
 def test_the_bundled_demo_is_the_walk_with_its_planted_points_still_in_3d(walk: Take) -> None:

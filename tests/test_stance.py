@@ -54,7 +54,7 @@ def test_fed_the_true_poses_the_tracker_pins_a_still_point_and_follows_the_hip(t
     assert near_slowest.mean() > 0.985, near_slowest.mean()
     err = placed[:, [0, 2]] - hip[:, [0, 2]]
     assert np.linalg.norm(err[-1] - err[0]) < end_cm, err[-1]
-    assert np.abs(placed[:, 1] - hip[:, 1]).max() < 3.0  # the lowest point on the floor: the truth's feet are on it
+    assert np.abs(placed[:, 1] - hip[:, 1]).max() < 3.0  # the lowest point on the floor: the truth's feet within 2.2 cm of it
     assert tracker.switches > 10  # it rolled heel to toe, foot to foot
 
 

@@ -39,12 +39,12 @@ import numpy as np
 from axisbridge.errors import SkeletonMismatchError
 from axisbridge.kinematics.calc_convert import contact_point_positions
 from axisbridge.kinematics.fk import end_site_positions, forward_kinematics, motion_from_pose, positions_from_globals
-from axisbridge.kinematics.rotations import quat_between, quat_mul, quat_rotate, slerp
+from axisbridge.kinematics.rotations import quat_angle, quat_between, quat_mul, quat_rotate, slerp
 from axisbridge.presets import axis_neuron_skeleton
 from axisbridge.skeleton import Skeleton
 from axisbridge.take import Take
 
-__all__ = ["retarget_to_axis", "hip_on_planted_points", "level_ground", "guess_mapping", "ALIASES", "LIMB_CHILD"]
+__all__ = ["retarget_to_axis", "hip_on_planted_points", "level_ground", "ground_gradient", "guess_mapping", "ALIASES", "LIMB_CHILD"]
 
 _LIMBS = ("Shoulder", "Arm", "ForeArm", "Hand", "UpLeg", "Leg", "Foot")
 #: Axis joint -> names it goes by in other rigs (compared without a ``prefix:`` and case-insensitively)
@@ -106,7 +106,9 @@ def retarget_to_axis(source: Take, mapping: Mapping[str, str] | None = None, tar
     ``mapping`` (Axis joint -> source joint) defaults to :func:`guess_mapping`; it must name
     Hips, both legs and feet, both arms and hands, and Head. ``keep_contacts``: the hip's horizontal
     path from the source's planted heel or toe, so the retargeted feet do not slide where the source's
-    did not; with ``pin_vertical`` its height too (:func:`hip_on_planted_points`).
+    did not; with ``pin_vertical`` its height too (:func:`hip_on_planted_points`), and the take is then levelled
+    as a rigid whole (:func:`level_ground`: the lowest heel or toe points' mean height at y = 0, so some frames'
+    feet are a little below the floor, some above: within about 2 cm on the demo walk).
     """
     src = source.skeleton
     axis = target if target is not None else axis_neuron_skeleton(name=name or source.name)
@@ -162,30 +164,63 @@ def retarget_to_axis(source: Take, mapping: Mapping[str, str] | None = None, tar
     return Take(axis, motion, source.frame_time, name or source.name)
 
 
+GROUND_SPREAD_CM = 50.0
+"""A direction along which the lowest heel or toe points spread less than this (standard deviation, cm) gives the
+ground no slope (a take in place: its ground is not observed, so it is not turned)."""
+MAX_LEVELLING_DEG = 5.0
+"""A ground steeper than this is the take's own (a ramp), not a retarget's unevenness: it is not turned."""
+_LEVEL_DONE_RAD = 1e-9
+_UP = np.array([0.0, 1.0, 0.0])
+
+
+def ground_gradient(points: np.ndarray) -> np.ndarray:
+    """(2,) the ground's slope (dy/dx, dy/dz) through ``points`` (frames, 3) cm, BVH axes (Y up).
+
+    Least squares of the height on the horizontal position, along each principal horizontal direction in which the
+    points spread at least :data:`GROUND_SPREAD_CM` (none: a flat ground; one: a straight walk, whose ground is
+    observed along it only).
+    """
+    xz = points[:, [0, 2]] - points[:, [0, 2]].mean(axis=0)
+    spread, directions = np.linalg.eigh(xz.T @ xz / max(1, xz.shape[0]))
+    observed = directions[:, np.sqrt(np.maximum(spread, 0.0)) >= GROUND_SPREAD_CM]  # (2, k)
+    if observed.shape[1] == 0:
+        return np.zeros(2)
+    slopes, *_ = np.linalg.lstsq(xz @ observed, points[:, 1] - points[:, 1].mean(), rcond=None)
+    return np.asarray(observed @ slopes)
+
+
 def level_ground(axis: Skeleton, g: np.ndarray, hip: np.ndarray, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
     """The take turned and moved as a rigid whole so that the ground it walks on is the floor.
 
-    ``g``: (frames, joints, 4) global rotations, ``hip``: (frames, 3) hip position (cm) on ``axis``. The ground is
-    the plane nearest (total least squares) each frame's lowest heel or toe; the take is turned about the
-    horizontal axis that levels that plane (again from the turned take's lowest points, which a turn can change,
-    until the turn is below 1e-9 rad or after ``iterations``), then moved so that the plane is y = 0 and the hip
-    starts above the origin. A rigid motion of the whole take: what stood still in 3D still does. Returns the new
-    ``g`` and ``hip``.
+    ``g``: (frames, joints, 4) global rotations (w, x, y, z), ``hip``: (frames, 3) hip position (cm), BVH axes (Y up),
+    on ``axis``. The ground is the slope through each frame's lowest heel or toe (:func:`ground_gradient`); the take
+    is turned about the world origin by the rotation that takes that slope's normal onto +Y, and again from the
+    turned take's lowest points (a turn can change which is lowest), at most ``iterations`` times or until a turn is
+    below 1e-9 rad; a ground steeper than :data:`MAX_LEVELLING_DEG` is not turned. Then the take is moved so that the
+    lowest points' mean height is y = 0 and the hip starts above the origin. A rigid motion of the whole take: what
+    stood still in 3D still does. Returns the new ``g`` and ``hip``.
     """
     feet = (axis.index("LeftFoot"), axis.index("RightFoot"))
     relative = contact_point_positions(axis, positions_from_globals(axis, g), g, feet)  # (frames, 4, 3) from the hip
+    frames = np.arange(g.shape[0])
+
+    def lowest_points(turn: np.ndarray) -> np.ndarray:
+        points = quat_rotate(turn, relative + hip[:, None])  # world, cm
+        return points[frames, points[..., 1].argmin(axis=1)]  # (frames, 3)
+
     tilt = np.array([1.0, 0.0, 0.0, 0.0])
     for _ in range(iterations):
-        points = quat_rotate(tilt, relative + hip[:, None])  # world, cm
-        lowest = points[np.arange(points.shape[0]), points[..., 1].argmin(axis=1)]  # (frames, 3)
-        normal = np.linalg.svd(lowest - lowest.mean(axis=0))[2][2]  # of the plane nearest the points
-        step = quat_between(normal * np.sign(normal[1]), np.array([0.0, 1.0, 0.0]))  # its normal onto +Y
+        slope_x, slope_z = ground_gradient(lowest_points(tilt))
+        step = quat_between(np.array([-slope_x, 1.0, -slope_z]), _UP)  # the ground's normal onto +Y
         tilt = quat_mul(step, tilt)
-        if np.linalg.norm(step[1:]) < 5e-10:
+        if 2.0 * np.linalg.norm(step[1:]) < _LEVEL_DONE_RAD:
             break
+    if np.degrees(quat_angle(tilt, np.array([1.0, 0.0, 0.0, 0.0]))) > MAX_LEVELLING_DEG:
+        tilt = np.array([1.0, 0.0, 0.0, 0.0])
+    floor = lowest_points(tilt)[:, 1].mean()
     g = quat_mul(tilt, g)
     hip = quat_rotate(tilt, hip)
-    hip[:, 1] -= lowest[:, 1].mean()
+    hip[:, 1] -= floor
     hip[:, [0, 2]] -= hip[0, [0, 2]]
     return g, hip
 
