@@ -62,7 +62,7 @@ from axisbridge.solver.accuracy import hip_drift, pose_errors
 from axisbridge.solver.body import BodySolver
 from axisbridge.take import Take
 from axisbridge_simulator.gait import WalkParameters, walk_take
-from axisbridge_simulator.sensors import CALIBRATION_POSES, NOISE_PROFILES, SensorSimulation
+from axisbridge_simulator.sensors import CALIBRATION_POSES, NOISE_PROFILES, RATE_HZ, SensorSimulation, resample_take
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"  # the provided captures; a clone on its own has copies in tests/data
@@ -84,8 +84,9 @@ def takes() -> dict[str, Take]:
     for f, label in (("mixamo_zyx.bvh", "mixamo_zyx (30 Hz)"), ("mocapbank_zxy.bvh", "mocapbank_zxy (30 Hz)")):
         if (DATA / f).is_file():
             out[label] = retarget_to_axis(read_bvh(DATA / f))
-    if (DATA / "mixamo_zyx.bvh").is_file():  # its feet slide in the capture; here the planted point still in 3D
-        out["mixamo_zyx, planted in 3D (30 Hz)"] = retarget_to_axis(read_bvh(DATA / "mixamo_zyx.bvh"), keep_contacts=True, pin_vertical=True)
+    if (DATA / "mixamo_zyx.bvh").is_file():  # its feet slide in the capture; here the planted point still in 3D, at 120 Hz
+        out["mixamo_zyx, planted in 3D (30 Hz)"] = retarget_to_axis(resample_take(read_bvh(DATA / "mixamo_zyx.bvh"), 1.0 / RATE_HZ),
+                                                                    keep_contacts=True, pin_vertical=True)
     out["walk, straight (no foot slide, 1.15 m/s)"] = walk_take(60.0, seed=WALK_SEED)
     out["walk, laps of a 2.5 m circle (no foot slide)"] = walk_take(60.0, seed=WALK_SEED, params=WalkParameters(radius_cm=250.0))
     return out

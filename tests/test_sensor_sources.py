@@ -252,6 +252,30 @@ def test_simulate_sensors_can_keep_a_retargeted_take_s_contacts(tmp_path: Path, 
         assert (slowest_3d < 10.0) == flag.endswith("3d"), (flag, slowest_3d)  # horizontal pinning: the point rises and falls
 
 
+def test_kept_contacts_of_a_slower_take_hold_at_the_packet_rate(tmp_path: Path, shared_data: Path) -> None:
+    # mixamo_zyx is at 30 Hz: retargeted first and resampled after, the frames interpolated between two still ones
+    # move its planted point 1.9 cm over the 2.3 s; resampled to 120 Hz first, the point is still in every frame
+    from axisbridge.kinematics.calc_convert import contact_point_positions, foot_joints
+    from axisbridge.kinematics.fk import forward_kinematics
+
+    truth = tmp_path / "truth.bvh"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        proc = subprocess.run(
+            [PY, "-m", "axisbridge", "simulate", "sensors", "--udp", f"127.0.0.1:{rx.getsockname()[1]}",
+             "--file", str(shared_data / "mixamo_zyx.bvh"), "--tpose-seconds", "0.2", "--calibration-poses", "T",
+             "--transition-seconds", "0", "--truth", str(truth), "--duration", "0.2", "--keep-contacts", "3d"],
+            capture_output=True, text=True, timeout=120,
+        )
+    assert proc.returncode == 0, proc.stderr
+    take = read_bvh(truth)
+    assert take.frame_time == pytest.approx(1 / 120, rel=1e-3)
+    pos, quat = forward_kinematics(take.skeleton, take.motion)
+    points = contact_point_positions(take.skeleton, pos, quat, foot_joints(take.skeleton))[24:]  # the take
+    slowest_3d = np.linalg.norm(np.diff(points, axis=0), axis=-1).min(axis=1).sum()  # cm over the take
+    assert slowest_3d < 0.1, slowest_3d
+
+
 def test_magnetometer_and_calibration_pose_options() -> None:
     src = UdpSensorSource.from_uri("sensors+udp://127.0.0.1:0?magnetometer=false&calibration_poses=false")
     assert src.solver.use_mag is False and src.solver.multi_pose is False

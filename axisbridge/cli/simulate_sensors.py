@@ -63,7 +63,8 @@ def register(targets: Any) -> argparse.ArgumentParser:
                    help="a take retargeted from another skeleton keeps its contacts: the hip follows the heel or toe the "
                         "take planted and the lowest stands on the floor (walking, standing; not for jumps); '3d': the "
                         "planted point keeps its height too, as a foot on the ground does, and the take is levelled onto the "
-                        "floor as a whole (as the bundled demo is built); by default its hip path is scaled by the leg lengths, and its planted feet may slide")
+                        "floor as a whole (as the bundled demo is built); either way at the packet rate (a take at another rate "
+                        "is resampled first); by default its hip path is scaled by the leg lengths, and its planted feet may slide")
     p.add_argument("--loop", action="store_true", help="repeat (back to the T-pose after each pass) until stopped")
     p.add_argument("--duration", type=positive_seconds, metavar="SECONDS", help="stop after this many seconds")
     p.add_argument("--hub-id", type=int, default=1, help="hub id in the packet headers (default 1)")
@@ -74,7 +75,7 @@ def register(targets: Any) -> argparse.ArgumentParser:
 def run_sensors(args: argparse.Namespace) -> int:
     from axisbridge.cli.simulate import _load_take
     from axisbridge.presets import SENSORED_BONES
-    from axisbridge_simulator.sensors import POSES, SensorSimulation
+    from axisbridge_simulator.sensors import POSES, RATE_HZ, SensorSimulation, resample_take
 
     for key in ("tpose_seconds", "transition_seconds", "pose_seconds"):
         value = getattr(args, key)
@@ -93,6 +94,8 @@ def run_sensors(args: argparse.Namespace) -> int:
     if any(bone not in take.skeleton.joints for bone in SENSORED_BONES):
         from axisbridge.kinematics.retarget import retarget_to_axis
 
+        if args.keep_contacts is not None:  # at the packet rate first, so the planted point is still in every packet's frame
+            take = resample_take(take, 1.0 / RATE_HZ)
         take = retarget_to_axis(take, keep_contacts=args.keep_contacts is not None,  # SkeletonMismatchError names the joints it could not match
                                 pin_vertical=args.keep_contacts == "3d")
         kept = {None: "", "horizontal": ", its contacts kept", "3d": ", its contacts kept in 3D"}[args.keep_contacts]
