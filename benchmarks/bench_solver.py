@@ -13,7 +13,9 @@ path only scaled (``retarget_to_axis``, as the bundled demo was built until
 other two real takes of ../shared/data retargeted onto the Axis skeleton with
 axisbridge.kinematics.retarget (neither is a walk: mixamo_zyx is a short
 in-place motion at 30 Hz, mocapbank_zxy a bending / crouching motion at 30 Hz;
-both are resampled to 120 Hz by the simulator); and two minutes of
+both are resampled to 120 Hz by the simulator), and mixamo_zyx once more,
+resampled to 120 Hz first and retargeted with its planted point still in 3D
+(``planted in 3D``, as ``simulate sensors --keep-contacts 3d`` does); and two minutes of
 ``axisbridge_simulator.gait`` walks (seed 100, which no test uses), one
 straight and one in laps of a 2.5 m circle, whose feet roll on still points,
 so their hip drift is the solver's, not the capture's foot sliding. Noise: ``realistic``

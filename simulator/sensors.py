@@ -164,7 +164,8 @@ class NoiseModel:
 
 
 def resample_take(take: Take, frame_time: float) -> Take:
-    """``take`` at another frame time: global rotations slerped, the root position interpolated linearly."""
+    """``take`` at another frame time: global rotations slerped, the root position interpolated linearly (other
+    joints' position channels, if the rig has them, take their offsets: a translation animated there is not kept)."""
     if abs(take.frame_time - frame_time) <= 1e-4 * frame_time:  # the same rate, rounded in the file (0.008333)
         return Take(take.skeleton, take.motion, frame_time, take.name)
     sk = take.skeleton

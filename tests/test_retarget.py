@@ -92,6 +92,36 @@ def test_a_take_in_place_is_not_turned(shared_data: Path) -> None:
     assert 40.0 < hip_height.min() and hip_height.max() < 100.0  # standing and crouching, on the floor
 
 
+def test_the_spread_rule_keeps_a_short_take_in_place_from_turning(shared_data: Path) -> None:
+    # mixamo_zyx steps in place over a few cm: a fit through its lowest points would turn it 1.1 deg
+    take = read_bvh(shared_data / "mixamo_zyx.bvh")
+    pinned_3d, flat = retarget_to_axis(take, keep_contacts=True, pin_vertical=True), retarget_to_axis(take, keep_contacts=True)
+    sk = flat.skeleton
+    rotations = [c for j in range(sk.n_joints) for c in sk.rotation_columns[j] if c >= 0]
+    np.testing.assert_allclose(pinned_3d.motion[:, rotations], flat.motion[:, rotations], atol=1e-9)
+
+
+def test_a_ramp_steeper_than_the_limit_is_not_turned(walk: Take, caplog: pytest.LogCaptureFixture) -> None:
+    level = retarget_to_axis(walk, keep_contacts=True, pin_vertical=True)
+    sk = level.skeleton
+    pos, g = forward_kinematics(sk, level.motion)
+    for deg, turned in ((4.0, True), (8.0, False)):  # the limit: 5 deg
+        slope = quat_from_axis_angle(np.array([1.0, 0.0, 0.0]), np.radians(deg))
+        sloped_g = quat_mul(slope, g)
+        caplog.clear()
+        g2, _ = level_ground(sk, sloped_g, quat_rotate(slope, pos[:, 0]))
+        left = float(np.degrees(quat_angle(g2[:, 0], sloped_g[:, 0])).max())
+        assert (left > 3.0) == turned, (deg, left)
+        assert ("taken for a ramp" in caplog.text) == (not turned)
+
+
+def test_ground_gradient_refuses_points_that_are_not_finite() -> None:
+    points = np.zeros((10, 3))
+    points[7, 1] = np.nan
+    with pytest.raises(ValueError, match="first at frame 7"):
+        ground_gradient(points)
+
+
 def test_ground_gradient_is_observed_only_along_the_directions_the_points_spread() -> None:
     rng = np.random.default_rng(0)
     along = np.column_stack([rng.uniform(0.0, 600.0, 400), np.zeros(400), rng.normal(0.0, 8.0, 400)])  # a straight walk in X
@@ -100,6 +130,13 @@ def test_ground_gradient_is_observed_only_along_the_directions_the_points_spread
     room = np.column_stack([rng.uniform(0.0, 400.0, 400), np.zeros(400), rng.uniform(0.0, 300.0, 400)])
     room[:, 1] = -0.01 * room[:, 0] + 0.03 * room[:, 2] + 7.0
     np.testing.assert_allclose(ground_gradient(room), [-0.01, 0.03], atol=1e-12)
+    heading = np.radians(30.0)  # a straight walk at 30 deg to X: only the slope along it is observed
+    d = np.array([np.cos(heading), np.sin(heading)])
+    s_along, s_across = rng.uniform(0.0, 600.0, 400), rng.normal(0.0, 8.0, 400)
+    xz = np.outer(s_along, d) + np.outer(s_across, [-d[1], d[0]])
+    true = np.array([0.015, -0.04])
+    diagonal = np.column_stack([xz[:, 0], xz @ true, xz[:, 1]])
+    np.testing.assert_allclose(ground_gradient(diagonal), d * (d @ true), atol=2e-3)
     spot = rng.normal(0.0, 5.0, (400, 3))
     np.testing.assert_array_equal(ground_gradient(spot), [0.0, 0.0])
 

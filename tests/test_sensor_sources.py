@@ -254,7 +254,7 @@ def test_simulate_sensors_can_keep_a_retargeted_take_s_contacts(tmp_path: Path, 
 
 def test_kept_contacts_of_a_slower_take_hold_at_the_packet_rate(tmp_path: Path, shared_data: Path) -> None:
     # mixamo_zyx is at 30 Hz: retargeted first and resampled after, the frames interpolated between two still ones
-    # move its planted point 1.9 cm over the 2.3 s; resampled to 120 Hz first, the point is still in every frame
+    # move its planted point 3.2 cm over the 2.3 s (1.9 horizontally); resampled to 120 Hz first, the point is still in every frame
     from axisbridge.kinematics.calc_convert import contact_point_positions, foot_joints
     from axisbridge.kinematics.fk import forward_kinematics
 

@@ -32,6 +32,7 @@ Method (global rotations, vectorised over frames):
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 
 import numpy as np
@@ -43,6 +44,8 @@ from axisbridge.kinematics.rotations import quat_angle, quat_between, quat_mul, 
 from axisbridge.presets import axis_neuron_skeleton
 from axisbridge.skeleton import Skeleton
 from axisbridge.take import Take
+
+log = logging.getLogger(__name__)
 
 __all__ = ["retarget_to_axis", "hip_on_planted_points", "level_ground", "ground_gradient", "guess_mapping", "ALIASES", "LIMB_CHILD"]
 
@@ -179,7 +182,13 @@ def ground_gradient(points: np.ndarray) -> np.ndarray:
     Least squares of the height on the horizontal position, along each principal horizontal direction in which the
     points spread at least :data:`GROUND_SPREAD_CM` (none: a flat ground; one: a straight walk, whose ground is
     observed along it only).
+
+    Raises:
+        ValueError: a point is not finite (its frame is named).
     """
+    bad = np.flatnonzero(~np.isfinite(points).all(axis=-1))
+    if bad.size:
+        raise ValueError(f"ground_gradient: the points of {bad.size} frame(s) are not finite, the first at frame {bad[0]}")
     xz = points[:, [0, 2]] - points[:, [0, 2]].mean(axis=0)
     spread, directions = np.linalg.eigh(xz.T @ xz / max(1, xz.shape[0]))
     observed = directions[:, np.sqrt(np.maximum(spread, 0.0)) >= GROUND_SPREAD_CM]  # (2, k)
@@ -215,7 +224,10 @@ def level_ground(axis: Skeleton, g: np.ndarray, hip: np.ndarray, iterations: int
         tilt = quat_mul(step, tilt)
         if 2.0 * np.linalg.norm(step[1:]) < _LEVEL_DONE_RAD:
             break
-    if np.degrees(quat_angle(tilt, np.array([1.0, 0.0, 0.0, 0.0]))) > MAX_LEVELLING_DEG:
+    turn_deg = float(np.degrees(quat_angle(tilt, np.array([1.0, 0.0, 0.0, 0.0]))))
+    if turn_deg > MAX_LEVELLING_DEG:
+        log.warning("level_ground: the take's ground slopes %.1f deg, more than %.0f: taken for a ramp, not turned",
+                    turn_deg, MAX_LEVELLING_DEG)
         tilt = np.array([1.0, 0.0, 0.0, 0.0])
     floor = lowest_points(tilt)[:, 1].mean()
     g = quat_mul(tilt, g)
