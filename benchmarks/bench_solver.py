@@ -77,18 +77,18 @@ WALK_SEED = 100
 
 
 def takes() -> dict[str, Take]:
-    out = {"demo_walk (meredith, 120 Hz)": read_bvh(demo_path())}
-    if (DATA / "meredith_walk.bvh").is_file():  # the same capture with the hip path only scaled: its planted points slide
-        out["demo walk, scaled retarget (meredith, 120 Hz)"] = retarget_to_axis(read_bvh(DATA / "meredith_walk.bvh"))
-        # the demo as it was built before 2026-12-23: the planted heel or toe still only horizontally, the lowest
-        # point on the floor every frame (so the planted point moves up and down)
-        out["demo walk, flat floor (meredith, 120 Hz)"] = retarget_to_axis(read_bvh(DATA / "meredith_walk.bvh"), keep_contacts=True)
-    for f, label in (("mixamo_zyx.bvh", "mixamo_zyx (30 Hz)"), ("mocapbank_zxy.bvh", "mocapbank_zxy (30 Hz)")):
-        if (DATA / f).is_file():
-            out[label] = retarget_to_axis(read_bvh(DATA / f))
-    if (DATA / "mixamo_zyx.bvh").is_file():  # its feet slide in the capture; here the planted point still in 3D, at 120 Hz
-        out["mixamo_zyx, planted in 3D (30 Hz)"] = retarget_to_axis(resample_take(read_bvh(DATA / "mixamo_zyx.bvh"), 1.0 / RATE_HZ),
-                                                                    keep_contacts=True, pin_vertical=True)
+    meredith, mixamo, mocapbank = (read_bvh(DATA / f) for f in ("meredith_walk.bvh", "mixamo_zyx.bvh", "mocapbank_zxy.bvh"))
+    out = {"demo_walk (meredith, 120 Hz)": read_bvh(demo_path()),
+           # the same capture with the hip path only scaled: its planted points slide
+           "demo walk, scaled retarget (meredith, 120 Hz)": retarget_to_axis(meredith),
+           # the demo as it was built before 2026-12-23: the planted heel or toe still only horizontally, the lowest
+           # point on the floor every frame (so the planted point moves up and down)
+           "demo walk, flat floor (meredith, 120 Hz)": retarget_to_axis(meredith, keep_contacts=True),
+           "mixamo_zyx (30 Hz)": retarget_to_axis(mixamo),
+           "mocapbank_zxy (30 Hz)": retarget_to_axis(mocapbank),
+           # its feet slide in the capture; here the planted point still in 3D, at 120 Hz
+           "mixamo_zyx, planted in 3D (30 Hz)": retarget_to_axis(resample_take(mixamo, 1.0 / RATE_HZ), keep_contacts=True,
+                                                                 pin_vertical=True)}
     out["walk, straight (no foot slide, 1.15 m/s)"] = walk_take(60.0, seed=WALK_SEED)
     out["walk, laps of a 2.5 m circle (no foot slide)"] = walk_take(60.0, seed=WALK_SEED, params=WalkParameters(radius_cm=250.0))
     return out

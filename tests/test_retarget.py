@@ -80,25 +80,18 @@ def test_kept_contacts_give_a_walk_a_foot_on_the_floor(walk: Take) -> None:
     assert off[0] > 0.3 and off[1] < 0.05, off  # both feet "off": 60 % of the scaled retarget's frames, 2 % kept
 
 
-def test_a_take_in_place_is_not_turned(shared_data: Path) -> None:
-    # crouching and bending on the spot: the lowest points spread over a few cm, which say nothing of a slope (a plane
-    # fitted through them in 3D tipped this take 72 deg onto its side)
-    take = read_bvh(shared_data / "mocapbank_zxy.bvh")
+@pytest.mark.parametrize("name", ["mocapbank_zxy.bvh", "mixamo_zyx.bvh"])
+def test_a_take_in_place_is_not_turned(shared_data: Path, name: str) -> None:
+    # on the spot (mocapbank_zxy crouching and bending, mixamo_zyx stepping): the lowest points spread over a few cm,
+    # which say nothing of a slope (a plane fitted through them in 3D tipped mocapbank_zxy 72 deg onto its side; a fit
+    # without the spread rule turns mixamo_zyx 1.1 deg)
+    take = read_bvh(shared_data / name)
     pinned_3d, flat = retarget_to_axis(take, keep_contacts=True, pin_vertical=True), retarget_to_axis(take, keep_contacts=True)
     sk = flat.skeleton
     rotations = [c for j in range(sk.n_joints) for c in sk.rotation_columns[j] if c >= 0]
     np.testing.assert_allclose(pinned_3d.motion[:, rotations], flat.motion[:, rotations], atol=1e-9)
     hip_height = forward_kinematics(sk, pinned_3d.motion)[0][:, 0, 1]
     assert 40.0 < hip_height.min() and hip_height.max() < 100.0  # standing and crouching, on the floor
-
-
-def test_the_spread_rule_keeps_a_short_take_in_place_from_turning(shared_data: Path) -> None:
-    # mixamo_zyx steps in place over a few cm: a fit through its lowest points would turn it 1.1 deg
-    take = read_bvh(shared_data / "mixamo_zyx.bvh")
-    pinned_3d, flat = retarget_to_axis(take, keep_contacts=True, pin_vertical=True), retarget_to_axis(take, keep_contacts=True)
-    sk = flat.skeleton
-    rotations = [c for j in range(sk.n_joints) for c in sk.rotation_columns[j] if c >= 0]
-    np.testing.assert_allclose(pinned_3d.motion[:, rotations], flat.motion[:, rotations], atol=1e-9)
 
 
 def test_a_ramp_steeper_than_the_limit_is_not_turned(walk: Take, caplog: pytest.LogCaptureFixture) -> None:
