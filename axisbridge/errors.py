@@ -24,6 +24,7 @@ __all__ = [
     "UnknownPluginError",
     "UsageError",
     "SkeletonMismatchError",
+    "NonFiniteFrameError",
     "ComparisonError",
     "MissingDependencyError",
     "UnsupportedFormatError",
@@ -91,6 +92,10 @@ class SensorPacketError(ProtocolError):
 
 class SkeletonMismatchError(AxisBridgeError, ValueError):
     """Data whose size or names do not fit the skeleton it is read against."""
+
+
+class NonFiniteFrameError(AxisBridgeError, ValueError):
+    """A frame holding NaN or infinity (read from a source or computed from it); the hub drops and counts it."""
 
 
 class ComparisonError(AxisBridgeError, ValueError):

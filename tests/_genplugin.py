@@ -95,7 +95,8 @@ class GenSource(Source):
             if self.skeleton_every and i and i % self.skeleton_every == 0:
                 skeleton = axis_neuron_skeleton(name=self.actor)
             calc = synthetic_calc(self.frame_time) if self.with_calc else None
-            yield Frame.now(self.actor, skeleton, i, i * self.frame_time * self.t_scale, values=self.motion[i % len(self.motion)].copy(), calc=calc)
+            yield Frame.now(self.actor, skeleton, i, i * self.frame_time * self.t_scale, values=self.motion[i % len(self.motion)].copy(), calc=calc,
+                            frame_time=self.frame_time)
             self.yielded += 1
             i += 1
 

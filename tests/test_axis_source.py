@@ -8,6 +8,7 @@ split packets, garbage, wrong counts, dropped connections.
 from __future__ import annotations
 
 import asyncio
+import logging
 import contextlib
 import re
 import socket
@@ -90,7 +91,7 @@ def test_uri_options_and_defaults() -> None:
     udp = source_from_uri("axis+udp://0.0.0.0:9000?frame_time=0.01")
     assert isinstance(udp, AxisUdpSource) and (udp.host, udp.port, udp.frame_time) == ("0.0.0.0", 9000, 0.01)
     assert AxisUdpSource.from_uri("axis+udp://127.0.0.1?data=calc").port == 7006
-    assert src.frame_time == DEFAULT_FRAME_TIME
+    assert src.frame_time is None  # no frame_time option: measured from the first second of arrivals
 
 
 @pytest.mark.parametrize(
@@ -134,7 +135,7 @@ async def test_displacement_and_reference_give_the_6_channel_layout_without_refe
     v = _values(360)
     pkt = an.encode_bvh_binary(v, 0, "Ref", 5, with_disp=True, with_reference=True)
     async with _server(_writer_of([pkt])) as (_srv, port):
-        (frame,) = await _collect(AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?actor=stage"), 1)
+        (frame,) = await _collect(AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?actor=stage&frame_time=1/120"), 1)
     assert frame.actor == "stage" and frame.skeleton.n_channels == 354
     assert frame.skeleton.same_layout(axis_neuron_skeleton(with_displacement=True))
     np.testing.assert_array_equal(frame.values, v[6:])
@@ -149,7 +150,7 @@ async def test_garbage_in_the_tcp_stream_is_skipped_and_counted() -> None:
     stream = garbage[0] + good[0] + garbage[1] + good[1] + cut + good[2] + wrong + garbage[2] + good[3] + good[4]
     chunks = [stream[j:j + 97] for j in range(0, len(stream), 97)]
     async with _server(_writer_of(chunks, pause=0.001)) as (_srv, port):
-        src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}")
+        src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?frame_time=1/120")
         frames = await _collect(src, 5)
     assert [f.frame for f in frames] == [0, 1, 2, 3, 4]
     for f in frames:
@@ -199,7 +200,7 @@ async def test_calc_stream_gives_one_frame_calc_data(fmt: str, n_bones: int) -> 
 async def test_bvh_packets_on_a_calc_source_are_ignored_and_counted() -> None:
     data = an.encode_bvh_binary(_values(180), 0, "A", 1) + an.encode_calc_binary(_calc_values(21, 0), 0, "A", 2)
     async with _server(_writer_of([data])) as (_srv, port):
-        src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?data=calc")
+        src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?data=calc&frame_time=1/120")
         (frame,) = await _collect(src, 1)
     assert frame.frame == 2 and src.stats()["wrong_kind_packets"] == 1
 
@@ -218,7 +219,7 @@ async def test_reconnects_after_the_server_drops_the_connection() -> None:
         writer.close()
 
     async with _server(handler) as (_srv, port):
-        src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.02")
+        src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.02&frame_time=1/120")
         frames = await _collect(src, 9)
     assert [f.frame for f in frames] == [0, 1, 2, 100, 101, 102, 200, 201, 202]
     stats = src.stats()
@@ -233,7 +234,7 @@ async def test_the_last_packet_before_the_server_closes_is_not_lost() -> None:
     values[-1] = np.frombuffer(b"\x00\x00\xff\xdd", dtype="<f4")[0]
     last = an.encode_bvh_binary(values, 0, "A", 7)
     async with _server(_writer_of([an.encode_bvh_binary(_values(180, 1), 0, "A", 6), last], close=True)) as (_srv, port):
-        src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.5")
+        src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.5&frame_time=1/120")
         frames = await _collect(src, 2)
     assert [f.frame for f in frames] == [6, 7]
     assert src.stats()["skipped_bytes"] == 0 and src.stats()["bad_packets"] == 0
@@ -241,7 +242,7 @@ async def test_the_last_packet_before_the_server_closes_is_not_lost() -> None:
 
 async def test_waits_with_backoff_for_a_server_that_is_not_there_yet() -> None:
     port = free_port()
-    src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.01&reconnect_max=0.05")
+    src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.01&reconnect_max=0.05&frame_time=1/120")
     states: list[str] = []
     task = asyncio.create_task(_collect(src, 2))
     for _ in range(400):
@@ -262,7 +263,7 @@ async def test_server_restart_is_survived() -> None:
     port = free_port()
     first = b"".join(an.encode_bvh_binary(_values(180, i), 0, "A", i) for i in range(2))
     second = b"".join(an.encode_bvh_binary(_values(180, i), 0, "A", i) for i in range(500, 502))
-    src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.02&reconnect_max=0.1")
+    src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.02&reconnect_max=0.1&frame_time=1/120")
     got: list[Frame] = []
     task = asyncio.create_task(_collect(src, 4, until=lambda fr: got.extend(fr[len(got):]) or False))
     async with _server(_writer_of([first], close=True), port=port):
@@ -306,7 +307,7 @@ async def _udp_frames(uri: str, datagrams: list[bytes], n: int) -> tuple[list[Fr
 async def test_udp_binary_bvh_with_garbage_datagrams() -> None:
     good = [an.encode_bvh_binary(_values(180, i), i % 2, f"U{i % 2}", i) for i in range(4)]
     datagrams = [good[0], b"not a packet", good[1] + good[2], good[3][:100], good[3]]
-    frames, src = await _udp_frames("axis+udp://127.0.0.1:PORT", datagrams, 4)
+    frames, src = await _udp_frames("axis+udp://127.0.0.1:PORT?frame_time=1/120", datagrams, 4)
     assert [(f.actor, f.frame) for f in frames] == [("U0", 0), ("U1", 1), ("U0", 2), ("U1", 3)]
     for f in frames:
         np.testing.assert_array_equal(f.values, _values(180, f.frame))
@@ -316,7 +317,7 @@ async def test_udp_binary_bvh_with_garbage_datagrams() -> None:
 
 async def test_udp_calc_lines_without_prefix() -> None:
     vals = [_calc_values(59, i) for i in range(3)]
-    frames, _src = await _udp_frames("axis+udp://127.0.0.1:PORT?data=calc&format=string", [an.encode_calc_line(v) for v in vals], 3)
+    frames, _src = await _udp_frames("axis+udp://127.0.0.1:PORT?data=calc&format=string&frame_time=1/120", [an.encode_calc_line(v) for v in vals], 3)
     assert [f.actor for f in frames] == ["avatar0"] * 3 and [f.frame for f in frames] == [0, 1, 2]
     for f, v in zip(frames, vals):
         np.testing.assert_allclose(an.calc_to_values(f.calc, 0), v, atol=5e-6)  # type: ignore[arg-type]
@@ -325,13 +326,13 @@ async def test_udp_calc_lines_without_prefix() -> None:
 async def test_udp_port_in_use_is_a_config_error() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
-        src = AxisUdpSource.from_uri(f"axis+udp://127.0.0.1:{s.getsockname()[1]}")
+        src = AxisUdpSource.from_uri(f"axis+udp://127.0.0.1:{s.getsockname()[1]}?frame_time=1/120")
         with pytest.raises(ConfigError, match="cannot listen"):
             await _collect(src, 1)
 
 
 # ------------------------------------------------------------ avatar skeleton
-async def test_skeleton_file_gives_offsets_layout_and_frame_time(tmp_path: Path, shared_data: Path) -> None:
+async def test_skeleton_file_gives_offsets_and_layout(tmp_path: Path, shared_data: Path) -> None:
     from axisbridge.formats.bvh import read_bvh
 
     path = shared_data / "meredith_walk.bvh"
@@ -340,9 +341,8 @@ async def test_skeleton_file_gives_offsets_layout_and_frame_time(tmp_path: Path,
     rows = take.motion[:3].astype(np.float32)
     data = b"".join(an.encode_bvh_binary(r, 0, "Meredith", i) for i, r in enumerate(rows))
     async with _server(_writer_of([data])) as (_srv, port):
-        src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?skeleton={path}")
+        src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?skeleton={path}&frame_time=1/120")
         frames = await _collect(src, 3)
-    assert src.frame_time == take.frame_time
     sk = frames[0].skeleton
     assert sk.n_joints == n and sk.channels == take.skeleton.channels
     np.testing.assert_array_equal(sk.offsets, take.skeleton.offsets)
@@ -351,7 +351,7 @@ async def test_skeleton_file_gives_offsets_layout_and_frame_time(tmp_path: Path,
     # displacement on: the same hierarchy with 6 channels per joint
     disp = an.encode_bvh_binary(_values(6 * n), 0, "Meredith", 9, with_disp=True)
     async with _server(_writer_of([disp])) as (_srv, port):
-        (f,) = await _collect(AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?skeleton={path}"), 1)
+        (f,) = await _collect(AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?skeleton={path}&frame_time=1/120"), 1)
     assert f.skeleton.n_channels == 6 * n and f.skeleton.joint_rotation_orders[3] == take.skeleton.rotation_order
 
 
@@ -371,18 +371,47 @@ def _paced_writer(rate_hz: float, seconds: float) -> Handler:
     return handler
 
 
-@pytest.mark.parametrize("option, warned", [("", True), ("?frame_time=1/120", False)], ids=["default-1/60", "frame_time-1/120"])
+@pytest.mark.parametrize("option, warned", [("?frame_time=1/60", True), ("?frame_time=1/120", False)], ids=["frame_time-1/60", "frame_time-1/120"])
 async def test_frames_arriving_at_another_rate_than_frame_time_are_told(option: str, warned: bool, monkeypatch: pytest.MonkeyPatch,
                                                                         caplog: pytest.LogCaptureFixture) -> None:
-    # the wire carries no time: with the 1/60 s default a 120 Hz stream's t would run twice as fast, V and A off
+    # an explicit frame_time wins; a 120 Hz stream said to be 1/60 s would have t run twice as fast, V and A off: told once
     monkeypatch.setattr("axisbridge_plugins.sources.axis.RATE_CHECK_S", 0.5)
     async with _server(_paced_writer(120.0, 1.0)) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}{option}")
-        await _collect(src, 110)
+        frames = await _collect(src, 110)
     assert src.arrival_hz is not None and 100 < src.arrival_hz < 140, src.arrival_hz
+    assert frames[0].frame_time == src.frame_time == pytest.approx(1 / 60 if warned else 1 / 120)
     told = [r.getMessage() for r in caplog.records if "frames arrive at about" in r.getMessage()]
     if warned:
-        assert len(told) == 1 and re.search(r"but frame_time is 1/60 s \(default\): t runs (1\.[89]\d|2\.[01]\d)x real time", told[0]), told
+        assert len(told) == 1 and re.search(r"but frame_time is 1/60 s \(frame_time option\): t runs (1\.[89]\d|2\.[01]\d)x real time", told[0]), told
         assert "set frame_time=1/120" in told[0] and src.stats()["frame_time_mismatch"] == 1
     else:
         assert told == [] and "frame_time_mismatch" not in src.stats()
+
+
+@pytest.mark.parametrize("rate_hz, want_hz", [(120.0, 120.0), (60.0, 60.0), (75.0, None)], ids=["120", "60", "75-as-measured"])
+async def test_without_frame_time_the_rate_is_measured_and_every_frame_has_it(rate_hz: float, want_hz: float | None,
+                                                                              caplog: pytest.LogCaptureFixture) -> None:
+    """The first second is held and measured; the first published frame already has the true t (frame / rate)."""
+    caplog.set_level(logging.INFO, logger="axisbridge_plugins.sources.axis")
+    async with _server(_paced_writer(rate_hz, 1.6)) as (_srv, port):
+        src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}")
+        frames = await _collect(src, int(rate_hz * 1.2))
+    ft = src.frame_time
+    assert ft is not None
+    if want_hz is not None:
+        assert ft == 1 / want_hz  # snapped to the common rate
+    else:
+        assert abs(1 / ft - rate_hz) < 0.03 * rate_hz and all(abs(1 / ft - r) > 0.03 * r for r in (60, 90))  # as measured
+    assert [f.frame for f in frames] == list(range(len(frames)))  # nothing held back is lost, in order
+    for f in frames:
+        assert f.frame_time == ft and f.t == f.frame * ft
+    told = [r.getMessage() for r in caplog.records if "frames arrive at" in r.getMessage()]
+    assert len(told) == 1 and ("the nearest common rate" if want_hz else "as measured") in told[0], told
+
+
+def test_a_measured_rate_snaps_to_a_common_rate_within_3_percent() -> None:
+    from axisbridge_plugins.sources._rate import snap_rate
+
+    assert snap_rate(118.0) == (120.0, True) and snap_rate(96.9) == (96.0, True) and snap_rate(51.4) == (50.0, True)
+    assert snap_rate(112.0) == (112.0, False) and snap_rate(30.0) == (30.0, False)

@@ -381,9 +381,9 @@ def test_pipeline_converts_equal_skeletons_of_separate_sources_in_one_call(monke
     pushes: list[tuple[LiveCalc, int]] = []
     push_many = LiveCalc.push_many
 
-    def counting(self: LiveCalc, actors, values):  # type: ignore[no-untyped-def]
+    def counting(self: LiveCalc, actors, *args):  # type: ignore[no-untyped-def]
         pushes.append((self, len(actors)))
-        return push_many(self, actors, values)
+        return push_many(self, actors, *args)
 
     monkeypatch.setattr(LiveCalc, "push_many", counting)
     src = GenSource(actor="c", calc=False)
@@ -391,12 +391,12 @@ def test_pipeline_converts_equal_skeletons_of_separate_sources_in_one_call(monke
     shared, alone = Pipeline(frame_time=src.frame_time), [Pipeline(frame_time=src.frame_time) for _ in range(8)]
     calls = []
     for i in range(3):
-        batch = [Frame.now(f"a{k}", sk, i, 0.0, values=src.motion[i + k].copy()) for k, sk in enumerate(skeletons)]
+        batch = [Frame.now(f"a{k}", sk, i, i * src.frame_time, values=src.motion[i + k].copy()) for k, sk in enumerate(skeletons)]
         assert shared.process_many(batch) == [None] * 8
         conv = shared.converter(skeletons[0])
         calls.append(len(shared._calc))
         for k, f in enumerate(batch):
-            ref = alone[k].process(Frame.now(f"a{k}", skeletons[k], i, 0.0, values=src.motion[i + k].copy()))
+            ref = alone[k].process(Frame.now(f"a{k}", skeletons[k], i, i * src.frame_time, values=src.motion[i + k].copy()))
             for key in ("X", "V", "Q", "A", "W", "contact"):
                 np.testing.assert_allclose(getattr(f.calc, key), getattr(ref.calc, key), atol=1e-12)
             assert f.calc.name == f"s{k}"

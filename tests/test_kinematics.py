@@ -126,8 +126,7 @@ def test_derivatives_central_and_causal() -> None:
     np.testing.assert_allclose(a[:, 0], 2.0, atol=1e-6)
     ac = acceleration(x, dt, causal=True)
     np.testing.assert_allclose(ac[2:, 0], 2.0, atol=1e-6)
-    assert np.all(ac[0] == 0)  # rest before the start
-    np.testing.assert_allclose(ac[1], (x[1] - x[0]) / dt**2)
+    assert np.all(ac[:2] == 0)  # nothing is computed across the first frame: no spike from a start in motion
 
 
 def test_angular_velocity_of_a_constant_spin() -> None:

@@ -38,7 +38,7 @@ def test_finish_appends_uint64_pub_ns_as_last_key() -> None:
     payload = pl.finish(body, 5)
     assert payload == body + b"\xa6pub_ns\xcf" + struct.pack(">Q", 5)
     d = msgpack.unpackb(payload, raw=False)  # a plain msgpack reader sees a complete map
-    assert list(d) == ["v", "actor", "seq", "frame", "t", "stamp_ns", "values", "pub_ns"]
+    assert list(d) == ["v", "actor", "seq", "frame", "t", "stamp_ns", "epoch", "values", "pub_ns"]
     assert d["pub_ns"] == 5 and d["seq"] == 7 and d["frame"] == 42 and d["t"] == 0.35 and d["stamp_ns"] == STAMP
     assert pl.body_of(payload) == body
     assert pl.pub_ns_of(payload) == 5
@@ -170,9 +170,9 @@ def test_bodies_equal_a_plain_msgpack_map_of_the_same_entries() -> None:
     for actor, seq, stamp in (("a", 0, 1), ("actor-with-a-much-longer-name-than-31-bytes", 70000, 2**62), ("\u00fc", 2**33, 5)):
         frame = Frame(actor, sk, 7, 0.25, stamp, values, calc.frame(1))
         common = {"v": 1, "actor": actor, "seq": seq, "frame": 7, "t": 0.25, "stamp_ns": stamp}
-        want_bvh = {**common, "values": values.astype("<f4").tobytes(), "pub_ns": 2**40}
+        want_bvh = {**common, "epoch": 0, "values": values.astype("<f4").tobytes(), "pub_ns": 2**40}
         assert pl.finish(pl.encode_bvh(frame, seq), 2**40) == msgpack.packb(want_bvh, use_bin_type=True)
-        want_calc = {**common, "bones": 21, **{k: getattr(calc, k)[1].astype("<f4").tobytes() for k in ("X", "V", "Q", "A", "W")},
+        want_calc = {**common, "epoch": 0, "bones": 21, **{k: getattr(calc, k)[1].astype("<f4").tobytes() for k in ("X", "V", "Q", "A", "W")},
                      "contact": [float(c) for c in calc.contact[1]], "pub_ns": 2**63}
         assert pl.finish(pl.encode_calc(frame, seq), 2**63) == msgpack.packb(want_calc, use_bin_type=True)
     extra = {f"k{i:02d}": i for i in range(20)}  # more than 15 list items and map entries

@@ -157,8 +157,8 @@ async def test_tcp_serves_bvh_and_calc_to_several_clients_at_once() -> None:
 async def test_udp_bvh_and_calc_equal_the_take(fmt: str) -> None:
     take = _take()
     calc = take.to_calc()
-    bvh_src = AxisUdpSource.from_uri(f"axis+udp://127.0.0.1:{free_port(socket.SOCK_DGRAM)}?format={fmt}")
-    calc_src = AxisUdpSource.from_uri(f"axis+udp://127.0.0.1:{free_port(socket.SOCK_DGRAM)}?format={fmt}&data=calc")
+    bvh_src = AxisUdpSource.from_uri(f"axis+udp://127.0.0.1:{free_port(socket.SOCK_DGRAM)}?format={fmt}&frame_time={take.frame_time}")
+    calc_src = AxisUdpSource.from_uri(f"axis+udp://127.0.0.1:{free_port(socket.SOCK_DGRAM)}?format={fmt}&data=calc&frame_time={take.frame_time}")
     readers = [asyncio.create_task(_collect(bvh_src, 15)), asyncio.create_task(_collect(calc_src, 15))]
     for _ in range(1000):
         if bvh_src.bound and calc_src.bound:

@@ -35,6 +35,14 @@ class Frame:
         calc: one-frame :class:`CalcData`, or None until the pipeline fills it.
         raw: optional source-specific extras (e.g. raw sensor readings) that
             sinks may ignore.
+        frame_time: the stream's nominal seconds per frame (0.0 when unknown);
+            it travels with every frame, so no component reads a stale rate.
+            The derivatives use the actual step between frames' ``t``.
+        epoch: the stream's continuity counter. A source increases it at every
+            break it knows of (a loop, a reconnect); the pipeline makes it the
+            published epoch, which increases at every break in the actor's
+            stream, the source's or one the pipeline detects (docs/protocol.md
+            "Breaks"). No velocity or acceleration is computed across a change.
     """
 
     actor: str
@@ -45,6 +53,8 @@ class Frame:
     values: np.ndarray | None = None
     calc: CalcData | None = None
     raw: dict[str, object] | None = None
+    frame_time: float = 0.0
+    epoch: int = 0
 
     @classmethod
     def now(cls, actor: str, skeleton: Skeleton, frame: int, t: float, **kw: object) -> Frame:

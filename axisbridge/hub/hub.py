@@ -31,7 +31,7 @@ from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from axisbridge.errors import AxisBridgeError
+from axisbridge.errors import AxisBridgeError, NonFiniteFrameError
 from axisbridge.hub.frame import Frame
 from axisbridge.hub.messages import Message, Publication
 from axisbridge.hub.pipeline import Pipeline
@@ -50,7 +50,8 @@ INGEST_QUEUE_SIZE = 1024
 HubStatus = dict[str, Any]
 """What :meth:`Hub.status` returns: ``fps`` {actor: Hz}, ``dropped`` {sink: n},
 ``sources`` {name: state}, ``sinks`` {name: counters and the sink's stats()},
-``source_stats`` {name: the source's stats()}."""
+``source_stats`` {name: the source's stats()}, ``ingest_dropped`` (frames the
+pipeline could not keep up with), ``breaks`` {cause: n} (docs/protocol.md "Breaks")."""
 
 
 class _RateLimitedLog:
@@ -193,7 +194,7 @@ class Hub:
         self._sources_left = 0
         self._last_failure: BaseException | None = None  # when every source failed, run() raises this one
         self._ratelog = _RateLimitedLog()
-        self._ingest: asyncio.Queue[tuple[_SourceSlot, Frame, float | None]] | None = None
+        self._ingest: asyncio.Queue[tuple[_SourceSlot, Frame]] | None = None
         self._ingest_dropped = 0
         self._process_task: asyncio.Task[None] | None = None
         self.running = False
@@ -300,9 +301,6 @@ class Hub:
     async def _run_source(self, slot: _SourceSlot) -> None:
         src = slot.source
         frames: AsyncIterator[Frame] | None = None
-        frame_time = getattr(src, "frame_time", None)
-        if not isinstance(frame_time, float) or not frame_time > 0:
-            frame_time = None
         ingest = self._ingest
         assert ingest is not None
         try:
@@ -312,7 +310,7 @@ class Hub:
                 if ingest.full():
                     ingest.get_nowait()
                     self._ingest_dropped += 1
-                ingest.put_nowait((slot, frame, frame_time))
+                ingest.put_nowait((slot, frame))
                 burst += 1
                 if burst >= _BURST:
                     # a source that is behind (a fast replay, a TCP backlog) yields frames
@@ -361,23 +359,23 @@ class Hub:
                 for _ in batch:
                     ingest.task_done()
 
-    def _process_batch(self, batch: list[tuple[_SourceSlot, Frame, float | None]]) -> None:
-        frames = [f for _s, f, _t in batch]
+    def _process_batch(self, batch: list[tuple[_SourceSlot, Frame]]) -> None:
+        frames = [f for _s, f in batch]
         try:
-            errors: Sequence[BaseException | None] = self.pipeline.process_many(frames, [t for _s, _f, t in batch])
+            errors: Sequence[BaseException | None] = self.pipeline.process_many(frames)
         except Exception as fault:  # a converter fault must not take the hub down: count, log, skip the batch
             errors = [fault] * len(batch)
             self._ratelog("pipeline", "pipeline failed on %d frame(s): %s", len(batch), fault, exc_info=True)
-        good = [(slot, frame, frame_time) for (slot, frame, frame_time), err in zip(batch, errors) if err is None]
-        for (slot, _frame, _ft), err in zip(batch, errors):
+        good = [(slot, frame) for (slot, frame), err in zip(batch, errors) if err is None]
+        for (slot, _frame), err in zip(batch, errors):
             if err is not None:
-                slot.source.count("bad_frames")
+                slot.source.count("nonfinite_frames" if isinstance(err, NonFiniteFrameError) else "bad_frames")
                 self._ratelog(f"frame:{slot.name}", "source %s: frame skipped: %s", slot.name, err)
-        bodies = self._encode_bodies([f for _s, f, _t in good])
+        bodies = self._encode_bodies([f for _s, f in good])
         publications: list[Publication] = []
         now = time.monotonic()
-        for k, (slot, frame, frame_time) in enumerate(good):
-            pub = self._on_frame(slot, frame, frame_time, now, None if bodies is None else bodies[k])
+        for k, (slot, frame) in enumerate(good):
+            pub = self._on_frame(slot, frame, now, None if bodies is None else bodies[k])
             if pub is not None:
                 publications.append(pub)
         # encode the whole batch first, then hand it over in one burst: an inline ZeroMQ sink's
@@ -419,7 +417,7 @@ class Hub:
         return [(sb, sc, b, c) for (sb, sc), (b, c) in zip(seqs, bodies)]
 
     def _on_frame(
-        self, slot: _SourceSlot, frame: Frame, frame_time: float | None, now: float, bodies: tuple[int, int, bytes, bytes] | None,
+        self, slot: _SourceSlot, frame: Frame, now: float, bodies: tuple[int, int, bytes, bytes] | None,
     ) -> Publication | None:
         """Encode a filled frame once into its publication; a frame that cannot be encoded is counted and skipped (None).
 
@@ -430,7 +428,7 @@ class Hub:
             actor = self._actor(frame.actor)
             stamp = frame.stamp_ns
             messages: list[Message] = []
-            period = frame_time if frame_time is not None else (frame.calc.frame_time if frame.calc is not None else 0.0)
+            period = frame.frame_time
             since = frame.t - actor.skeleton_t
             # on the source's timeline, a frame early so that no gap exceeds the interval, and so that a replay at its
             # recorded speed sends it with the frames the recording did; the hub's clock as well, for a timeline that
@@ -443,7 +441,7 @@ class Hub:
                 assert frame.calc is not None
                 body = payload.encode_skeleton(
                     frame.actor, frame.skeleton, frame.calc.bones, actor.seq_skeleton, frame.frame, frame.t, stamp,
-                    frame_time=frame_time if frame_time is not None else frame.calc.frame_time,
+                    frame_time=frame.frame_time,
                 )
                 messages.append(Message(actor.topic_skeleton, body, stamp))
             if bodies is not None and bodies[0] == actor.seq_bvh and bodies[1] == actor.seq_calc:
@@ -534,6 +532,7 @@ class Hub:
             "dropped": {s.name: s.dropped for s in self._sinks},
             "sources": {s.name: s.source.state for s in self._sources},
             "ingest_dropped": self._ingest_dropped,
+            "breaks": dict(self.pipeline.breaks),
             "sinks": _plain(sinks),
             "source_stats": _plain(source_stats),
         }
@@ -542,7 +541,7 @@ class Hub:
         self._update_fps()
         st = self.status()
         stamp = time.time_ns()
-        extra = {"sinks": st["sinks"], "source_stats": st["source_stats"], "ingest_dropped": st["ingest_dropped"]}
+        extra = {"sinks": st["sinks"], "source_stats": st["source_stats"], "ingest_dropped": st["ingest_dropped"], "breaks": st["breaks"]}
         try:
             body = payload.encode_status(self._status_seq, stamp, st["fps"], st["dropped"], st["sources"], extra)
         except (AxisBridgeError, ValueError, TypeError) as err:

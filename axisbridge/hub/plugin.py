@@ -231,13 +231,16 @@ class Source(Plugin):
     never raise for a bad packet: skip it, count it, go on. Raise
     :class:`~axisbridge.errors.AxisBridgeError` only for faults the user must fix.
 
-    Set ``frame_time`` (seconds per frame) once it is known: the hub puts it
-    in the ``skeleton/<actor>`` message and the pipeline's causal calc uses
-    it for the derivatives (otherwise the calc default, 1/120 s).
+    Every frame carries its stream's ``frame_time`` (seconds per frame, 0
+    when unknown; the hub puts it in the ``skeleton/<actor>`` message) and
+    ``epoch`` (increased at every break the source knows of); the pipeline
+    takes the derivatives over the steps between frames' ``t`` and never
+    across a break (docs/protocol.md "Breaks"). ``frame_time`` on the source
+    itself is informational (the status line, the CLI); the hub never reads it.
     """
 
     state: str = SourceState.STARTING
-    #: seconds per frame of this source's stream, when known
+    #: seconds per frame of this source's stream, when known (informational: frames carry their own)
     frame_time: float | None = None
 
     def __init__(self) -> None:

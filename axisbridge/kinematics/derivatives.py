@@ -4,10 +4,10 @@ Two forms: *central* (for files: second-order accurate, one-sided at the
 ends, no lag) and *causal* (for live frames: backward differences that use
 only the past, so the value of frame i is known when frame i arrives; it
 lags by half a frame for velocity and one frame for acceleration). Causal
-differences treat the time before the first frame as a rest at the first
-sample (the sequence is padded with copies of it), so a live converter that
-starts its history window filled with the first frame gives exactly the
-same numbers as the file conversion.
+differences compute nothing across the first frame: velocity is 0 on the
+first frame and acceleration 0 on the first two (too few samples to say),
+so a live converter that starts a history at any frame, mid-motion too,
+publishes no spike there and gives exactly the file conversion's numbers.
 """
 
 from __future__ import annotations
@@ -41,14 +41,11 @@ def acceleration(x: np.ndarray, dt: float, causal: bool = False) -> np.ndarray:
     """Second derivative of ``x`` (frames, ...).
 
     Central: ``(x[i+1] - 2 x[i] + x[i-1]) / dt^2``, the ends copying their neighbour.
-    Causal: ``(x[i] - 2 x[i-1] + x[i-2]) / dt^2`` with ``x[-1] = x[0]``
-    (rest before the start): 0 at frame 0, ``(x[1] - x[0]) / dt^2`` at frame 1.
+    Causal: ``(x[i] - 2 x[i-1] + x[i-2]) / dt^2``, and 0 at frames 0 and 1.
     """
     x = np.asarray(x, dtype=np.float64)
     a = np.zeros_like(x)
     if causal:
-        if x.shape[0] >= 2:
-            a[1] = (x[1] - x[0]) / (dt * dt)
         if x.shape[0] >= 3:
             a[2:] = (x[2:] - 2.0 * x[1:-1] + x[:-2]) / (dt * dt)
         return a

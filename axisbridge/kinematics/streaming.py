@@ -5,10 +5,15 @@ many actors of one skeleton at once: per actor it keeps the two frames
 before the newest one (bone positions, X, rotations, the feet's heel and toe points) and
 computes the newest row as :func:`~axisbridge.kinematics.calc_convert.calc_arrays`
 does on that three-frame window (backward differences; the same quantities,
-arranged for small batches), so V lags half a frame and A one frame. A new actor's window starts filled with its first frame, which
-is exactly the causal file convention (rest before the start), so live and
-file conversions agree to rounding (1e-9). X's origin is each actor's first
-hip position; the floor for foot contact is the lowest foot point seen so far.
+arranged for small batches), so V lags half a frame and A one frame. Steps
+may differ from frame to frame (a lost frame): each row takes its actor's
+own step ``dt`` (seconds since its previous frame), and A the second
+difference on uneven steps. A history (a new actor, or an actor whose stream
+broke: :meth:`LiveCalc.restart`) computes no derivative across its start: on
+its first frame V = W = 0, on its first two frames A is gravity alone (the
+causal file convention, so live and file conversions agree to rounding,
+1e-9). X's origin is each actor's first hip position; the floor for foot
+contact is the lowest foot point seen so far; a restart keeps both.
 
 Converting several actors in one call costs about what one costs: the numpy
 work is vectorised over the batch.
@@ -130,16 +135,23 @@ class LiveCalc:
             # foot_contact's two ramps side by side, (height above the floor, distance moved in a frame) per point
             self._ramp_hi = np.array([CONTACT_HEIGHT_CM[1], CONTACT_SPEED_M_S[1] * ft])
             self._ramp_gain = 1.0 / np.array([CONTACT_HEIGHT_CM[1] - CONTACT_HEIGHT_CM[0], (CONTACT_SPEED_M_S[1] - CONTACT_SPEED_M_S[0]) * ft])
+            # the same ramps on (height, speed in m/s), for rows whose step is not frame_time
+            self._ramp_hi_speed = np.array([CONTACT_HEIGHT_CM[1], CONTACT_SPEED_M_S[1]])
+            self._ramp_gain_speed = 1.0 / np.array([CONTACT_HEIGHT_CM[1] - CONTACT_HEIGHT_CM[0], CONTACT_SPEED_M_S[1] - CONTACT_SPEED_M_S[0]])
         # per slot, the two frames before the newest one (oldest first), each a record: positions (m, BVH
         # axes) of the bones then the feet's heel and toe points, X (m, N-E-D from the origin), raw global rotations, per bone the
-        # sign of q . q_previous (+1 for a first frame) and the floor (cm, the lowest foot point so far)
+        # sign of q . q_previous (+1 for a first frame), the floor (cm, the lowest foot point so far), the step (s) from the
+        # frame before, and the frames of the history up to this one (0: a window filled at a history's start, 2 at most)
         self._cols = (3 * m, 3 * m + 3 * n, 3 * m + 7 * n, 3 * m + 8 * n)  # starts of X, q, sign, floor
-        self._width = self._cols[3] + 1
+        self._cdt = self._cols[3] + 1
+        self._cage = self._cdt + 1
+        self._width = self._cage + 1
         self._win = np.zeros((2, 0, self._width))
         self._origin = np.zeros((0, 3))
         self._xmap = np.zeros((0, 4, 3))  # per slot: homogeneous position (cm) -> X (m, N-E-D from the origin)
         self._slots: dict[str, int] = {}
-        self._fresh: set[int] = set()  # slots whose next frame starts a new history
+        self._fresh: set[int] = set()  # slots whose next frame starts a new history (a new origin and floor)
+        self._restart: set[int] = set()  # slots whose next frame starts new derivatives (origin and floor kept)
         self._rows: dict[int, tuple[np.ndarray, ...]] = {}  # per batch size: record row buffer, gather rows, ramp buffer
         self._batches: dict[tuple[str, ...], tuple] = {}  # per actor tuple: what push_many derives from it (slots never move)
 
@@ -160,15 +172,24 @@ class LiveCalc:
             if name in self._slots:
                 self._fresh.add(self._slots[name])
 
-    def push(self, values: np.ndarray, actor: str = "") -> CalcData:
-        """One-frame calc data for the next BVH ``values`` (channels,) of ``actor``."""
-        return self.push_many([actor], np.asarray(values, dtype=np.float64)[None])
+    def restart(self, actor: str) -> None:
+        """Start new derivatives at ``actor``'s next frame (a break in its stream); X's origin and the floor stay."""
+        if actor in self._slots:
+            self._restart.add(self._slots[actor])
 
-    def push_many(self, actors: Sequence[str], values: np.ndarray) -> CalcData:
+    def push(self, values: np.ndarray, actor: str = "", dt: float | None = None) -> CalcData:
+        """One-frame calc data for the next BVH ``values`` (channels,) of ``actor``, ``dt`` s after its previous one."""
+        return self.push_many([actor], np.asarray(values, dtype=np.float64)[None], None if dt is None else np.array([dt]))
+
+    def push_many(self, actors: Sequence[str], values: np.ndarray, dt: np.ndarray | None = None, restart: np.ndarray | None = None) -> CalcData:
         """Calc data for the next frame of each of ``actors`` (distinct), row i for actors[i].
 
-        ``values`` is (len(actors), channels). The returned CalcData has one
-        "frame" per actor; take row i with ``calc.frame(i)``. Raises
+        ``values`` is (len(actors), channels); ``dt`` (len(actors),) the
+        seconds since each actor's previous frame (positive; ignored on a
+        history's first frame), default ``frame_time``; ``restart``
+        (len(actors),) bool: rows that start new derivatives, as
+        :meth:`restart` before the call. The returned CalcData
+        has one "frame" per actor; take row i with ``calc.frame(i)``. Raises
         :class:`~axisbridge.errors.SkeletonMismatchError` when ``values`` does
         not have that shape, ValueError for no actors or a repeated one.
         """
@@ -185,9 +206,13 @@ class LiveCalc:
         if plan is None:
             plan = self._batch_plan(key)
         slot_list, order, inverse, sel, slots_sorted = plan
+        if restart is not None and restart.any():
+            self._restart.update(slot_list[k] for k in np.flatnonzero(restart))
+        steps = np.full(len(key), self.frame_time) if dt is None else np.asarray(dt, dtype=np.float64).reshape(len(key))
         if inverse is not None:
             values = values[order]
-        out = self._step(values, sel, slots_sorted)
+            steps = steps[order]
+        out = self._step(values, steps, sel, slots_sorted)
         if inverse is not None:
             out = tuple(a[inverse] for a in out)
         # fresh float64 arrays of the checked shapes: CalcData's checks and conversions are skipped
@@ -219,8 +244,8 @@ class LiveCalc:
         plan = self._batches[actors] = (slot_list, order, inverse, sel, slots_sorted)
         return plan
 
-    def _step(self, values: np.ndarray, sel: slice | np.ndarray, slots_sorted: list[int]) -> tuple[np.ndarray, ...]:
-        """X, V, Q, A, W, contact of the newest frame of slots ``sel`` (ascending), and the window update.
+    def _step(self, values: np.ndarray, dt: np.ndarray, sel: slice | np.ndarray, slots_sorted: list[int]) -> tuple[np.ndarray, ...]:
+        """X, V, Q, A, W, contact of the newest frame of slots ``sel`` (ascending), ``dt`` (s) after their previous ones.
 
         The same quantities as :func:`calc_arrays` on the three-frame window
         (backward differences, sign continuity from the window's first
@@ -228,9 +253,10 @@ class LiveCalc:
         with it (and with the causal file conversion) to rounding. The
         positions whose second difference gives A are computed exactly as
         the file conversion's arrangement would (cm / 100 of the same
-        products), since that difference amplifies rounding ~10^4-fold.
+        products), since that difference amplifies rounding ~10^4-fold; on
+        equal steps A is that conversion's very expression.
         """
-        b, n, ft = values.shape[0], self._n, self.frame_time
+        b, n = values.shape[0], self._n
         cx, cq, cs, cf = self._cols
         work = self._rows.get(b)
         if work is None:
@@ -254,31 +280,43 @@ class LiveCalc:
         q *= h
         q2 = row[:, cq:cs].reshape(b, n, 4)
         q2[...] = q.reshape(b, n, 4)
-        win, fresh = self._win, self._fresh
+        win, fresh, restart = self._win, self._fresh, self._restart
         new: list[int] = []
-        if fresh:
-            new = [i for i, s in enumerate(slots_sorted) if s in fresh]
-            if new:
-                new_slots = np.array([slots_sorted[i] for i in new], dtype=np.intp)
-                origin = glob[new, self._root_rank, :3, 3]
-                self._origin[new_slots] = origin
-                self._xmap[new_slots, :3] = _NED_CM
-                self._xmap[new_slots, 3] = -origin @ _NED_CM
-                fresh -= set(new_slots.tolist())
+        if fresh or restart:
+            new = [i for i, s in enumerate(slots_sorted) if s in fresh or s in restart]
+        if new:
+            new_slots = np.array([slots_sorted[i] for i in new], dtype=np.intp)
+            first = [i for i in new if slots_sorted[i] in fresh]
+            if first:
+                first_slots = np.array([slots_sorted[i] for i in first], dtype=np.intp)
+                origin = glob[first, self._root_rank, :3, 3]
+                self._origin[first_slots] = origin
+                self._xmap[first_slots, :3] = _NED_CM
+                self._xmap[first_slots, 3] = -origin @ _NED_CM
+                win[1, first_slots, cf] = np.inf
+            fresh -= set(new_slots.tolist())
+            restart -= set(new_slots.tolist())
         # X (N-E-D metres from the origin): [p, 1] @ (scale and axes; the origin's offset)
         X = tb[:, :, :, 3] @ self._xmap[sel]
         row[:, cx:cq].reshape(b, n, 3)[...] = X  # kept in the record so the next frame reuses it
         if new:
-            row[new, cs:cf] = 1.0  # a history's first frame: the window is that frame three times
-            row[new, cf] = np.inf
+            # a history's first frame: the window is that frame three times (the floor carried over unless new)
+            row[new, cs:cf] = 1.0
+            row[new, cf] = win[1, new_slots, cf]
+            row[new, self._cdt] = 0.0
+            row[new, self._cage] = 0.0
             win[:, new_slots] = row[new]
         old = win[:, sel]  # (2, actors, width): a view when sel is a slice
         x0 = old[0, :, : 3 * n].reshape(b, n, 3)
         x1 = old[1, :, : 3 * n].reshape(b, n, 3)
         X1 = old[1, :, cx:cq].reshape(b, n, 3)
         q1 = old[1, :, cq:cs].reshape(b, n, 4)
+        age = old[1, :, self._cage]  # frames of the history before this one (at most 2)
+        known = age > 0  # a previous frame: V and W
+        if not known.all():
+            dt = np.where(known, dt, 1.0)  # V = W = 0 there: the window holds this frame itself
         V = np.subtract(X, X1)
-        V /= ft
+        V /= dt[:, None, None]
         # conj(q1) q2 (raw rotations, s >= 0): its scalar part q1 . q2 gives the sign continuity, the whole W
         left = q1.reshape(-1, 4) @ _CONJ_MUL  # conj(q1) * . as a (4, 4) matrix, row major
         rel = np.einsum("nij,nj->ni", left.reshape(-1, 4, 4), q).reshape(b, n, 4)
@@ -287,20 +325,33 @@ class LiveCalc:
         step = np.copysign(1.0, rel[..., 0] + 0.0, out=row[:, cs:cf])
         Q = q2 * (old[1, :, cs:cf] * step)[..., None]
         # A: specific force in module axes, R(q m)^T (a + g up) / g; the second difference in the file
-        # conversion's order of operations
-        accel = np.multiply(x1, 2.0)
-        np.subtract(x2, accel, out=accel)
-        accel += x0
-        accel /= ft * ft
+        # conversion's order of operations on equal steps, the uneven-step form otherwise, and no
+        # linear acceleration before a history's third frame
+        dt1 = old[1, :, self._cdt]
+        if np.array_equal(dt1, dt):
+            accel = np.multiply(x1, 2.0)
+            np.subtract(x2, accel, out=accel)
+            accel += x0
+            accel /= (dt * dt)[:, None, None]
+        else:
+            span = np.where(age > 1, dt1, dt)
+            accel = np.subtract(x2, x1)
+            accel /= dt[:, None, None]
+            accel -= (x1 - x0) / span[:, None, None]
+            accel *= (2.0 / (span + dt))[:, None, None]
+        if not (age > 1).all():
+            accel[age <= 1] = 0.0
         accel += _GRAVITY_UP
         accel /= GRAVITY
         A = np.einsum("...k,...ki->...i", accel, tb[..., :3, :3])  # R^T f
         if self._mount_matrix is not None:
             A = (A[..., None, :] @ self._mount_matrix)[..., 0, :]  # R(m)^T R(q)^T f
-        # W: rotvec(conj(q1 m) (q2 m)) / ft; the window's signs cancel (the rotvec takes the short way)
+        # W: rotvec(conj(q1 m) (q2 m)) / dt; the window's signs cancel (the rotvec takes the short way)
         if self._mount_sandwich is not None:
             rel = np.einsum("nij,...nj->...ni", self._mount_sandwich, rel)  # its scalar part is q1 . q2 still
-        W = _rotvec(rel, step, 1.0 / ft)
+        W = _rotvec(rel, step, (1.0 / dt)[:, None, None])
+        if not known.all():
+            W[~known] = 0.0
         if self._feet is None:
             contact = np.zeros((b, 2))
         else:
@@ -310,18 +361,25 @@ class LiveCalc:
             heights -= floor[:, None, None]
             moved = np.subtract(row[:, 3 * n : cx], old[1, :, 3 * n : cx]).reshape(b, 2, 2, 3)  # m in one frame
             np.sqrt(np.einsum("...i,...i->...", moved, moved), out=ramp[..., 1])
-            np.subtract(self._ramp_hi, ramp, out=ramp)
-            ramp *= self._ramp_gain
+            if np.all(dt == self.frame_time):
+                np.subtract(self._ramp_hi, ramp, out=ramp)
+                ramp *= self._ramp_gain
+            else:  # the speed ramp over each row's own step
+                ramp[..., 1] /= dt[:, None, None]
+                np.subtract(self._ramp_hi_speed, ramp, out=ramp)
+                ramp *= self._ramp_gain_speed
             np.maximum(ramp, 0.0, out=ramp)
             np.minimum(ramp, 1.0, out=ramp)
             contact = (ramp[..., 0] * ramp[..., 1]).max(axis=2)  # per foot, the better of heel and toe
         # the window moves on: the previous frame becomes the oldest (only its positions are read), this one the previous
+        row[:, self._cdt] = dt
+        np.minimum(age + 1.0, 2.0, out=row[:, self._cage])
         win[0, sel, : 3 * n] = old[1, :, : 3 * n]
         win[1, sel] = row
         return X, V, Q, A, W, contact
 
 
-def _rotvec(q: np.ndarray, sign: np.ndarray, gain: float = 1.0) -> np.ndarray:
+def _rotvec(q: np.ndarray, sign: np.ndarray, gain: float | np.ndarray = 1.0) -> np.ndarray:
     """``gain`` x :func:`quat_to_rotvec` of unit quaternions (..., 4) whose ``s`` has the sign ``sign`` (+-1, +1 for s = -0).
 
     The short way round without flipping ``q``: the angle from ``|s|``, the

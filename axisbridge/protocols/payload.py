@@ -19,6 +19,10 @@ are msgpack ``bin`` of little-endian float32, row-major; the skeleton's
 float64, as the contract lists them. Ints use msgpack's smallest encoding,
 floats are float64.
 
+``bvh/`` and ``calc/`` bodies carry ``epoch`` first after the common keys:
+the stream's continuity counter, which changes at every break
+(docs/protocol.md "Breaks").
+
 Units and axes: ``values`` exactly a BVH MOTION line (cm, degrees);
 ``X`` m and ``V`` m/s in N-E-D (origin = hip at the first frame); ``Q``
 (s, x, y, z) in global BVH axes; ``A`` g (gravity included) and ``W`` rad/s
@@ -159,7 +163,7 @@ def encode_bvh(frame: Frame, seq: int) -> bytes:
     """Body of ``bvh/<actor>``: ``values`` = the BVH MOTION line as float32 (cm, degrees)."""
     if frame.values is None:
         raise ValueError(f"frame {frame.frame} of {frame.actor!r} has no BVH values to encode")
-    return _body(frame.actor, seq, frame.frame, frame.t, frame.stamp_ns, (("values", _f32(frame.values)),))
+    return _body(frame.actor, seq, frame.frame, frame.t, frame.stamp_ns, (("epoch", int(frame.epoch)), ("values", _f32(frame.values))))
 
 
 def encode_calc(frame: Frame, seq: int) -> bytes:
@@ -169,16 +173,16 @@ def encode_calc(frame: Frame, seq: int) -> bytes:
         raise ValueError(f"frame {frame.frame} of {frame.actor!r} has no calc data to encode")
     i = calc.X.shape[0] - 1
     arrays = [getattr(calc, key)[i].astype(_F32).tobytes() for key, _width in _CALC_ARRAYS]
-    return _body(frame.actor, seq, frame.frame, frame.t, frame.stamp_ns, _calc_fields(len(calc.bones), arrays, calc.contact[i].tolist()))
+    return _body(frame.actor, seq, frame.frame, frame.t, frame.stamp_ns, _calc_fields(frame.epoch, len(calc.bones), arrays, calc.contact[i].tolist()))
 
 
 #: the calc body's arrays in payload order, with their widths
 _CALC_ARRAYS = (("X", 3), ("V", 3), ("Q", 4), ("A", 3), ("W", 3))
 
 
-def _calc_fields(bones: int, arrays: Sequence[bytes], contact: list[float]) -> list[tuple[str, Any]]:
-    """The calc body's entries after the common keys: ``bones``, the float32 arrays of :data:`_CALC_ARRAYS`, ``contact``."""
-    return [("bones", bones), *zip((key for key, _width in _CALC_ARRAYS), arrays), ("contact", contact)]
+def _calc_fields(epoch: int, bones: int, arrays: Sequence[bytes], contact: list[float]) -> list[tuple[str, Any]]:
+    """The calc body's entries after the common keys: ``epoch``, ``bones``, the float32 arrays of :data:`_CALC_ARRAYS`, ``contact``."""
+    return [("epoch", int(epoch)), ("bones", bones), *zip((key for key, _width in _CALC_ARRAYS), arrays), ("contact", contact)]
 
 
 def encode_frames(frames: Sequence[Frame], seqs: Sequence[tuple[int, int]]) -> list[tuple[bytes, bytes]]:
@@ -207,8 +211,8 @@ def encode_frames(frames: Sequence[Frame], seqs: Sequence[tuple[int, int]]) -> l
     contact = np.concatenate([c.contact for c in calcs]).tolist()  # type: ignore[union-attr]
     out = []
     for k, (frame, (seq_bvh, seq_calc)) in enumerate(zip(frames, seqs)):
-        bvh = _body(frame.actor, seq_bvh, frame.frame, frame.t, frame.stamp_ns, (("values", flat[k * width:(k + 1) * width]),))
-        fields = _calc_fields(bones, [blob[k * size:(k + 1) * size] for blob, size in blobs], contact[k])
+        bvh = _body(frame.actor, seq_bvh, frame.frame, frame.t, frame.stamp_ns, (("epoch", int(frame.epoch)), ("values", flat[k * width:(k + 1) * width])))
+        fields = _calc_fields(frame.epoch, bones, [blob[k * size:(k + 1) * size] for blob, size in blobs], contact[k])
         out.append((bvh, _body(frame.actor, seq_calc, frame.frame, frame.t, frame.stamp_ns, fields)))
     return out
 
@@ -402,6 +406,8 @@ def frame_from_payloads(
             values,
             calc_data,
             raw,
+            info.frame_time,
+            int(head.get("epoch", 0)),
         )
     except KeyError as err:
         raise ProtocolError(f"payload has no field {err.args[0]!r}") from None

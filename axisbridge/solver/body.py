@@ -289,6 +289,8 @@ class BodySolver:
         self._prev_X: np.ndarray | None = None
         self._prev_Q: np.ndarray | None = None
         self._prev_points: np.ndarray | None = None
+        self.epoch = 0
+        """The solved stream's continuity counter (``Frame.epoch``): +1 at a clock reset, a gap not bridged, a new calibration."""
         self.counters: dict[str, int] = {
             "packets": 0, "solved": 0, "calibrations": 0, "unknown_modules": 0, "missing_records": 0,
             "bridged_periods": 0, "clock_resets": 0, "calibration_poses": 0, "silent_modules": 0,
@@ -368,11 +370,14 @@ class BodySolver:
         periods = 1  # sample periods since the last packet (the stance tracker's dt)
         if packet.flags & FLAG_CLOCK_RESET:
             self.counters["clock_resets"] += 1
+            self._break()
         elif self._last_seq is not None:
             gap = sequence_delta(self._last_seq, packet.sequence)
             if 0 < gap <= self.max_gap:
                 repeats += gap
                 self.counters["bridged_periods"] += gap
+            elif gap != 0:  # lost for longer than is bridged, or the sequence went back
+                self._break()
             periods += max(0, gap)
         self._last_seq = packet.sequence
         gyro, accel = self._gyro, self._accel
@@ -396,6 +401,7 @@ class BodySolver:
         elif event == "pose":
             q_fused = self._refine()
             self.stance.settle()
+            self._break()  # the refined calibration may turn the pose
         cal = self.calibration
         first = cal.pending
         if cal.observe(gyro, accel):
@@ -404,6 +410,7 @@ class BodySolver:
             self.fusion.set_attitude(q_fused)
             self.fusion.settle(False)
             if first:  # the hold's field once (about 0.13 ms), not on every still sample after it
+                self._break()
                 self.fusion.accept_field()
                 self.counters["calibrations"] += 1
                 log.info("%s: calibrated from a still T-pose (calibration %d)", self.actor, self.counters["calibrations"])
@@ -481,19 +488,25 @@ class BodySolver:
         hip = self.stance.update(rel, g, dt, hip_accel)
         pos = rel + hip
         values = motion_from_pose(sk, g[None], hip[None])[0]
-        calc = self._calc(pos, g, self.stance.points_rel + hip)
+        calc = self._calc(pos, g, self.stance.points_rel + hip, dt)
         self.counters["solved"] += 1
         return SolvedPose(packet.sequence, packet.timestamp_us * 1e-6, segments, g, pos, values, calc, self.stance.stance)
 
-    def _calc(self, pos: np.ndarray, g: np.ndarray, contact_cm: np.ndarray) -> CalcData:
+    def _break(self) -> None:
+        """A break in the solved stream: the next frame starts new derivatives and a new epoch."""
+        self.epoch += 1
+        self._prev_X = self._prev_Q = self._prev_points = None
+
+    def _calc(self, pos: np.ndarray, g: np.ndarray, contact_cm: np.ndarray, dt: float) -> CalcData:
         """The calc frame of world joint positions ``pos`` (cm), global rotations ``g`` and the (4, 3) world contact
-        points ``contact_cm`` (the stance tracker's, left heel, left toe, right heel, right toe)."""
+        points ``contact_cm`` (the stance tracker's, left heel, left toe, right heel, right toe), ``dt`` s after the
+        previous frame."""
         idx = self._calc_idx
         n = idx.size
         if self._origin is None:
             self._origin = pos[self.skeleton.parents.index(-1)].copy()
         X = bvh_to_ned(pos[idx] - self._origin)
-        V = np.zeros_like(X) if self._prev_X is None else (X - self._prev_X) / self.frame_time
+        V = np.zeros_like(X) if self._prev_X is None else (X - self._prev_X) / dt
         Q = g[idx]
         if self._prev_Q is not None:
             Q = np.where(np.sum(Q * self._prev_Q, axis=-1, keepdims=True) < 0, -Q, Q)
@@ -504,7 +517,7 @@ class BodySolver:
         A[self._calc_sensor] = self._accel
         W[self._calc_sensor] = self._gyro
         points = contact_cm / CM_PER_M  # m
-        speeds = np.zeros(4) if self._prev_points is None else np.linalg.norm(points - self._prev_points, axis=-1) / self.frame_time
+        speeds = np.zeros(4) if self._prev_points is None else np.linalg.norm(points - self._prev_points, axis=-1) / dt
         contact = feet_contact(contact_cm[None, :, 1], speeds[None], self.stance.floor_cm)
         self._prev_X, self._prev_Q, self._prev_points = X, Q, points
         return CalcData(self.calc_bones, X[None], V[None], Q[None], A[None], W[None], contact, self.frame_time, [],
@@ -523,7 +536,7 @@ class BodySolver:
             return None
         raw: dict[str, object] = {"sensors": {"modules": self.module_ids.tolist(), "accel": self._accel.copy(), "gyro": self._gyro.copy(),
                            "stance": pose.stance, "hub_id": packet.hub_id}}
-        return Frame(self.actor, self.skeleton, pose.sequence, pose.t, stamp, pose.values, pose.calc, raw)
+        return Frame(self.actor, self.skeleton, pose.sequence, pose.t, stamp, pose.values, pose.calc, raw, self.frame_time, self.epoch)
 
 
 def segment_quats_from_globals(skeleton: Skeleton, global_quats: np.ndarray, bones: Sequence[str] = SENSORED_BONES) -> np.ndarray:

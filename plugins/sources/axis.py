@@ -22,8 +22,17 @@ broadcast panel; SPEC section 6).
   or a per-avatar frame counter (string format, which has no index), and
   ``Frame.t = Frame.frame * frame_time``, so ``t`` follows Axis Neuron's own
   clock without network jitter (and restarts with its counter when Axis Neuron
-  restarts). ``frame_time``: the option, else the ``skeleton=`` file's Frame
-  Time, else 1/60 s (Axis Neuron's rate with 18 or more sensors).
+  restarts). ``frame_time``: the option when given (it always wins; a rate
+  that the arrivals contradict is warned about once); otherwise the source
+  measures it: it holds the frames of the first second
+  (:data:`~axisbridge_plugins.sources._rate.RATE_WINDOW_S`), fits the
+  arrival rate, takes the nearest common capture rate within 3 % (50, 60,
+  90, 96, 100, 120, 180, 200, 240 Hz) or the measured rate otherwise, says so
+  in one log line, and then publishes the held frames and every later one
+  with it, so the first published frame already has the true ``t``.
+* Breaks: every new TCP connection starts a new ``epoch`` (docs/protocol.md
+  "Breaks"); a FrameIndex that goes back (a restarted Axis Neuron) is a
+  break the hub's pipeline detects.
 * TCP: reconnects after a refused or lost connection with capped exponential
   back-off (``reconnect_min`` doubling to ``reconnect_max`` seconds); state
   goes connecting -> waiting (connected, no data yet) -> streaming ->
@@ -57,18 +66,22 @@ from axisbridge.protocols.axis_neuron import (
     values_to_calc,
 )
 from axisbridge.skeleton import Skeleton
+from axisbridge_plugins.sources._rate import RateMeter, snap_rate
 
 __all__ = ["AxisTcpSource", "AxisUdpSource", "DEFAULT_FRAME_TIME"]
 
 log = logging.getLogger(__name__)
 
 DEFAULT_FRAME_TIME = 1.0 / 60.0
-"""Seconds per frame when neither ``frame_time`` nor a skeleton file says (60 Hz: 18 or more sensors)."""
+"""Seconds per frame of a calc packet's CalcData while the rate is measured (60 Hz: 18 or more sensors)."""
+
+MAX_HELD_FRAMES = 8192
+"""Frames held while the rate is measured, at most (the oldest beyond are dropped and counted)."""
 
 _READ_SIZE = 1 << 16
 
 RATE_CHECK_S = 2.0
-"""Seconds of frames after which the source compares their arrival rate with ``frame_time`` (once)."""
+"""Seconds of frames after which the source compares their arrival rate with the ``frame_time`` option (once)."""
 
 
 def _common_options(transport: str) -> dict[str, Option]:
@@ -81,7 +94,7 @@ def _common_options(transport: str) -> dict[str, Option]:
         "data": Option(str, "bvh", "which stream: BVH motion or calculation data", choices=("bvh", "calc")),
         "skeleton": Option(str, "", "the avatar's BVH file (offsets and channel layout); empty: the Axis Neuron template"),
         "actor": Option(str, "", "actor name for avatar 0 (avatar k > 0 becomes NAME_k); empty: the avatar names"),
-        "frame_time": Option(float, 0.0, "seconds per frame; 0: the skeleton file's Frame Time, else 1/60", minimum=0.0),
+        "frame_time": Option(float, 0.0, "seconds per frame (e.g. 1/120); 0: measured from the first second of arrivals", minimum=0.0),
     }
 
 
@@ -110,13 +123,13 @@ class _AxisSource(Source):
         self.data = data
         self.actor = actor
         self.name = f"{self.SCHEME}://{self.host}:{self.port}"
-        file_frame_time: float | None = None
         if skeleton:
-            self._base, file_frame_time = _read_skeleton(skeleton)
+            self._base = _read_skeleton(skeleton)
         else:
             self._base = axis_neuron_skeleton(with_displacement=False)
         self._from_file = bool(skeleton)
-        self.frame_time: float = frame_time or file_frame_time or DEFAULT_FRAME_TIME
+        #: seconds per frame: the option, or measured from the first second of arrivals (None until then)
+        self.frame_time: float | None = frame_time or None
         n = self._base.n_joints
         bone_counts = sorted({len(calc_bones_for(self._base, 21)), len(calc_bones_for(self._base))})
         if format == "binary":
@@ -125,10 +138,14 @@ class _AxisSource(Source):
             self.decoder = StringStreamDecoder(data, n, bone_counts, label=self.name)  # type: ignore[arg-type]
         self._skeletons: dict[tuple[str, bool], Skeleton] = {}
         self._counters: dict[int, int] = {}  # string format: frames seen per avatar index
-        self._frame_time_given = "frame_time option" if frame_time else ("skeleton file" if file_frame_time else "default")
         self._rate_ref: tuple[int, int, str] | None = None  # (stamp_ns, frame, actor) of the first frame, for the rate check
+        self._meter = RateMeter()
+        self._meter_actor: str | None = None  # the avatar whose frame numbers are measured
+        self._held: list[Frame] = []  # frames received while the rate is measured
+        self.epoch = 0
+        """The stream's continuity counter: +1 at every new connection (``Frame.epoch``)."""
         self.arrival_hz: float | None = None
-        """The frame rate measured from the first :data:`RATE_CHECK_S` seconds of frames (None before)."""
+        """The frame rate measured from the arrivals (None before)."""
 
     # --------------------------------------------------------------- options
     @classmethod
@@ -177,7 +194,8 @@ class _AxisSource(Source):
             self._counters[packet.avatar_index] = index + 1
         else:
             index = packet.frame_index
-        t = index * self.frame_time
+        ft = self.frame_time or 0.0  # 0 while the rate is measured: t and the frame time are set when it is known
+        t = index * ft
         raw: dict[str, object] = {"avatar_index": packet.avatar_index}
         if packet.kind == "bvh":
             skeleton = self.skeleton_for(actor, packet.with_disp)
@@ -185,16 +203,16 @@ class _AxisSource(Source):
             if ref is not None:
                 raw["reference"] = np.asarray(ref, dtype=np.float64)
             values = np.asarray(packet.bvh_values, dtype=np.float64)
-            return Frame(actor, skeleton, index, t, stamp_ns, values=values, raw=raw)
+            return Frame(actor, skeleton, index, t, stamp_ns, values=values, raw=raw, frame_time=ft, epoch=self.epoch)
         skeleton = self.skeleton_for(actor, False)
         try:
             n_bones, _contact = calc_layout(packet.values.size, self.decoder.calc_bone_counts)
-            calc = values_to_calc(packet.values, calc_bones_for(skeleton, n_bones), self.frame_time, name=actor)
+            calc = values_to_calc(packet.values, calc_bones_for(skeleton, n_bones), ft or DEFAULT_FRAME_TIME, name=actor)
         except ValueError as err:  # ProtocolError and SkeletonMismatchError are ValueErrors
             self.count("bad_packets")
             log.warning("%s: calc packet of %s skipped: %s", self.name, actor, err)
             return None
-        return Frame(actor, skeleton, index, t, stamp_ns, calc=calc, raw=raw)
+        return Frame(actor, skeleton, index, t, stamp_ns, calc=calc, raw=raw, frame_time=ft, epoch=self.epoch)
 
     def _frames_of(self, packets: list[AxisPacket], stamp_ns: int) -> list[Frame]:
         out = []
@@ -207,6 +225,8 @@ class _AxisSource(Source):
             if self.state != SourceState.STREAMING:
                 self.state = SourceState.STREAMING
                 log.info("%s: streaming (%s %s)", self.name, self.format, self.data)
+            if self.frame_time is None:
+                return self._measure(out, stamp_ns)
             if self.arrival_hz is None:
                 actor = out[0].actor if self._rate_ref is None else self._rate_ref[2]  # one avatar's frame numbers
                 last = next((f for f in reversed(out) if f.actor == actor), None)
@@ -214,8 +234,36 @@ class _AxisSource(Source):
                     self._check_rate(last, stamp_ns)
         return out
 
+    def _measure(self, frames: list[Frame], stamp_ns: int) -> list[Frame]:
+        """Hold ``frames`` while the rate is measured; once it is known, every held frame and these, with true ``t``."""
+        if self._meter_actor is None:
+            self._meter_actor = frames[0].actor
+        hz = None
+        for f in frames:
+            if f.actor == self._meter_actor:
+                hz = self._meter.add(stamp_ns, f.frame) or hz
+        held = self._held
+        held.extend(frames)
+        if len(held) > MAX_HELD_FRAMES:
+            self.count("held_frames_dropped", len(held) - MAX_HELD_FRAMES)
+            del held[: len(held) - MAX_HELD_FRAMES]
+        if hz is None:
+            return []
+        rate, snapped = snap_rate(hz)
+        self.frame_time = ft = 1.0 / rate
+        self.arrival_hz = hz
+        log.warning("%s: no frame_time given; frames arrive at %.2f Hz: frame_time 1/%s s (%s; frame_time= sets it)", self.name, hz,
+                    f"{rate:g}" if snapped else f"{rate:.2f}", "the nearest common rate" if snapped else "as measured")
+        for f in held:
+            f.frame_time = ft
+            f.t = f.frame * ft
+            if f.calc is not None:
+                f.calc.frame_time = ft
+        self._held = []
+        return held
+
     def _check_rate(self, frame: Frame, stamp_ns: int) -> None:
-        """Once, after :data:`RATE_CHECK_S` of frames: warn if they arrive at a rate other than ``frame_time`` says.
+        """Once, after :data:`RATE_CHECK_S` of frames: warn if they arrive at a rate other than the ``frame_time`` option.
 
         The wire carries no time, so ``t`` (and the calc's V and A the hub computes from it) rests on ``frame_time``;
         Axis Neuron runs at 120 Hz with fewer than 18 sensors and 60 Hz otherwise (SPEC section 6).
@@ -231,13 +279,19 @@ class _AxisSource(Source):
             self._rate_ref = None
             return
         self.arrival_hz = frames / seconds
-        ratio = self.arrival_hz * self.frame_time
+        ft = self.frame_time or DEFAULT_FRAME_TIME
+        ratio = self.arrival_hz * ft
         if not 0.8 < ratio < 1.25:
-            nearest = min((30, 60, 90, 120, 240), key=lambda hz: abs(hz - self.arrival_hz))  # type: ignore[operator]
-            log.warning("%s: frames arrive at about %.0f Hz but frame_time is 1/%.0f s (%s): t runs %.2fx real time, "
-                        "the V and A computed from it %.2fx and %.2fx; set frame_time=1/%d in the source", self.name,
-                        self.arrival_hz, 1.0 / self.frame_time, self._frame_time_given, ratio, 1.0 / ratio, 1.0 / ratio**2, nearest)
+            nearest, _snapped = snap_rate(self.arrival_hz)
+            log.warning("%s: frames arrive at about %.0f Hz but frame_time is 1/%.0f s (frame_time option): t runs %.2fx real time, "
+                        "the V and A computed from it %.2fx and %.2fx; set frame_time=1/%g in the source, or leave it out to measure it",
+                        self.name, self.arrival_hz, 1.0 / ft, ratio, 1.0 / ratio, 1.0 / ratio**2, round(nearest))
             self.count("frame_time_mismatch")
+
+    def new_epoch(self) -> None:
+        """A break in the stream (a new connection): frames from now on start new derivatives downstream."""
+        self.decoder.reset()
+        self.epoch += 1
 
     def stats(self) -> dict[str, Any]:
         dec = self.decoder
@@ -247,7 +301,7 @@ class _AxisSource(Source):
         return out
 
 
-def _read_skeleton(path: str) -> tuple[Skeleton, float]:
+def _read_skeleton(path: str) -> Skeleton:
     from axisbridge.formats.bvh import read_bvh
 
     if not Path(path).is_file():
@@ -256,7 +310,7 @@ def _read_skeleton(path: str) -> tuple[Skeleton, float]:
         take = read_bvh(path)
     except OSError as err:
         raise ConfigError(f"cannot read {path!r}: {err.strerror or err}", key="skeleton") from None
-    return take.skeleton, take.frame_time
+    return take.skeleton
 
 
 class AxisTcpSource(_AxisSource):
@@ -323,7 +377,7 @@ class AxisTcpSource(_AxisSource):
                 self._writer = None
             for frame in self._frames_of(self.decoder.flush(), time.time_ns()):  # what the closed stream completed
                 yield frame
-            self.decoder.reset()
+            self.new_epoch()
             self.count("disconnects")
             self.state = SourceState.RECONNECTING
             log.warning("%s: connection lost (%s); reconnecting in %.3g s", self.name, reason, self.retry_delay)

@@ -23,8 +23,10 @@ source starts, so replays of the same rate wake the hub together.
 
 Loop: ``frame`` is the file row (for .mcap the recorded frame index), so it
 restarts at every pass; ``t`` keeps increasing (each pass adds the length of
-the looped span) so consumers see one monotonic timeline. A loop replays
-from ``start`` to the end.
+the looped span) so consumers see one monotonic timeline; ``epoch`` is the
+pass (for .mcap the recorded epoch, shifted past the recording's highest at
+every pass), so each pass starts new derivatives (docs/protocol.md
+"Breaks"). A loop replays from ``start`` to the end.
 """
 
 from __future__ import annotations
@@ -163,6 +165,8 @@ class ReplaySource(Source):
                     values[i] if values is not None else None,
                     calc.frame(i) if calc is not None else None,
                     raw,
+                    ft,
+                    self.passes,
                 )
                 k += 1
             if not self.loop:
@@ -182,12 +186,15 @@ class ReplaySource(Source):
         sent = 0  # frames yielded in the first pass
         last_rel = 0
         span_ns = 0
+        top_epoch = 0  # the highest recorded epoch: each later pass shifts the epochs past it (a loop is a break)
+        epoch_span = 0
         self.state = SourceState.STREAMING
         # recordings' frame times are known only once their skeleton messages are read; 120 Hz is Axis Neuron's usual rate
         self.pacer.start(aligned_start(DEFAULT_CALC_FRAME_TIME / self.speed))
         while True:
             it = iter(reader)
             shift_ns = self.passes * span_ns
+            shift_epoch = self.passes * epoch_span
             while True:
                 batch = await asyncio.to_thread(_next_batch, it, _BATCH)
                 # decode lazily, message by message between the frames' deadlines: decoding a
@@ -201,6 +208,8 @@ class ReplaySource(Source):
                         continue
                     sent += 1
                     last_rel = max(last_rel, rel)
+                    top_epoch = max(top_epoch, frame.epoch)
+                    frame.epoch += shift_epoch
                     await self.pacer.wait((rel + shift_ns) * 1e-9)
                     if shift_ns:
                         frame.t += shift_ns * 1e-9
@@ -222,5 +231,6 @@ class ReplaySource(Source):
             if self.passes == 0:
                 gap = min((i.frame_time for i in assembler.infos.values() if i.frame_time > 0), default=DEFAULT_CALC_FRAME_TIME)
                 span_ns = last_rel + round(gap * 1e9)
+                epoch_span = top_epoch + 1
             self.passes += 1
         self.state = SourceState.FINISHED

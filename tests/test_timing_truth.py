@@ -1,0 +1,296 @@
+"""Published t, V and A are the input's own: checked against the numbers in the files, not against our code.
+
+Every expectation here is computed from the BVH text itself (its root's
+position columns and its ``Frame Time``), with plain finite differences:
+V_i = (x_i - x_{i-1}) / dt (the causal backward difference, in N-E-D
+metres), |A_i| = |(x_i - 2 x_{i-1} + x_{i-2}) / dt^2 + g up| / g (the
+specific force's magnitude, which no axis convention changes). At a break
+(docs/protocol.md "Breaks") a new epoch starts: V is 0 on its first frame
+and A gravity alone on its first two, and no derivative spans the seam.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+import zmq
+from _sockets import free_port
+from _waiting import wait_until
+
+import axisbridge as ab
+from axisbridge.data import demo_path
+from axisbridge.hub.frame import Frame
+from axisbridge.hub.hub import Hub
+from axisbridge.protocols import payload
+from axisbridge_plugins.sinks.zmq import ZmqSink
+from axisbridge_plugins.sources.zmq import ZmqSource
+
+PY = sys.executable
+GRAVITY = 9.80665
+TESTS = Path(__file__).parent
+
+
+def root_positions(path: Path) -> tuple[np.ndarray, float]:
+    """The root's (x, y, z) position columns (cm, BVH axes) and the Frame Time, read from the file's text."""
+    lines = path.read_text().splitlines()
+    root = next(i for i, ln in enumerate(lines) if ln.strip().startswith("ROOT"))
+    chans = next(ln.split() for ln in lines[root:] if ln.strip().startswith("CHANNELS"))[2:]
+    cols = [chans.index(c) for c in ("Xposition", "Yposition", "Zposition")]
+    k = next(i for i, ln in enumerate(lines) if ln.startswith("Frame Time:"))
+    dt = float(lines[k].split(":")[1])
+    rows = np.array([[float(v) for v in ln.split()] for ln in lines[k + 1:] if ln.strip()])
+    return rows[:, cols], dt
+
+
+def expected_root(x_cm: np.ndarray, dt: float, rows: np.ndarray, age: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """V (N-E-D m/s) and |A| (g) of the root at file ``rows``, ``age`` frames into their epochs (0: the first)."""
+    x = x_cm / 100.0
+    v = (x[rows] - x[rows - 1]) / dt
+    a = (x[rows] - 2 * x[rows - 1] + x[rows - 2]) / dt**2 + np.array([0.0, GRAVITY, 0.0])
+    v_ned = np.stack([v[:, 0], v[:, 2], -v[:, 1]], axis=-1)
+    v_ned[age < 1] = 0.0
+    a_norm = np.linalg.norm(a, axis=-1) / GRAVITY
+    a_norm[age < 2] = 1.0
+    return v_ned, a_norm
+
+
+def file_maxima(x_cm: np.ndarray, dt: float) -> tuple[float, float]:
+    """The largest root speed (m/s) and specific force (g) anywhere inside the file."""
+    rows = np.arange(2, len(x_cm))
+    v, a = expected_root(x_cm, dt, rows, rows)
+    return float(np.linalg.norm(v, axis=-1).max()), float(a.max())
+
+
+def epoch_ages(epochs: np.ndarray) -> np.ndarray:
+    """Frames since the start of each message's epoch (the messages being consecutive)."""
+    age = np.zeros(len(epochs), dtype=np.int64)
+    for i in range(1, len(epochs)):
+        age[i] = 0 if epochs[i] != epochs[i - 1] else age[i - 1] + 1
+    return age
+
+
+@pytest.fixture
+def sub() -> Iterator[zmq.Socket]:
+    ctx = zmq.Context()
+    s = ctx.socket(zmq.SUB)
+    s.setsockopt(zmq.SUBSCRIBE, b"calc/")
+    s.setsockopt(zmq.SUBSCRIBE, b"skeleton/")
+    s.setsockopt(zmq.LINGER, 0)
+    s.setsockopt(zmq.RCVHWM, 100000)
+    s.setsockopt(zmq.RECONNECT_IVL, 10)  # connected before the hub binds: join within milliseconds of its start
+    yield s
+    s.close()
+    ctx.term()
+
+
+def run_and_receive(args: list[str], s: zmq.Socket, timeout: float = 60) -> tuple[list[dict], list[dict]]:
+    """Run the CLI to its end, reading every calc/ and skeleton/ message it publishes meanwhile."""
+    proc = subprocess.Popen([PY, "-m", "axisbridge", *args], stderr=subprocess.PIPE, text=True)
+    calc, skel = [], []
+    end = time.monotonic() + timeout
+    try:
+        while time.monotonic() < end:
+            if s.poll(100):
+                topic, body = s.recv_multipart()
+                (calc if topic.startswith(b"calc/") else skel).append(payload.decode(body))
+            elif proc.poll() is not None:
+                break
+        _, err = proc.communicate(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    return calc, skel
+
+
+def hips_vectors(calc: list[dict], bones: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    k = bones.index(next(b for b in bones if b.lower().endswith("hips")))
+    return np.array([m["V"][k] for m in calc], dtype=np.float64), np.array([np.linalg.norm(m["A"][k]) for m in calc])
+
+
+def test_a_30_hz_replay_publishes_its_own_steps_and_speeds(sub: zmq.Socket) -> None:
+    """mixamo_zyx is 30 Hz: t steps its Frame Time, the hips' V is the file's own (the bug: 3.8x, from a stale 1/120)."""
+    path = TESTS / "data" / "mixamo_zyx.bvh"
+    port = free_port()
+    sub.connect(f"tcp://127.0.0.1:{port}")
+    time.sleep(0.3)
+    calc, skel = run_and_receive(["serve", "--source", f"replay:{path}", "--sink", f"zmq+tcp://127.0.0.1:{port}", "--no-status"], sub)
+    x, dt = root_positions(path)
+    assert skel and skel[0]["frame_time"] == pytest.approx(dt, rel=1e-12)
+    frames = np.array([m["frame"] for m in calc])
+    assert frames.tolist() == list(range(frames[0], len(x))) and frames[0] < 15  # the subscriber joined within the first frames
+    np.testing.assert_allclose(np.diff([m["t"] for m in calc]), dt, rtol=1e-9)
+    assert {m["epoch"] for m in calc} == {0}
+    rows = frames[frames >= 2]
+    V, A = hips_vectors([m for m in calc if m["frame"] >= 2], skel[0]["calc_bones"])
+    want_v, want_a = expected_root(x, dt, rows, rows)
+    np.testing.assert_allclose(V, want_v, atol=2e-4)
+    np.testing.assert_allclose(A, want_a, atol=2e-4)
+    speed = np.linalg.norm(V, axis=-1)
+    assert 0.5 < np.median(speed) < 1.5  # the file's own walking speed, about 0.9 m/s (not 3.4)
+
+
+def test_a_looped_replay_breaks_at_the_seam_without_a_spike(sub: zmq.Socket) -> None:
+    """The default serve's take in a loop: each pass is a new epoch; V and A never span the seam (the bug: 45 m/s, 1147 g)."""
+    demo = demo_path()
+    port = free_port()
+    sub.connect(f"tcp://127.0.0.1:{port}")
+    time.sleep(0.3)
+    calc, skel = run_and_receive(["replay", "@demo", "--loop", "--speed", "4", "--duration", "3.4", "--no-status",
+                                  "--sink", f"zmq+tcp://127.0.0.1:{port}"], sub)
+    x, dt = root_positions(demo)
+    n = len(x)
+    frames = np.array([m["frame"] for m in calc])
+    epochs = np.array([m["epoch"] for m in calc])
+    seam = int(np.flatnonzero(np.diff(frames) < 0)[0]) + 1
+    assert frames[seam] == 0 and frames[seam - 1] == n - 1 and (np.diff(frames) != 1).sum() == 1  # one seam, nothing lost
+    assert set(epochs[:seam]) == {0} and set(epochs[seam:]) == {1}  # the second pass is a new epoch
+    t = np.array([m["t"] for m in calc])
+    assert np.all(np.diff(t) > 0)  # t keeps increasing across the seam: one timeline
+    V, A = hips_vectors(calc, skel[0]["calc_bones"])
+    want_v, want_a = expected_root(x, dt, np.maximum(frames, 2), frames)  # each pass's epoch starts at its row 0
+    rows = frames
+    sel = rows >= 2
+    np.testing.assert_allclose(V[sel], want_v[sel], atol=2e-4)
+    np.testing.assert_allclose(A[sel], want_a[sel], atol=5e-4)
+    assert np.all(V[rows == 0] == 0) and np.allclose(A[rows <= 1], 1.0, atol=1e-6)  # a new epoch: rest values, no spike
+    vmax, amax = file_maxima(x, dt)
+    assert np.linalg.norm(V, axis=-1).max() <= vmax + 1e-3 and A.max() <= amax + 1e-3  # nothing beyond the file's own
+
+
+def _short_take(tmp_path: Path, frames: int = 180) -> Path:
+    out = tmp_path / "short.bvh"
+    ab.save(ab.load(demo_path()).slice(0, frames), out)
+    return out
+
+
+def _read_recording(path: Path) -> tuple[list[dict], list[dict]]:
+    """calc/ and skeleton/ messages of an MCAP file, read with the mcap package and msgpack alone."""
+    from mcap.reader import make_reader
+
+    calc, skel = [], []
+    with open(path, "rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages():
+            if channel.topic.startswith(("calc/", "skeleton/")):
+                d = msgpack.unpackb(message.data, raw=False)
+                for key in ("V", "A"):
+                    if key in d:
+                        d[key] = np.frombuffer(d[key], "<f4").reshape(-1, 3)
+                (calc if channel.topic.startswith("calc/") else skel).append(d)
+    return calc, skel
+
+
+def test_the_record_recipe_beside_simulate_axis_records_true_t_v_and_a(tmp_path: Path) -> None:
+    """README: ``axisbridge record session.mcap --source "axis+tcp://127.0.0.1:7001"`` (no frame_time) at 120 Hz.
+
+    The rate is measured (1/120 s, said in one line); the simulator loops a 1.5 s take with FrameIndex
+    counting on, so each loop is a jump in the motion itself: a break, a new epoch, no spike.
+    """
+    take = _short_take(tmp_path)
+    x, dt = root_positions(take)
+    n = len(x)
+    sim = subprocess.Popen([PY, "-m", "axisbridge", "simulate", "axis", "--file", str(take), "--bvh-port", "0", "--calc-port", "0",
+                            "--duration", "30"], stderr=subprocess.PIPE, text=True)
+    try:
+        assert sim.stderr is not None
+        line = sim.stderr.readline()
+        port = int(line.split("bvh on tcp://127.0.0.1:")[1].split(",")[0].split()[0])
+        rec = tmp_path / "session.mcap"
+        done = subprocess.run([PY, "-m", "axisbridge", "record", str(rec), "--source", f"axis+tcp://127.0.0.1:{port}", "--duration", "4"],
+                              capture_output=True, text=True, timeout=60)
+    finally:
+        sim.terminate()
+        sim.wait(10)
+    assert done.returncode == 0, done.stderr
+    assert "frame_time 1/120 s (the nearest common rate" in done.stderr
+    calc, skel = _read_recording(rec)
+    assert skel[0]["frame_time"] == 1 / 120
+    frames = np.array([m["frame"] for m in calc])
+    assert np.all(np.diff(frames) == 1) and len(frames) > 2 * n  # every frame, the held first second too, and two seams or more
+    t = np.array([m["t"] for m in calc])
+    np.testing.assert_allclose(t, frames / 120, rtol=1e-12)  # t is FrameIndex / 120 from the first recorded frame on
+    epochs = np.array([m["epoch"] for m in calc])
+    rows = frames % n
+    starts = np.flatnonzero(np.diff(epochs) != 0) + 1
+    assert set(rows[starts]) == {0} and len(starts) == int((rows[1:] == 0).sum())  # a new epoch exactly at each loop
+    age = epoch_ages(epochs)
+    k = [b.lower().endswith("hips") for b in skel[0]["calc_bones"]].index(True)
+    V = np.array([m["V"][k] for m in calc], dtype=np.float64)
+    A = np.array([np.linalg.norm(m["A"][k]) for m in calc])
+    want_v, want_a = expected_root(x, dt, np.maximum(rows, 2), age)
+    inner = (rows >= 2) & (age >= 2)
+    np.testing.assert_allclose(V[inner], want_v[inner], atol=2e-4)
+    np.testing.assert_allclose(A[inner], want_a[inner], atol=5e-4)
+    assert np.all(V[age == 0] == 0) and np.allclose(A[age <= 1], 1.0, atol=1e-6)
+    vmax, amax = file_maxima(x, dt)
+    assert np.linalg.norm(V, axis=-1).max() <= vmax + 1e-3 and A.max() <= amax + 1e-3  # no 45 m/s, no 1147 g
+
+
+async def test_non_finite_frames_never_reach_a_sink_and_restart_the_derivatives() -> None:
+    """An upstream hub sends NaN and infinity: the frames are dropped and counted; the next good frame starts a new epoch."""
+    take = ab.load(demo_path()).slice(0, 40)
+    up_port, down_port = free_port(), free_port()
+    ctx = zmq.asyncio.Context()
+    pub = ctx.socket(zmq.PUB)
+    pub.bind(f"tcp://127.0.0.1:{up_port}")
+    down = ctx.socket(zmq.SUB)
+    down.setsockopt(zmq.SUBSCRIBE, b"calc/")
+    down.connect(f"tcp://127.0.0.1:{down_port}")
+    src = ZmqSource(port=up_port)
+    hub = Hub([src], [ZmqSink(port=down_port)])
+    running = asyncio.create_task(hub.run())
+    got: list[dict] = []
+
+    async def read() -> None:
+        while True:
+            _topic, body = await down.recv_multipart()
+            got.append(payload.decode(body))
+
+    reader = asyncio.create_task(read())
+    sk = take.skeleton.with_name("up")
+    skel = payload.encode_skeleton("up", sk, sk.joints, 0, 0, 0.0, 1, frame_time=take.frame_time)
+    try:
+        await wait_until(lambda: src.state in ("waiting", "streaming"), "the zmq source")
+        bad = {5: np.nan, 6: np.inf, 12: -np.inf}
+
+        async def send(number: int, values: np.ndarray) -> None:
+            frame = Frame("up", sk, number, number * take.frame_time, time.time_ns(), values, frame_time=take.frame_time)
+            await pub.send_multipart([b"skeleton/up", payload.finish(skel, 0)])
+            await pub.send_multipart([b"bvh/up", payload.finish(payload.encode_bvh(frame, number), 0)])
+            await asyncio.sleep(take.frame_time)
+
+        k = 0
+        while not got:  # good frames until the subscribers on both sides have joined
+            await send(k, take.motion[0])
+            k += 1
+        for i in range(take.n_frames):
+            values = take.motion[i].copy()
+            if i in bad:
+                values[7] = bad[i]
+            await send(100 + i, values)
+        await wait_until(lambda: any(m["frame"] == 100 + take.n_frames - 1 for m in got), "the last frame downstream")
+        stats = hub.status()["source_stats"][src.name]
+    finally:
+        hub.stop()
+        await running
+        reader.cancel()
+        pub.close(0)
+        down.close(0)
+        ctx.term()
+    seen = {m["frame"] - 100: m for m in got}
+    assert not set(bad) & set(seen) and stats["nonfinite_frames"] == len(bad)
+    for m in got:
+        for key in ("X", "V", "Q", "A", "W"):
+            assert np.isfinite(m[key]).all()
+    # after each dropped frame the next good one starts a new epoch with rest derivatives
+    for i, before in ((7, 4), (13, 11)):
+        assert seen[i]["epoch"] == seen[before]["epoch"] + 1 and not np.any(seen[i]["V"])
+    assert seen[8]["epoch"] == seen[7]["epoch"] and np.any(seen[8]["V"])
