@@ -208,6 +208,14 @@ class Plugin(abc.ABC):  # noqa: B024 (no abstract method of its own: Source and 
         """Counters for the status line and the ``status`` topic."""
         return {}
 
+    @property
+    def listens(self) -> list[str]:
+        """The local addresses this plugin binds, as ``SCHEME://HOST:PORT`` (none for a plugin that only connects out).
+
+        ``axisbridge serve`` names those bound to every interface when it starts (docs/security.md).
+        """
+        return []
+
 
 class SourceState:
     """Names of source states reported on the status topic."""
@@ -216,6 +224,7 @@ class SourceState:
     CONNECTING = "connecting"
     WAITING = "waiting"  # bound / connected, no data yet
     STREAMING = "streaming"
+    STALLED = "stalled"  # connected, but no frames for the source's idle limit
     RECONNECTING = "reconnecting"
     FINISHED = "finished"
     FAILED = "failed"
