@@ -36,6 +36,7 @@ from typing import Any
 
 from axisbridge.errors import AxisBridgeError, ConfigError, MissingDependencyError
 from axisbridge.hub.plugin import SourceState
+from axisbridge.net.allow import SenderAllowList
 from axisbridge.protocols.sensor_packet import PacketDecoder, SensorPacket, sequence_delta
 
 __all__ = ["PacketTransport", "SerialTransport", "UsbTransport", "UdpTransport", "DeviceNotPresent"]
@@ -435,17 +436,22 @@ class UdpTransport(PacketTransport):
 
     Binds ``host:port`` (port 0 picks a free one; see :attr:`address` after
     :meth:`start`). When the consumer falls behind, the oldest datagrams
-    are dropped and counted (``dropped_datagrams``).
+    are dropped and counted (``dropped_datagrams``). With an ``allow`` list,
+    datagrams from other senders are counted (``rejected_datagrams``) and
+    dropped before anything reads them.
     """
 
     datagram_mode = True
 
-    def __init__(self, host: str = "0.0.0.0", port: int = 7010, max_queued: int = 1024, name: str | None = None) -> None:
+    def __init__(self, host: str = "0.0.0.0", port: int = 7010, max_queued: int = 1024, name: str | None = None,
+                 allow: SenderAllowList | None = None) -> None:
         if not 0 <= port <= 0xFFFF:
             raise ConfigError(f"port must be 0..65535, got {port}", key="port")
         super().__init__(name or f"udp:{host}:{port}")
         self.host, self.port = host, port
         self.max_queued = max_queued
+        self.allow = allow or SenderAllowList()
+        self._counters["rejected_datagrams"] = 0
         self._queue: asyncio.Queue[object] = asyncio.Queue()
         self._transport: asyncio.DatagramTransport | None = None
         self._closed = False
@@ -504,7 +510,12 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         self.owner = owner
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        self.owner._datagram(data)
+        owner = self.owner
+        allow = owner.allow
+        if allow and not allow.admits(addr[0] if addr else ""):
+            owner._count("rejected_datagrams")
+            return
+        owner._datagram(data)
 
     def error_received(self, exc: Exception) -> None:
         self.owner._count("socket_errors")

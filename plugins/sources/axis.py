@@ -27,7 +27,15 @@ broadcast panel; SPEC section 6).
 * TCP: reconnects after a refused or lost connection with capped exponential
   back-off (``reconnect_min`` doubling to ``reconnect_max`` seconds); state
   goes connecting -> waiting (connected, no data yet) -> streaming ->
-  reconnecting.
+  reconnecting. A connection that brings no frame for ``idle`` seconds
+  (default 3; 0: never), whether it never sent or stopped mid-stream, is
+  closed as ``stalled`` (counter ``stalls``) and reconnected with the same
+  back-off; the state stays ``stalled`` until frames flow again or a
+  connection attempt fails. TCP keepalive (probes after
+  :data:`KEEPALIVE_IDLE_S` s of silence) lets the kernel drop a half-open link.
+* UDP: ``allow=ADDR,NET/BITS,...`` admits datagrams from those senders only
+  (IPv4 or IPv6 addresses and CIDR networks; empty: anyone); the others are
+  counted (``rejected_datagrams``) and dropped before they are decoded.
 * Bad input never stops the source: skipped bytes and bad packets are
   counted (``skipped_bytes``, ``bad_packets``) and logged, rate-limited.
 """
@@ -46,6 +54,9 @@ import numpy as np
 from axisbridge.errors import ConfigError
 from axisbridge.hub.frame import Frame
 from axisbridge.hub.plugin import Option, Source, SourceState, host_port, split_uri
+from axisbridge.net.allow import SenderAllowList
+from axisbridge.net.keepalive import enable_keepalive
+from axisbridge.net.listen import bound_uri
 from axisbridge.presets import axis_neuron_skeleton, calc_bones_for
 from axisbridge.protocols.axis_neuron import (
     DEFAULT_PORTS,
@@ -57,6 +68,7 @@ from axisbridge.protocols.axis_neuron import (
     values_to_calc,
 )
 from axisbridge.skeleton import Skeleton
+from axisbridge_plugins.sources._udp import ALLOW_OPTION
 
 __all__ = ["AxisTcpSource", "AxisUdpSource", "DEFAULT_FRAME_TIME"]
 
@@ -66,6 +78,9 @@ DEFAULT_FRAME_TIME = 1.0 / 60.0
 """Seconds per frame when neither ``frame_time`` nor a skeleton file says (60 Hz: 18 or more sensors)."""
 
 _READ_SIZE = 1 << 16
+
+KEEPALIVE_IDLE_S = 5.0
+"""Seconds of silence on a TCP connection before the kernel sends keepalive probes (1 s apart, 3 unanswered drop it)."""
 
 RATE_CHECK_S = 2.0
 """Seconds of frames after which the source compares their arrival rate with ``frame_time`` (once)."""
@@ -273,15 +288,19 @@ class AxisTcpSource(_AxisSource):
         "reconnect_min": Option(float, 0.1, "first reconnect delay, seconds (doubles per failure)", minimum=0.001),
         "reconnect_max": Option(float, 5.0, "longest reconnect delay, seconds", minimum=0.001),
         "connect_timeout": Option(float, 3.0, "seconds to wait for a TCP connection", minimum=0.01),
+        "idle": Option(float, 3.0, "seconds without a frame after which the connection is stalled and reconnected; 0: never",
+                       minimum=0.0),
     }
 
-    def __init__(self, reconnect_min: float = 0.1, reconnect_max: float = 5.0, connect_timeout: float = 3.0, **options: Any) -> None:
+    def __init__(self, reconnect_min: float = 0.1, reconnect_max: float = 5.0, connect_timeout: float = 3.0, idle: float = 3.0,
+                 **options: Any) -> None:
         super().__init__(**options)
         if reconnect_max < reconnect_min:
             raise ConfigError(f"must be at least reconnect_min ({reconnect_min}), got {reconnect_max}", key="reconnect_max")
         self.reconnect_min = reconnect_min
         self.reconnect_max = reconnect_max
         self.connect_timeout = connect_timeout
+        self.idle = idle
         #: seconds before the next connection attempt (doubles per failure, back to the minimum once frames flow)
         self.retry_delay = reconnect_min
         self._writer: asyncio.StreamWriter | None = None
@@ -289,11 +308,14 @@ class AxisTcpSource(_AxisSource):
     async def frames(self) -> AsyncIterator[Frame]:
         self.retry_delay = self.reconnect_min
         first = True
+        loop = asyncio.get_running_loop()
         while True:
-            self.state = SourceState.CONNECTING if first else SourceState.RECONNECTING
+            if self.state != SourceState.STALLED:
+                self.state = SourceState.CONNECTING if first else SourceState.RECONNECTING
             try:
                 reader, writer = await asyncio.wait_for(asyncio.open_connection(self.host, self.port), self.connect_timeout)
             except (OSError, TimeoutError) as err:
+                self.state = SourceState.CONNECTING if first else SourceState.RECONNECTING
                 self.count("connect_failures")
                 level = logging.WARNING if self.counters["connect_failures"] == 1 else logging.DEBUG
                 log.log(level, "%s: cannot connect (%s); retrying every %.3g s or less", self.name, _reason(err), self.reconnect_max)
@@ -301,19 +323,34 @@ class AxisTcpSource(_AxisSource):
                 continue
             first = False
             self._writer = writer
+            sock = writer.get_extra_info("socket")
+            if sock is not None:
+                enable_keepalive(sock, KEEPALIVE_IDLE_S)
             self.count("connects")
-            self.state = SourceState.WAITING
+            if self.state != SourceState.STALLED:
+                self.state = SourceState.WAITING
             log.info("%s: connected", self.name)
             reason = "closed by the server"
+            stalled = False
+            framed = False  # frames came on this connection
+            deadline = loop.time() + self.idle if self.idle else None  # a stall when no frame came by then
             try:
                 while True:
-                    chunk = await reader.read(_READ_SIZE)
+                    try:
+                        async with asyncio.timeout_at(deadline):
+                            chunk = await reader.read(_READ_SIZE)
+                    except TimeoutError:
+                        stalled = True
+                        break
                     if not chunk:
                         break
                     stamp = time.time_ns()
                     frames = self._frames_of(self.decoder.feed(chunk), stamp)
                     if frames:
                         self.retry_delay = self.reconnect_min
+                        framed = True
+                        if deadline is not None:
+                            deadline = loop.time() + self.idle
                     for frame in frames:
                         yield frame
             except OSError as err:
@@ -324,9 +361,15 @@ class AxisTcpSource(_AxisSource):
             for frame in self._frames_of(self.decoder.flush(), time.time_ns()):  # what the closed stream completed
                 yield frame
             self.decoder.reset()
-            self.count("disconnects")
-            self.state = SourceState.RECONNECTING
-            log.warning("%s: connection lost (%s); reconnecting in %.3g s", self.name, reason, self.retry_delay)
+            if stalled:
+                self.count("stalls")
+                self.state = SourceState.STALLED
+                level = logging.WARNING if framed or self.counters["stalls"] == 1 else logging.DEBUG
+                log.log(level, "%s: stalled: no frame for %.3g s; reconnecting in %.3g s", self.name, self.idle, self.retry_delay)
+            else:
+                self.count("disconnects")
+                self.state = SourceState.RECONNECTING
+                log.warning("%s: connection lost (%s); reconnecting in %.3g s", self.name, reason, self.retry_delay)
             await self._back_off()
 
     async def _back_off(self) -> None:
@@ -348,6 +391,10 @@ class _DatagramQueue(asyncio.DatagramProtocol):
         self.queue: asyncio.Queue[tuple[bytes, int]] = asyncio.Queue(maxsize)
 
     def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
+        allow = self.source.allow
+        if allow and not allow.admits(addr[0] if addr else ""):
+            self.source.count("rejected_datagrams")
+            return
         item = (data, time.time_ns())
         try:
             self.queue.put_nowait(item)
@@ -369,14 +416,21 @@ class AxisUdpSource(_AxisSource):
     OPTIONS: ClassVar[Mapping[str, Option]] = {
         **_common_options("udp"),
         "queue": Option(int, 256, "datagrams held while the hub is busy (the oldest are dropped)", minimum=1),
+        "allow": ALLOW_OPTION,
     }
 
-    def __init__(self, queue: int = 256, **options: Any) -> None:
+    def __init__(self, queue: int = 256, allow: list[str] | None = None, **options: Any) -> None:
         super().__init__(**options)
         self.queue_size = queue
+        #: the senders admitted (empty: anyone)
+        self.allow = SenderAllowList.parse(allow or (), key="allow")
         self._transport: asyncio.DatagramTransport | None = None
         #: the bound (host, port), known once frames() has started
         self.bound: tuple[str, int] | None = None
+
+    @property
+    def listens(self) -> list[str]:
+        return [bound_uri(self.SCHEME, self.host, self.port)]
 
     async def frames(self) -> AsyncIterator[Frame]:
         loop = asyncio.get_running_loop()

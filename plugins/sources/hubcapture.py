@@ -1,6 +1,7 @@
 """Capture the vendor hub's own frames (SPEC section 7) and record them raw to MCAP.
 
-``hub+udp://BIND:PORT?out=cap.mcap`` (default port 7009) and
+``hub+udp://BIND:PORT?out=cap.mcap&allow=ADDR,...`` (default port 7009 on
+every interface; ``allow`` admits only those senders, docs/security.md) and
 ``hub+usb:VID:PID?out=cap.mcap&endpoint=0x81&interface=0`` read frames in
 the Perception Neuron v1 framing (0xFD ... CRC8 0xFE), and write each one to
 the MCAP channel ``hub/raw`` (message encoding ``msgpack``; log time =
@@ -29,9 +30,12 @@ import msgpack
 from axisbridge.errors import AxisBridgeError, ConfigError
 from axisbridge.hub.frame import Frame
 from axisbridge.hub.plugin import Option, Source, SourceState, host_port, split_uri
+from axisbridge.net.allow import SenderAllowList
+from axisbridge.net.listen import bound_uri
 from axisbridge.protocols.crc import make_crc8
 from axisbridge.protocols.hub_frame import HubFrame, HubFrameDecoder
 from axisbridge.sensors.transport import PacketTransport, UdpTransport
+from axisbridge_plugins.sources._udp import ALLOW_OPTION
 from axisbridge_plugins.sources._usb import USB_OPTIONS, UsbAddressed, int_option
 
 __all__ = ["HubUdpCaptureSource", "HubUsbCaptureSource", "HubRawWriter", "RAW_TOPIC"]
@@ -154,6 +158,7 @@ class _HubCaptureSource(Source):
             "bytes": link.get("bytes", 0),
             "chunks": link.get("chunks", 0),
             "reconnects": link.get("reconnects", 0),
+            **({"rejected_datagrams": link["rejected_datagrams"]} if "rejected_datagrams" in link else {}),
             **self.decoder.counters,
             "by_type": dict(self.decoder.by_type),
             "recorded": self._writer.messages if self._writer is not None else 0,
@@ -175,13 +180,19 @@ class HubUdpCaptureSource(_HubCaptureSource):
     OPTIONS = {
         "host": Option(str, "0.0.0.0", "address to bind"),
         "port": Option(int, 7009, "UDP port to bind (0: any free port)", minimum=0, maximum=0xFFFF),
+        "allow": ALLOW_OPTION,
         **_CAPTURE_OPTIONS,
     }
     _datagrams = True
 
-    def __init__(self, host: str = "0.0.0.0", port: int = 7009, out: str = "", crc8: str = "") -> None:
+    def __init__(self, host: str = "0.0.0.0", port: int = 7009, out: str = "", crc8: str = "", allow: list[str] | None = None) -> None:
         self.host, self.port = host, port
+        self.allow = SenderAllowList.parse(allow or (), key="allow")
         super().__init__(out, crc8)
+
+    @property
+    def listens(self) -> list[str]:
+        return [bound_uri("hub+udp", self.host, self.port)]
 
     def describe(self) -> str:
         return f"hub+udp://{self.host}:{self.port}"
@@ -193,7 +204,7 @@ class HubUdpCaptureSource(_HubCaptureSource):
         return {"host": host, "port": port, **query}
 
     def _make_transport(self) -> PacketTransport:
-        return UdpTransport(self.host, self.port, name=self.describe())
+        return UdpTransport(self.host, self.port, name=self.describe(), allow=self.allow)
 
 
 class HubUsbCaptureSource(UsbAddressed, _HubCaptureSource):

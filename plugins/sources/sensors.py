@@ -2,7 +2,8 @@
 
 * ``serial:DEVICE?baudrate=921600&skeleton=AVATAR.bvh`` (:class:`SerialSensorSource`)
 * ``usb:VID:PID?endpoint=0x81&skeleton=...`` (:class:`UsbSensorSource`)
-* ``sensors+udp://BIND:PORT?skeleton=...`` (:class:`UdpSensorSource`, default port 7010)
+* ``sensors+udp://BIND:PORT?skeleton=...&allow=...`` (:class:`UdpSensorSource`, default port 7010,
+  every interface, as a suit's Wi-Fi hub needs; ``allow`` admits only those senders, docs/security.md)
 
 Each wraps a transport of :mod:`axisbridge.sensors.transport` and a
 :class:`axisbridge.solver.body.BodySolver`. Common options: ``skeleton``
@@ -29,10 +30,13 @@ from typing import Any
 from axisbridge.errors import ConfigError
 from axisbridge.hub.frame import Frame
 from axisbridge.hub.plugin import Option, Source, SourceState, host_port, split_uri
+from axisbridge.net.allow import SenderAllowList
+from axisbridge.net.listen import bound_uri
 from axisbridge.protocols.sensor_packet import RATE_HZ
 from axisbridge.sensors.transport import PacketTransport, SerialTransport, UdpTransport
 from axisbridge.skeleton import Skeleton
 from axisbridge.solver.body import BodySolver
+from axisbridge_plugins.sources._udp import ALLOW_OPTION
 from axisbridge_plugins.sources._usb import USB_OPTIONS, UsbAddressed
 
 __all__ = ["SerialSensorSource", "UsbSensorSource", "UdpSensorSource", "SensorSource"]
@@ -183,12 +187,18 @@ class UdpSensorSource(SensorSource):
     OPTIONS = {
         "host": Option(str, "0.0.0.0", "address to bind"),
         "port": Option(int, 7010, "UDP port to bind (0: any free port)", minimum=0, maximum=0xFFFF),
+        "allow": ALLOW_OPTION,
         **_COMMON,
     }
 
-    def __init__(self, host: str = "0.0.0.0", port: int = 7010, **common: Any) -> None:
+    def __init__(self, host: str = "0.0.0.0", port: int = 7010, allow: list[str] | None = None, **common: Any) -> None:
         self.host, self.port = host, port
+        self.allow = SenderAllowList.parse(allow or (), key="allow")
         super().__init__(**common)
+
+    @property
+    def listens(self) -> list[str]:
+        return [bound_uri("sensors+udp", self.host, self.port)]
 
     def describe(self) -> str:
         return f"sensors+udp://{self.host}:{self.port}"
@@ -206,4 +216,4 @@ class UdpSensorSource(SensorSource):
         return t.address if isinstance(t, UdpTransport) else None
 
     def _make_transport(self) -> PacketTransport:
-        return UdpTransport(self.host, self.port, name=self.describe())
+        return UdpTransport(self.host, self.port, name=self.describe(), allow=self.allow)

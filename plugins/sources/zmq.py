@@ -8,15 +8,28 @@ rebuilds each upstream frame, values and calc, as a
 frames keep the upstream ``frame`` and ``t``; ``stamp_ns`` is the time this
 hub received them. Frames of an actor arrive only after its first skeleton
 message (the upstream sends one at least once a second). ZeroMQ reconnects
-by itself when the upstream restarts; the state is ``waiting`` until data
-flows and again after ``idle`` seconds without any.
+by itself when the upstream restarts; the state is ``waiting`` until frames
+flow, and ``stalled`` (counter ``stalls``) after ``idle`` seconds without a
+frame, until frames flow again. ZeroMQ heartbeats (every ``heartbeat``
+seconds; a peer silent for three of them is dropped and reconnected) notice
+an upstream whose host or process died with the TCP link still open.
+
+CURVE (docs/security.md): ``curve_secret`` (this hub's ``NAME.key_secret``)
+and ``curve_server`` (the upstream's public ``NAME.key``) encrypt the link
+and prove this hub's key to an upstream sink that lists it in its
+``curve_clients``.
 
 Counters: ``messages``, ``bad_messages``, ``waiting_skeleton``, ``seq_gaps``
-(messages lost upstream or on the way, from ``seq``).
+(messages lost upstream or on the way, from ``seq``), ``stalls``, and from the
+socket monitor ``connects`` (handshakes completed), ``disconnects``,
+``auth_failures`` (the upstream refused this hub's CURVE key) and
+``handshake_failures`` (a security mismatch: CURVE on one side only, a wrong
+server key).
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import time
 from collections.abc import AsyncIterator
@@ -24,15 +37,26 @@ from typing import Any, ClassVar
 
 import zmq
 import zmq.asyncio
+from zmq.utils.monitor import parse_monitor_message
 
 from axisbridge.errors import ConfigError
 from axisbridge.hub.frame import Frame
 from axisbridge.hub.plugin import Option, Source, SourceState, host_port, split_uri
+from axisbridge.net.curve import read_key_pair, read_public_key
 from axisbridge.protocols.regroup import FrameAssembler
 
 __all__ = ["ZmqSource"]
 
 log = logging.getLogger(__name__)
+
+HEARTBEAT_MISSES = 3
+"""Heartbeat intervals without any traffic from the upstream after which ZeroMQ drops the connection and reconnects."""
+
+MONITOR_EVERY_S = 0.25
+"""Seconds between reads of the socket monitor's events while messages flow (every poll timeout otherwise)."""
+
+_MONITOR_EVENTS = (zmq.EVENT_HANDSHAKE_SUCCEEDED | zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+                   | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
 
 
 class ZmqSource(Source):
@@ -44,7 +68,12 @@ class ZmqSource(Source):
         "actors": Option(list, [], "only these actors (empty: all)"),
         "hwm": Option(int, 1000, "messages buffered before new ones are dropped", minimum=1),
         "pair_timeout": Option(float, 0.02, "seconds to wait for a frame's calc after its bvh", minimum=0.0),
-        "idle": Option(float, 2.0, "seconds without data after which the state turns to waiting", minimum=0.1),
+        "idle": Option(float, 2.0, "seconds without a frame after which the state turns to stalled", minimum=0.1),
+        "heartbeat": Option(float, 1.0, f"seconds between ZeroMQ heartbeats; an upstream silent for {HEARTBEAT_MISSES} "
+                            "is dropped and reconnected; 0: off", minimum=0.0),
+        "curve_secret": Option(str, "", "CURVE: this hub's secret key file (NAME.key_secret of 'axisbridge keys NAME'); "
+                               "empty: no CURVE"),
+        "curve_server": Option(str, "", "CURVE: the upstream's public key file (its NAME.key)"),
     }
 
     def __init__(
@@ -55,6 +84,9 @@ class ZmqSource(Source):
         hwm: int = 1000,
         pair_timeout: float = 0.02,
         idle: float = 2.0,
+        heartbeat: float = 1.0,
+        curve_secret: str = "",
+        curve_server: str = "",
     ) -> None:
         super().__init__()
         if not 0 < port <= 65535:
@@ -64,9 +96,20 @@ class ZmqSource(Source):
         self.hwm = int(hwm)
         self.pair_timeout = float(pair_timeout)
         self.idle = float(idle)
+        self.heartbeat = float(heartbeat)
+        if bool(curve_secret) != bool(curve_server):
+            missing, given = ("curve_server", "curve_secret") if curve_secret else ("curve_secret", "curve_server")
+            raise ConfigError(f"CURVE needs both curve_secret and curve_server ({given} is given)", key=missing)
+        #: (public, secret, server public) keys in Z85, when CURVE is on
+        self.curve: tuple[bytes, bytes, bytes] | None = None
+        if curve_secret:
+            public, secret = read_key_pair(curve_secret, "curve_secret")
+            self.curve = (public, secret, read_public_key(curve_server, "curve_server"))
         self.name = f"zmq+tcp://{host}:{port}"
         self._ctx: zmq.asyncio.Context | None = None
         self._sock: zmq.asyncio.Socket | None = None
+        self._monitor_sock: zmq.asyncio.Socket | None = None
+        self._monitor: zmq.Socket[bytes] | None = None
 
     @classmethod
     def options_from_uri(cls, uri: str) -> dict[str, Any]:
@@ -83,6 +126,13 @@ class ZmqSource(Source):
         sock = self._ctx.socket(zmq.SUB)
         sock.setsockopt(zmq.RCVHWM, self.hwm)
         sock.setsockopt(zmq.LINGER, 0)
+        if self.heartbeat > 0:
+            ivl = max(1, round(self.heartbeat * 1000))
+            sock.setsockopt(zmq.HEARTBEAT_IVL, ivl)
+            sock.setsockopt(zmq.HEARTBEAT_TIMEOUT, HEARTBEAT_MISSES * ivl)
+            sock.setsockopt(zmq.HEARTBEAT_TTL, min(HEARTBEAT_MISSES * ivl, 6_553_500))  # the upstream drops us as long after our last ping
+        if self.curve is not None:
+            sock.curve_publickey, sock.curve_secretkey, sock.curve_serverkey = self.curve
         prefixes = [f"{k}/{a}" for a in self.actors for k in ("skeleton", "bvh", "calc")] or ["skeleton/", "bvh/", "calc/"]
         for p in prefixes:
             sock.setsockopt(zmq.SUBSCRIBE, p.encode())
@@ -92,7 +142,38 @@ class ZmqSource(Source):
             sock.close(0)
             raise ConfigError(f"cannot connect to {self.endpoint}: {err.strerror}", key="host") from None
         self._sock = sock
+        self._monitor_sock = sock.get_monitor_socket(_MONITOR_EVENTS)
+        self._monitor = zmq.Socket.shadow(self._monitor_sock.underlying)  # NOBLOCK reads raise Again right away
         return sock
+
+    def _read_monitor(self) -> None:
+        """Count the connection events the socket monitor has queued (never waits)."""
+        monitor = self._monitor
+        if monitor is None:
+            return
+        while True:
+            try:
+                event = parse_monitor_message(monitor.recv_multipart(zmq.NOBLOCK))["event"]
+            except zmq.Again:
+                return
+            except (zmq.ZMQError, ValueError):  # the monitor closed, or a message not of its form
+                return
+            if event == zmq.EVENT_HANDSHAKE_SUCCEEDED:
+                self.count("connects")
+                log.info("%s: connected", self.name)
+            elif event == zmq.EVENT_DISCONNECTED:
+                self.count("disconnects")
+            elif event == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
+                self.count("auth_failures")
+                if self.counters["auth_failures"] == 1:
+                    log.warning("%s: the upstream refused this hub's CURVE key (is its public key in the upstream's "
+                                "curve_clients?)", self.name)
+            else:
+                self.count("handshake_failures")
+                if self.counters["handshake_failures"] == 1:
+                    log.warning("%s: the handshake with the upstream failed: %s", self.name,
+                                "check curve_server is the upstream's public key" if self.curve else
+                                "does the upstream require CURVE (curve_secret, curve_server)?")
 
     async def frames(self) -> AsyncIterator[Frame]:
         sock = self._open()
@@ -101,22 +182,31 @@ class ZmqSource(Source):
         reader: zmq.Socket[bytes] = zmq.Socket.shadow(sock.underlying)
         assembler = FrameAssembler(self.actors or None, eager=True)
         self.state = SourceState.WAITING
-        last_data = time.monotonic()
+        last_frame = last_monitor = time.monotonic()
         messages = 0
         while True:
             timeout = self.pair_timeout if assembler.pending else min(self.idle, 0.5)
             if not await sock.poll(timeout * 1000):
                 for frame, _ in assembler.flush():
+                    last_frame = time.monotonic()
+                    self.state = SourceState.STREAMING
                     yield frame
-                if self.state == SourceState.STREAMING and time.monotonic() - last_data > self.idle:
-                    self.state = SourceState.WAITING
+                self._read_monitor()
+                now = last_monitor = time.monotonic()
+                if self.state != SourceState.STALLED and now - last_frame > self.idle:
+                    self.state = SourceState.STALLED
+                    self.count("stalls")
+                    log.warning("%s: stalled: no frame for %.3g s", self.name, self.idle)
                 continue
+            now = time.monotonic()
+            if now - last_monitor >= MONITOR_EVERY_S:
+                last_monitor = now
+                self._read_monitor()
             while True:  # drain what is queued
                 try:
                     parts = reader.recv_multipart(zmq.NOBLOCK)
                 except zmq.Again:
                     break
-                last_data = time.monotonic()
                 messages += 1
                 if len(parts) != 2:
                     self.count("bad_messages")
@@ -127,6 +217,7 @@ class ZmqSource(Source):
                     self.count("bad_messages")
                     continue
                 for frame, _ in assembler.feed(topic, parts[1], stamp_ns=time.time_ns()):
+                    last_frame = time.monotonic()
                     self.state = SourceState.STREAMING
                     yield frame
                 self.counters.update(assembler.counters)
@@ -134,8 +225,14 @@ class ZmqSource(Source):
 
     async def close(self) -> None:
         if self._sock is not None:
+            with contextlib.suppress(zmq.ZMQError):
+                self._sock.disable_monitor()
             self._sock.close(0)
             self._sock = None
+        self._monitor = None
+        if self._monitor_sock is not None:
+            self._monitor_sock.close(0)
+            self._monitor_sock = None
         if self._ctx is not None:
             self._ctx.term()
             self._ctx = None
