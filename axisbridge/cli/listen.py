@@ -5,7 +5,10 @@ the payload, with two latencies: ``hub`` = ``pub_ns - stamp_ns`` (source
 frame received -> sent) and ``wire`` = receipt here - ``pub_ns`` (same clock
 only on the same machine). ``--json`` prints each decoded payload as one JSON
 object instead (arrays as lists, plus ``topic``). A payload that does not
-decode is reported on stderr and skipped.
+decode is reported on stderr and skipped. A hub whose ZeroMQ sink requires
+CURVE takes ``--curve-secret`` (this client's ``NAME.key_secret``, its public
+key listed in the sink's ``curve_clients``) and ``--curve-server`` (the hub's
+public ``NAME.key``); see docs/security.md.
 """
 
 from __future__ import annotations
@@ -20,10 +23,10 @@ import numpy as np
 import zmq
 
 from axisbridge.cli import description, positive_int, positive_seconds
-from axisbridge.errors import ProtocolError
+from axisbridge.errors import ConfigError, ProtocolError, UsageError
 from axisbridge.protocols import payload as pl
 
-__all__ = ["register", "run", "summarize", "to_json", "normalize_endpoint"]
+__all__ = ["register", "run", "summarize", "to_json", "normalize_endpoint", "curve_keys"]
 
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:7100"
 
@@ -106,16 +109,37 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--count", type=positive_int, default=None, metavar="N", help="exit after N messages")
     p.add_argument("--duration", type=positive_seconds, default=None, metavar="SECONDS", help="exit after this many seconds")
     p.add_argument("--json", action="store_true", help="print each decoded payload as a JSON line")
+    p.add_argument("--curve-secret", metavar="NAME.key_secret", help="CURVE: this client's secret key file (axisbridge keys NAME)")
+    p.add_argument("--curve-server", metavar="SERVER.key", help="CURVE: the hub's public key file")
     p.set_defaults(func=run)
     return p
+
+
+def curve_keys(args: argparse.Namespace) -> tuple[bytes, bytes, bytes] | None:
+    """(public, secret, server public) from ``--curve-secret`` and ``--curve-server``; None when neither is given."""
+    secret, server = getattr(args, "curve_secret", None), getattr(args, "curve_server", None)
+    if not secret and not server:
+        return None
+    if not (secret and server):
+        raise UsageError("CURVE needs both --curve-secret and --curve-server", key="--curve-server" if secret else "--curve-secret")
+    from axisbridge.net.curve import read_key_pair, read_public_key
+
+    try:
+        public, own = read_key_pair(secret, "--curve-secret")
+        return public, own, read_public_key(server, "--curve-server")
+    except ConfigError as err:
+        raise UsageError(err.reason, key=err.key) from None
 
 
 def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
     """Subscribe and print until ``--count`` messages, ``--duration`` seconds or Ctrl-C (exit 0)."""
     out = out or sys.stdout
+    curve = curve_keys(args)
     ctx = zmq.Context()
     sock = ctx.socket(zmq.SUB)
     sock.setsockopt(zmq.LINGER, 0)
+    if curve is not None:
+        sock.curve_publickey, sock.curve_secretkey, sock.curve_serverkey = curve
     for prefix in args.topic or [""]:
         sock.setsockopt(zmq.SUBSCRIBE, prefix.encode())
     sock.connect(args.endpoint)

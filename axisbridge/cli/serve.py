@@ -135,6 +135,14 @@ def recalibrate_sources(sources: Sequence[Source]) -> int:
     return count
 
 
+def _open_to_all(plugins: Sequence[Source | Sink]) -> str:
+    """``; listening on all interfaces: URI, ... (see docs/security.md)`` for what binds every interface, else ""."""
+    from axisbridge.net.listen import on_every_interface
+
+    wide = on_every_interface([uri for p in plugins for uri in p.listens])
+    return f"; listening on all interfaces: {', '.join(wide)} (see docs/security.md)" if wide else ""
+
+
 def run_hub(sources: Sequence[Source], sinks: Sequence[Sink], hub_options: dict[str, Any], duration: float | None, status_line: bool = True,
             command: str = "serve") -> int:
     """Run a hub to completion in a fresh event loop; SIGINT / SIGTERM stop it gracefully. Returns 0.
@@ -171,7 +179,7 @@ async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], d
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(signal.SIGUSR1, recalibrate_sources, sources)
             installed.append(signal.SIGUSR1)
-    print(f"axisbridge {command}: {hub.describe()} (Ctrl-C stops)", file=sys.stderr, flush=True)
+    print(f"axisbridge {command}: {hub.describe()} (Ctrl-C stops){_open_to_all([*sources, *sinks])}", file=sys.stderr, flush=True)
     try:
         await hub.run(duration)
     finally:

@@ -14,8 +14,16 @@ under ``SCHED_BATCH``, so a send that wakes it does not preempt the hub in
 the middle of a batch (on a 2-core machine that halves the time from a
 frame's arrival to its last send).
 
+CURVE (docs/security.md): with ``curve_secret`` (the server's
+``NAME.key_secret``) the socket is a CURVE server: every link is encrypted
+and only the subscribers whose public keys ``curve_clients`` lists (key
+files, or folders of ``*.key`` files) are admitted, checked by pyzmq's ZAP
+authenticator on the hub's event loop; a subscriber with another key, or
+none, receives nothing.
+
 ``stats()`` reports ``subscribers`` (TCP peers connected, from the socket
-monitor), ``sent`` messages and ``dropped`` (sends refused with ``EAGAIN``).
+monitor), ``sent`` messages, ``dropped`` (sends refused with ``EAGAIN``) and
+``rejected`` (handshakes refused: a key not listed, no CURVE, a bad greeting).
 """
 
 from __future__ import annotations
@@ -35,6 +43,8 @@ from zmq.utils.monitor import parse_monitor_message
 from axisbridge.errors import ConfigError
 from axisbridge.hub.messages import Publication
 from axisbridge.hub.plugin import Option, Sink, host_port, split_uri
+from axisbridge.net.curve import ClientKeys, read_client_keys, read_key_pair, start_authenticator
+from axisbridge.net.listen import bound_uri
 from axisbridge.protocols.payload import finish
 
 __all__ = ["ZmqSink", "DEFAULT_PORT"]
@@ -57,10 +67,14 @@ class ZmqSink(Sink):
         "hwm": Option(int, 256, "messages queued per subscriber before that subscriber's frames drop", minimum=1),
         "topics": Option(list, [], "topic kinds to send (skeleton, bvh, calc, status); empty sends all"),
         "linger": Option(int, 200, "milliseconds stop() waits for messages still queued to go out", minimum=0),
+        "curve_secret": Option(str, "", "CURVE: the server's secret key file (NAME.key_secret of 'axisbridge keys NAME'); "
+                               "empty: no CURVE"),
+        "curve_clients": Option(list, [], "CURVE: the subscribers admitted: their public key files, or folders of *.key files"),
     }
 
     def __init__(
-        self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, hwm: int = 256, topics: list[str] | None = None, linger: int = 200
+        self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, hwm: int = 256, topics: list[str] | None = None, linger: int = 200,
+        curve_secret: str = "", curve_clients: list[str] | None = None,
     ) -> None:
         if not 0 <= port <= 65535:
             raise ConfigError(f"port must be 0..65535, got {port}", key="port")
@@ -73,6 +87,19 @@ class ZmqSink(Sink):
         if bad:
             raise ConfigError(f"unknown topic kind {bad[0]!r} (known: skeleton, bvh, calc, status)", key="topics")
         self.kinds = kinds
+        #: (public, secret) of the CURVE server, and the client keys it admits; None: no CURVE
+        self.curve: tuple[bytes, bytes] | None = None
+        self.clients: ClientKeys | None = None
+        if curve_clients and not curve_secret:
+            raise ConfigError("needs curve_secret, the server's own secret key file", key="curve_clients")
+        if curve_secret:
+            self.curve = read_key_pair(curve_secret, "curve_secret")
+            if not curve_clients:
+                raise ConfigError("required with curve_secret: the subscribers' public key files or a folder of them",
+                                  key="curve_clients")
+            self.clients = ClientKeys(read_client_keys(curve_clients, "curve_clients"))
+        self._auth: Any = None
+        self.rejected = 0
         self.name = f"zmq+tcp://{self.host}:{self.port}"
         self.sent = 0
         self.dropped = 0
@@ -101,9 +128,14 @@ class ZmqSink(Sink):
             # preemption for SCHED_BATCH): the hub finishes its burst of sends first
             with contextlib.suppress(zmq.ZMQError, AttributeError):
                 self._ctx.set(zmq.THREAD_SCHED_POLICY, _BATCH_POLICY)
+        if self.clients is not None:
+            self._auth = start_authenticator(self._ctx, self.clients)
         sock = self._ctx.socket(zmq.PUB)
         sock.setsockopt(zmq.SNDHWM, self.hwm)
         sock.setsockopt(zmq.LINGER, 0)
+        if self.curve is not None:
+            sock.curve_publickey, sock.curve_secretkey = self.curve
+            sock.curve_server = True
         try:
             if self.port == 0:
                 self.port = sock.bind_to_random_port(f"tcp://{self.host}")
@@ -111,6 +143,7 @@ class ZmqSink(Sink):
                 sock.bind(self.endpoint)
         except zmq.ZMQError as err:
             sock.close(0)
+            self._stop_auth()
             self._ctx.term()
             self._ctx = None
             in_use = err.errno in (zmq.EADDRINUSE, errno.EACCES)  # taken, or below 1024 without the right
@@ -123,9 +156,19 @@ class ZmqSink(Sink):
         # instead of landing in a Future nobody awaits
         self._sender = zmq.Socket.shadow(sock.underlying)
         self.name = f"zmq+tcp://{self.host}:{self.port}"
-        monitor = sock.get_monitor_socket(zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED)
+        monitor = sock.get_monitor_socket(zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+                                          | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
         self._monitor_task = asyncio.create_task(self._watch(monitor), name=f"{self.name} monitor")
-        log.info("publishing on %s", self.endpoint)
+        log.info("publishing on %s%s", self.endpoint, " (CURVE)" if self.curve else "")
+
+    @property
+    def listens(self) -> list[str]:
+        return [bound_uri("zmq+tcp", self.host, self.port)]
+
+    def _stop_auth(self) -> None:
+        if self._auth is not None:
+            self._auth.stop()
+            self._auth = None
 
     async def _watch(self, monitor: zmq.asyncio.Socket) -> None:
         """Count connected subscribers from the socket monitor's events."""
@@ -136,6 +179,8 @@ class ZmqSink(Sink):
                     self.subscribers += 1
                 elif event["event"] == zmq.EVENT_DISCONNECTED:
                     self.subscribers = max(0, self.subscribers - 1)
+                else:  # a handshake refused (the connection is then closed: DISCONNECTED follows)
+                    self.rejected += 1
         except asyncio.CancelledError:
             raise
         except zmq.ZMQError as err:
@@ -188,9 +233,10 @@ class ZmqSink(Sink):
             with contextlib.suppress(asyncio.CancelledError):
                 await self._monitor_task
             self._monitor_task = None
+        self._stop_auth()
         if self._ctx is not None:
             await asyncio.to_thread(self._ctx.term)
             self._ctx = None
 
     def stats(self) -> dict[str, Any]:
-        return {"subscribers": self.subscribers, "sent": self.sent, "dropped": self.dropped}
+        return {"subscribers": self.subscribers, "sent": self.sent, "dropped": self.dropped, "rejected": self.rejected}
