@@ -126,6 +126,7 @@ async def test_curve_admits_the_listed_subscriber_only(keys: dict[str, Path]) ->
         plain_got += await _drain(plain)
         assert got["stranger"] == [] and plain_got == 0
         assert sink.clients is not None and sink.clients.refused >= 1  # the stranger's key, refused by the ZAP handler
+        await publish_until(lambda: good.counters.get("connects", 0) >= 1, "the admitted handshake, counted")
         assert good.counters["connects"] == 1 and "auth_failures" not in good.counters
         assert good.state == SourceState.STREAMING and stranger.state != SourceState.STREAMING
     finally:
@@ -143,7 +144,8 @@ async def test_curve_client_with_the_wrong_server_key_gets_nothing(keys: dict[st
     sink = ZmqSink.from_options({"port": 0, "curve_secret": str(keys["server_secret"]), "curve_clients": [str(keys["good"])]})
     await sink.start()
     # the admitted client, but it takes the stranger's public key for the server's
-    src = ZmqSource.from_options({"port": sink.port, "curve_secret": str(keys["good_secret"]), "curve_server": str(keys["stranger"])})
+    src = ZmqSource.from_options({"port": sink.port, "curve_secret": str(keys["good_secret"]), "curve_server": str(keys["stranger"]),
+                                  "idle": 0.2})
     got: list[Frame] = []
 
     async def consume() -> None:
@@ -155,9 +157,10 @@ async def test_curve_client_with_the_wrong_server_key_gets_nothing(keys: dict[st
         for i in range(2000):
             sink.publish_now(_publication(i))
             await asyncio.sleep(0.005)
-            if sink.rejected >= 1 and src.state == SourceState.STALLED:
+            if sink.rejected >= 1 and src.counters.get("handshake_failures", 0) >= 1 and src.state == SourceState.STALLED:
                 break
-        assert sink.rejected >= 1 and got == [] and src.counters.get("connects", 0) == 0
+        assert sink.rejected >= 1 and src.counters.get("handshake_failures", 0) >= 1, (sink.rejected, src.counters)
+        assert got == [] and src.counters.get("connects", 0) == 0
     finally:
         task.cancel()
         await asyncio.gather(task, return_exceptions=True)

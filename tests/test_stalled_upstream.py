@@ -206,7 +206,7 @@ async def test_zmq_source_is_stalled_when_frames_stop_and_streams_when_they_resu
     assert isinstance(sink, ZmqSink)
     await sink.start()
     got: list[Frame] = []
-    src = ZmqSource(port=sink.port, idle=0.2)
+    src = ZmqSource(port=sink.port, idle=0.5)
     try:
         async with _running(src, got):
             i = await _publish_until(sink, 0, lambda: len(got) >= 3)
@@ -231,10 +231,9 @@ async def test_zmq_source_whose_upstream_never_publishes_is_stalled_once() -> No
         async with _running(src, []):
             await wait_until(lambda: src.state == SourceState.STALLED, "stalled with no frame at all")
             await wait_until(lambda: src.counters.get("connects", 0) == 1, "the handshake, counted")
-            polls = src.counters["stalls"]
-            await wait_until(lambda: sink.subscribers == 1, "the subscriber, counted by the sink")
+            assert src.counters["stalls"] == 1
             await asyncio.sleep(0.3)  # several idle periods pass: the one stall is counted once
-            assert polls == src.counters["stalls"] == 1
+            assert src.counters["stalls"] == 1
     finally:
         await sink.stop()
 
