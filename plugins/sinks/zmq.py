@@ -136,12 +136,18 @@ class ZmqSink(Sink):
         if self.curve is not None:
             sock.curve_publickey, sock.curve_secretkey = self.curve
             sock.curve_server = True
+        # attached before the bind, so it sees the first subscriber's connection too
+        monitor = sock.get_monitor_socket(zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+                                          | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
         try:
             if self.port == 0:
                 self.port = sock.bind_to_random_port(f"tcp://{self.host}")
             else:
                 sock.bind(self.endpoint)
         except zmq.ZMQError as err:
+            with contextlib.suppress(zmq.ZMQError):
+                sock.disable_monitor()
+            monitor.close(0)
             sock.close(0)
             self._stop_auth()
             self._ctx.term()
@@ -156,8 +162,6 @@ class ZmqSink(Sink):
         # instead of landing in a Future nobody awaits
         self._sender = zmq.Socket.shadow(sock.underlying)
         self.name = f"zmq+tcp://{self.host}:{self.port}"
-        monitor = sock.get_monitor_socket(zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
-                                          | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
         self._monitor_task = asyncio.create_task(self._watch(monitor), name=f"{self.name} monitor")
         log.info("publishing on %s%s", self.endpoint, " (CURVE)" if self.curve else "")
 

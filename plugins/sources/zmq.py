@@ -136,14 +136,14 @@ class ZmqSource(Source):
         prefixes = [f"{k}/{a}" for a in self.actors for k in ("skeleton", "bvh", "calc")] or ["skeleton/", "bvh/", "calc/"]
         for p in prefixes:
             sock.setsockopt(zmq.SUBSCRIBE, p.encode())
+        # the monitor is attached before the connection starts, so it sees the first handshake
+        self._monitor_sock = sock.get_monitor_socket(_MONITOR_EVENTS)
+        self._monitor = zmq.Socket.shadow(self._monitor_sock.underlying)  # NOBLOCK reads raise Again right away
+        self._sock = sock
         try:
             sock.connect(self.endpoint)
         except zmq.ZMQError as err:
-            sock.close(0)
             raise ConfigError(f"cannot connect to {self.endpoint}: {err.strerror}", key="host") from None
-        self._sock = sock
-        self._monitor_sock = sock.get_monitor_socket(_MONITOR_EVENTS)
-        self._monitor = zmq.Socket.shadow(self._monitor_sock.underlying)  # NOBLOCK reads raise Again right away
         return sock
 
     def _read_monitor(self) -> None:
