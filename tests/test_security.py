@@ -415,12 +415,12 @@ def test_builtins_declare_what_they_bind() -> None:
 
 
 def test_serve_start_line_names_what_listens_on_every_interface(capsys: pytest.CaptureFixture[str]) -> None:
-    wide = source_from_uri("sensors+udp://0.0.0.0:0")
-    narrow = source_from_uri("axis+udp://127.0.0.1:0")
+    wide = source_from_uri("sensors+udp://0.0.0.0:0")  # 0: any free port
+    narrow = source_from_uri(f"axis+udp://127.0.0.1:{free_port(socket.SOCK_DGRAM)}")  # (0 is Axis Neuron's 7002 here)
     assert run_hub([wide, narrow], [], {}, 0.3, status_line=False) == 0
     first = capsys.readouterr().err.splitlines()[0]
     assert first.endswith("(Ctrl-C stops); listening on all interfaces: sensors+udp://0.0.0.0:0 (see docs/security.md)"), first
-    assert run_hub([source_from_uri("axis+udp://127.0.0.1:0")], [], {}, 0.3, status_line=False) == 0
+    assert run_hub([source_from_uri(f"axis+udp://127.0.0.1:{free_port(socket.SOCK_DGRAM)}")], [], {}, 0.3, status_line=False) == 0
     first = capsys.readouterr().err.splitlines()[0]
     assert "all interfaces" not in first and first.endswith("(Ctrl-C stops)")
 
