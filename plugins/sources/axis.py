@@ -79,9 +79,6 @@ DEFAULT_FRAME_TIME = 1.0 / 60.0
 
 _READ_SIZE = 1 << 16
 
-KEEPALIVE_IDLE_S = 5.0
-"""Seconds of silence on a TCP connection before the kernel sends keepalive probes (1 s apart, 3 unanswered drop it)."""
-
 RATE_CHECK_S = 2.0
 """Seconds of frames after which the source compares their arrival rate with ``frame_time`` (once)."""
 
@@ -272,6 +269,10 @@ def _read_skeleton(path: str) -> tuple[Skeleton, float]:
     except OSError as err:
         raise ConfigError(f"cannot read {path!r}: {err.strerror or err}", key="skeleton") from None
     return take.skeleton, take.frame_time
+
+
+KEEPALIVE_IDLE_S = 5.0
+"""Seconds of silence on a TCP connection before the kernel sends keepalive probes (1 s apart, 3 unanswered drop it)."""
 
 
 class AxisTcpSource(_AxisSource):
