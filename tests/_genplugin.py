@@ -55,12 +55,15 @@ class GenSource(Source):
         "calc": Option(bool, True, "attach synthetic calc (else the pipeline computes it)"),
         "skeleton_every": Option(int, 0, "a new skeleton object every N frames; 0 = never", minimum=0),
         "fail_after": Option(int, 0, "raise a ProtocolError after N frames; 0 = never", minimum=0),
+        "crash_after": Option(int, 0, "raise an IndexError (a decoder's bug) after N frames of every pass; 0 = never", minimum=0),
         "t_scale": Option(float, 1.0, "timeline seconds per frame time (0: t stands still, a stalled timeline)", minimum=0.0),
     }
 
     def __init__(self, actor: str = "gen", rate: float = 120.0, frames: int = 0, calc: bool = True, skeleton_every: int = 0, fail_after: int = 0,
-                 t_scale: float = 1.0) -> None:
+                 t_scale: float = 1.0, crash_after: int = 0) -> None:
         super().__init__()
+        self.crash_after = crash_after
+        self.passes = 0
         self.actor, self.rate, self.n_frames, self.with_calc, self.t_scale = actor, rate, frames, calc, t_scale
         self.skeleton_every, self.fail_after = skeleton_every, fail_after
         self.name = f"gen:{actor}"
@@ -81,13 +84,16 @@ class GenSource(Source):
         loop = asyncio.get_running_loop()
         self.state = SourceState.STREAMING
         t0 = loop.time()
-        i = 0
         skeleton = self.skeleton
+        self.passes += 1
+        first = i = self.yielded  # a restarted pass goes on with the frame numbers
         while self.n_frames == 0 or i < self.n_frames:
             if self.fail_after and i >= self.fail_after:
                 raise ProtocolError(f"generated failure after {i} frames", offset=i)
+            if self.crash_after and i - first >= self.crash_after:
+                raise IndexError(f"generated decoder fault after {i - first} frames of pass {self.passes}")
             if self.rate > 0:
-                delay = t0 + i * self.frame_time - loop.time()
+                delay = t0 + (i - first) * self.frame_time - loop.time()
                 if delay > 0:
                     await asyncio.sleep(delay)
             else:

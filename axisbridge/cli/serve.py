@@ -168,6 +168,7 @@ async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], d
         on_status=line.update,
         pipeline=Pipeline(body_only=opts.get("calc_bones", "all") == "body"),
         freeze_gc=True,
+        max_actors=opts.get("max_actors", 32),
     )
     loop = asyncio.get_running_loop()
     installed: list[signal.Signals] = []

@@ -23,6 +23,7 @@ DEFAULT_TOML = """\
 [hub]
 status_interval = 1.0     # seconds between `status` messages (at most 1)
 calc_bones = "all"        # calc computed from BVH frames: "all" (59 bones with fingers) or "body" (the 21 body segments)
+max_actors = 32           # distinct actors each source may bring (frames of further ones are dropped and counted)
 
 [[sources]]
 type = "replay"

@@ -28,7 +28,7 @@ import gc
 import logging
 import time
 from collections.abc import AsyncIterator, Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from axisbridge.errors import AxisBridgeError, NonFiniteFrameError
@@ -46,6 +46,12 @@ log = logging.getLogger(__name__)
 _BURST = 64
 #: frames waiting for the pipeline before the oldest is dropped (counted as the "hub" drop)
 INGEST_QUEUE_SIZE = 1024
+MAX_ACTORS_PER_SOURCE = 32
+"""Distinct actors a source may bring (frames of further ones are dropped and counted as ``refused_actors``)."""
+RESTART_MIN_S = 0.1
+"""Seconds before the first restart of a source that failed unexpectedly (doubling per failure)."""
+RESTART_MAX_S = 10.0
+"""The longest restart back-off; a source that ran at least this long before failing restarts after RESTART_MIN_S."""
 
 HubStatus = dict[str, Any]
 """What :meth:`Hub.status` returns: ``fps`` {actor: Hz}, ``dropped`` {sink: n},
@@ -61,7 +67,7 @@ class _RateLimitedLog:
         self.interval = interval
         self._last: dict[str, tuple[float, int]] = {}
 
-    def __call__(self, key: str, msg: str, *args: object, exc_info: bool = False) -> None:
+    def __call__(self, key: str, msg: str, *args: object, exc_info: bool | BaseException = False) -> None:
         now = time.monotonic()
         last, suppressed = self._last.get(key, (-1e18, 0))
         if now - last >= self.interval:
@@ -89,6 +95,8 @@ class _SourceSlot:
     name: str
     source: Source
     task: asyncio.Task[None] | None = None
+    actors: set[str] = field(default_factory=set)
+    restarts: int = 0
 
 
 @dataclass(slots=True, eq=False)
@@ -156,6 +164,15 @@ class Hub:
             skeletons, converters, modules), so the cyclic garbage collector's
             full passes only walk what was allocated since: they otherwise stall
             the loop for milliseconds. Process-wide; ``axisbridge serve`` sets it.
+        max_actors: distinct actors each source may bring; frames of further ones
+            are dropped and counted (``refused_actors``), so no input grows the
+            hub's state (converters, sequence numbers, the status) without bound.
+
+    A source that raises an :class:`~axisbridge.errors.AxisBridgeError` is
+    ``failed`` for good; one that raises anything else is closed and started
+    again after a back-off doubling from :data:`RESTART_MIN_S` to
+    :data:`RESTART_MAX_S` (state ``restarting``, ``restarts`` in its status),
+    while every other source keeps running.
     """
 
     def __init__(
@@ -169,6 +186,7 @@ class Hub:
         on_status: Callable[[HubStatus], None] | None = None,
         pipeline: Pipeline | None = None,
         freeze_gc: bool = False,
+        max_actors: int = MAX_ACTORS_PER_SOURCE,
     ) -> None:
         if not sources:
             raise ValueError("a hub needs at least one source")
@@ -182,6 +200,7 @@ class Hub:
         self.on_status = on_status
         self.pipeline = pipeline or Pipeline()
         self.freeze_gc = bool(freeze_gc)
+        self.max_actors = int(max_actors)
         self._sources = [_SourceSlot(n, s) for n, s in zip(_unique_names(sources), sources)]
         self._sink_list = list(sinks)
         self._sinks: list[_SinkSlot] = []
@@ -299,14 +318,64 @@ class Hub:
 
     # ------------------------------------------------------------ sources
     async def _run_source(self, slot: _SourceSlot) -> None:
+        """Run a source until it finishes or fails for good, restarting it after unexpected faults (capped back-off)."""
         src = slot.source
-        frames: AsyncIterator[Frame] | None = None
         ingest = self._ingest
         assert ingest is not None
+        delay = RESTART_MIN_S
+        try:
+            while True:
+                started = time.monotonic()
+                fault = await self._source_pass(slot)
+                if fault is None:
+                    if src.state != SourceState.FAILED:
+                        src.state = SourceState.FINISHED
+                    log.info("source %s finished", slot.name)
+                    return
+                if isinstance(fault, AxisBridgeError):  # the user's to fix: said once, not retried
+                    src.state = SourceState.FAILED
+                    self._last_failure = fault
+                    if all(s.source.state == SourceState.FAILED for s in self._sources):  # the last one: run() raises it
+                        log.debug("source %s failed: %s", slot.name, fault)
+                    else:
+                        log.error("source %s failed: %s", slot.name, fault)
+                    return
+                if time.monotonic() - started >= RESTART_MAX_S:
+                    delay = RESTART_MIN_S
+                slot.restarts += 1
+                self._ratelog(f"restart:{slot.name}", "source %s failed (%s: %s); restarting in %.3g s (restart %d)", slot.name,
+                              type(fault).__name__, fault, delay, slot.restarts, exc_info=fault if slot.restarts == 1 else False)
+                try:
+                    await src.close()
+                except Exception as err:
+                    self._ratelog(f"close:{slot.name}", "source %s: close failed: %s", slot.name, err)
+                src.state = SourceState.RESTARTING
+                await asyncio.sleep(delay)
+                delay = min(delay * 2, RESTART_MAX_S)
+        finally:
+            self._sources_left -= 1
+            if self._sources_left <= 0:
+                # let the pipeline empty the ingest queue before the hub stops
+                await ingest.join()
+                if self._stop_event is not None:
+                    self._stop_event.set()
+
+    async def _source_pass(self, slot: _SourceSlot) -> BaseException | None:
+        """Iterate the source's frames into the ingest queue once; the exception that ended it, None at its end."""
+        src, ingest = slot.source, self._ingest
+        assert ingest is not None
+        frames: AsyncIterator[Frame] | None = None
         try:
             frames = src.frames()
             burst = 0
             async for frame in frames:
+                if frame.actor not in slot.actors:
+                    if len(slot.actors) >= self.max_actors:
+                        src.count("refused_actors")
+                        self._ratelog(f"actors:{slot.name}", "source %s: frame of a further actor %.40r refused: at most %d actors a source",
+                                      slot.name, frame.actor, self.max_actors)
+                        continue
+                    slot.actors.add(frame.actor)
                 if ingest.full():
                     ingest.get_nowait()
                     self._ingest_dropped += 1
@@ -317,33 +386,16 @@ class Hub:
                     # without ever suspending: let the pipeline, sinks and signals run
                     burst = 0
                     await asyncio.sleep(0)
-            if src.state != SourceState.FAILED:
-                src.state = SourceState.FINISHED
-            log.info("source %s finished", slot.name)
+            return None
         except asyncio.CancelledError:
             raise
-        except (AxisBridgeError, OSError) as err:
-            src.state = SourceState.FAILED
-            self._last_failure = err
-            if all(s.source.state == SourceState.FAILED for s in self._sources):  # the last one: run() raises it to the caller
-                log.debug("source %s failed: %s", slot.name, err)
-            else:
-                log.error("source %s failed: %s", slot.name, err)
         except Exception as err:
-            src.state = SourceState.FAILED
-            self._last_failure = err
-            log.exception("source %s failed", slot.name)
+            return err
         finally:
             aclose = getattr(frames, "aclose", None)
             if aclose is not None:
                 with contextlib.suppress(Exception):
                     await aclose()
-            self._sources_left -= 1
-            if self._sources_left <= 0:
-                # let the pipeline empty the ingest queue before the hub stops
-                await ingest.join()
-                if self._stop_event is not None:
-                    self._stop_event.set()
 
     async def _process_loop(self) -> None:
         """Take every frame the sources have queued, run them through the pipeline as one batch, publish."""
@@ -527,6 +579,7 @@ class Hub:
             except Exception as err:
                 self._ratelog(f"stats:{src.name}", "source %s: stats() failed: %s", src.name, err)
                 source_stats[src.name] = {"state": src.source.state}
+            source_stats[src.name]["restarts"] = src.restarts
         return {
             "fps": {a.name: round(a.fps, 2) for a in self._actors.values()},
             "dropped": {s.name: s.dropped for s in self._sinks},

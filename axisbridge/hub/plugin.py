@@ -226,8 +226,9 @@ class SourceState:
     STREAMING = "streaming"
     STALLED = "stalled"  # connected, but no frames for the source's idle limit
     RECONNECTING = "reconnecting"
+    RESTARTING = "restarting"  # failed unexpectedly; the hub starts it again after a back-off
     FINISHED = "finished"
-    FAILED = "failed"
+    FAILED = "failed"  # stopped by an error the user must fix (AxisBridgeError); not restarted
 
 
 class Source(Plugin):
@@ -261,10 +262,18 @@ class Source(Plugin):
 
     @abc.abstractmethod
     def frames(self) -> AsyncIterator[Frame]:
-        """Yield frames; return when the source is exhausted."""
+        """Yield frames; return when the source is exhausted.
+
+        An :class:`~axisbridge.errors.AxisBridgeError` raised from here stops
+        the source for good (state ``failed``: the user must fix something).
+        Any other exception is a fault the hub survives: it calls
+        :meth:`close`, waits a capped, doubling back-off (state
+        ``restarting``, ``restarts`` counted on the status topic) and calls
+        :meth:`frames` again, which must then open afresh.
+        """
 
     async def close(self) -> None:  # noqa: B027 - optional hook
-        """Release sockets, files and threads. Called once, after cancellation too."""
+        """Release sockets, files and threads. Called after the source ends, fails or is cancelled (and before a restart)."""
 
     def stats(self) -> dict[str, Any]:
         return {"state": self.state, **self.counters}

@@ -107,6 +107,8 @@ def _common_options(transport: str) -> dict[str, Option]:
         "skeleton": Option(str, "", "the avatar's BVH file (offsets and channel layout); empty: the Axis Neuron template"),
         "actor": Option(str, "", "actor name for avatar 0 (avatar k > 0 becomes NAME_k); empty: the avatar names"),
         "frame_time": Option(float, 0.0, "seconds per frame (e.g. 1/120); 0: measured from the first second of arrivals", minimum=0.0),
+        "max_avatars": Option(int, 32, "distinct avatars taken from the stream; packets of further ones are dropped and counted",
+                              minimum=1, maximum=4096),
     }
 
 
@@ -125,6 +127,7 @@ class _AxisSource(Source):
         skeleton: str = "",
         actor: str = "",
         frame_time: float = 0.0,
+        max_avatars: int = 32,
     ) -> None:
         super().__init__()
         self.host = host
@@ -150,6 +153,8 @@ class _AxisSource(Source):
             self.decoder = StringStreamDecoder(data, n, bone_counts, label=self.name)  # type: ignore[arg-type]
         self._skeletons: dict[tuple[str, bool], Skeleton] = {}
         self._counters: dict[int, int] = {}  # string format: frames seen per avatar index
+        self.max_avatars = max_avatars
+        self._actors: set[str] = set()  # the actors taken so far (at most max_avatars)
         self._rate_ref: tuple[int, int, str] | None = None  # (stamp_ns, frame, actor) of the first frame, for the rate check
         self._meter = RateMeter()
         self._meter_actor: str | None = None  # the avatar whose frame numbers are measured
@@ -201,6 +206,14 @@ class _AxisSource(Source):
             log.debug("%s: %s packet ignored on a data=%s source", self.name, packet.kind, self.data)
             return None
         actor = self.actor_name(packet.avatar_index, packet.avatar_name)
+        if actor not in self._actors:
+            if len(self._actors) >= self.max_avatars:
+                self.count("refused_avatars")
+                if self.counters["refused_avatars"] == 1:
+                    log.warning("%s: more than %d avatars in the stream; packets of further ones are dropped (max_avatars)",
+                                self.name, self.max_avatars)
+                return None
+            self._actors.add(actor)
         if packet.frame_index is None:
             index = self._counters.get(packet.avatar_index, 0)
             self._counters[packet.avatar_index] = index + 1

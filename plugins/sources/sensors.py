@@ -78,6 +78,8 @@ class SensorSource(Source):
                                  multi_pose=calibration_poses)
         self.hub_id = hub_id
         self._transport: PacketTransport | None = None
+        self._transport_closed = False
+        self._link_before: dict[str, int] = {}  # counters of transports closed before a restart
         self.name = self.describe()
 
     def describe(self) -> str:
@@ -100,9 +102,14 @@ class SensorSource(Source):
         self.solver.recalibrate()
 
     async def start(self) -> PacketTransport:
-        """Create the transport (and bind, for UDP) before the first frame is awaited."""
+        """Create the transport (and bind, for UDP) before the first frame is awaited; a new one after :meth:`close`."""
+        if self._transport is not None and self._transport_closed:
+            for key, n in self._transport.counters.items():  # a restart: the closed link's counts carry over
+                self._link_before[key] = self._link_before.get(key, 0) + n
+            self._transport = None
         if self._transport is None:
             self._transport = self._make_transport()
+            self._transport_closed = False
         if isinstance(self._transport, UdpTransport):
             await self._transport.start()
         return self._transport
@@ -128,11 +135,15 @@ class SensorSource(Source):
     async def close(self) -> None:
         if self._transport is not None:
             await self._transport.close()
+            self._transport_closed = True
         if self.state != SourceState.FAILED:
             self.state = SourceState.FINISHED
 
     def stats(self) -> dict[str, Any]:
-        link = self._transport.counters if self._transport is not None else {}
+        link = dict(self._link_before)
+        if self._transport is not None:
+            for key, n in self._transport.counters.items():
+                link[key] = link.get(key, 0) + n
         state = self.state
         if self._transport is not None and self._transport.state in (SourceState.RECONNECTING, SourceState.CONNECTING, SourceState.FAILED):
             state = self._transport.state

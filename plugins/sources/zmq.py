@@ -45,7 +45,10 @@ from axisbridge.hub.plugin import Option, Source, SourceState, host_port, split_
 from axisbridge.net.curve import read_key_pair, read_public_key
 from axisbridge.protocols.regroup import FrameAssembler
 
-__all__ = ["ZmqSource"]
+__all__ = ["ZmqSource", "MAX_MESSAGE_BYTES"]
+
+MAX_MESSAGE_BYTES = 1 << 20
+"""The largest ZeroMQ message frame taken from an upstream (a 59-bone calc payload is about 4 KB, a skeleton 10 KB)."""
 
 log = logging.getLogger(__name__)
 
@@ -74,6 +77,8 @@ class ZmqSource(Source):
         "curve_secret": Option(str, "", "CURVE: this hub's secret key file (NAME.key_secret of 'axisbridge keys NAME'); "
                                "empty: no CURVE"),
         "curve_server": Option(str, "", "CURVE: the upstream's public key file (its NAME.key)"),
+        "max_actors": Option(int, 32, "distinct upstream actors taken; messages of further ones are dropped and counted",
+                             minimum=1, maximum=4096),
     }
 
     def __init__(
@@ -87,6 +92,7 @@ class ZmqSource(Source):
         heartbeat: float = 1.0,
         curve_secret: str = "",
         curve_server: str = "",
+        max_actors: int = 32,
     ) -> None:
         super().__init__()
         if not 0 < port <= 65535:
@@ -97,6 +103,8 @@ class ZmqSource(Source):
         self.pair_timeout = float(pair_timeout)
         self.idle = float(idle)
         self.heartbeat = float(heartbeat)
+        self.max_actors = int(max_actors)
+        self._upstream: set[str] = set()  # upstream actors taken (at most max_actors)
         if bool(curve_secret) != bool(curve_server):
             missing, given = ("curve_server", "curve_secret") if curve_secret else ("curve_secret", "curve_server")
             raise ConfigError(f"CURVE needs both curve_secret and curve_server ({given} is given)", key=missing)
@@ -110,6 +118,19 @@ class ZmqSource(Source):
         self._sock: zmq.asyncio.Socket | None = None
         self._monitor_sock: zmq.asyncio.Socket | None = None
         self._monitor: zmq.Socket[bytes] | None = None
+
+    def _take_actor(self, topic: str) -> bool:
+        """False (counted) for a message of an actor beyond the first ``max_actors`` upstream ones."""
+        actor = topic.partition("/")[2]
+        if actor in self._upstream:
+            return True
+        if len(self._upstream) >= self.max_actors:
+            self.count("refused_actors")
+            if self.counters["refused_actors"] == 1:
+                log.warning("%s: more than %d upstream actors; messages of further ones are dropped (max_actors)", self.name, self.max_actors)
+            return False
+        self._upstream.add(actor)
+        return True
 
     @classmethod
     def options_from_uri(cls, uri: str) -> dict[str, Any]:
@@ -133,6 +154,7 @@ class ZmqSource(Source):
             sock.setsockopt(zmq.HEARTBEAT_TTL, min(HEARTBEAT_MISSES * ivl, 6_553_500))  # the upstream drops us as long after our last ping
         if self.curve is not None:
             sock.curve_publickey, sock.curve_secretkey, sock.curve_serverkey = self.curve
+        sock.setsockopt(zmq.MAXMSGSIZE, MAX_MESSAGE_BYTES)  # a larger message drops the peer before it is allocated
         prefixes = [f"{k}/{a}" for a in self.actors for k in ("skeleton", "bvh", "calc")] or ["skeleton/", "bvh/", "calc/"]
         for p in prefixes:
             sock.setsockopt(zmq.SUBSCRIBE, p.encode())
@@ -215,6 +237,8 @@ class ZmqSource(Source):
                     topic = parts[0].decode()
                 except UnicodeDecodeError:
                     self.count("bad_messages")
+                    continue
+                if not self._take_actor(topic):
                     continue
                 for frame, _ in assembler.feed(topic, parts[1], stamp_ns=time.time_ns()):
                     last_frame = time.monotonic()
