@@ -294,3 +294,41 @@ async def test_non_finite_frames_never_reach_a_sink_and_restart_the_derivatives(
     for i, before in ((7, 4), (13, 11)):
         assert seen[i]["epoch"] == seen[before]["epoch"] + 1 and not np.any(seen[i]["V"])
     assert seen[8]["epoch"] == seen[7]["epoch"] and np.any(seen[8]["V"])
+
+
+def test_the_sensor_solver_takes_v_over_the_true_step_and_breaks_where_it_cannot_bridge() -> None:
+    """Raw packets: V is dX over the published t step (a lost packet: two periods); a gap not bridged is a new epoch."""
+    from axisbridge.solver.body import BodySolver
+    from axisbridge_simulator.sensors import SensorSimulation
+
+    take = ab.load(demo_path()).slice(0, 240)
+    sim = SensorSimulation(take, noise="none", calibration_poses=("T",))
+    solver = BodySolver(take.skeleton)
+    frames: list[Frame] = []
+    lost_one = lost_many = None
+    for p in sim.packets():
+        if frames and lost_one is None and len(frames) == 30:
+            lost_one = p.sequence  # one packet lost: bridged
+            continue
+        if lost_one is not None and lost_many is None and len(frames) == 60:
+            lost_many = p.sequence
+        if lost_many is not None and lost_many <= p.sequence < lost_many + solver.max_gap + 5:
+            continue  # more than the solver bridges
+        f = solver.push(p)
+        if f is not None:
+            frames.append(f)
+    assert lost_one is not None and lost_many is not None
+    assert all(f.frame_time == 1 / 120 for f in frames)
+    by_seq = {f.frame: f for f in frames}
+    for a, b in zip(frames, frames[1:]):
+        assert b.calc is not None and a.calc is not None
+        if b.epoch != a.epoch:
+            assert not np.any(b.calc.V)
+            continue
+        dt = b.t - a.t  # the hub clock's step, in whole microseconds: within 1e-4 of the periods it spans
+        np.testing.assert_allclose(b.calc.V * dt, b.calc.X - a.calc.X, rtol=2e-4, atol=1e-12)
+    after_one = by_seq[lost_one + 1]
+    before_one = by_seq[lost_one - 1]
+    assert after_one.epoch == before_one.epoch and after_one.t - before_one.t == pytest.approx(2 / 120, abs=2e-6)
+    after_many = next(f for f in frames if f.frame >= lost_many + solver.max_gap + 5)
+    assert after_many.epoch == by_seq[lost_many - 1].epoch + 1 and not np.any(after_many.calc.V)  # type: ignore[union-attr]
