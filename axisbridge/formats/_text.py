@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Iterator
 from typing import IO
 
@@ -10,10 +11,14 @@ import numpy as np
 
 from axisbridge.errors import FormatError
 
-__all__ = ["bad_number", "column_decimals", "decimals_for", "format_numbers", "write_rows", "Lines", "ROWS_PER_CHUNK"]
+__all__ = ["bad_number", "column_decimals", "decimals_for", "format_numbers", "write_rows", "Lines", "ROWS_PER_CHUNK", "MAX_LINE_BYTES"]
 
 _MAX_DECIMALS = 9
 ROWS_PER_CHUNK = 2000
+MAX_LINE_BYTES = 4 << 20
+"""Longest header line :class:`Lines` reads (4 MiB: a calc column-name line of the most bones is under 1 MiB)."""
+_CONTROL = re.compile(rb"[\x00-\x08\x0e-\x1f\x7f]")
+_CONTROL_TEXT = re.compile(r"[\x00-\x08\x0e-\x1f\x7f]")
 
 
 def bad_number(tokens: list[str]) -> str | None:
@@ -110,23 +115,26 @@ class Lines:
         self.kind = kind
 
     def next(self) -> str | None:
-        raw = self.stream.readline()
+        """The next line (with its line end), None at the end; a line longer than :data:`MAX_LINE_BYTES` is an error."""
+        raw = self.stream.readline(MAX_LINE_BYTES + 1)
         if not raw:
             return None
         self.number += 1
+        if len(raw) > MAX_LINE_BYTES:
+            raise self.error_type(f"line longer than {MAX_LINE_BYTES} bytes: not {self.kind} text", self.path, self.number)
         if self.number == 1:  # drop a UTF-8 byte-order mark
             if isinstance(raw, bytes) and raw.startswith(b"\xef\xbb\xbf"):
                 raw = raw[3:]
             elif isinstance(raw, str) and raw.startswith("\ufeff"):
                 raw = raw[1:]
         if isinstance(raw, bytes):
-            if any(b < 9 or 13 < b < 32 for b in raw[:4096]) or b"\x7f" in raw[:4096]:
+            if _CONTROL.search(raw, 0, 4096):
                 raise self.error_type(f"binary data, not {self.kind} text", self.path, self.number)
             try:
                 return raw.decode("utf-8")
             except UnicodeDecodeError:
                 return raw.decode("latin-1")
-        if any(ord(ch) < 9 or 13 < ord(ch) < 32 or ch == "\x7f" for ch in raw[:4096]):
+        if _CONTROL_TEXT.search(raw, 0, 4096):
             raise self.error_type(f"binary data, not {self.kind} text", self.path, self.number)
         return raw
 

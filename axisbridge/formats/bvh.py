@@ -14,7 +14,13 @@ name the offending line.
 Errors are :class:`~axisbridge.errors.BvhFormatError` with ``path:line``.
 Our choices where the format is silent: more motion rows than ``Frames:``
 declares is an error (the file is inconsistent; fix the count), as are fewer;
-values must be finite numbers; a joint has at most one End Site.
+values must be finite numbers; a joint has at most one End Site. Sizes are
+checked before anything is built for them: at most
+:data:`~axisbridge.limits.MAX_JOINTS` joints, 6 channels per joint, a
+``Frames:`` count checked against the rows read (against the line ends
+after the header when there are no channels), header lines of at most
+:data:`~axisbridge.formats._text.MAX_LINE_BYTES`. Parsing is linear in the
+file size.
 
 Writing reproduces the hierarchy, channel lists and numbers exactly. Each
 motion column is written with the fewest decimals (at most 9) that reproduce
@@ -42,6 +48,7 @@ import numpy as np
 
 from axisbridge.errors import BvhFormatError, SkeletonMismatchError
 from axisbridge.formats._text import Lines, bad_number, decimals_for, format_numbers, write_rows
+from axisbridge.limits import MAX_CHANNELS_PER_JOINT, MAX_JOINTS
 from axisbridge.skeleton import CHANNEL_NAMES, Skeleton
 from axisbridge.take import Take
 
@@ -95,6 +102,7 @@ def _parse_header(lines: Lines) -> _Header:
     end_site_of: dict[int, int] = {}  # End Site owner -> line, to refuse a second one
     end_offset: list[float] | None = None
     current_end_owner = -1
+    seen: set[str] = set()  # h.joints as a set: one lookup per joint, not a scan
     while True:
         line = lines.next()
         if line is None:
@@ -114,8 +122,11 @@ def _parse_header(lines: Lines) -> _Header:
             name = " ".join(tok[1:-1] if opens else tok[1:])
             if not name:
                 raise lines.error(f"{tok[0]} without a name")
-            if name in h.joints:
+            if name in seen:
                 raise lines.error(f"duplicate joint name {name!r} (first on an earlier line)")
+            if len(h.joints) >= MAX_JOINTS:
+                raise lines.error(f"more than {MAX_JOINTS} joints")
+            seen.add(name)
             h.joints.append(name)
             h.parents.append(stack[-1][0] if stack else -1)
             h.offsets.append(None)
@@ -182,8 +193,8 @@ def _parse_header(lines: Lines) -> _Header:
             except ValueError:
                 raise lines.error(f"CHANNELS count {tok[1]!r} is not an integer") from None
             names = tok[2:]
-            if n < 0 or n > 6:
-                raise lines.error(f"CHANNELS count {n} must be 0 to 6")
+            if n < 0 or n > MAX_CHANNELS_PER_JOINT:
+                raise lines.error(f"CHANNELS count {n} must be 0 to {MAX_CHANNELS_PER_JOINT}")
             if len(names) != n:
                 raise lines.error(f"CHANNELS {n} is followed by {len(names)} channel names")
             chans = []
@@ -275,6 +286,18 @@ def _diagnose_motion(rows: Iterator[str | bytes], first_line: int, h: _Header, n
     )
 
 
+def _check_frame_count(h: _Header, n_channels: int, remaining: int, path: str | None) -> None:
+    """Refuse a ``Frames:`` count of a hierarchy without channels that the rest of the file cannot hold.
+
+    Without channels nothing bounds the count but the line ends: each frame is one (the last may lack it). With
+    channels the motion rows themselves are counted against it (:func:`_diagnose_motion` names the line).
+    """
+    if n_channels == 0 and h.frames > remaining + 1:
+        raise BvhFormatError(
+            f"'Frames: {h.frames}' but the hierarchy has no channels and the file has {remaining} bytes "
+            "(one line end per frame) after the header", path, h.frames_line)
+
+
 def _finish(
     h: _Header,
     stream: IO[str] | IO[bytes],
@@ -285,6 +308,10 @@ def _finish(
 ) -> Take:
     """Build the skeleton and parse the motion rows in one vectorised call."""
     n_channels = sum(len(c) for c in h.channels)
+    here = stream.tell()
+    remaining = stream.seek(0, io.SEEK_END) - here
+    stream.seek(here)
+    _check_frame_count(h, n_channels, remaining, path)
     try:
         skeleton = Skeleton(
             tuple(h.joints),

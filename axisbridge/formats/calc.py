@@ -50,6 +50,7 @@ import numpy as np
 
 from axisbridge.errors import CalcFormatError
 from axisbridge.formats._text import Lines, bad_number, format_numbers, write_rows
+from axisbridge.limits import MAX_JOINTS
 from axisbridge.presets import CALC_BONES_21, CALC_BONES_59
 from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
 
@@ -61,7 +62,7 @@ QUANTITIES = ("X", "V", "Q", "A", "W")
 COMPONENTS = {"X": "xyz", "V": "xyz", "Q": "sxyz", "A": "xyz", "W": "xyz"}
 """Component letters per quantity."""
 
-_COLUMN = re.compile(r"^(\d+)-([XVQAW])-([sxyz])$")
+_COLUMN = re.compile(r"^([0-9]+)-([XVQAW])-([sxyz])$")
 _CONTACT = ("contactL", "contactR")
 _BONE_NAMES_KEY = "bone-names:"
 _MAX_METADATA_LINES = 1000
@@ -102,15 +103,21 @@ def _standard_bones(n: int) -> tuple[str, ...] | None:
 
 # ------------------------------------------------------------------ reading
 def _parse_columns(tokens: list[str], lines: Lines) -> tuple[int, np.ndarray, list[int] | None]:
-    """Bone count, a (bones, 16) column index table in X V Q A W order, and the contact columns."""
+    """Bone count, a (bones, 16) column index table in X V Q A W order, and the contact columns.
+
+    The table is made only for a bone count the line's own columns can fill (16 per bone) and of at most
+    :data:`~axisbridge.limits.MAX_JOINTS` bones, whatever bone numbers the column names claim.
+    """
     table: dict[tuple[int, str, str], int] = {}
     contact: dict[str, int] = {}
     for col, name in enumerate(tokens):
         m = _COLUMN.match(name)
         if m:
-            key = (int(m.group(1)), m.group(2), m.group(3))
             if m.group(3) not in COMPONENTS[m.group(2)]:
                 raise lines.error(f"column {col + 1}: {name!r} is not a calc column ({m.group(2)} has components {', '.join(COMPONENTS[m.group(2)])})")
+            if len(m.group(1).lstrip("0")) > _BONE_DIGITS:
+                raise lines.error(f"column {col + 1}: bone number {m.group(1)[:20]}... is larger than the most bones ({MAX_JOINTS})")
+            key = (int(m.group(1)), m.group(2), m.group(3))
             if key in table:
                 raise lines.error(f"column {col + 1}: {name!r} repeated")
             table[key] = col
@@ -120,20 +127,25 @@ def _parse_columns(tokens: list[str], lines: Lines) -> tuple[int, np.ndarray, li
             contact[name] = col
         else:
             raise lines.error(f"column {col + 1}: {name!r} is not a calc column (expected NN-Q-c such as 01-X-x, or contactL/contactR)")
-    n = max(k[0] for k in table)
-    index = np.empty((n, 16), dtype=np.intp)
+    # bones 1 .. len(table) // 16 + 1 cannot all have their 16 columns: a larger bone number leaves a gap below it
+    n = min(max(k[0] for k in table), len(table) // 16 + 1)
     for b in range(1, n + 1):
-        for s, (q, c) in enumerate(_SLOTS):
-            found = table.get((b, q, c))
-            if found is None:
+        for q, c in _SLOTS:
+            if (b, q, c) not in table:
                 raise lines.error(f"column names: bone {b:02d} has no column {b:02d}-{q}-{c} (each bone needs 16: X V Q A W)")
-            index[b - 1, s] = found
+    if n > MAX_JOINTS:
+        raise lines.error(f"column names: {n} bones, more than the most ({MAX_JOINTS})")
+    index = np.array([[table[(b, q, c)] for q, c in _SLOTS] for b in range(1, n + 1)], dtype=np.intp).reshape(n, 16)
     if len(table) != 16 * n:
         extra = sorted(k[0] for k in table if not 1 <= k[0] <= n)
         raise lines.error(f"column names: bone numbers must run from 01 to {n:02d}, found {extra[:1]}")
     if contact and len(contact) != 2:
         raise lines.error("column names: contactL and contactR must come together")
     return n, index, ([contact["contactL"], contact["contactR"]] if contact else None)
+
+
+_BONE_DIGITS = len(str(MAX_JOINTS))
+"""Significant digits of the largest bone number."""
 
 
 def _diagnose_rows(path: Path, skip: int, n_columns: int) -> CalcFormatError:
@@ -184,6 +196,8 @@ def read_calc(path: str | os.PathLike[str], frame_time: float | None = None, nam
                 raise CalcFormatError(f"no column-name line in the first {_MAX_METADATA_LINES} lines: expected a header such as '01-X-x 01-X-y ...'", path)
         header_line = lines.number
         n, index, contact_cols = _parse_columns(tokens, lines)
+        bones = _bone_names(metadata, n, path)  # 21 or 59 bones, or as many as bone-names: lists, before any row is read
+        origin = _origin(metadata, path)
         n_columns = len(tokens)
         try:
             with warnings.catch_warnings():
@@ -195,8 +209,6 @@ def read_calc(path: str | os.PathLike[str], frame_time: float | None = None, nam
         data = np.zeros((0, n_columns))
     if data is None or data.shape[1] != n_columns or not np.isfinite(data).all():
         raise _diagnose_rows(path, header_line, n_columns)
-    bones = _bone_names(metadata, n, path)
-    origin = _origin(metadata, path)
     if frame_time is None:
         frame_time = stored_frame_time(metadata) or DEFAULT_CALC_FRAME_TIME
     block = data[:, index]  # (frames, bones, 16)

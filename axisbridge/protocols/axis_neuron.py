@@ -51,6 +51,7 @@ from typing import Literal
 import numpy as np
 
 from axisbridge.errors import ProtocolError
+from axisbridge.limits import MAX_AVATAR_INDEX
 from axisbridge.presets import CALC_BONES_21, CALC_BONES_59
 from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
 
@@ -565,6 +566,7 @@ class StringStreamDecoder(_Counting):
         self.prefixed = prefixed
         self.max_frame_bytes = max_frame_bytes
         self._buf = bytearray()
+        self._avatars: dict[str, int] = {}  # avatar name -> its last index, to read an index after garbage
 
     @property
     def buffered(self) -> int:
@@ -612,33 +614,130 @@ class StringStreamDecoder(_Counting):
         index, name, numbers = 0, "", tokens
         prefixed = self.prefixed
         if prefixed is None:
-            prefixed = len(tokens) >= 2 and _is_int(tokens[0]) and not _is_float(tokens[1])
+            prefixed = len(tokens) >= 2 and _is_index(tokens[0]) and not _is_float(tokens[1])
         if prefixed:
-            if len(tokens) < 2 or not _is_int(tokens[0]):
-                self.skipped_bytes += len(piece)
-                self._bad(f"string frame does not start with '<avatar index> <avatar name>': {piece[:40]!r}")
-                return None
+            if len(tokens) < 2 or not _is_index(tokens[0]):
+                return self._resync(piece, tokens) or self._refuse(
+                    piece, f"string frame does not start with '<avatar index> <avatar name>': {piece[:40]!r}")
             index, name, numbers = int(tokens[0]), tokens[1].decode("utf-8", errors="replace"), tokens[2:]
         try:
             values = np.array(numbers, dtype=np.float64)
         except ValueError:
-            self.skipped_bytes += len(piece)
             bad = next((t for t in numbers if not _is_float(t)), b"?")
-            self._bad(f"string frame of avatar {index} ({name!r}) holds a non-number {bad[:20]!r}")
-            return None
+            return self._resync(piece, tokens) or self._refuse(
+                piece, f"string frame of avatar {index} ({name!r}) holds a non-number {bad[:20]!r}")
+        return self._packet(index, name, values, piece, tokens, prefixed)
+
+    def _packet(self, index: int, name: str, values: np.ndarray, piece: bytes | None, tokens: list[bytes], prefixed: bool) -> AxisPacket | None:
+        """The packet of a parsed frame, if its value count fits the skeleton (else counted; ``piece`` given: resync first)."""
         disp = ref = False
         if self.kind == "bvh":
             try:
                 disp, ref = bvh_layout(values.size, self.n_joints)
             except ProtocolError as err:
+                if piece is not None:
+                    found = self._resync(piece, tokens)
+                    if found is not None:
+                        return found
                 self._bad(f"avatar {index} ({name!r}): {err}")
                 return None
         packet = AxisPacket(self.kind, index, name, None, values, disp, ref, None)
-        return packet if self._check(packet) else None
+        if piece is not None and self.kind == "calc" and not _fits(values.size, self.calc_bone_counts):
+            found = self._resync(piece, tokens)
+            if found is not None:
+                return found
+        if not self._check(packet):
+            return None
+        if prefixed:
+            self._note_avatar(name, index)
+        return packet
+
+    def _refuse(self, piece: bytes, reason: str) -> None:
+        """Count ``piece`` as a bad frame whose bytes are skipped."""
+        self.skipped_bytes += len(piece)
+        self._bad(reason)
+
+    def _value_counts(self) -> list[int]:
+        """Value counts a frame of this stream may have, largest first."""
+        if self.kind == "bvh":
+            counts = {bvh_value_count(self.n_joints, d, r) for d in (True, False) for r in (True, False)}
+        else:
+            counts = {calc_value_count(n, c) for n in self.calc_bone_counts for c in (True, False) if n >= 21 or not c}
+        return sorted(counts, reverse=True)
+
+    def _resync(self, piece: bytes, tokens: list[bytes]) -> AxisPacket | None:
+        """A prefixed frame at the end of a piece that does not parse as a whole (bytes glued in front of it).
+
+        The frame is the piece's last ``N + 2`` tokens for a value count ``N`` the skeleton allows: an index
+        token that ends in digits, a name that is not a number, ``N`` numbers. The index is the longest digit
+        tail of its token that fits a u32, or a shorter tail that is the index this name had before (garbage
+        ending in a digit). The bytes before the index are counted in ``skipped_bytes``; None if no count fits.
+        """
+        if self.prefixed is False:
+            return None
+        for n in self._value_counts():
+            if len(tokens) < n + 2:
+                continue
+            head, name_token = tokens[-n - 2], tokens[-n - 1]
+            digits = _digit_tail(head)
+            if not digits or _is_float(name_token):
+                continue
+            try:
+                values = np.array(tokens[-n:], dtype=np.float64)
+            except ValueError:
+                continue
+            name = name_token.decode("utf-8", errors="replace")
+            index_text = self._index_tail(digits, name)
+            if index_text is None:
+                continue
+            start = len(piece.rsplit(None, n + 1)[0].rstrip()) - len(index_text)
+            self.skipped_bytes += start
+            return self._packet(int(index_text), name, values, None, tokens, True)
+        return None
+
+    def _index_tail(self, digits: bytes, name: str) -> bytes | None:
+        """The digit tail of ``digits`` read as the avatar index (see :meth:`_resync`), or None."""
+        known = self._avatars.get(name)
+        if known is not None and digits.endswith(str(known).encode()):
+            return str(known).encode()
+        for size in range(min(len(digits), _INDEX_DIGITS), 0, -1):
+            tail = digits[-size:]
+            if int(tail) <= MAX_AVATAR_INDEX:
+                return tail
+        return None  # pragma: no cover - a single digit always fits
+
+    def _note_avatar(self, name: str, index: int) -> None:
+        """Remember the index of an avatar name (for :meth:`_resync`), keeping the latest :data:`_KNOWN_AVATARS` names."""
+        avatars = self._avatars
+        if name not in avatars and len(avatars) >= _KNOWN_AVATARS:
+            del avatars[next(iter(avatars))]
+        avatars[name] = index
 
 
-def _is_int(token: bytes) -> bool:
-    return token.isdigit()
+_INDEX_DIGITS = len(str(MAX_AVATAR_INDEX))
+"""Digits of the largest avatar index (a u32)."""
+
+_KNOWN_AVATARS = 64
+"""Avatar names whose last index a string decoder remembers."""
+
+
+def _fits(count: int, bone_counts: Sequence[int]) -> bool:
+    try:
+        calc_layout(count, bone_counts)
+    except ProtocolError:
+        return False
+    return True
+
+
+def _is_index(token: bytes) -> bool:
+    """An avatar index: ASCII digits that fit the binary header's u32 AvatarIndex."""
+    return token.isdigit() and len(token) <= _INDEX_DIGITS and int(token) <= MAX_AVATAR_INDEX
+
+
+def _digit_tail(token: bytes) -> bytes:
+    """The ASCII digits ``token`` ends with (``b""`` if none)."""
+    stripped = token.rstrip(b"0123456789")
+    return token[len(stripped):]
 
 
 def _is_float(token: bytes) -> bool:

@@ -16,6 +16,10 @@
 * :func:`crc8` - a generic, non-reflected CRC-8 (default polynomial 0x07,
   CRC-8/SMBUS). The vendor hub's CRC8 polynomial is unknown (SPEC section 7),
   so this is only a pluggable guess used by our own simulator and tests.
+  :class:`Crc8` (what :func:`make_crc8` returns) is that CRC as a callable
+  that also answers, for a whole buffer at once, which spans end in their own
+  CRC byte (:meth:`Crc8.span_keys`): what lets the vendor-frame decoder test
+  every candidate frame in linear time.
 """
 
 from __future__ import annotations
@@ -26,7 +30,7 @@ from functools import lru_cache
 
 import numpy as np
 
-__all__ = ["CRC32C_POLY", "crc32c", "crc32c_bytewise", "crc8", "crc8_table", "make_crc8"]
+__all__ = ["CRC32C_POLY", "crc32c", "crc32c_bytewise", "crc8", "crc8_table", "make_crc8", "Crc8"]
 
 CRC32C_POLY = 0x82F63B78
 """CRC-32C polynomial, reflected (LSB-first) form."""
@@ -130,11 +134,74 @@ def crc8(data: bytes | bytearray | memoryview, poly: int = 0x07, init: int = 0x0
     return c ^ (xorout & 0xFF)
 
 
-def make_crc8(poly: int = 0x07, init: int = 0x00, xorout: int = 0x00) -> Callable[[bytes], int]:
+@lru_cache(maxsize=16)
+def _crc8_powers(poly: int) -> tuple[np.ndarray, int]:
+    """Powers of the CRC-8 register step ``A(r) = table[r]`` (linear over GF(2)) as lookup tables.
+
+    Returns ``(M, k)``: ``M[m]`` (uint8, 256 entries) is ``A`` applied ``m``
+    times, for ``m`` in 0..k, where ``k`` >= 1 is the exponent at which the
+    powers repeat (``A**(m + k) == A**m`` for every m >= 1). ``A**k`` is the
+    projection onto the part of the register space on which ``A`` is
+    invertible (the identity for an odd polynomial, whose ``A`` is invertible).
+    """
+    step = np.array(crc8_table(poly), dtype=np.uint8)
+    powers = [np.arange(256, dtype=np.uint8), step]
+    # the powers of one map of a 256-element set become periodic within 256 steps; the idempotent one closes the cycle
+    while not np.array_equal(powers[-1][powers[-1]], powers[-1]):
+        powers.append(step[powers[-1]])
+        if len(powers) > 600:  # pragma: no cover - impossible for a map of 256 elements
+            raise AssertionError("CRC-8 step powers did not become periodic")
+    return np.stack(powers), len(powers) - 1
+
+
+class Crc8:
+    """A non-reflected CRC-8 with fixed parameters; call it with bytes for the CRC (as :func:`crc8`).
+
+    :meth:`span_keys` gives, for a whole buffer in one linear pass, keys that
+    tell for any start ``p`` and end ``e > p`` whether ``crc(data[p:e]) ==
+    data[e]`` (a span followed by its own CRC byte) with one comparison.
+    """
+
+    def __init__(self, poly: int = 0x07, init: int = 0x00, xorout: int = 0x00) -> None:
+        self.poly, self.init, self.xorout = poly & 0xFF, init & 0xFF, xorout & 0xFF
+        self.__name__ = f"crc8_poly_{self.poly:02x}"
+
+    def __call__(self, data: bytes | bytearray | memoryview) -> int:
+        return crc8(data, self.poly, self.init, self.xorout)
+
+    def __repr__(self) -> str:
+        return f"Crc8(poly=0x{self.poly:02X}, init=0x{self.init:02X}, xorout=0x{self.xorout:02X})"
+
+    def span_keys(self, data: bytes | bytearray | memoryview) -> tuple[np.ndarray, np.ndarray]:
+        """``(start, end)`` int16 arrays of ``len(data)`` keys each such that, for every ``0 <= p < e < len(data)``::
+
+            crc(data[p:e]) == data[e]   <=>   end[e] == start[p]
+
+        (``end[e]`` is -1 where no span can end in a matching byte at ``e``; start keys are 0..255).
+
+        The register after ``data[p:e]`` is ``P[e] ^ A**(e - p) (P[p] ^ init)``, with ``P`` the registers of the
+        whole buffer from 0 and ``A`` the linear register step; moving both sides by ``A**-e`` (on the part of the
+        register space where ``A`` is invertible; the rest is 0 after one step) separates ``p`` from ``e``.
+        """
+        buf = bytes(data)
+        n = len(buf)
+        table = crc8_table(self.poly)
+        prefix = bytearray(n + 1)  # prefix[i]: register after buf[:i] from 0
+        r = 0
+        for i, b in enumerate(buf, 1):
+            r = table[r ^ b]
+            prefix[i] = r
+        powers, k = _crc8_powers(self.poly)
+        pos = np.arange(n, dtype=np.int64)
+        inverse = (-pos - 1) % k + 1  # A**inverse[i] undoes A**i on the invertible part
+        reg = np.frombuffer(bytes(prefix), dtype=np.uint8)
+        start = powers[inverse, reg[:n] ^ self.init].astype(np.int16)
+        want = reg[:n] ^ self.xorout ^ np.frombuffer(buf, dtype=np.uint8)
+        invertible = powers[k][want] == want  # else no A**d (d >= 1) reaches it
+        end = np.where(invertible, powers[inverse, want], -1).astype(np.int16)
+        return start, end
+
+
+def make_crc8(poly: int = 0x07, init: int = 0x00, xorout: int = 0x00) -> Crc8:
     """A one-argument CRC-8 function, e.g. for :class:`~axisbridge.protocols.hub_frame.HubFrameDecoder`."""
-
-    def check(data: bytes) -> int:
-        return crc8(data, poly, init, xorout)
-
-    check.__name__ = f"crc8_poly_{poly:02x}"
-    return check
+    return Crc8(poly, init, xorout)

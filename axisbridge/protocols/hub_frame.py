@@ -34,11 +34,14 @@ from __future__ import annotations
 
 import logging
 import time
+from bisect import bisect_left
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 
+import numpy as np
+
 from axisbridge.errors import ProtocolError
-from axisbridge.protocols.crc import crc8
+from axisbridge.protocols.crc import Crc8, crc8
 
 __all__ = [
     "START",
@@ -162,46 +165,63 @@ class HubFrameDecoder:
 
         ``final``: the data ends on a frame boundary (a datagram, a bulk
         transfer), so a 0xFE as the last byte may close a frame.
+
+        Linear in the bytes held: the frame ends a variable-length frame may
+        have are indexed once per call (:class:`_Ends`), so each candidate
+        start costs a lookup, not a scan with a CRC per possible end.
         """
         self._buf += chunk
         out: list[HubFrame] = []
         buf = self._buf
+        size = len(buf)
+        ends: _Ends | None = None
+        p = 0  # the candidate frame start; bytes before it are consumed
         while True:
-            i = buf.find(START)
+            i = buf.find(START, p)
             if i < 0:
-                self._skip(len(buf))
+                self._skip(size - p)
+                p = size
                 break
-            if i:
-                self._skip(i)
-            if len(buf) < MIN_FRAME_BYTES:
+            if i > p:
+                self._skip(i - p)
+                p = i
+            if size - p < MIN_FRAME_BYTES:
                 break
-            length = self.payload_lengths.get(buf[1])
+            length = self.payload_lengths.get(buf[p + 1])
             if length is not None:
                 n = HEADER_BYTES + length + 2
-                if len(buf) < n:
+                if size - p < n:
                     break
-                if buf[n - 1] != END:
-                    self._fault(ProtocolError(f"{FRAME_TYPES.get(buf[1], hex(buf[1]))} frame of {n} bytes does not end in 0xFE (found 0x{buf[n - 1]:02X})", self._start), "framing_errors")
+                if buf[p + n - 1] != END:
+                    self._fault(ProtocolError(f"{FRAME_TYPES.get(buf[p + 1], hex(buf[p + 1]))} frame of {n} bytes does not end in 0xFE (found 0x{buf[p + n - 1]:02X})", self._start), "framing_errors")
                     self._skip(1)
+                    p += 1
                     continue
-                if not self._emit(bytes(buf[:n]), out):
+                if not self._emit(bytes(buf[p:p + n]), out):
                     self._skip(n)
-                    continue
-                self._consume(n)
+                else:
+                    self._consume(n)
+                p += n
                 continue
-            end = self._variable_end(buf, final)
+            if ends is None:
+                ends = _Ends(bytes(buf), self.crc_check)
+            end = ends.frame_end(p, self.max_frame_bytes, final)
             if end is None:  # need more data
-                if len(buf) > self.max_frame_bytes:
+                if size - p > self.max_frame_bytes:
                     self._fault(ProtocolError(f"no frame end within {self.max_frame_bytes} bytes of 0xFD", self._start), "framing_errors")
                     self._skip(1)
+                    p += 1
                     continue
                 break
             if end < 0:  # no valid end possible in what is buffered and data is final
                 self._fault(ProtocolError("0xFD starts no well-formed frame", self._start), "framing_errors")
                 self._skip(1)
+                p += 1
                 continue
-            self._emit(bytes(buf[:end]), out)
+            self._emit(bytes(buf[p:p + end]), out)
             self._consume(end)
+            p += end
+        del buf[:p]
         return out
 
     def end_datagram(self) -> list[HubFrame]:
@@ -209,6 +229,7 @@ class HubFrameDecoder:
         if self._buf:
             self._fault(ProtocolError(f"datagram ends inside a frame ({len(self._buf)} bytes)", self._start), "framing_errors")
             self._skip(len(self._buf))
+            self._buf.clear()
         return []
 
     def feed_datagram(self, data: bytes | bytearray | memoryview) -> list[HubFrame]:
@@ -216,30 +237,6 @@ class HubFrameDecoder:
         return self.feed(data, final=True) + self.end_datagram()
 
     # -- internals -------------------------------------------------------
-
-    def _variable_end(self, buf: bytearray, final: bool) -> int | None:
-        """Length of the frame at buf[0], None to wait for more data, -1 if none can fit."""
-        j = buf.find(END, MIN_FRAME_BYTES - 1)
-        limit = min(len(buf), self.max_frame_bytes)
-        while 0 <= j < limit:
-            n = j + 1
-            if n < len(buf):
-                if buf[n] == START and self._crc_matches(buf, n):
-                    return n
-            elif final:
-                if self._crc_matches(buf, n):
-                    return n
-            else:
-                return None
-            j = buf.find(END, n)
-        if final and len(buf) <= self.max_frame_bytes:
-            return -1
-        return None
-
-    def _crc_matches(self, buf: bytearray, n: int) -> bool:
-        if self.crc_check is None:
-            return True
-        return self.crc_check(bytes(buf[: n - 2])) == buf[n - 2]
 
     def _emit(self, raw: bytes, out: list[HubFrame]) -> bool:
         crc = raw[-2]
@@ -257,7 +254,7 @@ class HubFrameDecoder:
         return True
 
     def _consume(self, n: int) -> None:
-        del self._buf[:n]
+        """Count ``n`` bytes as read (the caller drops them from the buffer)."""
         self._start += n
 
     def _skip(self, n: int) -> None:
@@ -273,3 +270,83 @@ class HubFrameDecoder:
             log.warning("%s: %s [counters: %s]", self.name, err, self.counters)
         else:
             log.debug("%s: %s", self.name, err)
+
+
+class _Ends:
+    """Where the variable-length frames starting in one buffer can end (what ``HubFrameDecoder.feed`` searches).
+
+    A frame starting at ``p`` ends at the first 0xFE at ``j`` (``p + 6 <=
+    j < p + max_frame_bytes``) that is followed by 0xFD, or is the buffer's
+    last byte, and (with a CRC check) whose preceding byte is the CRC of
+    ``buf[p:j - 1]``. The 0xFE-0xFD pairs are listed once; with a
+    :class:`~axisbridge.protocols.crc.Crc8` they are grouped by the CRC key
+    of their span end (:meth:`~axisbridge.protocols.crc.Crc8.span_keys`), so
+    the first matching end of any start is one bisection. Any other CRC
+    callable is called per candidate end (at most ``max_frame_bytes / 2`` per start).
+    """
+
+    def __init__(self, buf: bytes, crc_check: CrcCheck | None) -> None:
+        self.buf = buf
+        self.crc_check = crc_check
+        size = len(buf)
+        arr = np.frombuffer(buf, dtype=np.uint8)
+        pairs = np.flatnonzero((arr[:-1] == END) & (arr[1:] == START)) if size > 1 else np.zeros(0, dtype=np.intp)
+        self.last_end = size - 1 if size and buf[-1] == END else -1
+        self.start_keys: np.ndarray | None = None
+        self.end_keys: np.ndarray | None = None
+        self.groups: dict[int, list[int]] = {}
+        self.pairs: list[int] = pairs.tolist()
+        if isinstance(crc_check, Crc8) and size > 1:
+            self.start_keys, self.end_keys = crc_check.span_keys(buf)
+            keys = self.end_keys[pairs - 1]  # the CRC byte sits just before the 0xFE
+            keep = keys >= 0
+            pairs, keys = pairs[keep], keys[keep]
+            order = np.argsort(keys, kind="stable")
+            for key, group in zip(*_split_sorted(keys[order], pairs[order])):
+                self.groups[key] = group
+
+    def frame_end(self, p: int, max_frame_bytes: int, final: bool) -> int | None:
+        """Length of the frame at ``p``; None to wait for more data; -1 when none can fit the buffered final data."""
+        size = len(self.buf)
+        lo = p + MIN_FRAME_BYTES - 1  # the first possible 0xFE
+        hi = min(size, p + max_frame_bytes)  # 0xFE positions searched: lo <= j < hi
+        crc = self.crc_check
+        if crc is None or self.start_keys is None:
+            candidates = self.pairs
+        else:
+            candidates = self.groups.get(int(self.start_keys[p]), [])
+        k = bisect_left(candidates, lo)
+        if crc is not None and self.start_keys is None:  # a plain callable: try each candidate in turn
+            while k < len(candidates) and candidates[k] < hi:
+                j = candidates[k]
+                if crc(self.buf[p:j - 1]) == self.buf[j - 1]:
+                    return j + 1 - p
+                k += 1
+        elif k < len(candidates) and candidates[k] < hi:
+            return candidates[k] + 1 - p
+        j = self.last_end
+        if lo <= j < hi:
+            if not final:
+                return None
+            if self._crc_matches(p, j):
+                return j + 1 - p
+        if final and size - p <= max_frame_bytes:
+            return -1
+        return None
+
+    def _crc_matches(self, p: int, j: int) -> bool:
+        """Is the byte before the 0xFE at ``j`` the CRC of ``buf[p:j - 1]``?"""
+        crc = self.crc_check
+        if crc is None:
+            return True
+        if self.start_keys is not None and self.end_keys is not None:
+            return bool(self.end_keys[j - 1] == self.start_keys[p])
+        return crc(self.buf[p:j - 1]) == self.buf[j - 1]
+
+
+def _split_sorted(keys: np.ndarray, values: np.ndarray) -> tuple[list[int], list[list[int]]]:
+    """Group ``values`` by ``keys`` (sorted, the values in order within a key): (distinct keys, value lists)."""
+    if keys.size == 0:
+        return [], []
+    cuts = np.flatnonzero(np.diff(keys)) + 1
+    return [int(keys[0]), *keys[cuts].tolist()], [g.tolist() for g in np.split(values, cuts)]

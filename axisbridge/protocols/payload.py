@@ -28,6 +28,7 @@ in the sensor module axes; ``t`` seconds on the source's timeline;
 
 from __future__ import annotations
 
+import math
 import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -37,6 +38,7 @@ import msgpack
 import numpy as np
 
 from axisbridge.errors import ProtocolError, SkeletonMismatchError
+from axisbridge.limits import MAX_CHANNELS_PER_JOINT, MAX_JOINTS
 from axisbridge.skeleton import Skeleton
 from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
 
@@ -260,6 +262,58 @@ def pub_ns_of(payload: bytes) -> int:
 
 
 # ----------------------------------------------------------------- decoding
+# Every field of a payload from the wire may hold any msgpack type: the readers below check the type (and range)
+# of each field they use and raise ProtocolError naming the field, so that no decoded payload can make a caller
+# fail with TypeError / ValueError / OverflowError / AttributeError later.
+
+def _where(d: Mapping[str, Any], key: str) -> str:
+    actor = d.get("actor")
+    return f"field {key!r}" + (f" of actor {actor!r}" if isinstance(actor, str) and actor else "")
+
+
+def _integer(d: Mapping[str, Any], key: str, low: int | None = None, high: int | None = None) -> int:
+    """``d[key]`` as an int (not a bool) within ``low..high``; ProtocolError otherwise (KeyError when absent)."""
+    value = d[key]
+    if type(value) is not int:
+        raise ProtocolError(f"{_where(d, key)}: expected an int, got {type(value).__name__}")
+    if (low is not None and value < low) or (high is not None and value > high):
+        raise ProtocolError(f"{_where(d, key)}: {value} is outside {low}..{high}")
+    return value
+
+
+def _number(d: Mapping[str, Any], key: str, low: float | None = None) -> float:
+    """``d[key]`` (int or float, not a bool) as a finite float, at least ``low``; ProtocolError otherwise."""
+    value = d[key]
+    if type(value) not in (int, float):
+        raise ProtocolError(f"{_where(d, key)}: expected a number, got {type(value).__name__}")
+    number = float(value)  # msgpack ints fit a double's range
+    if not math.isfinite(number) or (low is not None and number < low):
+        raise ProtocolError(f"{_where(d, key)}: {value!r} is not a finite number" + ("" if low is None else f" >= {low}"))
+    return number
+
+
+def _strings(d: Mapping[str, Any], key: str, limit: int) -> tuple[str, ...]:
+    """``d[key]``, a list of at most ``limit`` strings, as a tuple."""
+    value = d[key]
+    if not isinstance(value, list) or len(value) > limit or not all(type(v) is str for v in value):
+        what = f"a list of {len(value)} items" if isinstance(value, list) else type(value).__name__
+        raise ProtocolError(f"{_where(d, key)}: expected a list of at most {limit} strings, got {what}")
+    return tuple(value)
+
+
+def _floats(value: Any, width: int, where: str) -> np.ndarray:
+    """A msgpack list of ``width`` numbers (a vector) as float64; ProtocolError unless all are finite."""
+    if not isinstance(value, list) or len(value) != width or not all(type(v) in (int, float) for v in value):
+        raise ProtocolError(f"{where}: expected a list of {width} numbers")
+    arr = np.array(value, dtype=np.float64)
+    if not np.isfinite(arr).all():
+        raise ProtocolError(f"{where}: holds a non-finite number")
+    return arr
+
+
+_COMMON_INTS = (("seq", 0, None), ("frame", None, None), ("stamp_ns", 0, None), ("pub_ns", 0, None))
+
+
 def _array(d: dict[str, Any], key: str, width: int, rows: int | None) -> None:
     raw = d.get(key)
     if raw is None:
@@ -281,9 +335,12 @@ def decode(payload: bytes) -> dict[str, Any]:
 
     ``bin`` arrays become read-only float32 numpy arrays: ``values`` (C,),
     ``X`` ``V`` ``A`` ``W`` (n, 3), ``Q`` (n, 4); ``offsets`` becomes a
-    float64 (J, 3) array. Other fields keep their msgpack types. Raises
-    :class:`~axisbridge.errors.ProtocolError` for anything that is not an
-    axisbridge payload.
+    float64 (J, 3) array. Other fields keep their msgpack types. The common
+    fields, when present, have their contract types (``actor`` str, ``seq``
+    ``frame`` ``stamp_ns`` ``pub_ns`` int, ``t`` a finite number) and a
+    calc ``bones`` is an int of at most :data:`~axisbridge.limits.MAX_JOINTS`.
+    Raises :class:`~axisbridge.errors.ProtocolError` for anything that is
+    not an axisbridge payload.
     """
     try:
         d = msgpack.unpackb(payload, raw=False, strict_map_key=True)
@@ -293,17 +350,28 @@ def decode(payload: bytes) -> dict[str, Any]:
         raise ProtocolError(f"payload is a msgpack {type(d).__name__}, expected a map")
     if d.get("v") != VERSION:
         raise ProtocolError(f"payload version {d.get('v')!r} is not {VERSION}")
-    rows = d.get("bones") if isinstance(d.get("bones"), int) else None
+    if "actor" in d and type(d["actor"]) is not str:
+        raise ProtocolError(f"field 'actor': expected a string, got {type(d['actor']).__name__}")
+    for key, low, high in _COMMON_INTS:
+        if key in d:
+            _integer(d, key, low, high)
+    if "t" in d:
+        _number(d, "t")
+    rows = _integer(d, "bones", 0, MAX_JOINTS) if "bones" in d else None
     _array(d, "values", 0, None)
     for key in _VEC3_KEYS:
         _array(d, key, 3, rows)
     _array(d, "Q", 4, rows)
     if "offsets" in d:
         off = d["offsets"]
-        try:
-            d["offsets"] = np.frombuffer(off, dtype="<f4").reshape(-1, 3).astype(np.float64) if isinstance(off, (bytes, bytearray)) else np.asarray(off, dtype=np.float64).reshape(-1, 3)
-        except (TypeError, ValueError) as err:
-            raise ProtocolError(f"field 'offsets': expected [[x, y, z]], {err}") from None
+        if isinstance(off, (bytes, bytearray)):
+            if len(off) % 12:
+                raise ProtocolError(f"field 'offsets': {len(off)} bytes is not a whole number of float32 [x, y, z] rows")
+            d["offsets"] = np.frombuffer(off, dtype="<f4").reshape(-1, 3).astype(np.float64)
+        elif not isinstance(off, list) or len(off) > MAX_JOINTS:
+            raise ProtocolError(f"field 'offsets': expected a list of at most {MAX_JOINTS} [x, y, z], got {type(off).__name__}")
+        else:
+            d["offsets"] = np.array([_floats(row, 3, f"field 'offsets' row {k}") for k, row in enumerate(off)], dtype=np.float64).reshape(-1, 3)
     return d
 
 
@@ -331,40 +399,71 @@ class SkeletonInfo:
 
 
 def skeleton_from_payload(d: Mapping[str, Any]) -> SkeletonInfo:
-    """Rebuild the skeleton of a decoded ``skeleton/`` payload (named after its actor)."""
+    """Rebuild the skeleton of a decoded ``skeleton/`` payload (named after its actor).
+
+    Raises :class:`~axisbridge.errors.ProtocolError` naming the field for any
+    field that is missing, of another type than the contract's, or larger
+    than :data:`~axisbridge.limits.MAX_JOINTS` joints.
+    """
     try:
-        skeleton = Skeleton(
-            tuple(d["joints"]),
-            tuple(d["parents"]),
-            np.asarray(d["offsets"], dtype=np.float64),
-            tuple(tuple(c) for c in d["channels"]),
-            {k: np.asarray(v, dtype=np.float64) for k, v in dict(d.get("end_sites") or {}).items()},
-            str(d.get("actor", "")),
-        )
-        return SkeletonInfo(skeleton, tuple(str(b) for b in d.get("calc_bones") or ()), float(d.get("frame_time") or 0.0))
+        joints = _strings(d, "joints", MAX_JOINTS)
+        if not joints:
+            raise ProtocolError(f"{_where(d, 'joints')}: the skeleton has no joints")
+        parents = d["parents"]
+        if not isinstance(parents, list) or len(parents) != len(joints) or not all(type(p) is int for p in parents):
+            raise ProtocolError(f"{_where(d, 'parents')}: expected a list of {len(joints)} ints")
+        offsets = d["offsets"]
+        if not isinstance(offsets, np.ndarray) or not np.isfinite(offsets).all():
+            raise ProtocolError(f"{_where(d, 'offsets')}: expected finite [[x, y, z]] (cm)")
+        channels = d["channels"]
+        if not isinstance(channels, list) or len(channels) != len(joints) or not all(
+            isinstance(c, list) and len(c) <= MAX_CHANNELS_PER_JOINT and all(type(n) is str for n in c) for c in channels
+        ):
+            raise ProtocolError(f"{_where(d, 'channels')}: expected {len(joints)} lists of at most {MAX_CHANNELS_PER_JOINT} channel names")
+        ends = d.get("end_sites") or {}
+        if not isinstance(ends, dict) or len(ends) > len(joints):
+            raise ProtocolError(f"{_where(d, 'end_sites')}: expected a map of at most {len(joints)} joint -> [x, y, z]")
+        end_sites = {}
+        for k, v in ends.items():
+            if type(k) is not str:
+                raise ProtocolError(f"{_where(d, 'end_sites')}: a joint name is a {type(k).__name__}, not a string")
+            end_sites[k] = _floats(v, 3, f"{_where(d, 'end_sites')} {k!r}")
+        calc_bones = _strings(d, "calc_bones", MAX_JOINTS) if d.get("calc_bones") is not None else ()
+        frame_time = _number(d, "frame_time", 0.0) if d.get("frame_time") is not None else 0.0
+        actor = d.get("actor", "")
+        skeleton = Skeleton(joints, tuple(parents), offsets, tuple(tuple(c) for c in channels), end_sites, actor if type(actor) is str else "")
+        return SkeletonInfo(skeleton, calc_bones, frame_time)
     except KeyError as err:
         raise ProtocolError(f"skeleton payload has no field {err.args[0]!r}") from None
-    except (TypeError, ValueError) as err:
-        if isinstance(err, SkeletonMismatchError):
-            raise ProtocolError(f"skeleton payload of {d.get('actor')!r}: {err}") from None
-        raise ProtocolError(f"skeleton payload of {d.get('actor')!r} is malformed: {err}") from None
+    except SkeletonMismatchError as err:
+        raise ProtocolError(f"skeleton payload of {d.get('actor')!r}: {err}") from None
 
 
 def _calc_from_payload(d: Mapping[str, Any], info: SkeletonInfo) -> CalcData:
-    n = int(d["bones"])
-    bones = info.calc_bones if len(info.calc_bones) == n else tuple(f"bone{i + 1:02d}" for i in range(n))
+    """The one-frame calc of a decoded ``calc/`` payload.
+
+    ``bones`` is checked before any name is made: it must be the length of the
+    skeleton's ``calc_bones`` (those names) or at most its joint count (names
+    ``bone01`` ...).
+    """
+    n = _integer(d, "bones", 0)
+    if len(info.calc_bones) == n:
+        bones = info.calc_bones
+    elif n <= info.skeleton.n_joints:
+        bones = tuple(f"bone{i + 1:02d}" for i in range(n))
+    else:
+        raise ProtocolError(f"{_where(d, 'bones')}: {n} bones, but the skeleton has {len(info.calc_bones)} calc bones and {info.skeleton.n_joints} joints")
+    arrays = []
+    for key, width in _CALC_ARRAYS:
+        arr = d[key]
+        if not isinstance(arr, np.ndarray) or arr.shape != (n, width):
+            raise ProtocolError(f"{_where(d, key)}: expected {n} x {width} float32 values (decode the payload first)")
+        arrays.append(arr.astype(np.float64)[None])
+    contact = d.get("contact")
+    contact_values = np.zeros(2) if contact is None or contact == [] else _floats(contact, 2, _where(d, "contact"))
     ft = info.frame_time if info.frame_time > 0 else DEFAULT_CALC_FRAME_TIME
-    return CalcData(
-        bones,
-        d["X"].astype(np.float64)[None],
-        d["V"].astype(np.float64)[None],
-        d["Q"].astype(np.float64)[None],
-        d["A"].astype(np.float64)[None],
-        d["W"].astype(np.float64)[None],
-        np.asarray(d.get("contact") or (0.0, 0.0), dtype=np.float64).reshape(1, 2),
-        ft,
-        name=str(d.get("actor", "")),
-    )
+    actor = d.get("actor", "")
+    return CalcData(bones, *arrays, contact_values.reshape(1, 2), ft, name=actor if type(actor) is str else "")
 
 
 def frame_from_payloads(
@@ -377,7 +476,9 @@ def frame_from_payloads(
     """A :class:`Frame` from decoded ``bvh/`` and/or ``calc/`` payloads of one source frame.
 
     The frame carries the payloads' ``actor``, ``frame``, ``t`` and (unless
-    ``stamp_ns`` is given) ``stamp_ns``, so encoding it again gives the same bodies.
+    ``stamp_ns`` is given) ``stamp_ns``, so encoding it again gives the same
+    bodies. Raises :class:`~axisbridge.errors.ProtocolError` naming the field
+    for a missing field or one of another type than the contract's.
     """
     from axisbridge.hub.frame import Frame
 
@@ -387,18 +488,24 @@ def frame_from_payloads(
     try:
         values = None
         if bvh is not None:
-            values = bvh["values"].astype(np.float64)
+            raw_values = bvh["values"]
+            if not isinstance(raw_values, np.ndarray) or raw_values.ndim != 1:
+                raise ProtocolError(f"{_where(bvh, 'values')}: expected float32 values (decode the payload first)")
+            values = raw_values.astype(np.float64)
             if values.shape[0] != info.skeleton.n_channels:
                 raise ProtocolError(
                     f"bvh/{bvh.get('actor')} frame {bvh.get('frame')}: {values.shape[0]} values, skeleton has {info.skeleton.n_channels} channels"
                 )
         calc_data = _calc_from_payload(calc, info) if calc is not None else None
+        actor = head["actor"]
+        if type(actor) is not str:
+            raise ProtocolError(f"field 'actor': expected a string, got {type(actor).__name__}")
         return Frame(
-            str(head["actor"]),
+            actor,
             info.skeleton,
-            int(head["frame"]),
-            float(head["t"]),
-            int(head["stamp_ns"]) if stamp_ns is None else stamp_ns,
+            _integer(head, "frame"),
+            _number(head, "t"),
+            _integer(head, "stamp_ns", 0) if stamp_ns is None else stamp_ns,
             values,
             calc_data,
             raw,

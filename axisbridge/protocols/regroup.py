@@ -13,7 +13,8 @@ A frame is complete when both halves arrived; otherwise it is handed out when
 the next unrelated message arrives, on :meth:`FrameAssembler.flush`, or (in
 ``eager`` mode, for live streams) as soon as the kinds its actor sends arrived.
 Bad payloads and frames of an actor whose skeleton is not yet known are
-skipped and counted, never raised.
+skipped and counted, never raised; so are the skeletons of actors beyond
+``max_actors`` (the state kept per actor is bounded whatever the input).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from typing import Any
 
 from axisbridge.errors import ProtocolError
 from axisbridge.hub.frame import Frame
+from axisbridge.limits import MAX_ACTORS
 from axisbridge.protocols import payload as pl
 
 __all__ = ["FrameAssembler"]
@@ -55,15 +57,18 @@ class FrameAssembler:
             arrived (live streams: no added latency; the very first frame of an
             actor goes out with its bvh half only). Otherwise (files) a frame
             waits for both halves or for the next unrelated message.
+        max_actors: most actors followed; skeletons of further actors are skipped.
 
     ``counters``: ``bad_messages``, ``bad_frames``, ``waiting_skeleton``
     (frames before their actor's first skeleton), ``seq_gaps`` (messages
     missing upstream, from ``seq``), ``late_halves`` (a calc that came after
-    its frame was handed out).
+    its frame was handed out), ``too_many_actors`` (skeletons of actors past
+    ``max_actors``).
     """
 
-    def __init__(self, actors: Collection[str] | None = None, eager: bool = False) -> None:
+    def __init__(self, actors: Collection[str] | None = None, eager: bool = False, max_actors: int = MAX_ACTORS) -> None:
         self.eager = eager
+        self.max_actors = max_actors
         self.actors = None if not actors else frozenset(actors)
         self.infos: dict[str, pl.SkeletonInfo] = {}
         self.counters: dict[str, int] = {}
@@ -92,6 +97,9 @@ class FrameAssembler:
             return []
         self._check_seq(topic, d)
         if kind == "skeleton":
+            if actor not in self.infos and len(self.infos) >= self.max_actors:
+                self.count("too_many_actors")
+                return []
             out = self.flush()
             try:
                 info = pl.skeleton_from_payload(d)
@@ -133,7 +141,8 @@ class FrameAssembler:
         last = self._last_seq.get(topic)
         if last is not None and seq > last + 1:
             self.count("seq_gaps", seq - last - 1)
-        self._last_seq[topic] = seq
+        if last is not None or len(self._last_seq) < 3 * self.max_actors:  # three topics per actor
+            self._last_seq[topic] = seq
 
     def flush(self) -> list[tuple[Frame, int]]:
         """Hand out the frame being assembled, if any (a half that never came stays None)."""

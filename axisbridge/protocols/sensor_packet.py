@@ -307,7 +307,8 @@ def _decode_records(body: bytes, count: int, offset: int) -> list[SensorRecord]:
         if end != HEADER_SIZE:
             raise SensorPacketError(f"{end - HEADER_SIZE} bytes follow a header that announces 0 records", offset)
         return []
-    first_flags = body[HEADER_SIZE + 1]
+    # the flags of record 0 (-1 when the packet ends inside its header: the walk below reports it)
+    first_flags = body[HEADER_SIZE + 1] if end >= HEADER_SIZE + 2 else -1
     floats: np.ndarray
     ids: list[int]
     layout: list[int]
