@@ -20,6 +20,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+from _mutations import OPS, mutate
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -59,45 +60,7 @@ FAST = settings(max_examples=120, deadline=5000, suppress_health_check=[HealthCh
 SLOW = settings(max_examples=40, deadline=10000, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 # ------------------------------------------------------------------ mutations
-_OPS = ("flip", "byte", "truncate", "cut", "insert", "duplicate", "delete", "huge", "zero")
-
-
-def mutate(data: bytes, ops: list[tuple[str, int, int, bytes]]) -> bytes:
-    """``data`` with the mutations ``ops`` applied in turn (positions taken modulo the current length)."""
-    buf = bytearray(data)
-    for op, a, b, blob in ops:
-        n = len(buf)
-        if op == "truncate":
-            del buf[a % (n + 1):]
-        elif op == "cut":  # keep a short head: a header without its body
-            del buf[a % 72:]
-        elif op == "insert":
-            p = a % (n + 1)
-            buf[p:p] = blob
-        elif not n:
-            continue
-        elif op == "flip":
-            buf[a % n] ^= 1 << (b % 8)
-        elif op == "byte":
-            buf[a % n] = b % 256
-        elif op == "duplicate":
-            s = a % n
-            span = bytes(buf[s:s + 1 + b % 200])
-            p = (a + b) % (n + 1)
-            buf[p:p] = span
-        elif op == "delete":
-            s = a % n
-            del buf[s:s + 1 + b % 200]
-        elif op == "huge":  # a count field turned into the largest value its width holds
-            p = a % n
-            buf[p:p + 1 + b % 8] = b"\xff" * (1 + b % 8)
-        else:  # zero: a span of 0x00
-            p = a % n
-            buf[p:p + 1 + b % 8] = bytes(1 + b % 8)
-    return bytes(buf)
-
-
-mutation_ops = st.lists(st.tuples(st.sampled_from(_OPS), st.integers(0, 1 << 20), st.integers(0, 1 << 16), st.binary(max_size=24)), max_size=5)
+mutation_ops = st.lists(st.tuples(st.sampled_from(OPS), st.integers(0, 1 << 20), st.integers(0, 1 << 16), st.binary(max_size=24)), max_size=5)
 
 
 def chunked(data: bytes, cuts: list[int]) -> list[bytes]:
@@ -555,6 +518,7 @@ def test_frame_assembler_never_raises_and_still_assembles(messages: list, eager:
     got = asm.feed("skeleton/alice", later["skeleton"]) + asm.feed("bvh/alice", later["bvh"]) + asm.feed("calc/alice", later["calc"]) + asm.flush()
     assert [f.frame for f, _ in got] == [9]
     assert all(isinstance(v, int) and v >= 0 for v in asm.counters.values())
+    msgpack.packb(asm.counters)  # the hub publishes them in its status: they must stay encodable
 
 
 # ------------------------------------------------------------------ text files: BVH, calc, CSV

@@ -178,6 +178,16 @@ def test_assembler_keeps_state_for_a_bounded_number_of_actors() -> None:
     assert len(asm.infos) == 4 and asm.counters["too_many_actors"] == 6 and len(asm._last_seq) <= 12
 
 
+def test_a_huge_seq_jump_is_a_reset_not_a_count_that_overflows_the_status() -> None:
+    good = _calc_frame_payloads(3)
+    asm = FrameAssembler()
+    asm.feed("skeleton/alice", good["skeleton"])
+    for seq in (0, 2**64 - 1, 5, 2**63, 7, 9):
+        asm.feed("bvh/alice", _with(good["bvh"], "seq", seq))
+    assert asm.counters["seq_resets"] == 2 and asm.counters["seq_gaps"] == 1  # 0 -> 2**64-1 and 5 -> 2**63 jump; 7 -> 9 loses 1
+    pl.encode_status(0, 1, {}, {}, {}, {"source_stats": {"zmq": asm.counters}})  # what the hub publishes must encode
+
+
 # ---------------------------------------------------------------- 3: a 5000-digit avatar index
 @pytest.mark.parametrize("prefixed", [None, True])
 def test_string_frame_with_a_5000_digit_avatar_index(prefixed: bool | None) -> None:

@@ -29,9 +29,12 @@ from axisbridge.hub.frame import Frame
 from axisbridge.limits import MAX_ACTORS
 from axisbridge.protocols import payload as pl
 
-__all__ = ["FrameAssembler"]
+__all__ = ["FrameAssembler", "MAX_SEQ_GAP"]
 
 log = logging.getLogger(__name__)
+
+MAX_SEQ_GAP = 1 << 20
+"""A ``seq`` jump of at least this many messages (2.4 hours at 120 Hz) is a restart, not a loss: counters stay bounded."""
 
 
 @dataclass(slots=True, eq=False)
@@ -61,9 +64,10 @@ class FrameAssembler:
 
     ``counters``: ``bad_messages``, ``bad_frames``, ``waiting_skeleton``
     (frames before their actor's first skeleton), ``seq_gaps`` (messages
-    missing upstream, from ``seq``), ``late_halves`` (a calc that came after
-    its frame was handed out), ``too_many_actors`` (skeletons of actors past
-    ``max_actors``).
+    missing upstream, from ``seq``; a jump of :data:`MAX_SEQ_GAP` or more is
+    counted in ``seq_resets`` instead), ``late_halves`` (a calc that came
+    after its frame was handed out), ``too_many_actors`` (skeletons of actors
+    past ``max_actors``).
     """
 
     def __init__(self, actors: Collection[str] | None = None, eager: bool = False, max_actors: int = MAX_ACTORS) -> None:
@@ -140,7 +144,10 @@ class FrameAssembler:
             return
         last = self._last_seq.get(topic)
         if last is not None and seq > last + 1:
-            self.count("seq_gaps", seq - last - 1)
+            if seq - last - 1 < MAX_SEQ_GAP:
+                self.count("seq_gaps", seq - last - 1)
+            else:  # no upstream loses that many: it restarted its count, or the seq is garbage
+                self.count("seq_resets")
         if last is not None or len(self._last_seq) < 3 * self.max_actors:  # three topics per actor
             self._last_seq[topic] = seq
 
