@@ -355,7 +355,7 @@ def axis_binary(kind: int, seed: int) -> bytes:
 def check_axis_packets(packets: list[an.AxisPacket], dec: an.StreamDecoder | an.StringStreamDecoder) -> None:
     for p in packets:
         assert isinstance(p, an.AxisPacket) and p.kind in ("bvh", "calc")
-        assert 0 <= p.avatar_index <= MAX_AVATAR_INDEX and isinstance(p.avatar_name, str)
+        assert 0 <= p.avatar_index <= MAX_AVATAR_INDEX and isinstance(p.avatar_name, str) and np.isfinite(p.values).all()
         if p.kind == "bvh":
             assert p.values.size == an.bvh_value_count(59, p.with_disp, p.with_reference)
         else:
@@ -459,7 +459,7 @@ def structurally_mutated(kind: str, edits: list[tuple[int, object]], drops: list
 
 def check_frame(frame: Frame) -> None:
     assert type(frame.actor) is str and type(frame.frame) is int and type(frame.stamp_ns) is int and math.isfinite(frame.t)
-    assert frame.values is None or frame.values.shape == (frame.skeleton.n_channels,)
+    assert frame.values is None or (frame.values.shape == (frame.skeleton.n_channels,) and np.isfinite(frame.values).all())
     assert frame.calc is None or frame.calc.n_bones <= max(len(INFO.calc_bones), frame.skeleton.n_joints)
 
 

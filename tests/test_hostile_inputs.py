@@ -204,6 +204,22 @@ def test_string_frame_with_a_5000_digit_avatar_index(prefixed: bool | None) -> N
     assert dec.counters()["packets"] == 2
 
 
+def test_non_finite_values_are_bad_packets_in_every_axis_format() -> None:
+    values = np.arange(180) * 0.5
+    nan = values.copy()
+    nan[7] = np.nan
+    for dec, bad, good in ((an.StreamDecoder(), an.encode_bvh_binary(nan, 0, "A", 1), an.encode_bvh_binary(values, 0, "A", 2)),
+                           (an.StringStreamDecoder("bvh"), an.encode_string(nan, 0, "A"), an.encode_string(values, 0, "A"))):
+        got = dec.feed(bad + good)
+        got += dec.flush()
+        assert len(got) == 1 and dec.bad_packets == 1 and "value 7" in dec.last_error
+        np.testing.assert_array_equal(got[0].values, values)
+    d = pl.decode(_calc_frame_payloads(3)["bvh"])
+    d["values"] = np.full(SKEL.n_channels, np.inf, dtype=np.float32)
+    with pytest.raises(ProtocolError, match="not a finite number"):
+        pl.frame_from_payloads(pl.skeleton_from_payload(pl.decode(_calc_frame_payloads(3)["skeleton"])), bvh=d)
+
+
 # ---------------------------------------------------------------- 4: counts allocated before they are checked
 def test_calc_payload_with_2_40_bones_allocates_nothing() -> None:
     result = run_capped("""

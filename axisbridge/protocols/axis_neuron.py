@@ -34,9 +34,9 @@ Value layouts:
 incremental: feed them arbitrary chunks of a TCP stream (or whole UDP
 datagrams) and they yield :class:`AxisPacket` objects, resynchronising after
 garbage and counting what they skip. A packet that cannot be used (a value
-count that does not fit the skeleton, unparsable text, a packet cut short by
-the next header) is counted in ``bad_packets``, its reason logged; decoding
-goes on.
+count that does not fit the skeleton, a value that is NaN or infinite,
+unparsable text, a packet cut short by the next header) is counted in
+``bad_packets``, its reason logged; decoding goes on.
 """
 
 from __future__ import annotations
@@ -375,7 +375,7 @@ class _Counting:
             self._unlogged += 1
 
     def _check(self, packet: AxisPacket) -> bool:
-        """Value count against the skeleton; counts and logs a mismatch."""
+        """Value count against the skeleton, and finite values; counts and logs a packet that fails."""
         n = packet.values.size
         try:
             if packet.kind == "bvh":
@@ -388,6 +388,10 @@ class _Counting:
                     )
             else:
                 calc_layout(n, self.calc_bone_counts)
+            finite = np.isfinite(packet.values)
+            if not finite.all():
+                raise ProtocolError(f"{packet.kind} packet of avatar {packet.avatar_index} ({packet.avatar_name!r}): value "
+                                    f"{int(np.argmin(finite))} is {packet.values[int(np.argmin(finite))]!r}, not a finite number")
         except ProtocolError as err:
             self._bad(str(err))
             return False

@@ -439,6 +439,15 @@ def skeleton_from_payload(d: Mapping[str, Any]) -> SkeletonInfo:
         raise ProtocolError(f"skeleton payload of {d.get('actor')!r}: {err}") from None
 
 
+def _finite64(arr: np.ndarray, d: Mapping[str, Any], key: str) -> np.ndarray:
+    """A decoded float32 array as float64; ProtocolError if it holds a NaN or an infinity."""
+    with np.errstate(invalid="ignore"):  # a signalling NaN from the wire; refused below
+        out = arr.astype(np.float64)
+    if not np.isfinite(out).all():
+        raise ProtocolError(f"{_where(d, key)}: holds a value that is not a finite number")
+    return out
+
+
 def _calc_from_payload(d: Mapping[str, Any], info: SkeletonInfo) -> CalcData:
     """The one-frame calc of a decoded ``calc/`` payload.
 
@@ -458,7 +467,7 @@ def _calc_from_payload(d: Mapping[str, Any], info: SkeletonInfo) -> CalcData:
         arr = d[key]
         if not isinstance(arr, np.ndarray) or arr.shape != (n, width):
             raise ProtocolError(f"{_where(d, key)}: expected {n} x {width} float32 values (decode the payload first)")
-        arrays.append(arr.astype(np.float64)[None])
+        arrays.append(_finite64(arr, d, key)[None])
     contact = d.get("contact")
     contact_values = np.zeros(2) if contact is None or contact == [] else _floats(contact, 2, _where(d, "contact"))
     ft = info.frame_time if info.frame_time > 0 else DEFAULT_CALC_FRAME_TIME
@@ -478,7 +487,8 @@ def frame_from_payloads(
     The frame carries the payloads' ``actor``, ``frame``, ``t`` and (unless
     ``stamp_ns`` is given) ``stamp_ns``, so encoding it again gives the same
     bodies. Raises :class:`~axisbridge.errors.ProtocolError` naming the field
-    for a missing field or one of another type than the contract's.
+    for a missing field, one of another type than the contract's, or a NaN or
+    infinite value.
     """
     from axisbridge.hub.frame import Frame
 
@@ -491,7 +501,7 @@ def frame_from_payloads(
             raw_values = bvh["values"]
             if not isinstance(raw_values, np.ndarray) or raw_values.ndim != 1:
                 raise ProtocolError(f"{_where(bvh, 'values')}: expected float32 values (decode the payload first)")
-            values = raw_values.astype(np.float64)
+            values = _finite64(raw_values, bvh, "values")
             if values.shape[0] != info.skeleton.n_channels:
                 raise ProtocolError(
                     f"bvh/{bvh.get('actor')} frame {bvh.get('frame')}: {values.shape[0]} values, skeleton has {info.skeleton.n_channels} channels"

@@ -20,6 +20,7 @@ skipped and counted, never raised; so are the skeletons of actors beyond
 from __future__ import annotations
 
 import logging
+import time
 from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,6 +33,9 @@ from axisbridge.protocols import payload as pl
 __all__ = ["FrameAssembler", "MAX_SEQ_GAP"]
 
 log = logging.getLogger(__name__)
+
+WARNING_INTERVAL_S = 5.0
+"""Seconds between two warnings about skipped input from one assembler (hostile input must not flood the log)."""
 
 MAX_SEQ_GAP = 1 << 20
 """A ``seq`` jump of at least this many messages (2.4 hours at 120 Hz) is a restart, not a loss: counters stay bounded."""
@@ -81,9 +85,19 @@ class FrameAssembler:
         self._last_seq: dict[str, int] = {}
         self._last_key: dict[str, tuple[str, int, int]] = {}
         self._pending: _Pending | None = None
+        self._last_warning = -1e9
 
     def count(self, key: str, n: int = 1) -> None:
         self.counters[key] = self.counters.get(key, 0) + n
+
+    def _warn(self, message: str, *args: object) -> None:
+        """Log a skipped skeleton or frame: a warning at most every :data:`WARNING_INTERVAL_S`, the rest at debug level."""
+        now = time.monotonic()
+        if now - self._last_warning >= WARNING_INTERVAL_S:
+            self._last_warning = now
+            log.warning(message + " [counters: %s]", *args, self.counters)
+        else:
+            log.debug(message, *args)
 
     def feed(self, topic: str, payload: bytes, log_time_ns: int = 0, stamp_ns: int | None = None) -> list[tuple[Frame, int]]:
         """Take one message; return the frames it completes, each with its log time (ns).
@@ -109,7 +123,7 @@ class FrameAssembler:
                 info = pl.skeleton_from_payload(d)
             except ProtocolError as err:
                 self.count("bad_messages")
-                log.warning("%s: skeleton skipped: %s", topic, err)
+                self._warn("%s: skeleton skipped: %s", topic, err)
                 return out
             if not info.same_as(self.infos.get(actor)):
                 self.infos[actor] = info
@@ -162,7 +176,7 @@ class FrameAssembler:
             frame = pl.frame_from_payloads(self.infos[p.actor], p.parts.get("bvh"), p.parts.get("calc"), p.restamp, self._raw[p.actor])
         except ProtocolError as err:
             self.count("bad_frames")
-            log.warning("%s frame %d skipped: %s", p.actor, p.frame, err)
+            self._warn("%s frame %d skipped: %s", p.actor, p.frame, err)
             return []
         return [(frame, p.log_time_ns)]
 
