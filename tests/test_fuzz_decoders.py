@@ -572,7 +572,7 @@ def texts(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes | Path]:
     return {"calc": (folder / "good.calc").read_bytes(), "csv": (folder / "good.csv").read_bytes(), "dir": folder}
 
 
-_CALC_TOKENS = [b"99999999-X-x", b"9999-X-x", b"00000000000000000001-X-x", b"\xd9\xa3-X-x", b"01-Q-w", b"contactL", b"bones:\t59",
+_CALC_TOKENS = [b"99999999-X-x", b"9999-X-x", b"00000000000000000001-X-x", b"0" * 5000 + b"1-X-x", b"\xd9\xa3-X-x", b"01-Q-w", b"contactL", b"bones:\t59",
                 b"bone-names:\tA\tB", b"origin:\t1\t2", b"frame-time:\t-1", b"1e999", b"nan", b"\t\t", b"\n"]
 
 

@@ -273,6 +273,16 @@ def test_calc_file_whose_columns_say_bone_99999999_allocates_nothing(tmp_path: P
     assert f"refused: {path}:3: column 17" in result.stdout
 
 
+@pytest.mark.parametrize("column", ["0" * 5000 + "1-X-x", "9" * 5000 + "-X-x"])
+def test_calc_file_bone_number_of_5000_digits_is_a_calc_format_error(tmp_path: Path, column: str) -> None:
+    path = tmp_path / "digits.calc"
+    cols = [f"01-{q}-{c}" for q, cs in (("X", "xyz"), ("V", "xyz"), ("Q", "sxyz"), ("A", "xyz"), ("W", "xyz")) for c in cs]
+    path.write_text("bones:\t21\n" + "\t".join(cols + [column]) + "\n")
+    with pytest.raises(CalcFormatError) as info:
+        read_calc(path)
+    assert info.value.line == 2 and "column 17" in str(info.value)
+
+
 def test_calc_file_bone_numbers_are_bounded_by_the_columns(tmp_path: Path) -> None:
     path = tmp_path / "gap.calc"
     cols = [f"01-{q}-{c}" for q, cs in (("X", "xyz"), ("V", "xyz"), ("Q", "sxyz"), ("A", "xyz"), ("W", "xyz")) for c in cs]

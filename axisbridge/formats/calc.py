@@ -115,9 +115,10 @@ def _parse_columns(tokens: list[str], lines: Lines) -> tuple[int, np.ndarray, li
         if m:
             if m.group(3) not in COMPONENTS[m.group(2)]:
                 raise lines.error(f"column {col + 1}: {name!r} is not a calc column ({m.group(2)} has components {', '.join(COMPONENTS[m.group(2)])})")
-            if len(m.group(1).lstrip("0")) > _BONE_DIGITS:
+            digits = m.group(1).lstrip("0") or "0"
+            if len(digits) > _BONE_DIGITS:
                 raise lines.error(f"column {col + 1}: bone number {m.group(1)[:20]}... is larger than the most bones ({MAX_JOINTS})")
-            key = (int(m.group(1)), m.group(2), m.group(3))
+            key = (int(digits), m.group(2), m.group(3))
             if key in table:
                 raise lines.error(f"column {col + 1}: {name!r} repeated")
             table[key] = col
