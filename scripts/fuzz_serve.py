@@ -385,8 +385,8 @@ async def fuzz(args: argparse.Namespace) -> int:
             await tcp_str.send(rng_inputs.axis_string(i))
             dgram(udp["axis_bin"], rng_inputs.axis_binary(i))
             dgram(udp["axis_str"], rng_inputs.axis_string(i))
-            for parts in rng_inputs.zmq_messages():
-                await pub.send_multipart(list(parts))
+            for topic, body in rng_inputs.zmq_messages():
+                await pub.send_multipart([topic, body])
             dgram(udp["hub"], rng_inputs.hub_frame(i))
             i += 1
             await asyncio.sleep(1 / 60)

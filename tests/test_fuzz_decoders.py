@@ -321,11 +321,11 @@ def test_hub_decoder_crc_work_is_linear_in_the_input(pieces: list[bytes]) -> Non
     class Counting(Crc8):
         crc_bytes = 0
 
-        def __call__(self, b: bytes) -> int:
+        def __call__(self, b: bytes | bytearray | memoryview) -> int:
             Counting.crc_bytes += len(b)
             return super().__call__(b)
 
-        def span_keys(self, b: bytes) -> tuple[np.ndarray, np.ndarray]:
+        def span_keys(self, b: bytes | bytearray | memoryview) -> tuple[np.ndarray, np.ndarray]:
             Counting.crc_bytes += len(b)
             return super().span_keys(b)
 
@@ -428,7 +428,7 @@ def test_axis_string_frames_survive_garbage_glued_in_front(seed: int, garbage: l
 def _payloads(frame: int) -> dict[str, bytes]:
     rng = np.random.default_rng(frame)
     calc = CalcData(CALC_BONES_21, rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 4)),
-                    rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 3)), [[1.0, 0.0]], 1 / 120)
+                    rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 3)), np.array([[1.0, 0.0]]), 1 / 120)
     f = Frame("alice", SKEL, frame, frame / 120, 1_700_000_000_000_000_000 + frame, rng.uniform(-90, 90, SKEL.n_channels), calc)
     return {
         "skeleton": pl.finish(pl.encode_skeleton("alice", SKEL, CALC_BONES_21, frame, frame, f.t, f.stamp_ns, 1 / 120), 1),

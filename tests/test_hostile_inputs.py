@@ -81,7 +81,7 @@ def _calc_frame_payloads(frame: int = 3) -> dict[str, bytes]:
 
     rng = np.random.default_rng(frame)
     calc = CalcData(CALC_BONES_21, rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 4)),
-                    rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 3)), [[1.0, 0.0]], 1 / 120)
+                    rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 3)), np.array([[1.0, 0.0]]), 1 / 120)
     f = Frame("alice", SKEL, frame, frame / 120, 1_700_000_000_000_000_000 + frame, rng.uniform(-90, 90, SKEL.n_channels), calc)
     return {
         "skeleton": pl.finish(pl.encode_skeleton("alice", SKEL, CALC_BONES_21, frame, frame, f.t, f.stamp_ns, 1 / 120), 1),
@@ -299,11 +299,11 @@ def test_hub_datagram_of_fd_fe_with_crc8_costs_linear_crc_work() -> None:
 
         crc_bytes = 0
 
-        def __call__(self, data: bytes) -> int:
+        def __call__(self, data: bytes | bytearray | memoryview) -> int:
             Counting.crc_bytes += len(data)
             return super().__call__(data)
 
-        def span_keys(self, data: bytes) -> tuple[np.ndarray, np.ndarray]:
+        def span_keys(self, data: bytes | bytearray | memoryview) -> tuple[np.ndarray, np.ndarray]:
             Counting.crc_bytes += len(data)
             return super().span_keys(data)
 

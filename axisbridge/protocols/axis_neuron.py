@@ -621,15 +621,19 @@ class StringStreamDecoder(_Counting):
             prefixed = len(tokens) >= 2 and _is_index(tokens[0]) and not _is_float(tokens[1])
         if prefixed:
             if len(tokens) < 2 or not _is_index(tokens[0]):
-                return self._resync(piece, tokens) or self._refuse(
-                    piece, f"string frame does not start with '<avatar index> <avatar name>': {piece[:40]!r}")
+                found = self._resync(piece, tokens)
+                if found is None:
+                    self._refuse(piece, f"string frame does not start with '<avatar index> <avatar name>': {piece[:40]!r}")
+                return found
             index, name, numbers = int(tokens[0]), tokens[1].decode("utf-8", errors="replace"), tokens[2:]
         try:
             values = np.array(numbers, dtype=np.float64)
         except ValueError:
-            bad = next((t for t in numbers if not _is_float(t)), b"?")
-            return self._resync(piece, tokens) or self._refuse(
-                piece, f"string frame of avatar {index} ({name!r}) holds a non-number {bad[:20]!r}")
+            found = self._resync(piece, tokens)
+            if found is None:
+                bad = next((t for t in numbers if not _is_float(t)), b"?")
+                self._refuse(piece, f"string frame of avatar {index} ({name!r}) holds a non-number {bad[:20]!r}")
+            return found
         return self._packet(index, name, values, piece, tokens, prefixed)
 
     def _packet(self, index: int, name: str, values: np.ndarray, piece: bytes | None, tokens: list[bytes], prefixed: bool) -> AxisPacket | None:

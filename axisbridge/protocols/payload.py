@@ -462,17 +462,18 @@ def _calc_from_payload(d: Mapping[str, Any], info: SkeletonInfo) -> CalcData:
         bones = tuple(f"bone{i + 1:02d}" for i in range(n))
     else:
         raise ProtocolError(f"{_where(d, 'bones')}: {n} bones, but the skeleton has {len(info.calc_bones)} calc bones and {info.skeleton.n_joints} joints")
-    arrays = []
+    arrays: dict[str, np.ndarray] = {}
     for key, width in _CALC_ARRAYS:
         arr = d[key]
         if not isinstance(arr, np.ndarray) or arr.shape != (n, width):
             raise ProtocolError(f"{_where(d, key)}: expected {n} x {width} float32 values (decode the payload first)")
-        arrays.append(_finite64(arr, d, key)[None])
+        arrays[key] = _finite64(arr, d, key)[None]
     contact = d.get("contact")
     contact_values = np.zeros(2) if contact is None or contact == [] else _floats(contact, 2, _where(d, "contact"))
     ft = info.frame_time if info.frame_time > 0 else DEFAULT_CALC_FRAME_TIME
     actor = d.get("actor", "")
-    return CalcData(bones, *arrays, contact_values.reshape(1, 2), ft, name=actor if type(actor) is str else "")
+    return CalcData(bones, arrays["X"], arrays["V"], arrays["Q"], arrays["A"], arrays["W"], contact_values.reshape(1, 2), ft,
+                    name=actor if type(actor) is str else "")
 
 
 def frame_from_payloads(
