@@ -388,10 +388,10 @@ class _Counting:
                     )
             else:
                 calc_layout(n, self.calc_bone_counts)
-            finite = np.isfinite(packet.values)
-            if not finite.all():
+            if not np.isfinite(packet.values).all():
+                k = int(np.argmin(np.isfinite(packet.values)))
                 raise ProtocolError(f"{packet.kind} packet of avatar {packet.avatar_index} ({packet.avatar_name!r}): value "
-                                    f"{int(np.argmin(finite))} is {packet.values[int(np.argmin(finite))]!r}, not a finite number")
+                                    f"{k} is {packet.values[k]!r}, not a finite number")
         except ProtocolError as err:
             self._bad(str(err))
             return False

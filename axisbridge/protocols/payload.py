@@ -305,10 +305,9 @@ def _floats(value: Any, width: int, where: str) -> np.ndarray:
     """A msgpack list of ``width`` numbers (a vector) as float64; ProtocolError unless all are finite."""
     if not isinstance(value, list) or len(value) != width or not all(type(v) in (int, float) for v in value):
         raise ProtocolError(f"{where}: expected a list of {width} numbers")
-    arr = np.array(value, dtype=np.float64)
-    if not np.isfinite(arr).all():
+    if not all(math.isfinite(v) for v in value):
         raise ProtocolError(f"{where}: holds a non-finite number")
-    return arr
+    return np.array(value, dtype=np.float64)
 
 
 _COMMON_INTS = (("seq", 0, None), ("frame", None, None), ("stamp_ns", 0, None), ("pub_ns", 0, None))
@@ -440,12 +439,11 @@ def skeleton_from_payload(d: Mapping[str, Any]) -> SkeletonInfo:
 
 
 def _finite64(arr: np.ndarray, d: Mapping[str, Any], key: str) -> np.ndarray:
-    """A decoded float32 array as float64; ProtocolError if it holds a NaN or an infinity."""
-    with np.errstate(invalid="ignore"):  # a signalling NaN from the wire; refused below
-        out = arr.astype(np.float64)
-    if not np.isfinite(out).all():
+    """A decoded float32 array as float64; ProtocolError if it holds a NaN or an infinity (checked first: a signalling
+    NaN from the wire would make the cast warn)."""
+    if not math.isfinite(np.add.reduce(arr, None, np.float64)):  # a float64 sum of float32 values overflows never
         raise ProtocolError(f"{_where(d, key)}: holds a value that is not a finite number")
-    return out
+    return arr.astype(np.float64)
 
 
 def _calc_from_payload(d: Mapping[str, Any], info: SkeletonInfo) -> CalcData:
@@ -462,18 +460,21 @@ def _calc_from_payload(d: Mapping[str, Any], info: SkeletonInfo) -> CalcData:
         bones = tuple(f"bone{i + 1:02d}" for i in range(n))
     else:
         raise ProtocolError(f"{_where(d, 'bones')}: {n} bones, but the skeleton has {len(info.calc_bones)} calc bones and {info.skeleton.n_joints} joints")
-    arrays: dict[str, np.ndarray] = {}
+    raw = []
     for key, width in _CALC_ARRAYS:
         arr = d[key]
         if not isinstance(arr, np.ndarray) or arr.shape != (n, width):
             raise ProtocolError(f"{_where(d, key)}: expected {n} x {width} float32 values (decode the payload first)")
-        arrays[key] = _finite64(arr, d, key)[None]
+        raw.append(arr)
+    if not math.isfinite(np.add.reduce(np.concatenate(raw, axis=1), None, np.float64)):  # one check for all five
+        for (key, _width), arr in zip(_CALC_ARRAYS, raw):
+            _finite64(arr, d, key)  # names the first field that is not finite
+    x, v, q, a, w = (arr.astype(np.float64)[None] for arr in raw)
     contact = d.get("contact")
-    contact_values = np.zeros(2) if contact is None or contact == [] else _floats(contact, 2, _where(d, "contact"))
+    contact_values = np.zeros(2) if contact is None or contact == [] else _floats(contact, 2, "field 'contact'")
     ft = info.frame_time if info.frame_time > 0 else DEFAULT_CALC_FRAME_TIME
     actor = d.get("actor", "")
-    return CalcData(bones, arrays["X"], arrays["V"], arrays["Q"], arrays["A"], arrays["W"], contact_values.reshape(1, 2), ft,
-                    name=actor if type(actor) is str else "")
+    return CalcData(bones, x, v, q, a, w, contact_values.reshape(1, 2), ft, name=actor if type(actor) is str else "")
 
 
 def frame_from_payloads(

@@ -316,8 +316,12 @@ def _decode_records(body: bytes, count: int, offset: int) -> list[SensorRecord]:
         # the common case: every record has the same fields -> one numpy view
         arr = np.frombuffer(body, dtype=_RECORD_DTYPES[first_flags], count=count, offset=HEADER_SIZE)
         if np.all(arr["flags"] == first_flags):
-            with np.errstate(invalid="ignore"):  # a signalling NaN on the wire; refused just below
-                floats = arr["v"].astype(np.float64)
+            v = arr["v"]
+            if np.isfinite(v).all():
+                floats = v.astype(np.float64)
+            else:  # refused by _build_records; a signalling NaN from the wire must not make the cast warn
+                with np.errstate(invalid="ignore"):
+                    floats = v.astype(np.float64)
             ids = arr["id"].tolist()
             layout = [first_flags] * count
             return _build_records(floats, ids, layout, offset)
