@@ -27,7 +27,11 @@ What is *not* known, and how this module copes:
   frames. axisbridge only captures and records them (``hub+udp``, ``hub+usb``).
 
 :class:`HubFrameDecoder` resynchronises on 0xFD after damage and counts
-faults, never raising for the bytes it is fed.
+faults, never raising for the bytes it is fed, in time linear in them: the
+possible frame ends are indexed once per read, and a
+:class:`~axisbridge.protocols.crc.Crc8` check (what ``make_crc8`` returns)
+matches a start to its end by key instead of computing a CRC per candidate.
+Any other ``crc_check`` callable is called once per candidate end.
 """
 
 from __future__ import annotations
