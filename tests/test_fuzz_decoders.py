@@ -56,6 +56,7 @@ from axisbridge.skeleton import Skeleton
 from axisbridge.take import CalcData, Take
 
 SKEL = axis_neuron_skeleton(name="alice")
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")  # a decoder must not warn about hostile input either
 FAST = settings(max_examples=120, deadline=5000, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 SLOW = settings(max_examples=40, deadline=10000, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 

@@ -36,6 +36,7 @@ from axisbridge.take import Take
 from axisbridge_simulator import AxisNeuronSimulator
 
 SKEL = axis_neuron_skeleton(name="alice")
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")  # a decoder must not warn about hostile input either
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -441,7 +441,7 @@ def skeleton_from_payload(d: Mapping[str, Any]) -> SkeletonInfo:
 def _finite64(arr: np.ndarray, d: Mapping[str, Any], key: str) -> np.ndarray:
     """A decoded float32 array as float64; ProtocolError if it holds a NaN or an infinity (checked first: a signalling
     NaN from the wire would make the cast warn)."""
-    if not math.isfinite(np.add.reduce(arr, None, np.float64)):  # a float64 sum of float32 values overflows never
+    if not np.isfinite(arr).all():
         raise ProtocolError(f"{_where(d, key)}: holds a value that is not a finite number")
     return arr.astype(np.float64)
 
@@ -466,7 +466,7 @@ def _calc_from_payload(d: Mapping[str, Any], info: SkeletonInfo) -> CalcData:
         if not isinstance(arr, np.ndarray) or arr.shape != (n, width):
             raise ProtocolError(f"{_where(d, key)}: expected {n} x {width} float32 values (decode the payload first)")
         raw.append(arr)
-    if not math.isfinite(np.add.reduce(np.concatenate(raw, axis=1), None, np.float64)):  # one check for all five
+    if not np.isfinite(np.concatenate(raw, axis=1)).all():  # one check for all five
         for (key, _width), arr in zip(_CALC_ARRAYS, raw):
             _finite64(arr, d, key)  # names the first field that is not finite
     x, v, q, a, w = (arr.astype(np.float64)[None] for arr in raw)
