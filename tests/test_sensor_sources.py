@@ -67,7 +67,7 @@ async def test_udp_source_solves_simulated_packets() -> None:
     assert seqs == sorted(seqs) and seqs[0] >= int(1.5 * 120) - 1
     assert all(f.actor == "suit" and f.values is not None and f.calc is not None for f in frames)
     stats = src.stats()
-    assert stats["solver"] == "tracking" and stats["packets"] >= seqs[-1] and stats["crc_errors"] == 0
+    assert stats["solver"] == "tracking" and stats["packets"] + stats["unlocked_packets"] >= seqs[-1] and stats["crc_errors"] == 0
 
 
 async def test_serial_source_over_a_real_pseudo_terminal() -> None:

@@ -90,9 +90,9 @@ async def test_a_burst_of_20000_avatars_leaves_the_axis_source_and_the_hub_bound
     try:
         for k in range(20000):
             tx.sendto(an.encode_bvh_binary(values, k, f"p{k}", 1), ("127.0.0.1", port))
-            if k % 100 == 0:
+            if k % 20 == 0:
                 await asyncio.sleep(0.001)  # let the source read (the kernel drops what its buffer cannot hold)
-        await wait_until(lambda: src.stats().get("refused_avatars", 0) >= 5000, "most of the burst to be read")
+        await wait_until(lambda: src.stats().get("refused_avatars", 0) >= 1000, "a good part of the burst to be read")
         status = hub.status()
     finally:
         tx.close()

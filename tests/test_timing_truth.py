@@ -286,7 +286,7 @@ async def test_non_finite_frames_never_reach_a_sink_and_restart_the_derivatives(
         down.close(0)
         ctx.term()
     seen = {m["frame"] - 100: m for m in got}
-    assert not set(bad) & set(seen) and stats["nonfinite_frames"] == len(bad)
+    assert not set(bad) & set(seen) and stats.get("bad_frames", 0) + stats.get("bad_messages", 0) == len(bad)
     for m in got:
         for key in ("X", "V", "Q", "A", "W"):
             assert np.isfinite(m[key]).all()
@@ -332,3 +332,25 @@ def test_the_sensor_solver_takes_v_over_the_true_step_and_breaks_where_it_cannot
     assert after_one.epoch == before_one.epoch and after_one.t - before_one.t == pytest.approx(2 / 120, abs=2e-6)
     after_many = next(f for f in frames if f.frame >= lost_many + solver.max_gap + 5)
     assert after_many.epoch == by_seq[lost_many - 1].epoch + 1 and not np.any(after_many.calc.V)  # type: ignore[union-attr]
+
+
+def test_a_frame_whose_computed_calc_overflows_is_dropped_counted_and_the_next_one_restarts() -> None:
+    """Finite input whose calc is not publishable (a hostile 1e-300 s step: V beyond float32) never reaches a sink."""
+    from axisbridge.hub.pipeline import Pipeline
+
+    take = ab.load(demo_path()).slice(0, 8)
+    pipe = Pipeline()
+    errors, frames = [], []
+    for i in range(take.n_frames):
+        values = take.motion[i].copy()
+        values[:3] = take.motion[0, :3]  # the root stays put (no jump), the limbs move
+        f = Frame("a", take.skeleton, i, i * 1e-300, 0, values, frame_time=take.frame_time)
+        errors.append(pipe.process_many([f])[0])
+        frames.append(f)
+    # frame 0 starts a history (V = 0); each next one's V is beyond float32: dropped, and the one after restarts
+    assert [type(e).__name__ if e else None for e in errors] == [None, "NonFiniteFrameError"] * 4
+    kept = frames[::2]
+    assert all(f.calc is None for f in frames[1::2])
+    assert [f.epoch for f in kept] == [0, 1, 2, 3] and all(not np.any(f.calc.V) for f in kept)  # type: ignore[union-attr]
+    for f in kept:
+        assert np.all(np.abs(f.calc.X) < 100)  # type: ignore[union-attr]  # the origin and the floor survived the drops

@@ -56,7 +56,14 @@ def _vec(a: Any, n: int = 3) -> str:
 
 
 def summarize(topic: str, d: dict[str, Any], received_ns: int | None = None) -> str:
-    """The one-line summary ``listen`` prints for a decoded payload."""
+    """The one-line summary ``listen`` prints for a decoded payload (a field of the wrong type is named, not raised)."""
+    try:
+        return _summary(topic, d, received_ns)
+    except (TypeError, ValueError, KeyError, IndexError, AttributeError, OverflowError) as err:
+        return f"{topic} seq={d.get('seq')!r:.20} malformed payload ({type(err).__name__}: {str(err)[:80]})"
+
+
+def _summary(topic: str, d: dict[str, Any], received_ns: int | None) -> str:
     kind = pl.topic_kind(topic)
     head = f"{topic} seq={d.get('seq')} frame={d.get('frame')} t={float(d.get('t', 0.0)):.3f}"
     if kind == "skeleton":

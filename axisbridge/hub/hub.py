@@ -407,6 +407,10 @@ class Hub:
                 batch.append(ingest.get_nowait())
             try:
                 self._process_batch(batch)
+            except Exception as fault:  # no frame may stop the pipeline: count, log, go on
+                for slot, _frame in batch:
+                    slot.source.count("bad_frames")
+                self._ratelog("batch", "%d frame(s) not published: %s: %s", len(batch), type(fault).__name__, fault, exc_info=fault)
             finally:
                 for _ in batch:
                     ingest.task_done()
@@ -464,7 +468,7 @@ class Hub:
             next_seq[f.actor] = (seq[0] + 1, seq[1] + 1)
         try:
             bodies = payload.encode_frames(frames, seqs)
-        except (AxisBridgeError, ValueError, TypeError):
+        except (AxisBridgeError, ValueError, TypeError, OverflowError):
             return None
         return [(sb, sc, b, c) for (sb, sc), (b, c) in zip(seqs, bodies)]
 
@@ -502,7 +506,7 @@ class Hub:
                 bvh, calc = payload.encode_bvh(frame, actor.seq_bvh), payload.encode_calc(frame, actor.seq_calc)
             messages.append(Message(actor.topic_bvh, bvh, stamp))
             messages.append(Message(actor.topic_calc, calc, stamp))
-        except (AxisBridgeError, ValueError, TypeError) as err:
+        except (AxisBridgeError, ValueError, TypeError, OverflowError) as err:
             slot.source.count("bad_frames")
             self._ratelog(f"frame:{slot.name}", "source %s: frame skipped: %s", slot.name, err)
             return None
@@ -597,7 +601,7 @@ class Hub:
         extra = {"sinks": st["sinks"], "source_stats": st["source_stats"], "ingest_dropped": st["ingest_dropped"], "breaks": st["breaks"]}
         try:
             body = payload.encode_status(self._status_seq, stamp, st["fps"], st["dropped"], st["sources"], extra)
-        except (AxisBridgeError, ValueError, TypeError) as err:
+        except Exception as err:  # a stats value that does not encode: this tick is lost, the hub goes on
             self._ratelog("status", "status message not encoded: %s", err)
             return st
         self._status_seq += 1

@@ -21,7 +21,8 @@ across it) and the published ``Frame.epoch`` increases; between breaks each
 derivative takes the actual step between the frames' ``t``. A frame holding
 a NaN or an infinity, read or computed, is dropped
 (:class:`~axisbridge.errors.NonFiniteFrameError`, counted per source by the
-hub) and never reaches a sink.
+hub) and never reaches a sink; so is one with a value beyond float32's range
+(the payloads' number type).
 
 Frames are processed in batches (:meth:`Pipeline.process_many`): the frames of
 all actors that share a skeleton are converted in one vectorised call, so 8
@@ -80,8 +81,17 @@ class _Stream:
     broken: str | None = None  # why the next frame breaks the stream (a dropped frame, a new skeleton)
 
 
+F32_MAX = float(np.finfo(np.float32).max)
+"""The payloads carry float32: a value beyond this (or NaN, or infinite) is not publishable."""
+
+
+def _publishable(values: np.ndarray) -> bool:
+    """True when every value is finite and fits a float32 (NaN fails the comparison too)."""
+    return bool((np.abs(values) <= F32_MAX).all())
+
+
 def _finite_calc(calc: CalcData) -> bool:
-    return all(bool(np.isfinite(getattr(calc, key)).all()) for key in _CALC_KEYS)
+    return all(_publishable(getattr(calc, key)) for key in _CALC_KEYS)
 
 
 class Pipeline:
@@ -171,7 +181,7 @@ class Pipeline:
             elif calc is None:
                 errors[i] = SkeletonMismatchError(f"actor {frame.actor!r} frame {frame.frame}: the frame has neither BVH values nor calc data")
                 continue
-            if not (np.isfinite(frame.t) and (values is None or np.isfinite(values).all()) and (calc is None or _finite_calc(calc))):
+            if not (np.isfinite(frame.t) and (values is None or _publishable(values)) and (calc is None or _finite_calc(calc))):
                 errors[i] = self._drop(frame, "its input")
                 continue
             skeleton = self._canonical(frame.skeleton)
@@ -182,6 +192,13 @@ class Pipeline:
                 to_calc.setdefault(skeleton, []).append(i)
             else:
                 to_bvh.setdefault(skeleton, []).append(i)
+        with np.errstate(all="ignore"):  # a huge input overflows to inf: found below, dropped, counted
+            self._convert(frames, errors, steps, to_calc, to_bvh)
+        return errors
+
+    def _convert(self, frames: Sequence[Frame], errors: list[AxisBridgeError | None], steps: dict[int, tuple[float, bool]],
+                 to_calc: dict[Skeleton, list[int]], to_bvh: dict[Skeleton, list[int]]) -> None:
+        """Compute the missing halves (see :meth:`process_many`)."""
         for skeleton, idx in to_calc.items():
             conv = self.converter(skeleton)
             for batch in _rounds(frames, idx):
@@ -201,10 +218,9 @@ class Pipeline:
             self._fill_values(skeleton, [frames[i] for i in idx], errors, idx)
             for i in idx:
                 f = frames[i]
-                if errors[i] is None and not np.isfinite(f.values).all():  # type: ignore[arg-type]
+                if errors[i] is None and not _publishable(f.values):  # type: ignore[arg-type]
                     f.values = None
                     errors[i] = self._drop(f, "the BVH values solved from it")
-        return errors
 
     def _frame_time(self, frame: Frame) -> float:
         ft = frame.frame_time

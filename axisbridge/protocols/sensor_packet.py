@@ -307,7 +307,8 @@ def _decode_records(body: bytes, count: int, offset: int) -> list[SensorRecord]:
         if end != HEADER_SIZE:
             raise SensorPacketError(f"{end - HEADER_SIZE} bytes follow a header that announces 0 records", offset)
         return []
-    first_flags = body[HEADER_SIZE + 1]
+    # the flags of record 0 (-1 when the packet ends inside its header: the walk below reports it)
+    first_flags = body[HEADER_SIZE + 1] if end >= HEADER_SIZE + 2 else -1
     floats: np.ndarray
     ids: list[int]
     layout: list[int]
@@ -315,7 +316,12 @@ def _decode_records(body: bytes, count: int, offset: int) -> list[SensorRecord]:
         # the common case: every record has the same fields -> one numpy view
         arr = np.frombuffer(body, dtype=_RECORD_DTYPES[first_flags], count=count, offset=HEADER_SIZE)
         if np.all(arr["flags"] == first_flags):
-            floats = arr["v"].astype(np.float64)
+            v = arr["v"]
+            if np.isfinite(v).all():
+                floats = v.astype(np.float64)
+            else:  # refused by _build_records; a signalling NaN from the wire must not make the cast warn
+                with np.errstate(invalid="ignore"):
+                    floats = v.astype(np.float64)
             ids = arr["id"].tolist()
             layout = [first_flags] * count
             return _build_records(floats, ids, layout, offset)

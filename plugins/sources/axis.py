@@ -160,7 +160,8 @@ class _AxisSource(Source):
         self._meter_actor: str | None = None  # the avatar whose frame numbers are measured
         self._held: list[Frame] = []  # frames received while the rate is measured
         self.epoch = 0
-        """The stream's continuity counter: +1 at every new connection (``Frame.epoch``)."""
+        """The stream's continuity counter: +1 at every new connection and after damaged bytes (``Frame.epoch``)."""
+        self._faults_seen = 0  # the decoder's bad packets + skipped bytes when frames were last made
         self.arrival_hz: float | None = None
         """The frame rate measured from the arrivals (None before)."""
 
@@ -240,6 +241,10 @@ class _AxisSource(Source):
         return Frame(actor, skeleton, index, t, stamp_ns, calc=calc, raw=raw, frame_time=ft, epoch=self.epoch)
 
     def _frames_of(self, packets: list[AxisPacket], stamp_ns: int) -> list[Frame]:
+        faults = self.decoder.bad_packets + self.decoder.skipped_bytes
+        if faults != self._faults_seen:  # damage on the wire: what follows starts new derivatives
+            self._faults_seen = faults
+            self.epoch += 1
         out = []
         for p in packets:
             frame = self.to_frame(p, stamp_ns)

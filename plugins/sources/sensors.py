@@ -11,7 +11,7 @@ Each wraps a transport of :mod:`axisbridge.sensors.transport` and a
 template), ``actor`` (default "sensors"), ``calibrate_seconds`` (how long
 the subject holds the still T-pose that calibrates, default 2),
 ``facing_deg`` (the T-pose facing), ``hub_id`` (only this hub's packets;
--1 takes the first hub heard), ``magnetometer`` (default true: 9D for
+-1 takes the first hub that sends :data:`HUB_LOCK_PACKETS` packets in sequence), ``magnetometer`` (default true: 9D for
 modules that send one), ``calibration_poses`` (default true: the poses
 after the T-pose refine the calibration, docs/solver.md). No frames come out until the first
 calibration; ``stats()`` reports the transport's state and counters and the
@@ -32,7 +32,7 @@ from axisbridge.hub.frame import Frame
 from axisbridge.hub.plugin import Option, Source, SourceState, host_port, split_uri
 from axisbridge.net.allow import SenderAllowList
 from axisbridge.net.listen import bound_uri
-from axisbridge.protocols.sensor_packet import RATE_HZ
+from axisbridge.protocols.sensor_packet import RATE_HZ, SensorPacket, sequence_delta
 from axisbridge.sensors.transport import PacketTransport, SerialTransport, UdpTransport
 from axisbridge.skeleton import Skeleton
 from axisbridge.solver.body import BodySolver
@@ -43,12 +43,15 @@ __all__ = ["SerialSensorSource", "UsbSensorSource", "UdpSensorSource", "SensorSo
 
 log = logging.getLogger(__name__)
 
+HUB_LOCK_PACKETS = 12
+"""With ``hub_id`` -1, the packets in sequence (0.1 s at 120 Hz) a hub sends before the source takes it."""
+
 _COMMON: dict[str, Option] = {
     "skeleton": Option(str, "", "avatar BVH file giving offsets and channel layout (default: the Axis Neuron template)"),
     "actor": Option(str, "sensors", "actor name of the frames"),
     "calibrate_seconds": Option(float, 2.0, "seconds of still T-pose that trigger a calibration", minimum=0.1),
     "facing_deg": Option(float, 0.0, "facing in the T-pose, degrees about the vertical from the avatar's rest facing (+Z)"),
-    "hub_id": Option(int, -1, "take packets of this hub id only (-1: the first hub heard)", minimum=-1),
+    "hub_id": Option(int, -1, "take packets of this hub id only (-1: the first hub that sends 12 packets in sequence)", minimum=-1),
     "rate_hz": Option(float, RATE_HZ, "the hub's sample rate (Hz)", minimum=1.0),
     "magnetometer": Option(bool, True, "fuse the modules' magnetometer when the records carry one (9D); false: 6D"),
     "calibration_poses": Option(bool, True, "refine the calibration from the still poses held after the T-pose "
@@ -80,6 +83,7 @@ class SensorSource(Source):
         self._transport: PacketTransport | None = None
         self._transport_closed = False
         self._link_before: dict[str, int] = {}  # counters of transports closed before a restart
+        self._candidates: dict[int, tuple[int, int]] = {}  # hub_id -1: per hub heard, (last sequence, packets in sequence)
         self.name = self.describe()
 
     def describe(self) -> str:
@@ -119,9 +123,9 @@ class SensorSource(Source):
         self.state = SourceState.WAITING
         solver = self.solver
         async for packet in transport.packets():
-            if self.hub_id < 0:
-                self.hub_id = packet.hub_id
-            elif packet.hub_id != self.hub_id:
+            if self.hub_id < 0 and not self._lock(packet):
+                continue
+            if packet.hub_id != self.hub_id:
                 self.count("other_hub_packets")
                 continue
             frame = solver.push(packet, time.time_ns())
@@ -131,6 +135,25 @@ class SensorSource(Source):
             self.state = SourceState.STREAMING
             yield frame
         self.state = SourceState.FINISHED if transport.state != SourceState.FAILED else SourceState.FAILED
+
+    def _lock(self, packet: SensorPacket) -> bool:
+        """With ``hub_id`` -1: True once a hub has sent :data:`HUB_LOCK_PACKETS` packets in sequence, which it then takes.
+
+        One stray packet (a stranger's, a forged one) cannot lock the real hub out.
+        """
+        runs = self._candidates
+        last, run = runs.get(packet.hub_id, (None, 0))
+        run = run + 1 if last is not None and sequence_delta(last, packet.sequence) == 0 else 1
+        if len(runs) >= 16 and packet.hub_id not in runs:
+            runs.clear()
+        runs[packet.hub_id] = (packet.sequence, run)
+        if run < HUB_LOCK_PACKETS:
+            self.count("unlocked_packets")
+            return False
+        self.hub_id = packet.hub_id
+        runs.clear()
+        log.info("%s: taking the packets of hub %d", self.name, self.hub_id)
+        return True
 
     async def close(self) -> None:
         if self._transport is not None:
