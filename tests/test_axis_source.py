@@ -8,8 +8,8 @@ split packets, garbage, wrong counts, dropped connections.
 from __future__ import annotations
 
 import asyncio
-import logging
 import contextlib
+import logging
 import re
 import socket
 from collections.abc import AsyncIterator, Awaitable, Callable
@@ -25,7 +25,7 @@ from axisbridge.hub.plugin import SourceState
 from axisbridge.hub.registry import source_from_uri
 from axisbridge.presets import CALC_BONES_21, CALC_BONES_59, axis_neuron_skeleton
 from axisbridge.protocols import axis_neuron as an
-from axisbridge_plugins.sources.axis import DEFAULT_FRAME_TIME, AxisTcpSource, AxisUdpSource
+from axisbridge_plugins.sources.axis import AxisTcpSource, AxisUdpSource
 
 TIMEOUT = 20.0
 
