@@ -17,12 +17,15 @@ __all__ = [
     "CalcFormatError",
     "CsvFormatError",
     "RecordingError",
+    "RecordingWriteError",
     "ProtocolError",
     "SensorPacketError",
     "ConfigError",
     "PluginError",
     "UnknownPluginError",
     "UsageError",
+    "OutputExistsError",
+    "FileConflictError",
     "SkeletonMismatchError",
     "ComparisonError",
     "MissingDependencyError",
@@ -66,7 +69,28 @@ class CsvFormatError(FormatError):
 
 
 class RecordingError(FormatError):
-    """An MCAP recording that cannot be read or does not hold axisbridge topics."""
+    """An MCAP recording that cannot be read or does not hold axisbridge topics.
+
+    ``offset`` is the byte offset of the fault in the file when known; the
+    message then ends with ``at byte N``.
+    """
+
+    def __init__(self, message: str, path: str | PathLike[str] | None = None, offset: int | None = None) -> None:
+        self.offset = offset
+        super().__init__(message if offset is None else f"{message} at byte {offset}", path)
+
+
+class RecordingWriteError(AxisBridgeError, OSError):
+    """Writing a recording failed (a full disk, a file size limit): the file was closed with what was written before.
+
+    ``path`` is the recording, ``kept`` the messages the closed file holds,
+    ``lost`` those handed to the writer that it does not, ``cause`` the
+    :class:`OSError` of the failed write. ``str(err)`` says all four in one line.
+    """
+
+    def __init__(self, message: str, path: str, kept: int, lost: int, cause: OSError) -> None:
+        self.path, self.kept, self.lost, self.cause = path, kept, lost, cause
+        super().__init__(message)
 
 
 class UnsupportedFormatError(AxisBridgeError, ValueError):
@@ -124,6 +148,18 @@ class UsageError(ConfigError):
     """A bad command-line argument: a source or sink URI, one of its options, a file name. The CLI exits 2.
 
     The same mistake in a config file is a :class:`ConfigError` (the file is wrong, not the command line: exit 1).
+    """
+
+
+class OutputExistsError(UsageError, FileExistsError):
+    """A file a command would write already exists and replacing it was not asked for (``--overwrite``,
+    a plugin's ``overwrite`` option). The CLI exits 2, whether the file was named on the command line or in a config.
+    """
+
+
+class FileConflictError(UsageError):
+    """A run in which one plugin would write a file that another reads or writes (``replay:x.mcap`` into
+    ``record:x.mcap``). Refused before anything starts, ``--overwrite`` or not; the CLI exits 2.
     """
 
 

@@ -135,12 +135,15 @@ def plot(
     skeleton: Skeleton | None = None,
     title: str | None = None,
     dpi: int = 110,
+    overwrite: bool = True,
 ) -> Figure:
     """Plot ``quantities`` x ``bones`` against time (s); save a PNG to ``out`` when given.
 
     ``bones`` None or empty: the root joint (or the first calc bone).
     ``start``/``end``: seconds from the first frame. ``skeleton``: the avatar
     for calc data -> rotation/position (default the Axis Neuron template).
+    ``out``'s suffix picks the image format; ``overwrite`` False refuses an
+    ``out`` that exists (:class:`~axisbridge.errors.OutputExistsError`).
     """
     plt = _pyplot()
     bad = [q for q in quantities if q not in QUANTITIES]
@@ -177,7 +180,10 @@ def plot(
     fig.suptitle(title or obj.name or "", fontsize=11)
     fig.tight_layout()
     if out is not None:
-        fig.savefig(out, dpi=dpi)
+        from axisbridge.formats._files import create
+
+        with create(out, "wb", overwrite) as fh:
+            fig.savefig(fh, dpi=dpi, format=Path(out).suffix.lstrip(".").lower() or None)
         plt.close(fig)
     return fig
 
@@ -191,12 +197,13 @@ def plot_file(
     end: float | None = None,
     skeleton: str | os.PathLike[str] | Skeleton | None = None,
     frame_time: float | None = None,
+    overwrite: bool = True,
 ) -> Path:
-    """Read ``path`` (.bvh, .calc, .mcap) and write the plot to ``out`` (PNG); returns ``out``."""
+    """Read ``path`` (.bvh, .calc, .mcap) and write the plot to ``out`` (PNG; ``overwrite`` as :func:`plot`); returns ``out``."""
     from axisbridge.formats import load, load_calc, resolve_skeleton
 
     _pyplot()  # fail early, before reading, when matplotlib is missing
     path = Path(path)
     obj: Take | CalcData = load_calc(path, frame_time=frame_time) if path.suffix.lower() == ".calc" else load(path, frame_time=frame_time)
-    plot(obj, bones, quantities, out, start, end, resolve_skeleton(skeleton), title=path.name)
+    plot(obj, bones, quantities, out, start, end, resolve_skeleton(skeleton), title=path.name, overwrite=overwrite)
     return Path(out)

@@ -6,6 +6,8 @@
 * -> CSV: channel values, or with ``--world`` global positions (cm) and
   rotations; a calc input without ``--world`` gives the calc columns.
 * ``--rotation-order`` re-expresses BVH output in another Euler order (same pose).
+
+An existing OUT is replaced only with ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from axisbridge.cli import description, existing_file, positive_float
+from axisbridge.cli.outputs import add_overwrite, new_output
 from axisbridge.cli.progress import Progress
 from axisbridge.errors import UnsupportedFormatError
 from axisbridge.skeleton import Skeleton
@@ -51,6 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser.add_argument("--bones", type=int, choices=(21, 59), help="calc output: 21 body segments or 59 with fingers (Axis skeletons)")
     parser.add_argument("--precision", type=int, choices=range(10), metavar="N", help="decimals to write (default: exact, the input's own precision)")
     parser.add_argument("--actor", help="which actor of an .mcap recording")
+    add_overwrite(parser, "OUT")
     parser.set_defaults(func=run)
     return parser
 
@@ -61,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
         if path.suffix.lower() not in allowed:
             args.command_parser.error(f"{role} {path}: unsupported suffix {path.suffix or '(none)'!r}; use one of {', '.join(allowed)}")
     existing_file(args.input, "IN")
+    new_output(args.output, args.overwrite)
     frames = convert(
         src,
         dst,
@@ -71,6 +76,7 @@ def run(args: argparse.Namespace) -> int:
         bones=args.bones,
         precision=args.precision,
         actor=args.actor,
+        overwrite=args.overwrite,
     )
     print(f"wrote {dst} ({frames} frames)")
     return 0
@@ -87,8 +93,12 @@ def convert(
     bones: int | None = None,
     precision: int | None = None,
     actor: str | None = None,
+    overwrite: bool = True,
 ) -> int:
-    """Convert ``src`` to ``dst`` (see the module notes); returns the frame count written."""
+    """Convert ``src`` to ``dst`` (see the module notes); returns the frame count written.
+
+    ``overwrite`` False refuses a ``dst`` that exists (:class:`~axisbridge.errors.OutputExistsError`).
+    """
     from axisbridge.formats import load, load_calc, resolve_skeleton, save
     from axisbridge.presets import calc_bones_for
 
@@ -118,7 +128,7 @@ def convert(
         elif isinstance(obj, Take) and order is not None:
             obj = reorder_rotations(obj, order)
         bar.set_stage("writing", obj.n_frames)
-        save(obj, dst, world=world, precision=precision, progress=bar.update)
+        save(obj, dst, world=world, precision=precision, progress=bar.update, overwrite=overwrite)
         return obj.n_frames
 
 

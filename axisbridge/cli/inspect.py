@@ -4,12 +4,15 @@ BVH and MCAP: joints, channels, rotation order(s), End Sites, then ranges of
 the position channels (cm) and rotation channels (degrees) per axis. Calc:
 bones, metadata keys, ranges of X (m), V (m/s), Q, A (g), W (rad/s) per
 component and of foot contact. ``--json`` prints the same as one JSON object;
-``--tree`` adds the joint hierarchy.
+``--tree`` adds the joint hierarchy. For a recording a ``damage`` line
+counts the damaged chunks and spans that were skipped (each also a warning
+naming its byte offset) and says where a recording cut short ends.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from collections import Counter
 from pathlib import Path
@@ -42,8 +45,18 @@ def run(args: argparse.Namespace) -> int:
     if path.suffix.lower() not in READ_SUFFIXES or path.suffix.lower() == ".csv":
         args.command_parser.error(f"FILE {path}: unsupported suffix {path.suffix or '(none)'!r}; use .bvh, .calc or .mcap")
     existing_file(args.file)
-    obj: Take | CalcData = load_calc(path, frame_time=args.frame_time) if path.suffix.lower() == ".calc" else load(path, actor=args.actor)
+    report = None
+    obj: Take | CalcData
+    if path.suffix.lower() == ".mcap":
+        from axisbridge.formats.mcap import ReadReport, load_mcap
+
+        report = ReadReport()
+        obj = load_mcap(path, actor=args.actor, report=report)
+    else:
+        obj = load_calc(path, frame_time=args.frame_time) if path.suffix.lower() == ".calc" else load(path, actor=args.actor)
     info = describe(obj, path, frame_time_given=args.frame_time is not None)
+    if report is not None:
+        info["damage"] = dataclasses.asdict(report)
     if args.json:
         print(json.dumps(info, indent=2))
     else:
@@ -103,6 +116,20 @@ def describe(obj: Take | CalcData, path: Path | None = None, frame_time_given: b
     return info
 
 
+def _damage(d: dict[str, Any]) -> str:
+    """The damage line of a recording: what the reader skipped, or none."""
+    parts = []
+    if d["damaged_chunks"] or d["damaged_spans"]:
+        chunks, spans = d["damaged_chunks"], d["damaged_spans"]
+        parts.append(f"{chunks} damaged chunk{'s' * (chunks != 1)} and {spans} damaged span{'s' * (spans != 1)} skipped "
+                     f"({d['skipped_bytes']} bytes)")
+    if d["skipped_messages"]:
+        parts.append(f"{d['skipped_messages']} messages skipped")
+    if d["truncated_at"] is not None:
+        parts.append(f"cut short at byte {d['truncated_at']}")
+    return "; ".join(parts) or "none"
+
+
 def _fmt_range(r: list[float] | None) -> str:
     return "-" if r is None else f"{r[0]:.4g} .. {r[1]:.4g}"
 
@@ -125,6 +152,8 @@ def _text(info: dict[str, Any], tree: bool = False) -> str:
     out.append(f"frames:     {info['frames']}")
     out.append(f"frame time: {info['frame_time_s']:.6g} s ({info['fps']:.4g} fps){ft_note}")
     out.append(f"duration:   {info['duration_s']:.3f} s")
+    if "damage" in info:
+        out.append(f"damage:     {_damage(info['damage'])}")
     out.append("ranges:")
     if info["format"] == "bvh":
         for key, label in (("position_cm", "positions (cm)"), ("rotation_deg", "rotations (deg)")):

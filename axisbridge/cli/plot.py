@@ -3,7 +3,8 @@
 One panel per quantity and bone, against time in seconds. Quantities:
 rotation (deg, local), position (cm, global BVH axes), X (m, N-E-D),
 V (m/s, N-E-D), Q (s x y z, global), A (g, sensor axes), W (rad/s, sensor
-axes). Needs matplotlib: pip install 'axisbridge[plot]'.
+axes). Needs matplotlib: pip install 'axisbridge[plot]'. An existing image
+is replaced only with ``--overwrite``.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import argparse
 from pathlib import Path
 
 from axisbridge.cli import description, existing_file, positive_float
+from axisbridge.cli.outputs import add_overwrite, new_output
 
 __all__ = ["register", "run"]
 
@@ -53,6 +55,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser.add_argument("--end", type=_seconds, metavar="S", help="last second to plot")
     parser.add_argument("--skeleton", metavar="AVATAR.bvh", help="avatar for a calc file's rotation/position (default: Axis Neuron template)")
     parser.add_argument("--frame-time", type=positive_float, metavar="S", help="seconds per frame for a calc file (default 1/120)")
+    add_overwrite(parser, "the --out image")
     parser.set_defaults(func=run)
     return parser
 
@@ -79,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(path.stem + ".png")
     if out.suffix.lower() not in PLOT_SUFFIXES:
         args.command_parser.error(f"--out {out}: unsupported suffix {out.suffix or '(none)'!r}; use {', '.join(PLOT_SUFFIXES)}")
-    plot_file(path, bones, quantities, out, args.start, args.end, skeleton=args.skeleton, frame_time=args.frame_time)
+    new_output(out, args.overwrite)
+    plot_file(path, bones, quantities, out, args.start, args.end, skeleton=args.skeleton, frame_time=args.frame_time, overwrite=args.overwrite)
     print(f"wrote {out}")
     return 0

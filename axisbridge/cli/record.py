@@ -1,7 +1,9 @@
-"""``axisbridge record OUT.mcap [--source URI]... [--duration S]``.
+"""``axisbridge record OUT.mcap [--overwrite] [--source URI]... [--duration S]``.
 
 ``serve`` with one record sink; with no ``--source`` it records the
-embedded default (the demo take in a loop).
+embedded default (the demo take in a loop). An existing OUT.mcap is replaced
+only with ``--overwrite``; a full disk closes the recording with what it
+holds and exits 1.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import argparse
 from typing import Any
 
 from axisbridge.cli import as_usage_error
+from axisbridge.cli.outputs import add_overwrite
 from axisbridge.cli.serve import add_duration, add_source_uris, resolve, run_hub, with_cli_options
 from axisbridge.errors import ConfigError
 from axisbridge.hub.registry import load_sink
@@ -23,7 +26,8 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
         description="Record every topic (skeleton, bvh, calc, status) to OUT.mcap until Ctrl-C, SIGTERM or --duration; "
         "with no --source, the embedded default (the demo take).",
     )
-    p.add_argument("out", metavar="OUT.mcap", help="the MCAP file to write")
+    p.add_argument("out", metavar="OUT.mcap", help="the MCAP file to write (an existing one only with --overwrite)")
+    add_overwrite(p, "OUT.mcap")
     add_source_uris(p)
     add_duration(p)
     p.set_defaults(func=_record)
@@ -32,8 +36,9 @@ def register(subparsers: Any) -> argparse.ArgumentParser:
 
 def _record(args: argparse.Namespace) -> int:
     try:
-        sink = load_sink("record").from_options({"path": args.out})
+        sink = load_sink("record").from_options({"path": args.out, "overwrite": args.overwrite})
     except ConfigError as err:  # the plugin's "path" is the positional argument here
         raise as_usage_error(err, {"path": "OUT.mcap"}) from None
     sources, sinks, hub = resolve(None, args.source, (), sinks=[sink])  # type: ignore[list-item]
-    return run_hub(sources, sinks, with_cli_options(hub, args), args.duration, status_line=not args.no_status, command="record")
+    return run_hub(sources, sinks, with_cli_options(hub, args), args.duration, status_line=not args.no_status, command="record",
+                   overwrite_hints={sink: "--overwrite"})

@@ -16,14 +16,14 @@ import asyncio
 import contextlib
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from axisbridge.cli import positive_seconds
 from axisbridge.errors import ConfigError, UnknownPluginError, UsageError
 from axisbridge.hub.config import HUB_OPTIONS, HubConfig, load_config
-from axisbridge.hub.plugin import Sink, Source
+from axisbridge.hub.plugin import Plugin, Sink, Source
 
 __all__ = ["register", "with_cli_options", "add_duration", "add_sink_uris", "add_source_uris", "recalibrate_sources", "resolve", "run_hub"]
 
@@ -136,12 +136,21 @@ def recalibrate_sources(sources: Sequence[Source]) -> int:
 
 
 def run_hub(sources: Sequence[Source], sinks: Sequence[Sink], hub_options: dict[str, Any], duration: float | None, status_line: bool = True,
-            command: str = "serve") -> int:
-    """Run a hub to completion in a fresh event loop; SIGINT / SIGTERM stop it gracefully. Returns 0.
+            command: str = "serve", overwrite_hints: Mapping[Plugin, str] | None = None) -> int:
+    """Run a hub to completion in a fresh event loop; SIGINT / SIGTERM stop it gracefully.
 
-    Says on stderr what it connects when it starts and what each sink published when it
-    stops, as ``axisbridge COMMAND: ...`` (the live status line only draws on a terminal).
+    First refuses a run whose plugins would destroy a file
+    (:func:`~axisbridge.cli.outputs.check_plugin_files`, ``overwrite_hints``
+    naming how this command asks for an overwrite). Says on stderr what it
+    connects when it starts and what each sink published when it stops, as
+    ``axisbridge COMMAND: ...`` (the live status line only draws on a
+    terminal). Returns 0, or 1 when a plugin lost data it was to keep
+    (:attr:`~axisbridge.hub.plugin.Plugin.failed`: a recording's disk filled
+    up), after a line saying what was lost.
     """
+    from axisbridge.cli.outputs import check_plugin_files
+
+    check_plugin_files([*sources, *sinks], overwrite_hints)
     return asyncio.run(_run(list(sources), list(sinks), hub_options, duration, status_line, command))
 
 
@@ -179,6 +188,21 @@ async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], d
             loop.remove_signal_handler(sig)
         line.close()
     sink_stats = hub.status()["sinks"]
-    sent = ", ".join(f"{name} {info['published']} published, {info['dropped']} dropped" for name, info in sink_stats.items())
+    sent = ", ".join(f"{name} {info['published']} published, {info['dropped']} dropped"
+                     + (f", {info['undelivered']} not delivered (failed)" if info.get("undelivered") else "")
+                     for name, info in sink_stats.items())
     print(f"axisbridge {command}: stopped ({sent or 'no sinks'})", file=sys.stderr, flush=True)
+    losses = [_loss(name, sink, info) for sink, (name, info) in zip(sinks, sink_stats.items()) if sink.failed is not None]
+    losses += [f"{src.name or type(src).__name__} failed: {src.failed}" for src in sources if src.failed is not None]
+    if losses:
+        print(f"axisbridge {command}: error: {'; '.join(losses)}", file=sys.stderr, flush=True)
+        return 1
     return 0
+
+
+def _loss(name: str, sink: Sink, info: dict[str, Any]) -> str:
+    """One sink's failure and what it cost: the messages it had taken and lost, the publications it was not given."""
+    lost = [f"{info['lost']} messages it had taken" if info.get("lost") else "",
+            f"{info['undelivered']} publications after the failure" if info.get("undelivered") else ""]
+    text = ", ".join(part for part in lost if part)
+    return f"{name} failed: {sink.failed}" + (f"; not recorded: {text}" if text else "")

@@ -27,6 +27,7 @@ NOISE_CHOICES = ("realistic", "none", "realistic-sway", "realistic-sloppy", "rea
 
 def register(targets: Any) -> argparse.ArgumentParser:
     from axisbridge.cli import positive_seconds
+    from axisbridge.cli.outputs import add_overwrite
     from axisbridge.cli.simulate import _host_port
 
     p = targets.add_parser(
@@ -68,11 +69,13 @@ def register(targets: Any) -> argparse.ArgumentParser:
     p.add_argument("--loop", action="store_true", help="repeat (back to the T-pose after each pass) until stopped")
     p.add_argument("--duration", type=positive_seconds, metavar="SECONDS", help="stop after this many seconds")
     p.add_argument("--hub-id", type=int, default=1, help="hub id in the packet headers (default 1)")
+    add_overwrite(p, "the --truth file")
     p.set_defaults(func=run_sensors)
     return p
 
 
 def run_sensors(args: argparse.Namespace) -> int:
+    from axisbridge.cli.outputs import new_output
     from axisbridge.cli.simulate import _load_take
     from axisbridge.presets import SENSORED_BONES
     from axisbridge_simulator.sensors import POSES, RATE_HZ, SensorSimulation, resample_take
@@ -90,6 +93,8 @@ def run_sensors(args: argparse.Namespace) -> int:
         raise UsageError(f"expected T followed by any of A, S, L, Q (e.g. T,A,S,L,Q), got {args.calibration_poses!r}", key="--calibration-poses")
     if not 0 <= args.hub_id <= 0xFFFF:
         raise UsageError(f"must be 0..65535, got {args.hub_id}", key="--hub-id")
+    if args.truth:
+        new_output(args.truth, args.overwrite)
     take = _load_take(args.file)
     if any(bone not in take.skeleton.joints for bone in SENSORED_BONES):
         from axisbridge.kinematics.retarget import retarget_to_axis
@@ -108,7 +113,7 @@ def run_sensors(args: argparse.Namespace) -> int:
     if args.truth:
         from axisbridge.formats.bvh import write_bvh
 
-        write_bvh(sim.truth, args.truth)
+        write_bvh(sim.truth, args.truth, overwrite=args.overwrite)
     where = f"UDP {args.udp[0]}:{args.udp[1]}" if args.udp else f"serial {args.serial}"
     print(f"axisbridge simulate sensors: {sim.n_frames} frames a pass ({sim.tpose_frames} T-pose, poses {','.join(poses)}, "
           f"take from frame {sim.take_start}, {'6' if args.no_mag else '9'}-axis), noise {args.noise}, "

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from axisbridge.cli import as_usage_error
+from axisbridge.cli.outputs import add_overwrite, new_output
 from axisbridge.errors import ConfigError, UsageError
 
 __all__ = ["register", "run_walk"]
@@ -45,6 +46,7 @@ def register(targets: Any) -> argparse.ArgumentParser:
     p.add_argument("--radius", type=float, default=0.0, metavar="CM",
                    help="walk laps of a circle of this radius in cm (at least 100), turning left (default 0: a straight line)")
     p.add_argument("--skeleton", metavar="AVATAR.bvh", help="avatar whose bone lengths to use (default the Axis Neuron template)")
+    add_overwrite(p, "--out")
     p.set_defaults(func=run_walk)
     return p
 
@@ -56,6 +58,7 @@ def run_walk(args: argparse.Namespace) -> int:
 
     if Path(args.out).suffix.lower() not in WRITE_SUFFIXES:
         raise UsageError(f"{args.out}: unsupported suffix {Path(args.out).suffix or '(none)'!r}; use {', '.join(WRITE_SUFFIXES)}", key="--out")
+    new_output(args.out, args.overwrite)
     skeleton = None
     if args.skeleton:
         from axisbridge.cli.simulate import _load_take
@@ -66,7 +69,7 @@ def run_walk(args: argparse.Namespace) -> int:
         take = walk_take(args.seconds, seed=args.seed, params=params, skeleton=skeleton)
     except ConfigError as err:  # the same reason, named by the option the user typed
         raise as_usage_error(err, _OPTIONS) from None
-    save(take, args.out)
+    save(take, args.out, overwrite=args.overwrite)
     path = "straight" if args.radius == 0 else f"laps of a {args.radius:g} cm circle"
     print(f"axisbridge simulate walk: {take.n_frames} frames at {1 / take.frame_time:g} Hz ({args.seconds:g} s, {path}, "
           f"{args.speed:g} m/s, seed {args.seed}) -> {args.out}", file=sys.stderr)

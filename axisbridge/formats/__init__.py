@@ -145,6 +145,7 @@ def save(
     precision: int | None = None,
     skeleton: SkeletonLike = None,
     bones: tuple[str, ...] | None = None,
+    overwrite: bool = True,
     **options: Any,
 ) -> None:
     """Write a :class:`Take` or :class:`CalcData` to ``path`` by suffix, converting as needed.
@@ -152,7 +153,9 @@ def save(
     ``world``: CSV of global positions and rotations instead of channels.
     ``precision``: decimals (None = exact). ``skeleton``: the avatar for
     CalcData -> .bvh / .mcap. ``bones``: the calc bone set for Take -> .calc.
-    ``progress``: a callable given the rows written so far.
+    ``progress``: a callable given the rows written so far. ``overwrite``
+    False refuses a ``path`` that exists (:class:`~axisbridge.errors.OutputExistsError`,
+    also when it appears while the data are converted: the file is created exclusively).
     """
     suffix = _suffix(path, WRITE_SUFFIXES, "write")
     progress = options.pop("progress", None)
@@ -164,26 +167,26 @@ def save(
         from axisbridge.formats.calc import write_calc
 
         calc = obj if isinstance(obj, CalcData) else obj.to_calc(bones=bones)
-        write_calc(calc, path, precision=precision, progress=progress)
+        write_calc(calc, path, precision=precision, progress=progress, overwrite=overwrite)
         return
     if suffix == ".csv" and isinstance(obj, CalcData) and not world:
         from axisbridge.formats.csv import write_calc_csv
 
-        write_calc_csv(obj, path, precision=precision, progress=progress)
+        write_calc_csv(obj, path, precision=precision, progress=progress, overwrite=overwrite)
         return
     take = obj if isinstance(obj, Take) else _calc_take(obj, skeleton)
     if suffix == ".bvh":
         from axisbridge.formats.bvh import write_bvh
 
-        write_bvh(take, path, precision=precision, progress=progress)
+        write_bvh(take, path, precision=precision, progress=progress, overwrite=overwrite)
     elif suffix == ".csv":
         from axisbridge.formats.csv import write_csv
 
-        write_csv(take, path, world=world, precision=precision, progress=progress)
+        write_csv(take, path, world=world, precision=precision, progress=progress, overwrite=overwrite)
     else:
         from axisbridge.formats.mcap import save_mcap
 
-        save_mcap(take, path)
+        save_mcap(take, path, overwrite=overwrite)
 
 
 def _calc_take(calc: CalcData, skeleton: SkeletonLike) -> Take:

@@ -41,6 +41,7 @@ from typing import IO
 import numpy as np
 
 from axisbridge.errors import BvhFormatError, SkeletonMismatchError
+from axisbridge.formats._files import create
 from axisbridge.formats._text import Lines, bad_number, decimals_for, format_numbers, write_rows
 from axisbridge.skeleton import CHANNEL_NAMES, Skeleton
 from axisbridge.take import Take
@@ -440,14 +441,16 @@ def write_bvh(
     path: str | os.PathLike[str],
     precision: int | None = None,
     progress: Callable[[int], None] | None = None,
+    overwrite: bool = True,
 ) -> None:
     """Write ``take`` to ``path`` as BVH (LF line ends, tab indents).
 
     ``precision``: decimals for the motion values; None = per column, the
     fewest that reproduce every value exactly (shortest ``repr`` if none does).
     ``progress`` is called with the number of motion rows written so far.
+    ``overwrite`` False refuses a ``path`` that exists (:class:`~axisbridge.errors.OutputExistsError`).
     """
     header, motion = _bvh_parts(take)
-    with open(path, "w", encoding="utf-8", newline="\n") as fh:
+    with create(path, "w", overwrite, encoding="utf-8", newline="\n") as fh:
         fh.write("\n".join(header) + "\n")
         write_rows(fh, _motion_lines(motion, precision), progress)

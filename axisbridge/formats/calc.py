@@ -49,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from axisbridge.errors import CalcFormatError
+from axisbridge.formats._files import create
 from axisbridge.formats._text import Lines, bad_number, format_numbers, write_rows
 from axisbridge.presets import CALC_BONES_21, CALC_BONES_59
 from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
@@ -335,15 +336,17 @@ def write_calc(
     path: str | os.PathLike[str],
     precision: int | None = None,
     progress: Callable[[int], None] | None = None,
+    overwrite: bool = True,
 ) -> None:
     """Write ``calc`` as an Axis Neuron calc text file (tab separated, LF).
 
     ``precision``: decimals; None = exact per column (see the module notes).
     ``progress`` is called with the number of rows written so far.
+    ``overwrite`` False refuses a ``path`` that exists (:class:`~axisbridge.errors.OutputExistsError`).
     """
     header = _header_lines(calc)
     columns = calc_columns(calc.bones)
-    with open(path, "w", encoding="utf-8", newline="\n") as fh:
+    with create(path, "w", overwrite, encoding="utf-8", newline="\n") as fh:
         fh.write("\n".join([*header, "\t".join(columns)]) + "\n")
         rows: Iterator[str] = format_numbers(calc_matrix(calc), precision, sep="\t") if calc.n_frames else iter(())
         write_rows(fh, rows, progress)

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from axisbridge.errors import CsvFormatError
+from axisbridge.formats._files import create
 from axisbridge.formats._text import format_numbers, write_rows
 from axisbridge.formats.calc import calc_columns, calc_matrix
 from axisbridge.skeleton import Skeleton
@@ -45,8 +46,9 @@ def _times(n_frames: int, frame_time: float) -> np.ndarray:
     return np.round(np.arange(n_frames) * frame_time, 9)
 
 
-def _write(path: str | os.PathLike[str], header: list[str], values: np.ndarray, precision: int | None, progress: Callable[[int], None] | None) -> None:
-    with open(path, "w", encoding="utf-8", newline="\n") as fh:
+def _write(path: str | os.PathLike[str], header: list[str], values: np.ndarray, precision: int | None, progress: Callable[[int], None] | None,
+           overwrite: bool) -> None:
+    with create(path, "w", overwrite, encoding="utf-8", newline="\n") as fh:
         fh.write(",".join(header) + "\n")
         if values.shape[0]:
             write_rows(fh, format_numbers(values, precision, sep=","), progress)
@@ -58,8 +60,12 @@ def write_csv(
     world: bool = False,
     precision: int | None = None,
     progress: Callable[[int], None] | None = None,
+    overwrite: bool = True,
 ) -> None:
-    """Write ``take`` as CSV: channel values, or with ``world`` global positions and rotations."""
+    """Write ``take`` as CSV: channel values, or with ``world`` global positions and rotations.
+
+    ``overwrite`` False refuses a ``path`` that exists (:class:`~axisbridge.errors.OutputExistsError`).
+    """
     times = _times(take.n_frames, take.frame_time)[:, None]
     if world:
         pos, quat = take.world()
@@ -69,7 +75,7 @@ def write_csv(
     else:
         header = ["time", *take.skeleton.channel_names]
         values = np.concatenate([times, take.motion], axis=1)
-    _write(path, header, values, precision, progress)
+    _write(path, header, values, precision, progress, overwrite)
 
 
 def write_calc_csv(
@@ -77,11 +83,12 @@ def write_calc_csv(
     path: str | os.PathLike[str],
     precision: int | None = None,
     progress: Callable[[int], None] | None = None,
+    overwrite: bool = True,
 ) -> None:
-    """Write calc data as CSV with ``<bone>.<quantity>.<component>`` columns (see the module notes)."""
+    """Write calc data as CSV with ``<bone>.<quantity>.<component>`` columns (see the module notes); ``overwrite`` as :func:`write_csv`."""
     header = ["time", *calc_columns(calc.bones, style="csv")]
     values = np.concatenate([_times(calc.n_frames, calc.frame_time)[:, None], calc_matrix(calc)], axis=1)
-    _write(path, header, values, precision, progress)
+    _write(path, header, values, precision, progress, overwrite)
 
 
 def read_csv(path: str | os.PathLike[str], skeleton: Skeleton, frame_time: float | None = None, name: str | None = None) -> Take:

@@ -9,32 +9,32 @@ is exactly the ZeroMQ payload (:mod:`axisbridge.protocols.payload`), with
 once a second (:attr:`RecordingWriter.flush_interval`), so a recorder that is
 killed loses at most the last second.
 
-:class:`RecordingReader` walks the file record by record and only uses
-records that are complete on disk, so a file cut short by a crash reads up to
-its last complete chunk (:attr:`RecordingReader.truncated` tells).
+A write that fails (a full disk) closes the file with every message of its
+whole chunks and a summary (:class:`RecordingWriter`). :class:`RecordingReader`
+walks the file record by record and only uses records that are complete on
+disk and whole: a file cut short by a crash reads up to its last complete
+chunk (:attr:`RecordingReader.truncated` tells), and a damaged chunk or record
+is skipped with a warning naming its byte offset while every other chunk is
+read.
 """
 
 from __future__ import annotations
 
-import io
 import logging
 import os
-import struct
 import time
-from collections.abc import Iterator, Sequence
-from typing import IO, Any, NamedTuple
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
+from typing import IO, Any, NamedTuple, cast
 
 import numpy as np
-from mcap.data_stream import ReadDataStream
-from mcap.exceptions import McapError
-from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk
-from mcap.records import Message as McapMessage
-from mcap.stream_reader import breakup_chunk
+from mcap.records import Channel
 from mcap.writer import CompressionType, Writer
 
 from axisbridge import __version__
-from axisbridge.errors import ProtocolError, RecordingError, SkeletonMismatchError
+from axisbridge.errors import OutputExistsError, ProtocolError, RecordingError, RecordingWriteError, SkeletonMismatchError
+from axisbridge.formats import _mcap_scan as scan
+from axisbridge.formats._mcap_output import RecordFile, seal
 from axisbridge.hub.messages import Message
 from axisbridge.protocols import payload as pl
 from axisbridge.take import CalcData, Take
@@ -44,6 +44,7 @@ __all__ = [
     "RecordedMessage",
     "RecordingWriter",
     "RecordingReader",
+    "ReadReport",
     "load_mcap",
     "load_mcap_calc",
     "load_mcap_numbered",
@@ -53,8 +54,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 MESSAGE_ENCODING = "msgpack"
-MCAP_MAGIC = b"\x89MCAP0\r\n"
-_RECORD_HEAD = struct.Struct("<BQ")
+MCAP_MAGIC = scan.MAGIC
 
 
 class RecordedMessage(NamedTuple):
@@ -69,29 +69,66 @@ class RecordingWriter:
     """Write topic messages to an MCAP file.
 
     Args:
-        path: the ``.mcap`` file to create (replaced if it exists).
+        path: the ``.mcap`` file to create.
         flush_interval: seconds after which the open chunk is closed and written
             (checked on every write and by :meth:`flush`).
         chunk_size: bytes after which a chunk is closed regardless of time.
+        overwrite: replace ``path`` if it exists; False creates it exclusively
+            (:class:`~axisbridge.errors.OutputExistsError` if it exists).
+        library: the writer named in the file's header.
+
+    A write that fails (a full disk, a file size limit) closes the file with
+    every message of its whole chunks and a summary
+    (:func:`axisbridge.formats._mcap_output.seal`) and raises
+    :class:`~axisbridge.errors.RecordingWriteError` saying so; it is kept in
+    :attr:`failed` and raised again by every later write.
     """
 
-    def __init__(self, path: str | os.PathLike[str], flush_interval: float = 1.0, chunk_size: int = 1 << 20) -> None:
+    def __init__(self, path: str | os.PathLike[str], flush_interval: float = 1.0, chunk_size: int = 1 << 20, *,
+                 overwrite: bool = True, library: str | None = None) -> None:
         self.path = os.fspath(path)
         self.flush_interval = float(flush_interval)
+        self.failed: RecordingWriteError | None = None
+        self.messages = 0
+        self._channels: dict[str, int] = {}
         try:
-            self._file: IO[bytes] | None = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+            self._file: RecordFile | None = RecordFile(self.path, overwrite)
+        except OutputExistsError:
+            raise
         except OSError as err:
             raise RecordingError(f"cannot create the recording: {err.strerror}", self.path) from None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library=f"axisbridge {__version__}")
-        self._channels: dict[str, int] = {}
+        self._writer = Writer(cast(IO[Any], self._file), chunk_size=chunk_size, compression=CompressionType.ZSTD)  # a file-like stream
+        self._guarded(self._writer.start, profile="", library=library or f"axisbridge {__version__}")
         self._last_flush = time.monotonic()
-        self.messages = 0
 
-    def _channel(self, topic: str) -> int:
+    def _guarded(self, step: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        """Run a step of the mcap writer; an OSError seals the file (:meth:`_fail`)."""
+        if self.failed is not None:
+            raise self.failed
+        if self._file is None:
+            raise RecordingError("write after close", self.path)
+        try:
+            return step(*args, **kwargs)
+        except OSError as err:
+            raise self._fail(err) from None
+
+    def _fail(self, err: OSError) -> RecordingWriteError:
+        assert self._file is not None
+        file, self._file = self._file, None
+        sealed = seal(file, [Channel(id=cid, topic=topic, message_encoding=MESSAGE_ENCODING, metadata={}, schema_id=0)
+                             for topic, cid in self._channels.items()])
+        what = err.strerror or str(err)
+        self.failed = RecordingWriteError(
+            f"{self.path}: writing failed ({what}); {sealed.describe()}, holding the {sealed.messages} messages of its "
+            f"{sealed.chunks} whole chunks",
+            self.path, sealed.messages, self.messages - sealed.messages, err)
+        return self.failed
+
+    def channel(self, topic: str) -> int:
+        """The channel id of ``topic``, registered on first use."""
         cid = self._channels.get(topic)
         if cid is None:
-            cid = self._channels[topic] = self._writer.register_channel(topic, MESSAGE_ENCODING, 0)
+            cid = self._channels[topic] = self._guarded(self._writer.register_channel, topic, MESSAGE_ENCODING, 0)
         return cid
 
     def write(self, message: Message, pub_ns: int | None = None) -> None:
@@ -101,33 +138,28 @@ class RecordingWriter:
 
     def write_payload(self, topic: str, payload: bytes, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Record a finished payload with ``log_time_ns`` (its ``stamp_ns``)."""
-        if self._file is None:
-            raise RecordingError("write after close", self.path)
-        self._writer.add_message(
-            self._channel(topic),
-            log_time=int(log_time_ns),
-            data=payload,
-            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
-            sequence=self.messages & 0xFFFFFFFF,
-        )
+        channel = self.channel(topic)
         self.messages += 1
+        self._guarded(
+            self._writer.add_message, channel, log_time=int(log_time_ns), data=payload,
+            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns), sequence=(self.messages - 1) & 0xFFFFFFFF,
+        )
         if time.monotonic() - self._last_flush >= self.flush_interval:
             self.flush()
 
     def flush(self) -> None:
-        """Close the open chunk (if it holds messages) and push it to the OS."""
+        """Close the open chunk (if it holds messages) and hand it to the OS."""
         if self._file is None:
             return
-        self._writer.flush()
+        self._guarded(self._writer.flush)
         self._last_flush = time.monotonic()
 
     def close(self) -> None:
-        """Write the summary and footer; the file is then a complete MCAP. Idempotent."""
+        """Write the summary and footer; the file is then a complete MCAP. Idempotent (and a no-op after a failure)."""
         if self._file is None:
             return
-        try:
-            self._writer.finish()
-        finally:
+        self._guarded(self._writer.finish)
+        if self._file is not None:
             self._file.close()
             self._file = None
 
@@ -141,79 +173,110 @@ class RecordingWriter:
 class RecordingReader:
     """Iterate the messages of an MCAP recording in file order.
 
-    Yields :class:`RecordedMessage` (topic, payload, log_time_ns). Only records
-    wholly present in the file are used: reading stops quietly at a cut
-    (``truncated`` becomes True, ``truncated_at`` holds the byte offset); a
-    complete chunk whose CRC fails is skipped and counted in ``bad_chunks``.
+    Yields :class:`RecordedMessage` (topic, payload, log_time_ns). Damage
+    costs only what it touches (:mod:`axisbridge.formats._mcap_scan`): a chunk
+    that does not decompress or whose CRC fails is skipped (``bad_chunks``);
+    records that do not parse are skipped up to the next record that does
+    (``damaged_spans``; ``skipped_bytes`` counts both); the messages of every
+    other chunk are read, in order, their channels known from the summary
+    when the chunk that named them is lost. Each is said in one warning line
+    naming its byte offset (the first :data:`MAX_WARNINGS` of a read, then a
+    count). A file cut short by a crash reads up to its last complete chunk
+    (``truncated`` becomes True, ``truncated_at`` holds the byte offset).
     """
+
+    #: damage warnings a read logs before it only counts them (one more line says how many it did not show)
+    MAX_WARNINGS = 5
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = os.fspath(path)
         self.truncated = False
         self.truncated_at: int | None = None
         self.bad_chunks = 0
+        self.damaged_spans = 0
+        self.skipped_bytes = 0
+        self.skipped_records = 0
+        self.skipped_messages = 0  # on a channel no readable record names
         self.channels: dict[int, Channel] = {}
+        self._passes = 0
         with open(self.path, "rb") as f:
-            if f.read(8) != MCAP_MAGIC:
-                raise RecordingError("not an MCAP file (bad magic at byte 0)", self.path)
+            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                raise RecordingError("not an MCAP file: no MCAP magic", self.path, 0)
+
+    @property
+    def damaged(self) -> int:
+        """Damaged chunks and spans the last read skipped."""
+        return self.bad_chunks + self.damaged_spans
 
     def __iter__(self) -> Iterator[RecordedMessage]:
-        self.truncated, self.truncated_at, self.bad_chunks = False, None, 0
+        self.truncated, self.truncated_at = False, None
+        self.bad_chunks = self.damaged_spans = self.skipped_bytes = self.skipped_records = self.skipped_messages = 0
+        self._passes += 1
+        self._warnings = 0 if self._passes == 1 else self.MAX_WARNINGS + 1  # a replay's later passes stay quiet
+        unknown: set[int] = set()
         with open(self.path, "rb") as f:
             size = os.fstat(f.fileno()).st_size
-            f.seek(8)
-            offset = 8
-            while True:
-                head = f.read(_RECORD_HEAD.size)
-                if len(head) < _RECORD_HEAD.size:
-                    self._cut(offset)
-                    return
-                opcode, length = _RECORD_HEAD.unpack(head)
-                if offset + _RECORD_HEAD.size + length > size:
-                    self._cut(offset)
-                    return
-                body = f.read(length)
-                if opcode == Opcode.CHUNK:
-                    yield from self._chunk(body, offset)
-                elif opcode == Opcode.CHANNEL:
-                    channel = Channel.read(ReadDataStream(io.BytesIO(body)))
-                    self.channels[channel.id] = channel
-                elif opcode == Opcode.MESSAGE:
-                    msg = self._message(McapMessage.read(ReadDataStream(io.BytesIO(body)), length))
-                    if msg is not None:
-                        yield msg
-                elif opcode in (Opcode.DATA_END, Opcode.FOOTER):
-                    return  # the data section is over; the summary repeats what we read
-                offset += _RECORD_HEAD.size + length
+            limit, summary = scan.data_section(f, size)
+            self.channels = {c.id: _channel(c) for c in summary}
+            for event in scan.walk(f, size, limit):
+                if isinstance(event, scan.Message):
+                    channel = self.channels.get(event.channel_id)
+                    if channel is not None:
+                        yield RecordedMessage(channel.topic, event.data, int(event.log_time))
+                        continue
+                    self.skipped_messages += 1
+                    if event.channel_id not in unknown:
+                        unknown.add(event.channel_id)
+                        self._warn("messages on channel %d skipped: no readable channel record names it (first at byte %d)",
+                                   event.channel_id, event.offset)
+                elif isinstance(event, scan.Channel):
+                    self.channels[event.id] = _channel(event)
+                elif isinstance(event, scan.Damage):
+                    self.skipped_bytes += event.end - event.offset
+                    if event.chunk:
+                        self.bad_chunks += 1
+                        self._warn("damaged chunk at byte %d skipped (%d bytes): %s", event.offset, event.end - event.offset, event.reason)
+                    else:
+                        self.damaged_spans += 1
+                        self._warn("damaged records at bytes %d-%d skipped: %s", event.offset, event.end, event.reason)
+                elif isinstance(event, scan.Skipped):
+                    self.skipped_records += 1
+                    self._warn("record at byte %d skipped: %s", event.offset, event.reason)
+                else:
+                    self.truncated, self.truncated_at = True, event.offset
+                    if self._passes == 1:
+                        log.warning("%s: recording ends without a footer at byte %d (cut short?); read up to its last complete chunk",
+                                    self.path, event.offset)
+        if self._warnings > self.MAX_WARNINGS and self._passes == 1:
+            log.warning("%s: %d more damaged or unreadable parts skipped (%d damaged chunks, %d damaged spans, %d bytes in all)",
+                        self.path, self._warnings - self.MAX_WARNINGS, self.bad_chunks, self.damaged_spans, self.skipped_bytes)
 
-    def _cut(self, offset: int) -> None:
-        self.truncated, self.truncated_at = True, offset
-        log.warning("%s: recording ends without a footer at byte %d (cut short?); read up to its last complete chunk", self.path, offset)
+    def _warn(self, msg: str, *args: object) -> None:
+        self._warnings += 1
+        if self._warnings <= self.MAX_WARNINGS:
+            log.warning("%s: " + msg, self.path, *args)
 
-    def _chunk(self, body: bytes, offset: int) -> Iterator[RecordedMessage]:
-        try:
-            records = breakup_chunk(Chunk.read(ReadDataStream(io.BytesIO(body))), validate_crc=True)
-        except (McapError, ValueError, struct.error) as err:  # CRCValidationError is a ValueError
-            self.bad_chunks += 1
-            log.warning("%s: damaged chunk at byte %d skipped: %s", self.path, offset, err)
-            return
-        for record in records:
-            if isinstance(record, Channel):
-                self.channels[record.id] = record
-            elif isinstance(record, McapMessage):
-                msg = self._message(record)
-                if msg is not None:
-                    yield msg
 
-    def _message(self, record: McapMessage) -> RecordedMessage | None:
-        channel = self.channels.get(record.channel_id)
-        if channel is None:
-            log.warning("%s: message on unknown channel %d skipped", self.path, record.channel_id)
-            return None
-        return RecordedMessage(channel.topic, bytes(record.data), int(record.log_time))
+def _channel(c: scan.Channel) -> Channel:
+    return Channel(id=c.id, topic=c.topic, message_encoding=c.encoding, metadata={}, schema_id=0)
 
 
 # ------------------------------------------------------------ Take level
+@dataclass
+class ReadReport:
+    """What reading a recording skipped (:class:`RecordingReader`'s counters), filled by the Take-level readers."""
+
+    damaged_chunks: int = 0
+    damaged_spans: int = 0
+    skipped_bytes: int = 0
+    skipped_messages: int = 0  # on a channel no readable record names
+    truncated_at: int | None = None  # where a recording cut short ends
+
+    def take(self, reader: RecordingReader) -> None:
+        self.damaged_chunks, self.damaged_spans = reader.bad_chunks, reader.damaged_spans
+        self.skipped_bytes, self.skipped_messages, self.truncated_at = reader.skipped_bytes, reader.skipped_messages, reader.truncated_at
+
+
 class _ActorData:
     def __init__(self) -> None:
         self.info: pl.SkeletonInfo | None = None
@@ -223,32 +286,76 @@ class _ActorData:
         self.calc: list[dict[str, Any]] = []
 
 
-def _read_actors(path: str) -> dict[str, _ActorData]:
+_CALC_WIDTHS = {"X": 3, "V": 3, "Q": 4, "A": 3, "W": 3}
+
+
+def _bvh_entry(d: dict[str, Any], row: int) -> tuple[np.ndarray, float, int]:
+    """A bvh message's values, ``t`` and frame number (the row when another producer left it out)."""
+    values, frame = d.get("values"), d.get("frame", row)
+    if not isinstance(values, np.ndarray) or not isinstance(frame, int):
+        raise ProtocolError("a bvh message without float32 values or an integer frame")
+    return values, _seconds(d), frame
+
+
+def _calc_entry(d: dict[str, Any]) -> dict[str, Any]:
+    """A calc message whose X V Q A W arrays all have one row per bone."""
+    arrays = [d.get(k) for k in _CALC_WIDTHS]
+    if not all(isinstance(a, np.ndarray) and a.ndim == 2 for a in arrays) or len({a.shape[0] for a in arrays}) != 1:  # type: ignore[union-attr]
+        raise ProtocolError("a calc message without X, V, Q, A and W for the same bones")
+    contact = d.get("contact")
+    if contact is not None and not (isinstance(contact, (list, tuple)) and len(contact) == 2
+                                    and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in contact)):
+        raise ProtocolError("a calc message whose contact is not two numbers")
+    if not isinstance(d.get("frame", 0), int):
+        raise ProtocolError("a calc message whose frame is not an integer")
+    _seconds(d)
+    return d
+
+
+def _seconds(d: dict[str, Any]) -> float:
+    t = d.get("t")
+    if isinstance(t, bool) or not isinstance(t, (int, float)):
+        raise ProtocolError("a frame message without a time t")
+    return float(t)
+
+
+def _read_actors(path: str, report: ReadReport | None = None) -> dict[str, _ActorData]:
     actors: dict[str, _ActorData] = {}
-    for topic, payload, _log in RecordingReader(path):
+    reader = RecordingReader(path)
+    bad = 0
+    for topic, payload, _log in reader:
         kind, actor = pl.topic_kind(topic), pl.topic_actor(topic)
         if kind not in ("skeleton", "bvh", "calc") or not actor:
             continue
+        a = actors.setdefault(actor, _ActorData())
         try:
             d = pl.decode(payload)
-        except ProtocolError as err:
-            log.warning("%s: %s message skipped: %s", path, topic, err)
-            continue
-        a = actors.setdefault(actor, _ActorData())
-        if kind == "skeleton":
-            info = pl.skeleton_from_payload(d)
-            if a.info is not None and not a.info.skeleton.same_layout(info.skeleton) and (a.values or a.calc):
-                raise RecordingError(f"the skeleton of actor {actor!r} changes its layout at frame {d.get('frame')}; split the recording", path)
-            if a.info is None or not (a.values or a.calc):
-                a.info = info
-        elif a.info is None:
-            continue  # frames before the actor's first skeleton cannot be read
-        elif kind == "bvh":
-            a.values.append(d["values"])
-            a.times.append(float(d["t"]))
-            a.frames.append(int(d.get("frame", len(a.frames))))  # another producer may leave it out: the row
-        else:
-            a.calc.append(d)
+            if kind == "skeleton":
+                info = pl.skeleton_from_payload(d)
+                if a.info is not None and not a.info.skeleton.same_layout(info.skeleton) and (a.values or a.calc):
+                    raise RecordingError(f"the skeleton of actor {actor!r} changes its layout at frame {d.get('frame')}; split the recording", path)
+                if a.info is None or not (a.values or a.calc):
+                    a.info = info
+            elif a.info is None:
+                continue  # frames before the actor's first skeleton cannot be read
+            elif kind == "bvh":
+                values, t, frame = _bvh_entry(d, len(a.frames))
+                a.values.append(values)
+                a.times.append(t)
+                a.frames.append(frame)
+            else:
+                a.calc.append(_calc_entry(d))
+        except RecordingError:
+            raise
+        except (ProtocolError, KeyError, TypeError, ValueError) as err:  # a message another producer (or damage the CRC missed) made
+            bad += 1
+            if bad <= RecordingReader.MAX_WARNINGS:
+                log.warning("%s: %s message skipped: %s", path, topic, err)
+    if bad > RecordingReader.MAX_WARNINGS:
+        log.warning("%s: %d more messages that do not decode skipped", path, bad - RecordingReader.MAX_WARNINGS)
+    if report is not None:
+        report.take(reader)
+        report.skipped_messages += bad
     return actors
 
 
@@ -274,35 +381,39 @@ def _frame_time(a: _ActorData, times: list[float]) -> float:
     return 1.0 / 120.0
 
 
-def load_mcap_calc(path: str | os.PathLike[str], actor: str | None = None) -> CalcData:
-    """The recorded calc frames of ``actor`` (default: the first actor) as :class:`CalcData`."""
+def load_mcap_calc(path: str | os.PathLike[str], actor: str | None = None, *, report: ReadReport | None = None) -> CalcData:
+    """The recorded calc frames of ``actor`` (default: the first actor) as :class:`CalcData`; ``report``: as :func:`load_mcap`."""
     p = os.fspath(path)
-    name, a = _pick(_read_actors(p), actor, p)
+    name, a = _pick(_read_actors(p, report), actor, p)
     if not a.calc:
         raise RecordingError(f"actor {name!r} has no calc messages", p)
     assert a.info is not None
-    n = {int(d["bones"]) for d in a.calc}
+    n = {d["X"].shape[0] for d in a.calc}  # rows of the decoded arrays: bounded by the payloads' size
     if len(n) != 1:
         raise RecordingError(f"actor {name!r}: calc bone count changes ({sorted(n)})", p)
-    bones = a.info.calc_bones if len(a.info.calc_bones) == n.pop() else tuple(f"bone{i + 1:02d}" for i in range(int(a.calc[0]["bones"])))
+    count = n.pop()
+    bones = a.info.calc_bones if len(a.info.calc_bones) == count else tuple(f"bone{i + 1:02d}" for i in range(count))
     stack = {k: np.stack([d[k] for d in a.calc]).astype(np.float64) for k in ("X", "V", "Q", "A", "W")}
     contact = np.array([d.get("contact") or (0.0, 0.0) for d in a.calc], dtype=np.float64)
     times = [float(d["t"]) for d in a.calc]
     return CalcData(bones, stack["X"], stack["V"], stack["Q"], stack["A"], stack["W"], contact, _frame_time(a, times), name=name)
 
 
-def load_mcap(path: str | os.PathLike[str], actor: str | None = None) -> Take:
+def load_mcap(path: str | os.PathLike[str], actor: str | None = None, *, report: ReadReport | None = None) -> Take:
     """The recorded motion of ``actor`` (default: the first actor in the file) as a :class:`Take`.
 
     Uses the ``bvh/`` messages (float32 on the wire, so values match the
     source to float32 precision); a recording with only ``calc/`` messages is
     solved to BVH with :func:`axisbridge.kinematics.calc_convert.calc_to_take`.
     ``frame_time`` comes from the skeleton message, else from the frames' ``t``.
+    A damaged part of the file is skipped with a warning (:class:`RecordingReader`);
+    ``report``, when given, is filled with what was skipped.
     """
-    return load_mcap_numbered(path, actor)[0]
+    return load_mcap_numbered(path, actor, report=report)[0]
 
 
-def load_mcap_numbered(path: str | os.PathLike[str], actor: str | None = None) -> tuple[Take, np.ndarray]:
+def load_mcap_numbered(path: str | os.PathLike[str], actor: str | None = None, *,
+                       report: ReadReport | None = None) -> tuple[Take, np.ndarray]:
     """:func:`load_mcap` and the recorded frame number of each of its rows, (frames,) int64.
 
     The numbers are the payloads' ``frame`` (the source's own count: a sensor
@@ -311,7 +422,7 @@ def load_mcap_numbered(path: str | os.PathLike[str], actor: str | None = None) -
     take of the same source, such as the truth ``simulate sensors --truth`` writes.
     """
     p = os.fspath(path)
-    name, a = _pick(_read_actors(p), actor, p)
+    name, a = _pick(_read_actors(p, report), actor, p)
     assert a.info is not None
     skeleton = a.info.skeleton
     if not a.values:
@@ -334,6 +445,7 @@ def save_mcap(
     start_ns: int | None = None,
     calc: bool = True,
     frame_numbers: Sequence[int] | np.ndarray | None = None,
+    overwrite: bool = True,
 ) -> None:
     """Write ``take`` as a recording, as the hub would publish it.
 
@@ -343,6 +455,7 @@ def save_mcap(
     ``start_ns`` (default: now) plus the frame's time; ``pub_ns`` equals it.
     ``frame_numbers``: the ``frame`` each row is published with (a source's
     own count, as :func:`load_mcap_numbered` reads it back); default 0, 1, ...
+    ``overwrite`` False refuses a ``path`` that exists (:class:`~axisbridge.errors.OutputExistsError`).
     """
     from axisbridge.hub.frame import Frame
     from axisbridge.presets import calc_bones_for
@@ -355,7 +468,7 @@ def save_mcap(
     numbers = np.arange(take.n_frames) if frame_numbers is None else np.asarray(frame_numbers, dtype=np.int64)
     if numbers.shape != (take.n_frames,):
         raise ValueError(f"frame_numbers: one per frame ({take.n_frames}), got shape {numbers.shape}")
-    with RecordingWriter(path) as w:
+    with RecordingWriter(path, overwrite=overwrite) as w:
         seq_skeleton = 0
         for i in range(take.n_frames):
             t = i * take.frame_time

@@ -79,6 +79,7 @@ class _SinkSlot:
     dropped: int = 0
     errors: int = 0
     published: int = 0
+    undelivered: int = 0  # publications not given to a sink that has failed (Sink.failed)
     task: asyncio.Task[None] | None = None
     inline: bool = False
 
@@ -469,6 +470,9 @@ class Hub:
     # ------------------------------------------------------------ sinks
     def _fan_out(self, publication: Publication) -> None:
         for slot in self._sinks:
+            if slot.sink.failed is not None:  # it takes no more (Plugin.failed): count what it misses
+                slot.undelivered += 1
+                continue
             if slot.inline:
                 try:
                     slot.sink.publish_now(publication)
@@ -491,11 +495,17 @@ class Hub:
         while True:
             publication = await q.get()
             try:
-                await sink.publish(publication)
-                slot.published += 1
+                if sink.failed is None:
+                    await sink.publish(publication)
+                    slot.published += 1
+                else:
+                    slot.undelivered += 1
             except asyncio.CancelledError:
                 raise
             except Exception as err:
+                if sink.failed is not None:  # it failed for good and has said so
+                    slot.undelivered += 1
+                    continue
                 slot.errors += 1
                 self._ratelog(f"sink:{slot.name}", "sink %s: publish failed (%d so far): %s", slot.name, slot.errors, err, exc_info=slot.errors == 1)
             finally:
@@ -521,7 +531,8 @@ class Hub:
             except Exception as err:
                 self._ratelog(f"stats:{s.name}", "sink %s: stats() failed: %s", s.name, err)
                 extra = {}
-            sinks[s.name] = {**extra, "dropped": s.dropped, "errors": s.errors, "published": s.published, "queued": s.queue.qsize()}
+            sinks[s.name] = {**extra, "dropped": s.dropped, "errors": s.errors, "published": s.published, "queued": s.queue.qsize(),
+                             "undelivered": s.undelivered}
         source_stats: dict[str, Any] = {}
         for src in self._sources:
             try:

@@ -156,6 +156,28 @@ class Plugin(abc.ABC):  # noqa: B024 (no abstract method of its own: Source and 
     plugin_name: ClassVar[str] = ""
 
     name: str = ""
+    #: True when the plugin may replace those of its :attr:`output_paths` that exist (its ``overwrite`` option)
+    overwrite: bool = False
+    #: the error that lost data this plugin was to keep (a recording's disk filled up), set by the plugin once it
+    #: happens, when it also says so (one log line): the hub feeds a failed sink no more and counts each publication
+    #: it could not deliver (``undelivered``); the CLI exits 1 at the end of the run
+    failed: BaseException | None = None
+
+    @property
+    def input_paths(self) -> tuple[str, ...]:
+        """The files this plugin reads (a replayed recording); the CLI refuses a run in which a plugin writes one."""
+        return ()
+
+    @property
+    def output_paths(self) -> tuple[str, ...]:
+        """The files this plugin creates (a recording).
+
+        Before anything starts the CLI refuses one that exists, unless
+        :attr:`overwrite`, and two plugins writing the same file; open them
+        exclusively (``"xb"``) unless :attr:`overwrite`, so that a file made
+        in between is not replaced either.
+        """
+        return ()
 
     @classmethod
     def options_from_uri(cls, uri: str) -> dict[str, Any]:
@@ -264,7 +286,8 @@ class Sink(Plugin):
     The hub gives each sink its own bounded queue of ``queue_size``; when the
     sink falls behind, the oldest publications are dropped and counted, so a
     slow sink never delays the source or the other sinks. An exception from
-    :meth:`publish` is logged and counted; the hub keeps feeding the sink.
+    :meth:`publish` is logged and counted; the hub keeps feeding the sink,
+    unless the sink has set :attr:`~Plugin.failed` (it can take no more).
     A sink that can never block may set :attr:`inline` and implement
     :meth:`publish_now` instead of queueing.
     """

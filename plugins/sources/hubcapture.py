@@ -14,19 +14,25 @@ unknown, so by default the CRC byte is recorded, not enforced). The IMU
 payload is not decoded, so these sources yield **no frames** (no pose is
 claimed); they run until stopped and report their counters (frames per
 type, framing errors, skipped bytes) on the status topic.
+
+An existing ``out`` file is not replaced unless ``overwrite=1``. When a write
+fails (a full disk) the capture is closed with every frame written so far
+and the source fails, saying so (:class:`~axisbridge.errors.RecordingWriteError`).
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
-from typing import IO, Any, ClassVar
+from typing import Any, ClassVar
 
 import msgpack
 
-from axisbridge.errors import AxisBridgeError, ConfigError
+from axisbridge.errors import AxisBridgeError, ConfigError, RecordingError, RecordingWriteError
+from axisbridge.formats.mcap import RecordingWriter
 from axisbridge.hub.frame import Frame
 from axisbridge.hub.plugin import Option, Source, SourceState, host_port, split_uri
 from axisbridge.protocols.crc import make_crc8
@@ -39,52 +45,42 @@ __all__ = ["HubUdpCaptureSource", "HubUsbCaptureSource", "HubRawWriter", "RAW_TO
 log = logging.getLogger(__name__)
 
 RAW_TOPIC = "hub/raw"
-_FLUSH_EVERY_S = 1.0
 
 
 class HubRawWriter:
     """Writes :class:`HubFrame` records to the ``hub/raw`` channel of an MCAP file.
 
-    The file is flushed at least once a second, so a capture cut short stays
-    readable up to its last complete chunk.
+    Chunks of ``chunk_size`` bytes go to the OS whole as they close, so a
+    capture cut short stays readable up to its last complete chunk. A write
+    that fails (a full disk) closes the file with every frame of its whole
+    chunks and raises :class:`~axisbridge.errors.RecordingWriteError`
+    (:class:`~axisbridge.formats.mcap.RecordingWriter` does both).
     """
 
-    def __init__(self, path: str | Path, chunk_size: int = 64 * 1024) -> None:
-        from mcap.writer import CompressionType, Writer
-
+    def __init__(self, path: str | Path, chunk_size: int = 64 * 1024, overwrite: bool = True) -> None:
         self.path = Path(path)
         try:
-            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-        except OSError as err:
-            raise ConfigError(f"cannot write {self.path}: {err.strerror or err}", key="out") from None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._writer.start(profile="", library="axisbridge hub capture")
-        self._channel = self._writer.register_channel(topic=RAW_TOPIC, message_encoding="msgpack", schema_id=0, metadata={})
-        self._seq = 0
-        self._last_flush = time.monotonic()
-        self.messages = 0
+            self._writer = RecordingWriter(self.path, flush_interval=math.inf, chunk_size=chunk_size, overwrite=overwrite,
+                                           library="axisbridge hub capture")
+        except RecordingError as err:
+            raise ConfigError(f"cannot write {self.path}: {err.message}", key="out") from None
+        self._writer.channel(RAW_TOPIC)
+
+    @property
+    def messages(self) -> int:
+        return self._writer.messages
 
     def write(self, frame: HubFrame, stamp_ns: int) -> None:
         body = msgpack.packb({
-            "v": 1, "seq": self._seq, "type": frame.type, "transaction": frame.transaction,
+            "v": 1, "seq": self._writer.messages, "type": frame.type, "transaction": frame.transaction,
             "source": frame.source, "destination": frame.destination, "payload": frame.payload,
             "crc": frame.crc, "crc_ok": frame.crc_ok, "stamp_ns": stamp_ns,
         }, use_bin_type=True)
-        self._writer.add_message(channel_id=self._channel, log_time=stamp_ns, data=body, publish_time=stamp_ns, sequence=self._seq)
-        self._seq += 1
-        self.messages += 1
-        now = time.monotonic()
-        if now - self._last_flush >= _FLUSH_EVERY_S:
-            self._last_flush = now
-            self._file.flush()
+        self._writer.write_payload(RAW_TOPIC, body, stamp_ns, stamp_ns)
 
     def close(self) -> None:
-        if self._file.closed:
-            return
-        try:
-            self._writer.finish()
-        finally:
-            self._file.close()
+        """Write the summary and footer (a no-op once closed, or after a failed write)."""
+        self._writer.close()
 
 
 class _HubCaptureSource(Source):
@@ -93,10 +89,11 @@ class _HubCaptureSource(Source):
     #: True when each chunk ends on a frame boundary and is a datagram
     _datagrams: ClassVar[bool] = True
 
-    def __init__(self, out: str = "", crc8: str = "") -> None:
+    def __init__(self, out: str = "", crc8: str = "", overwrite: bool = False) -> None:
         super().__init__()
         poly = int_option(crc8, "crc8", 0xFF)
         self.out = out
+        self.overwrite = bool(overwrite)
         self.decoder = HubFrameDecoder(crc_check=None if poly is None else make_crc8(poly), name=self.describe())
         self._transport: PacketTransport | None = None
         self._writer: HubRawWriter | None = None
@@ -104,12 +101,16 @@ class _HubCaptureSource(Source):
     def describe(self) -> str:
         return type(self).__name__
 
+    @property
+    def output_paths(self) -> tuple[str, ...]:
+        return (self.out,) if self.out else ()
+
     def _make_transport(self) -> PacketTransport:
         raise NotImplementedError
 
     async def frames(self) -> AsyncIterator[Frame]:
         if self.out and self._writer is None:
-            self._writer = HubRawWriter(self.out)
+            self._writer = HubRawWriter(self.out, overwrite=self.overwrite)
         elif not self.out:
             log.info("%s: no out=PATH.mcap given; counting frames only", self.describe())
         self._transport = transport = self._make_transport()
@@ -126,6 +127,9 @@ class _HubCaptureSource(Source):
                 if self._writer is not None:
                     for f in frames:
                         self._writer.write(f, stamp)
+        except RecordingWriteError as err:  # the capture is closed with what it holds: nothing left to do
+            self.state, self.failed = SourceState.FAILED, err
+            raise
         except AxisBridgeError:
             self.state = SourceState.FAILED
             raise
@@ -166,6 +170,7 @@ class _HubCaptureSource(Source):
 _CAPTURE_OPTIONS: dict[str, Option] = {
         "out": Option(str, "", "MCAP file to record the raw frames to (empty: count only)"),
         "crc8": Option(str, "", "enforce this CRC-8 polynomial, e.g. 0x07 (default: record the CRC byte, do not check)"),
+        "overwrite": Option(bool, False, "replace out if it exists (default: refuse to start)"),
 }
 
 
@@ -179,9 +184,9 @@ class HubUdpCaptureSource(_HubCaptureSource):
     }
     _datagrams = True
 
-    def __init__(self, host: str = "0.0.0.0", port: int = 7009, out: str = "", crc8: str = "") -> None:
+    def __init__(self, host: str = "0.0.0.0", port: int = 7009, out: str = "", crc8: str = "", overwrite: bool = False) -> None:
         self.host, self.port = host, port
-        super().__init__(out, crc8)
+        super().__init__(out, crc8, overwrite)
 
     def describe(self) -> str:
         return f"hub+udp://{self.host}:{self.port}"
@@ -207,7 +212,7 @@ class HubUsbCaptureSource(UsbAddressed, _HubCaptureSource):
     _datagrams = False
 
     def __init__(self, vid: str, pid: str, endpoint: str = "", interface: int = 0, out: str = "", crc8: str = "",
-                 backend: Any = None) -> None:
+                 overwrite: bool = False, backend: Any = None) -> None:
         self._set_usb(vid, pid, endpoint, interface, backend)
-        super().__init__(out, crc8)
+        super().__init__(out, crc8, overwrite)
 

@@ -113,6 +113,10 @@ class ReplaySource(Source):
         rest = rest.removeprefix("//")
         return {"path": rest, **query}
 
+    @property
+    def input_paths(self) -> tuple[str, ...]:
+        return (self.path,) if self.skeleton_path is None else (self.path, self.skeleton_path)
+
     def frames(self) -> AsyncIterator[Frame]:
         if self.suffix == ".mcap":
             return self._mcap_frames()
