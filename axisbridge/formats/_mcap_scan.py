@@ -47,6 +47,8 @@ MAX_CHUNK_BYTES = 64 << 20
 MAX_RECORD_BYTES = 16 << 20
 #: the largest summary section whose channels are read
 MAX_SUMMARY_BYTES = 64 << 20
+#: how far from the end a summary is looked for when the footer does not say where it is
+_SUMMARY_SEARCH_BYTES = 4 << 20
 
 HEAD = struct.Struct("<BQ")  # opcode, length of the body that follows
 _CHUNK_FIXED = struct.Struct("<QQQII")  # message start time, end time, uncompressed size, uncompressed crc, compression length
@@ -299,54 +301,83 @@ def data_section(f: IO[bytes], size: int) -> tuple[int, list[Channel]]:
 
     From the footer, when it checks out: the magic after it, its summary's
     CRC (or, when it has none, a data end record just before the summary).
-    Otherwise ``(size, [])``: the data section runs to the end of the file.
+    Otherwise the data section runs to the end of the file, and the channels
+    are those of a summary found after one of the file's last data end records.
     """
+    found = _footer_section(f, size)
+    return found if found is not None else (size, _unanchored_channels(f, size))
+
+
+def _footer_section(f: IO[bytes], size: int) -> tuple[int, list[Channel]] | None:
     tail_size = HEAD.size + _FOOTER.size + len(MAGIC)
     footer_at = size - tail_size
     if footer_at < len(MAGIC):
-        return size, []
+        return None
     f.seek(footer_at)
     tail = f.read(tail_size)
     if len(tail) != tail_size or tail[-len(MAGIC):] != MAGIC or tail[:HEAD.size] != HEAD.pack(Opcode.FOOTER, _FOOTER.size):
-        return size, []
+        return None
     summary_start, _offsets, crc = _FOOTER.unpack_from(tail, HEAD.size)
     end = summary_start or footer_at
     if not len(MAGIC) + HEAD.size <= end <= footer_at:
-        return size, []
+        return None
     channels: list[Channel] = []
     if summary_start and footer_at - summary_start <= MAX_SUMMARY_BYTES:
         f.seek(summary_start)
         summary = f.read(footer_at - summary_start)
         if crc and zlib.crc32(tail[:HEAD.size + 16], zlib.crc32(summary)) != crc:
-            return size, []
+            return None
         try:
             channels = _summary_channels(summary, summary_start)
         except Bad:
             if crc:
-                return size, []  # a summary whose CRC checks but does not parse: trust none of it
+                return None  # a summary whose CRC checks but does not parse: trust none of it
             channels = []
     elif crc and summary_start:
-        return size, []  # too large to check: trust it no more than a file without a footer
+        return None  # too large to check: trust it no more than a file without a footer
     if not (crc and summary_start):  # nothing checked the footer's offsets: a data end must stand where they point
         f.seek(end - 13)
         if f.read(HEAD.size) != _DATA_END_HEAD:
-            return size, []
+            return None
     return end, channels
 
 
-def _summary_channels(summary: bytes, offset: int) -> list[Channel]:
+def _unanchored_channels(f: IO[bytes], size: int, tries: int = 4) -> list[Channel]:
+    """The channel records after one of the last data end records of the file: a summary the footer no longer finds."""
+    start = max(len(MAGIC), size - _SUMMARY_SEARCH_BYTES)
+    f.seek(start)
+    tail = f.read(size - start)
+    at = len(tail)
+    for _ in range(tries):
+        at = tail.rfind(_DATA_END_HEAD, 0, at)
+        if at < 0:
+            return []
+        channels = _summary_channels(tail[at + 13:], start + at + 13, lenient=True)
+        if channels:
+            return channels
+    return []
+
+
+def _summary_channels(summary: bytes, offset: int, lenient: bool = False) -> list[Channel]:
+    """The channel records of a summary section (raises :class:`Bad`); ``lenient``: stop at the first record that does not fit."""
     out: list[Channel] = []
     view = memoryview(summary)
     at = 0
-    while at < len(summary):
-        if len(summary) - at < HEAD.size:
-            raise Bad("a summary record head cut short")
-        opcode, length = HEAD.unpack_from(summary, at)
-        if length > len(summary) - at - HEAD.size:
-            raise Bad("a summary record runs past the summary")
-        if opcode == Opcode.CHANNEL:
-            out.append(parse_channel(view[at + HEAD.size:at + HEAD.size + length], offset + at))
-        at += HEAD.size + length
+    try:
+        while at < len(summary):
+            if len(summary) - at < HEAD.size:
+                raise Bad("a summary record head cut short")
+            opcode, length = HEAD.unpack_from(summary, at)
+            if length > len(summary) - at - HEAD.size:
+                raise Bad("a summary record runs past the summary")
+            if opcode == Opcode.CHANNEL:
+                out.append(parse_channel(view[at + HEAD.size:at + HEAD.size + length], offset + at))
+            elif lenient and (opcode == Opcode.FOOTER or opcode not in SUMMARY_OPCODES | {Opcode.SCHEMA}):
+                break
+            at += HEAD.size + length
+    except Bad:
+        if not lenient:
+            raise
     return out
 
 
@@ -391,7 +422,10 @@ def walk(f: IO[bytes], size: int, limit: int) -> Iterator[Event]:
     """
     closed = limit < size  # a footer says where the data ends: a short end there is damage, not a cut
     at = len(MAGIC)
-    rewind: int | None = None  # one past the start of the last record whose length nothing confirmed
+    # one past the start of the last record, unless a CRC confirmed its length: a resync starts there, as a record
+    # whose fields add up may still have the wrong length (a span lost inside it), and small records cost little to rescan
+    rewind: int | None = None
+    unchunked: set[int] = set()  # channels declared outside chunks: messages outside chunks may use them
     while True:
         if at + HEAD.size > limit:
             if at < limit and closed:
@@ -415,7 +449,9 @@ def walk(f: IO[bytes], size: int, limit: int) -> Iterator[Event]:
             if chunk is None:
                 reason = "a chunk record whose fields do not add up to its length"
             else:
-                rewind = None
+                # a chunk whose content is damaged may have a damaged length too (a span lost or doubled inside it):
+                # when the record after it does not parse, look for the next one from inside this chunk
+                rewind = at + 1
                 if chunk.size > MAX_CHUNK_BYTES or length > MAX_CHUNK_BYTES + _CHUNK_PREFIX:
                     yield Damage(at, end, True, f"a chunk of {chunk.size} bytes uncompressed (more than the {MAX_CHUNK_BYTES} read)")
                 else:
@@ -426,12 +462,13 @@ def walk(f: IO[bytes], size: int, limit: int) -> Iterator[Event]:
                     except Bad as err:
                         yield Damage(at, end, True, str(err))
                     else:
+                        rewind = None  # its CRC (or its decompression) confirmed its length
                         yield from events
                 at = end
                 continue
         elif opcode == Opcode.MESSAGE_INDEX:
             if _message_index_ok(f.read(min(length, 6)), length):
-                rewind = None
+                rewind = at + 1
                 at = end
                 continue
             reason = "a message index whose fields do not add up to its length"
@@ -463,8 +500,14 @@ def walk(f: IO[bytes], size: int, limit: int) -> Iterator[Event]:
                 except Bad as err:
                     reason = str(err)
                 else:
-                    rewind = at + 1 if opcode == Opcode.MESSAGE else None  # a message's length is all it has
-                    if event is not None:
+                    rewind = at + 1
+                    if isinstance(event, Channel):
+                        unchunked.add(event.id)
+                    if isinstance(event, Message) and event.channel_id not in unchunked:
+                        # nothing checks a message outside chunks but its channel: one on a channel that only chunks
+                        # declare is a damaged record (a message index whose opcode lost a bit), not data
+                        yield Skipped(at, f"a message outside chunks on channel {event.channel_id}, which no record outside chunks declares")
+                    elif event is not None:
                         yield event
                     at = end
                     continue
@@ -479,18 +522,18 @@ def walk(f: IO[bytes], size: int, limit: int) -> Iterator[Event]:
             continue
         else:
             reason = f"no record has opcode {opcode:#04x}"
-        # a damaged record (or a damaged length before it): go on at the next record whose fields add up
-        first = at if rewind is None else rewind - 1
-        found = resync(f, first + 1, limit)
+        # a damaged record, or a damaged length of the record before it (then the next record may start inside
+        # that one, before ``at``): go on at the next record whose fields add up
+        found = resync(f, at + 1 if rewind is None else rewind, limit)
+        rewind = None
         if found is None:
             if not closed and end > limit:
                 yield Cut(at)  # the last record is cut short: a recording killed while writing it
             else:
-                yield Damage(first, limit, False, reason)
+                yield Damage(at, limit, False, reason)
                 if not closed:
                     yield Cut(limit)
             return
-        if found > first:
-            yield Damage(first, found, False, reason)
-        rewind = None
+        if found > at:
+            yield Damage(at, found, False, reason)
         at = found
