@@ -317,3 +317,58 @@ def test_full_disk_closes_the_hub_capture(tmp_path: Path) -> None:
         assert summary is not None and summary.statistics is not None and summary.statistics.message_count == kept > 0
         seqs = [msgpack.unpackb(m.data)["seq"] for _s, _c, m in reader.iter_messages()]
     assert seqs == list(range(kept)) and kept < sent
+
+
+_FILL = """
+import json, os, resource, signal, sys
+import numpy as np
+from axisbridge.errors import RecordingWriteError
+from axisbridge.formats.mcap import RecordingWriter
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+rng = np.random.default_rng(3)
+payloads = [rng.integers(0, 256, int(n), dtype=np.uint8).tobytes() for n in rng.integers(20, 600, 4000)]
+out = {}
+for limit in map(int, sys.argv[2:]):
+    path = os.path.join(sys.argv[1], f"fill{limit}.mcap")
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+    try:
+        w = RecordingWriter(path, flush_interval=1e9, chunk_size=4096)
+        for i, p in enumerate(payloads):
+            w.write_payload(f"t/{i % 3}", p, 1000 + i, 2000 + i)
+        w.close()
+        out[limit] = None
+    except RecordingWriteError as err:
+        out[limit] = [err.kept, err.lost, str(err)]
+    resource.setrlimit(resource.RLIMIT_FSIZE, (resource.RLIM_INFINITY, resource.RLIM_INFINITY))
+print(json.dumps(out))
+"""
+
+
+def test_a_failed_write_keeps_every_whole_chunk_however_little_room_is_left(tmp_path: Path) -> None:
+    """RecordingWriter under file size limits from 'not even the header fits' to 'the summary fits': every file it leaves reads."""
+    import json
+
+    limits = [0, 20, 60, 100, *range(5_000, 60_000, 1_237)]
+    r = subprocess.run([PY, "-c", _FILL, str(tmp_path), *map(str, limits)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    results = json.loads(r.stdout)
+    endings = set()
+    for limit in limits:
+        kept, lost, text = results[str(limit)]
+        path = tmp_path / f"fill{limit}.mcap"
+        assert path.stat().st_size <= limit and kept + lost <= 4000 and "File too large" in text, (limit, text)
+        endings.add(text.split("; ", 1)[1].split(",")[0])
+        if path.stat().st_size == 0:  # not even the header fitted: nothing was written, and the file says nothing false
+            assert kept == 0
+            continue
+        reader = RecordingReader(path)
+        got = [m.payload for m in reader]
+        assert len(got) == kept and reader.damaged == 0, (limit, text)
+        if "no room for a footer" in text:  # read as a recording cut short
+            assert reader.truncated, (limit, text)
+            continue
+        with path.open("rb") as f:  # a complete MCAP: the mcap package's reader agrees
+            assert sum(1 for _ in make_reader(f).iter_messages(log_time_order=False)) == kept, (limit, text)
+    assert {"closed with its summary", "closed with a summary of its channels and statistics (no room for its chunk indexes)",
+            "closed with a footer but no summary (no room for one)",
+            "left ending at its last whole chunk (no room for a footer: read as cut short)"} <= endings, endings
