@@ -31,6 +31,7 @@ __all__ = [
     "Damage",
     "Skipped",
     "Cut",
+    "Bad",
     "ChunkHead",
     "chunk_head",
     "chunk_data",

@@ -199,6 +199,7 @@ class RecordingReader:
         self.skipped_messages = 0  # on a channel no readable record names
         self.channels: dict[int, Channel] = {}
         self._passes = 0
+        self._warnings = 0
         with open(self.path, "rb") as f:
             if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                 raise RecordingError("not an MCAP file: no MCAP magic", self.path, 0)
@@ -286,7 +287,7 @@ class _ActorData:
         self.calc: list[dict[str, Any]] = []
 
 
-_CALC_WIDTHS = {"X": 3, "V": 3, "Q": 4, "A": 3, "W": 3}
+_CALC_ARRAYS = ("X", "V", "Q", "A", "W")
 
 
 def _bvh_entry(d: dict[str, Any], row: int) -> tuple[np.ndarray, float, int]:
@@ -299,7 +300,7 @@ def _bvh_entry(d: dict[str, Any], row: int) -> tuple[np.ndarray, float, int]:
 
 def _calc_entry(d: dict[str, Any]) -> dict[str, Any]:
     """A calc message whose X V Q A W arrays all have one row per bone."""
-    arrays = [d.get(k) for k in _CALC_WIDTHS]
+    arrays = [d.get(k) for k in _CALC_ARRAYS]
     if not all(isinstance(a, np.ndarray) and a.ndim == 2 for a in arrays) or len({a.shape[0] for a in arrays}) != 1:  # type: ignore[union-attr]
         raise ProtocolError("a calc message without X, V, Q, A and W for the same bones")
     contact = d.get("contact")
@@ -393,7 +394,7 @@ def load_mcap_calc(path: str | os.PathLike[str], actor: str | None = None, *, re
         raise RecordingError(f"actor {name!r}: calc bone count changes ({sorted(n)})", p)
     count = n.pop()
     bones = a.info.calc_bones if len(a.info.calc_bones) == count else tuple(f"bone{i + 1:02d}" for i in range(count))
-    stack = {k: np.stack([d[k] for d in a.calc]).astype(np.float64) for k in ("X", "V", "Q", "A", "W")}
+    stack = {k: np.stack([d[k] for d in a.calc]).astype(np.float64) for k in _CALC_ARRAYS}
     contact = np.array([d.get("contact") or (0.0, 0.0) for d in a.calc], dtype=np.float64)
     times = [float(d["t"]) for d in a.calc]
     return CalcData(bones, stack["X"], stack["V"], stack["Q"], stack["A"], stack["W"], contact, _frame_time(a, times), name=name)
