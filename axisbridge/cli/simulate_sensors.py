@@ -93,9 +93,9 @@ def run_sensors(args: argparse.Namespace) -> int:
         raise UsageError(f"expected T followed by any of A, S, L, Q (e.g. T,A,S,L,Q), got {args.calibration_poses!r}", key="--calibration-poses")
     if not 0 <= args.hub_id <= 0xFFFF:
         raise UsageError(f"must be 0..65535, got {args.hub_id}", key="--hub-id")
-    if args.truth:
-        new_output(args.truth, args.overwrite)
     take = _load_take(args.file)
+    if args.truth:
+        new_output(args.truth, args.overwrite)  # after the options and the take are checked, before anything is sent
     if any(bone not in take.skeleton.joints for bone in SENSORED_BONES):
         from axisbridge.kinematics.retarget import retarget_to_axis
 

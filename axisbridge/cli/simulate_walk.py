@@ -58,7 +58,6 @@ def run_walk(args: argparse.Namespace) -> int:
 
     if Path(args.out).suffix.lower() not in WRITE_SUFFIXES:
         raise UsageError(f"{args.out}: unsupported suffix {Path(args.out).suffix or '(none)'!r}; use {', '.join(WRITE_SUFFIXES)}", key="--out")
-    new_output(args.out, args.overwrite)
     skeleton = None
     if args.skeleton:
         from axisbridge.cli.simulate import _load_take
@@ -66,9 +65,10 @@ def run_walk(args: argparse.Namespace) -> int:
         skeleton = _load_take(args.skeleton, option="--skeleton").skeleton
     try:
         params = WalkParameters(speed=args.speed, cycle_s=args.cycle, radius_cm=args.radius)
-        take = walk_take(args.seconds, seed=args.seed, params=params, skeleton=skeleton)
+        take = walk_take(args.seconds, seed=args.seed, params=params, skeleton=skeleton)  # also checks that the strides fit the legs
     except ConfigError as err:  # the same reason, named by the option the user typed
         raise as_usage_error(err, _OPTIONS) from None
+    new_output(args.out, args.overwrite)  # once every option is known to be good, before the file is opened
     save(take, args.out, overwrite=args.overwrite)
     path = "straight" if args.radius == 0 else f"laps of a {args.radius:g} cm circle"
     print(f"axisbridge simulate walk: {take.n_frames} frames at {1 / take.frame_time:g} Hz ({args.seconds:g} s, {path}, "
