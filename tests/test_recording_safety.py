@@ -372,3 +372,19 @@ def test_a_failed_write_keeps_every_whole_chunk_however_little_room_is_left(tmp_
     assert {"closed with its summary", "closed with a summary of its channels and statistics (no room for its chunk indexes)",
             "closed with a footer but no summary (no room for one)",
             "left ending at its last whole chunk (no room for a footer: read as cut short)"} <= endings, endings
+
+
+@pytest.mark.parametrize("command", ["convert", "convert --skeleton", "simulate walk", "simulate sensors"])
+def test_a_command_may_not_write_a_file_it_reads(tmp_path: Path, take_bvh: Path, command: str) -> None:
+    port = free_port(socket.SOCK_DGRAM)
+    before = take_bvh.read_bytes()
+    args = {
+        "convert": ["convert", str(take_bvh), str(tmp_path / "." / "take.bvh"), "--overwrite"],
+        "convert --skeleton": ["convert", str(take_bvh.with_suffix(".calc")), str(take_bvh), "--skeleton", str(take_bvh), "--overwrite"],
+        "simulate walk": ["simulate", "walk", "--out", str(take_bvh), "--skeleton", str(take_bvh), "--seconds", "1", "--overwrite"],
+        "simulate sensors": ["simulate", "sensors", "--file", str(take_bvh), "--truth", str(take_bvh), "--udp", f"127.0.0.1:{port}",
+                             "--overwrite"],
+    }[command]
+    ab.save(make_axis_take(n_frames=10), take_bvh.with_suffix(".calc"))
+    refused(cli(args, tmp_path), str(take_bvh), "also read")
+    assert take_bvh.read_bytes() == before

@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         if path.suffix.lower() not in allowed:
             args.command_parser.error(f"{role} {path}: unsupported suffix {path.suffix or '(none)'!r}; use one of {', '.join(allowed)}")
     existing_file(args.input, "IN")
-    new_output(args.output, args.overwrite)
+    new_output(args.output, args.overwrite, reads=(args.input, args.skeleton))
     frames = convert(
         src,
         dst,

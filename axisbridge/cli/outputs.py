@@ -1,8 +1,9 @@
 """Refuse, before anything is opened or started, a command that would destroy a file.
 
 * :func:`new_output`: a file a command writes (``convert``'s OUT,
-  ``simulate walk --out``, ``simulate sensors --truth``, ``plot --out``,
-  ``record``'s OUT.mcap) must not exist unless ``--overwrite`` is given.
+  ``simulate walk --out``, ``simulate sensors --truth``, ``plot --out``)
+  must not exist unless ``--overwrite`` is given, and must not be one the
+  command reads, ``--overwrite`` or not.
 * :func:`check_plugin_files`: the files the plugins of a run read and write
   (:attr:`~axisbridge.hub.plugin.Plugin.input_paths`,
   :attr:`~axisbridge.hub.plugin.Plugin.output_paths`): no plugin may write a
@@ -33,9 +34,17 @@ def add_overwrite(parser: argparse.ArgumentParser, what: str = "the output file"
     parser.add_argument("--overwrite", action="store_true", help=f"replace {what} if it exists (default: refuse)")
 
 
-def new_output(path: str | os.PathLike[str], overwrite: bool) -> str:
-    """``path`` if nothing is there or ``overwrite``; else :class:`OutputExistsError` naming it and ``--overwrite``."""
+def new_output(path: str | os.PathLike[str], overwrite: bool, reads: Sequence[str | os.PathLike[str] | None] = ()) -> str:
+    """``path`` if nothing is there or ``overwrite``; else :class:`OutputExistsError` naming it and ``--overwrite``.
+
+    ``reads``: the files the command reads; writing one of them is refused
+    (:class:`FileConflictError`), ``overwrite`` or not: a write that fails
+    half way would destroy the input.
+    """
     text = os.fspath(path)
+    for source in reads:
+        if source is not None and same_file(text, os.fspath(source)):
+            raise FileConflictError(f"{text} is also read by this command; write to another file")
     if not overwrite and os.path.lexists(text):
         raise OutputExistsError(f"{text} exists; give --overwrite to replace it")
     return text

@@ -82,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path(path.stem + ".png")
     if out.suffix.lower() not in PLOT_SUFFIXES:
         args.command_parser.error(f"--out {out}: unsupported suffix {out.suffix or '(none)'!r}; use {', '.join(PLOT_SUFFIXES)}")
-    new_output(out, args.overwrite)
+    new_output(out, args.overwrite, reads=(args.file, args.skeleton))
     plot_file(path, bones, quantities, out, args.start, args.end, skeleton=args.skeleton, frame_time=args.frame_time, overwrite=args.overwrite)
     print(f"wrote {out}")
     return 0

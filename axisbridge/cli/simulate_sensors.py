@@ -95,7 +95,7 @@ def run_sensors(args: argparse.Namespace) -> int:
         raise UsageError(f"must be 0..65535, got {args.hub_id}", key="--hub-id")
     take = _load_take(args.file)
     if args.truth:
-        new_output(args.truth, args.overwrite)  # after the options and the take are checked, before anything is sent
+        new_output(args.truth, args.overwrite, reads=(args.file,))  # after the options and the take are checked, before anything is sent
     if any(bone not in take.skeleton.joints for bone in SENSORED_BONES):
         from axisbridge.kinematics.retarget import retarget_to_axis
 

@@ -68,7 +68,7 @@ def run_walk(args: argparse.Namespace) -> int:
         take = walk_take(args.seconds, seed=args.seed, params=params, skeleton=skeleton)  # also checks that the strides fit the legs
     except ConfigError as err:  # the same reason, named by the option the user typed
         raise as_usage_error(err, _OPTIONS) from None
-    new_output(args.out, args.overwrite)  # once every option is known to be good, before the file is opened
+    new_output(args.out, args.overwrite, reads=(args.skeleton,))  # once every option is known to be good, before the file is opened
     save(take, args.out, overwrite=args.overwrite)
     path = "straight" if args.radius == 0 else f"laps of a {args.radius:g} cm circle"
     print(f"axisbridge simulate walk: {take.n_frames} frames at {1 / take.frame_time:g} Hz ({args.seconds:g} s, {path}, "
