@@ -285,11 +285,17 @@ def _capture_frames(count: int) -> Iterator[bytes]:
         yield encode_hub_frame(0x09, k & 0xFF, 0x01 + k % 17, 0xC0, rng.integers(0, 0xFD, 31, dtype=np.uint8).tobytes())
 
 
-def test_full_disk_closes_the_hub_capture(tmp_path: Path) -> None:
+@pytest.mark.parametrize("alone", [True, False])
+def test_full_disk_closes_the_hub_capture(tmp_path: Path, alone: bool) -> None:
+    """Alone, the capture's failure ends the run; beside a replay the run goes on and ends with exit 1 all the same."""
     port = free_port(socket.SOCK_DGRAM)
     out = tmp_path / "cap.mcap"
     config = tmp_path / "cap.toml"
     config.write_text(f'sinks = []\n\n[[sources]]\ntype = "hub+udp"\nhost = "127.0.0.1"\nport = {port}\nout = "{out}"\n', encoding="utf-8")
+    if not alone:
+        ab.save(make_axis_take(n_frames=360), tmp_path / "other.bvh")
+        config.write_text(config.read_text(encoding="utf-8") + f'\n[[sources]]\ntype = "replay"\npath = "{tmp_path / "other.bvh"}"\n',
+                          encoding="utf-8")
     proc = subprocess.Popen([PY, "-m", "axisbridge", "serve", "-c", str(config), "--no-status", "--duration", "60"],
                             cwd=tmp_path, stderr=subprocess.PIPE, text=True, preexec_fn=_limit(150_000))
     sent = 0
@@ -310,6 +316,7 @@ def test_full_disk_closes_the_hub_capture(tmp_path: Path) -> None:
     assert "Traceback" not in stderr, stderr
     lines = error_lines(stderr)
     assert len(lines) == 1 and "cap.mcap: writing failed (File too large)" in lines[0], stderr
+    assert lines[0].startswith("axisbridge serve: error: " + ("" if alone else "hub+udp failed: ")), stderr
     kept = int(lines[0].split("holding the ")[1].split()[0])
     with out.open("rb") as f:
         reader = make_reader(f)

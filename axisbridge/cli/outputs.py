@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 from axisbridge.errors import FileConflictError, OutputExistsError
 from axisbridge.hub.plugin import Plugin
 
-__all__ = ["add_overwrite", "new_output", "check_plugin_files", "same_file"]
+__all__ = ["add_overwrite", "new_output", "check_plugin_files", "same_file", "label"]
 
 #: how a plugin's overwrite is asked for, unless the command names its own way (``record --overwrite``)
 PLUGIN_HINT = "overwrite=1 in its URI or overwrite = true in its table"
@@ -60,7 +60,8 @@ def same_file(a: str, b: str) -> bool:
     return os.path.normcase(os.path.realpath(a)) == os.path.normcase(os.path.realpath(b))
 
 
-def _label(plugin: Plugin) -> str:
+def label(plugin: Plugin) -> str:
+    """A plugin as the user knows it: its name (``record:take.mcap``), else its type (``hub+udp``)."""
     return plugin.name or plugin.plugin_name or type(plugin).__name__
 
 
@@ -75,11 +76,11 @@ def check_plugin_files(plugins: Sequence[Plugin], hints: Mapping[Plugin, str] | 
     for i, (writer, out) in enumerate(writes):
         for reader, source in reads:
             if same_file(out, source):
-                raise FileConflictError(f"{_label(writer)} would write {out}, which {_label(reader)} reads; write to another file")
+                raise FileConflictError(f"{label(writer)} would write {out}, which {label(reader)} reads; write to another file")
         for other, earlier in writes[:i]:
             if same_file(out, earlier):
-                raise FileConflictError(f"{_label(other)} and {_label(writer)} would both write {out}; give each its own file")
+                raise FileConflictError(f"{label(other)} and {label(writer)} would both write {out}; give each its own file")
     for writer, out in writes:
         if not writer.overwrite and os.path.lexists(out):
             hint = (hints or {}).get(writer, PLUGIN_HINT)
-            raise OutputExistsError(f"{out} exists; {_label(writer)} replaces it only with {hint}")
+            raise OutputExistsError(f"{out} exists; {label(writer)} replaces it only with {hint}")

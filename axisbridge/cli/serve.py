@@ -156,6 +156,7 @@ def run_hub(sources: Sequence[Source], sinks: Sequence[Sink], hub_options: dict[
 
 async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], duration: float | None, status_line: bool,
                command: str) -> int:
+    from axisbridge.cli.outputs import label
     from axisbridge.hub.hub import Hub
     from axisbridge.hub.pipeline import Pipeline
     from axisbridge.hub.status import StatusLine
@@ -193,7 +194,7 @@ async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], d
                      for name, info in sink_stats.items())
     print(f"axisbridge {command}: stopped ({sent or 'no sinks'})", file=sys.stderr, flush=True)
     losses = [_loss(name, sink, info) for sink, (name, info) in zip(sinks, sink_stats.items()) if sink.failed is not None]
-    losses += [f"{src.name or type(src).__name__} failed: {src.failed}" for src in sources if src.failed is not None]
+    losses += [f"{label(src)} failed: {src.failed}" for src in sources if src.failed is not None]
     if losses:
         print(f"axisbridge {command}: error: {'; '.join(losses)}", file=sys.stderr, flush=True)
         return 1
