@@ -233,7 +233,7 @@ def test_damaged_records_between_chunks_resynchronise(base: Base, tmp_path: Path
 
 
 # ------------------------------------------------------------------ properties
-_SETTINGS = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+_SETTINGS = settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 
 def _write(tmp_path: Path, data: bytes) -> Path:
