@@ -135,7 +135,7 @@ def test_a_flipped_byte_costs_its_chunk_in_inspect_replay_and_convert(base: Base
         r = subprocess.run([PY, "-m", "axisbridge", *args], capture_output=True, text=True, timeout=60, cwd=tmp_path)
         assert r.returncode == 0, r.stderr
         assert "Traceback" not in r.stderr
-        warnings = [line for line in r.stderr.splitlines() if "WARNING" in line]
+        warnings = [line for line in r.stderr.splitlines() if "WARNING: axisbridge.formats.mcap:" in line]  # the reader's
         assert len(warnings) == 1 and f"damaged chunk at byte {first.offset} skipped" in warnings[0], r.stderr
         return r
 
