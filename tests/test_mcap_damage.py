@@ -1,7 +1,8 @@
 """Damaged recordings: what is damaged is skipped with a warning naming its byte offset, everything else is read.
 
-The recording is a real one: ``axisbridge serve`` recording a take through
-the record sink (several chunks, the summary, the footer). Damage is made
+The recording is a real one, made by the project's writer (the hub's
+payloads of a take, in many chunks, with the summary and the footer), the
+same bytes every run so that a failing example replays. Damage is made
 to a copy: flipped bytes, length fields set to 2**60, spans deleted or
 duplicated, cuts, random bytes. Property tests (hypothesis) assert that a
 read yields messages or raises :class:`RecordingError`, never anything
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import io
 import logging
+import math
 import struct
 import subprocess
 import sys
@@ -32,7 +34,7 @@ from mcap.stream_reader import breakup_chunk
 
 import axisbridge as ab
 from axisbridge.errors import RecordingError
-from axisbridge.formats.mcap import RecordingReader, load_mcap
+from axisbridge.formats.mcap import RecordingReader, RecordingWriter, load_mcap, save_mcap
 from axisbridge.protocols import payload as pl
 
 PY = sys.executable
@@ -71,14 +73,14 @@ def _records(data: bytes) -> list[Record]:
 
 @pytest.fixture(scope="module")
 def base(tmp_path_factory: pytest.TempPathFactory) -> Base:
-    """A recording of FRAMES frames made by ``axisbridge serve`` into the record sink, in several chunks."""
+    """A recording of FRAMES frames (skeleton, bvh, calc) made by the project's writer, in about 20 chunks; the same bytes every run."""
     folder = tmp_path_factory.mktemp("damage")
-    bvh = folder / "take.bvh"
-    ab.save(make_axis_take(n_frames=FRAMES), bvh)
+    saved = folder / "saved.mcap"
+    save_mcap(make_axis_take(n_frames=FRAMES), saved, start_ns=1_700_000_000_000_000_000)
     rec = folder / "rec.mcap"
-    r = subprocess.run([PY, "-m", "axisbridge", "serve", "--no-status", "--source", f"replay:{bvh}?speed=0.5",
-                        "--sink", f"record:{rec}?flush_interval=0.05"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 0, r.stderr
+    with RecordingWriter(rec, flush_interval=math.inf, chunk_size=12_000) as w:  # small chunks, closed by size alone
+        for m in RecordingReader(saved):
+            w.write_payload(m.topic, m.payload, m.log_time_ns)
     data = rec.read_bytes()
     records = _records(data)
     with rec.open("rb") as f:  # the mcap package's own reader: the topics, and each chunk's messages

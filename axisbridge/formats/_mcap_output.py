@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import os
 import struct
-import zlib
 from collections.abc import Sequence
 from typing import IO, NamedTuple
 
@@ -227,6 +226,6 @@ def _tail(data_end: int, channels: Sequence[Channel], stats: Statistics | None, 
         offset.write(summary)
     body = summary.end()
     footer_start = summary_start if body else 0
-    crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 20, footer_start, offset_start), zlib.crc32(body))
+    crc = scan.summary_crc(body, footer_start, offset_start)
     footer = _record_bytes(Footer(summary_start=footer_start, summary_offset_start=offset_start, summary_crc=crc))
     return data_end_record + body + footer + scan.MAGIC

@@ -37,6 +37,7 @@ __all__ = [
     "chunk_data",
     "chunk_records",
     "data_section",
+    "summary_crc",
     "walk",
     "resync",
 ]
@@ -303,30 +304,45 @@ def data_section(f: IO[bytes], size: int) -> tuple[int, list[Channel]]:
     From the footer, when it checks out: the magic after it, its summary's
     CRC (or, when it has none, a data end record just before the summary).
     Otherwise the data section runs to the end of the file, and the channels
-    are those of a summary found after one of the file's last data end records.
+    are those of a summary that its CRC finds after one of the file's last
+    data end records (a span lost or doubled moved it); none without one.
     """
-    found = _footer_section(f, size)
-    return found if found is not None else (size, _unanchored_channels(f, size))
+    footer = _footer(f, size)
+    if footer is None:
+        return size, []
+    found = _footer_section(f, *footer)
+    return found if found is not None else (size, _moved_summary_channels(f, *footer))
 
 
-def _footer_section(f: IO[bytes], size: int) -> tuple[int, list[Channel]] | None:
+def _footer(f: IO[bytes], size: int) -> tuple[int, int, int, int, bool] | None:
+    """The footer record at the end of the file: its offset, summary start, summary offset start, CRC, and whether the magic follows."""
     tail_size = HEAD.size + _FOOTER.size + len(MAGIC)
     footer_at = size - tail_size
     if footer_at < len(MAGIC):
         return None
     f.seek(footer_at)
     tail = f.read(tail_size)
-    if len(tail) != tail_size or tail[-len(MAGIC):] != MAGIC or tail[:HEAD.size] != HEAD.pack(Opcode.FOOTER, _FOOTER.size):
+    if len(tail) != tail_size or tail[:HEAD.size] != HEAD.pack(Opcode.FOOTER, _FOOTER.size):
         return None
-    summary_start, _offsets, crc = _FOOTER.unpack_from(tail, HEAD.size)
+    summary_start, offset_start, crc = _FOOTER.unpack_from(tail, HEAD.size)
+    return footer_at, summary_start, offset_start, crc, tail[-len(MAGIC):] == MAGIC
+
+
+def summary_crc(summary: bytes, summary_start: int, offset_start: int) -> int:
+    """The footer's CRC of a summary section and the footer's two offsets (MCAP's ``summary_crc``)."""
+    return zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, _FOOTER.size, summary_start, offset_start), zlib.crc32(summary))
+
+
+def _footer_section(f: IO[bytes], footer_at: int, summary_start: int, offset_start: int, crc: int,
+                    magic: bool) -> tuple[int, list[Channel]] | None:
     end = summary_start or footer_at
-    if not len(MAGIC) + HEAD.size <= end <= footer_at:
+    if not magic or not len(MAGIC) + HEAD.size <= end <= footer_at:
         return None
     channels: list[Channel] = []
     if summary_start and footer_at - summary_start <= MAX_SUMMARY_BYTES:
         f.seek(summary_start)
         summary = f.read(footer_at - summary_start)
-        if crc and zlib.crc32(tail[:HEAD.size + 16], zlib.crc32(summary)) != crc:
+        if crc and summary_crc(summary, summary_start, offset_start) != crc:
             return None
         try:
             channels = _summary_channels(summary, summary_start)
@@ -343,42 +359,44 @@ def _footer_section(f: IO[bytes], size: int) -> tuple[int, list[Channel]] | None
     return end, channels
 
 
-def _unanchored_channels(f: IO[bytes], size: int, tries: int = 4) -> list[Channel]:
-    """The channel records after one of the last data end records of the file: a summary the footer no longer finds."""
-    start = max(len(MAGIC), size - _SUMMARY_SEARCH_BYTES)
+def _moved_summary_channels(f: IO[bytes], footer_at: int, summary_start: int, offset_start: int, crc: int, _magic: bool,
+                            tries: int = 4) -> list[Channel]:
+    """The channels of a summary the footer's offset misses but its CRC confirms, after one of the last data end records."""
+    if not crc:
+        return []  # nothing could tell a summary from records that only look like one
+    start = max(len(MAGIC), footer_at - _SUMMARY_SEARCH_BYTES)
     f.seek(start)
-    tail = f.read(size - start)
+    tail = f.read(footer_at - start)
     at = len(tail)
     for _ in range(tries):
         at = tail.rfind(_DATA_END_HEAD, 0, at)
         if at < 0:
             return []
-        channels = _summary_channels(tail[at + 13:], start + at + 13, lenient=True)
-        if channels:
-            return channels
+        found = start + at + 13
+        summary = tail[at + 13:]
+        # the CRC covers the footer's offsets as they were written: the old ones (the file moved) or the found one (damaged)
+        if crc in (summary_crc(summary, summary_start, offset_start), summary_crc(summary, found, offset_start)):
+            try:
+                return _summary_channels(summary, found)
+            except Bad:
+                return []
     return []
 
 
-def _summary_channels(summary: bytes, offset: int, lenient: bool = False) -> list[Channel]:
-    """The channel records of a summary section (raises :class:`Bad`); ``lenient``: stop at the first record that does not fit."""
+def _summary_channels(summary: bytes, offset: int) -> list[Channel]:
+    """The channel records of a summary section; raises :class:`Bad`."""
     out: list[Channel] = []
     view = memoryview(summary)
     at = 0
-    try:
-        while at < len(summary):
-            if len(summary) - at < HEAD.size:
-                raise Bad("a summary record head cut short")
-            opcode, length = HEAD.unpack_from(summary, at)
-            if length > len(summary) - at - HEAD.size:
-                raise Bad("a summary record runs past the summary")
-            if opcode == Opcode.CHANNEL:
-                out.append(parse_channel(view[at + HEAD.size:at + HEAD.size + length], offset + at))
-            elif lenient and (opcode == Opcode.FOOTER or opcode not in SUMMARY_OPCODES | {Opcode.SCHEMA}):
-                break
-            at += HEAD.size + length
-    except Bad:
-        if not lenient:
-            raise
+    while at < len(summary):
+        if len(summary) - at < HEAD.size:
+            raise Bad("a summary record head cut short")
+        opcode, length = HEAD.unpack_from(summary, at)
+        if length > len(summary) - at - HEAD.size:
+            raise Bad("a summary record runs past the summary")
+        if opcode == Opcode.CHANNEL:
+            out.append(parse_channel(view[at + HEAD.size:at + HEAD.size + length], offset + at))
+        at += HEAD.size + length
     return out
 
 
