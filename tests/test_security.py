@@ -290,7 +290,7 @@ def _accepted(uri: str, stats: dict[str, Any]) -> int:
 
 UDP_CASES = [
     ("axis+udp://127.0.0.1:PORT?frame_time=1/120&", _axis_datagram),
-    ("sensors+udp://127.0.0.1:PORT?", _sensor_datagram),
+    ("sensors+udp://127.0.0.1:PORT?hub_id=1&", _sensor_datagram),
     ("hub+udp://127.0.0.1:PORT?", _hub_datagram),
 ]
 
