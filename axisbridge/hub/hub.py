@@ -12,9 +12,15 @@ put, without waiting, into every sink's bounded queue (or, for a sink that
 can never block, such as the ZeroMQ PUB sink, handed to its ``publish_now``
 right away: no queue, no task switch). A full queue drops its
 OLDEST publication and counts it for that sink only; a sink whose ``publish``
-raises is logged and counted and keeps receiving. A ``status`` publication
-(fps per actor, drops per sink, source states) goes out every
-``status_interval`` seconds on absolute deadlines.
+raises is logged and counted and keeps receiving, unless it has declared
+itself failed (``Sink.failed``: a recording that could not be written), which
+then receives nothing more (``undelivered`` counts what it missed). A
+``status`` publication (fps per actor, drops per sink, source states) goes
+out every ``status_interval`` seconds on absolute deadlines.
+
+Sources are supervised: one that raises an error the user must fix is
+``failed``; one that raises anything else is restarted after a capped
+back-off. Each brings at most ``max_actors`` actors (docs/plugins.md).
 
 The hub stops when :meth:`Hub.stop` is called (the CLI wires SIGINT/SIGTERM to
 it), when ``duration`` elapses, or by itself when every source has finished.
