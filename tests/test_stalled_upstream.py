@@ -283,3 +283,25 @@ async def test_zmq_heartbeats_notice_an_upstream_frozen_with_its_link_open() -> 
         proc.wait()
         if proc.stdout is not None:
             proc.stdout.close()
+
+
+async def test_zmq_source_whose_upstream_sends_only_undecodable_messages_is_stalled() -> None:
+    """Messages that make no frame (garbage bvh/ payloads) do not keep the source streaming."""
+    sink = ZmqSink.from_uri("zmq+tcp://127.0.0.1:0")
+    assert isinstance(sink, ZmqSink)
+    await sink.start()
+    got: list[Frame] = []
+    src = ZmqSource(port=sink.port, idle=0.3)
+    try:
+        async with _running(src, got):
+            await _publish_until(sink, 0, lambda: len(got) >= 3)
+            assert src.state == SourceState.STREAMING
+            assert sink._sock is not None
+            for _ in range(400):
+                await sink._sock.send_multipart([b"bvh/alice", b"\x81\xa1v\x01garbage"])
+                await asyncio.sleep(0.005)
+                if src.state == SourceState.STALLED:
+                    break
+            assert src.state == SourceState.STALLED and src.counters["bad_messages"] > 10 and src.counters["stalls"] == 1
+    finally:
+        await sink.stop()

@@ -5,8 +5,10 @@ from __future__ import annotations
 import asyncio
 import socket
 from collections import Counter
+from pathlib import Path
 
 import msgpack
+import numpy as np
 import pytest
 from _genplugin import CollectSink, GenSource
 from _sockets import free_port
@@ -17,6 +19,7 @@ from axisbridge.hub import hub as hub_module
 from axisbridge.hub.hub import Hub
 from axisbridge.hub.plugin import SourceState
 from axisbridge.protocols import payload
+from axisbridge.skeleton import Skeleton
 from axisbridge_plugins.sources.axis import AxisUdpSource
 
 
@@ -103,3 +106,66 @@ async def test_a_burst_of_20000_avatars_leaves_the_axis_source_and_the_hub_bound
     body = payload.encode_status(0, 0, status["fps"], status["dropped"], status["sources"],
                                  {"sinks": status["sinks"], "source_stats": status["source_stats"]})
     assert len(body) < 8192 and msgpack.unpackb(payload.finish(body, 0))["v"] == 1
+
+
+async def test_a_restarted_hub_capture_goes_on_writing_its_file(tmp_path: Path) -> None:
+    """hub+udp out=: an unexpected fault restarts the link, the capture file stays open and keeps every frame."""
+    from mcap.reader import make_reader
+
+    from axisbridge.protocols.hub_frame import encode_hub_frame
+    from axisbridge_plugins.sources.hubcapture import HubUdpCaptureSource
+
+    out, port = tmp_path / "cap.mcap", free_port(socket.SOCK_DGRAM)
+    src = HubUdpCaptureSource("127.0.0.1", port, out=str(out))
+    real = src.decoder.feed_datagram
+    calls = {"n": 0}
+
+    def flaky(data: bytes):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("a decoder's bug")
+        return real(data)
+
+    src.decoder.feed_datagram = flaky  # type: ignore[method-assign]
+    hub = Hub([src], [])
+    running = asyncio.create_task(hub.run())
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sent = 0
+        for _ in range(200):
+            tx.sendto(encode_hub_frame(0x03, sent % 256, 1, 2, b"x"), ("127.0.0.1", port))
+            sent += 1
+            await asyncio.sleep(0.005)
+            (stats,) = hub.status()["source_stats"].values()
+            if stats["restarts"] >= 1 and stats.get("recorded", 0) >= 10:
+                break
+        await wait_until(lambda: src.state == SourceState.STREAMING, "the capture to stream again")
+        recorded = src.stats()["recorded"]
+    finally:
+        tx.close()
+        hub.stop()
+        await running
+    (stats,) = hub.status()["source_stats"].values()
+    assert stats["restarts"] == 1 and src.state == SourceState.FINISHED
+    with open(out, "rb") as f:
+        n = sum(1 for _ in make_reader(f).iter_messages())
+    assert n == recorded >= 10  # one file, before and after the restart
+
+
+def test_a_skeleton_that_changes_with_every_frame_leaves_the_pipeline_bounded() -> None:
+    """An upstream whose skeleton differs in value in every message: converters are dropped once no actor is on them."""
+    from axisbridge.hub.frame import Frame
+    from axisbridge.hub.pipeline import Pipeline
+    from axisbridge.presets import axis_neuron_skeleton
+
+    base = axis_neuron_skeleton()
+    pipe = Pipeline()
+    values = np.zeros(base.n_channels)
+    values[1] = 90.0
+    for i in range(300):
+        offsets = base.offsets.copy()
+        offsets[3, 1] += 0.001 * (i + 1)  # a new skeleton by value every frame
+        sk = Skeleton(base.joints, base.parents, offsets, base.channels, base.end_sites, "churn")
+        assert pipe.process_many([Frame("a", sk, i, i / 120, 0, values.copy(), frame_time=1 / 120)]) == [None]
+    assert len(pipe._calc) == 1 and len(pipe._members) == 1 and len(pipe._canon) == 1
+    assert pipe.breaks.get("skeleton", 0) == 299

@@ -335,22 +335,168 @@ def test_the_sensor_solver_takes_v_over_the_true_step_and_breaks_where_it_cannot
 
 
 def test_a_frame_whose_computed_calc_overflows_is_dropped_counted_and_the_next_one_restarts() -> None:
-    """Finite input whose calc is not publishable (a hostile 1e-300 s step: V beyond float32) never reaches a sink."""
+    """Finite input whose calc is not publishable (a joint 3e38 cm away: its V beyond float32) never reaches a sink.
+
+    The next frame starts new derivatives with X's origin kept: its X equals a clean run's.
+    """
+    from axisbridge.hub.pipeline import Pipeline
+    from axisbridge.presets import axis_neuron_skeleton
+
+    sk = axis_neuron_skeleton(with_displacement=True)  # every joint has position channels (Axis Neuron "with displacement")
+    rng = np.random.default_rng(3)
+    motion = np.tile(np.concatenate([[(j * 3.0, 90.0, 1.0)] + [(0.0, 0.0, 0.0)] for j in range(sk.n_joints)]).reshape(-1), (8, 1))
+    motion += rng.normal(scale=0.2, size=motion.shape)
+    dirty, clean = Pipeline(), Pipeline()
+    kinds = []
+    for i in range(8):
+        values = motion[i].copy()
+        if i == 4:
+            values[6 * 10 + 1] = 3e38  # joint 10's Yposition: a float32 still, its velocity is not
+        f = Frame("a", sk, i, i / 120, 0, values, frame_time=1 / 120)
+        err = dirty.process_many([f])[0]
+        kinds.append(type(err).__name__ if err else None)
+        ref = clean.process(Frame("a", sk, i, i / 120, 0, motion[i].copy(), frame_time=1 / 120))
+        if i in (5, 6, 7):
+            np.testing.assert_allclose(f.calc.X, ref.calc.X, atol=1e-9)  # type: ignore[union-attr]  # the origin survived
+            if i == 5:
+                assert f.epoch == 1 and not np.any(f.calc.V)  # type: ignore[union-attr]  # a new epoch after the drops
+            else:
+                assert f.epoch == 1 and np.any(f.calc.V)  # type: ignore[union-attr]
+    assert kinds == [None, None, None, None, "NonFiniteFrameError", None, None, None]
+
+
+async def test_an_in_place_take_looped_by_the_simulator_breaks_at_its_seam_by_its_rotations() -> None:
+    """FrameIndex counts on across the simulator's loops and the root stands still: only the bones' turn is a jump."""
+    from axisbridge.hub.pipeline import Pipeline
+    from axisbridge.take import Take
+    from axisbridge_plugins.sources.axis import AxisTcpSource
+    from axisbridge_simulator import AxisNeuronSimulator
+
+    take = ab.load(demo_path()).slice(0, 180)
+    sk = take.skeleton
+    cols = [sk.channels[0].index(c) for c in ("Xposition", "Yposition", "Zposition")]
+    motion = take.motion.copy()
+    motion[:, cols] = motion[0, cols]
+    take = Take(sk, motion, take.frame_time, "inplace")
+    inner = Pipeline().process  # the take's own maxima, in one pass without a seam
+    own = [inner(Frame("x", sk, i, i * take.frame_time, 0, motion[i].copy(), frame_time=take.frame_time)) for i in range(take.n_frames)]
+    w_max = max(float(np.linalg.norm(f.calc.W, axis=-1).max()) for f in own)  # type: ignore[union-attr]
+    a_max = max(float(np.linalg.norm(f.calc.A, axis=-1).max()) for f in own)  # type: ignore[union-attr]
+    sim = AxisNeuronSimulator(take, bvh_port=0, calc_port=None, speed=4.0)
+    await sim.start()
+    streaming = asyncio.create_task(sim.stream(10.0))
+    src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{sim.ports['bvh']}?frame_time=1/120")
+    pipe, got = Pipeline(), []
+    try:
+        async for f in src.frames():
+            assert pipe.process_many([f]) == [None]
+            got.append(f)
+            if len(got) >= 2 * take.n_frames + 20:
+                break
+    finally:
+        await src.close()
+        streaming.cancel()
+        await asyncio.gather(streaming, return_exceptions=True)
+        await sim.stop()
+    rows = np.array([f.frame % take.n_frames for f in got])
+    assert (rows == 0).sum() >= 1 and pipe.breaks.get("jump", 0) == (rows[1:] == 0).sum()  # one break per seam
+    assert all(got[k].epoch == got[k - 1].epoch + 1 for k in np.flatnonzero(rows == 0) if k > 0)
+    assert max(float(np.linalg.norm(f.calc.W, axis=-1).max()) for f in got) <= w_max + 1e-6  # type: ignore[union-attr]
+    assert max(float(np.linalg.norm(f.calc.A, axis=-1).max()) for f in got) <= a_max + 1e-6  # type: ignore[union-attr]
+
+
+
+def test_frames_that_bring_their_own_calc_keep_their_sources_derivatives_and_breaks() -> None:
+    """A gap longer than the pipeline would span, on frames with calc: the source's epoch stands, its V untouched."""
     from axisbridge.hub.pipeline import Pipeline
 
-    take = ab.load(demo_path()).slice(0, 8)
+    take = ab.load(demo_path()).slice(0, 6)
+    calc = take.to_calc(causal=True)
     pipe = Pipeline()
-    errors, frames = [], []
-    for i in range(take.n_frames):
-        values = take.motion[i].copy()
-        values[:3] = take.motion[0, :3]  # the root stays put (no jump), the limbs move
-        f = Frame("a", take.skeleton, i, i * 1e-300, 0, values, frame_time=take.frame_time)
-        errors.append(pipe.process_many([f])[0])
-        frames.append(f)
-    # frame 0 starts a history (V = 0); each next one's V is beyond float32: dropped, and the one after restarts
-    assert [type(e).__name__ if e else None for e in errors] == [None, "NonFiniteFrameError"] * 4
-    kept = frames[::2]
-    assert all(f.calc is None for f in frames[1::2])
-    assert [f.epoch for f in kept] == [0, 1, 2, 3] and all(not np.any(f.calc.V) for f in kept)  # type: ignore[union-attr]
-    for f in kept:
-        assert np.all(np.abs(f.calc.X) < 100)  # type: ignore[union-attr]  # the origin and the floor survived the drops
+    times = [0.0, 1 / 120, 2 / 120, 2 / 120 + 0.108, 3 / 120 + 0.108, 9.0]  # a 0.108 s step (bridged by the source), then 9 s
+    epochs = [0, 0, 0, 0, 0, 1]
+    out = []
+    for i in range(6):
+        f = Frame("s", take.skeleton, i, times[i], 0, take.motion[i].copy(), calc.frame(i), frame_time=1 / 120, epoch=epochs[i])
+        assert pipe.process_many([f]) == [None]
+        out.append(f)
+        np.testing.assert_array_equal(f.calc.V, calc.V[i][None])  # type: ignore[union-attr]
+    assert [f.epoch for f in out] == epochs and pipe.breaks == {"epoch": 1}
+
+
+def test_a_batch_gives_the_same_frames_and_epochs_as_one_frame_at_a_time() -> None:
+    """Drops inside one batch break the actor's next frame in that batch, as they do frame by frame."""
+    from axisbridge.hub.pipeline import Pipeline
+    from axisbridge.presets import axis_neuron_skeleton
+
+    sk = axis_neuron_skeleton(with_displacement=True)
+    rng = np.random.default_rng(5)
+    motion = rng.normal(scale=0.3, size=(10, sk.n_channels)) + np.tile([0.0, 90.0, 0.0, 0.0, 0.0, 0.0], sk.n_joints)
+    motion[[2, 5, 6], 6 * 12 + 1] = 3e38  # joint 12 far away: V beyond float32 in those frames (or the one after)
+
+    def frames() -> list[Frame]:
+        return [Frame("a", sk, i, i / 120, 0, motion[i].copy(), frame_time=1 / 120) for i in range(10)]
+
+    one = frames()
+    single = Pipeline()
+    errs_one = [single.process_many([f])[0] for f in one]
+    many = frames()
+    errs_many = Pipeline().process_many(many)
+    assert [type(e) for e in errs_many] == [type(e) for e in errs_one] and any(errs_one)
+    assert [f.epoch for f in many] == [f.epoch for f in one]
+    for a, b in zip(one, many):
+        if a.calc is not None:
+            np.testing.assert_array_equal(a.calc.V, b.calc.V)  # type: ignore[union-attr]
+            np.testing.assert_array_equal(a.calc.X, b.calc.X)  # type: ignore[union-attr]
+
+
+async def test_frame_numbers_that_do_not_advance_are_published_after_the_hold_with_a_warning(caplog: pytest.LogCaptureFixture,
+                                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """A rate that cannot be measured (FrameIndex stuck at 0) does not hold the frames for ever."""
+    import axisbridge.protocols.axis_neuron as an
+    from axisbridge_plugins.sources import axis as axis_source
+
+    monkeypatch.setattr(axis_source, "RATE_GIVE_UP_S", 0.3)
+    server_port = free_port()
+
+    async def handler(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        for _ in range(200):
+            writer.write(an.encode_bvh_binary([0.0] * 180, 0, "Alice", 0))
+            await writer.drain()
+            await asyncio.sleep(1 / 120)
+        writer.close()
+
+    server = await asyncio.start_server(handler, "127.0.0.1", server_port)
+    src = axis_source.AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{server_port}")
+    got: list[Frame] = []
+    try:
+        async for f in src.frames():
+            got.append(f)
+            if len(got) >= 20:
+                break
+    finally:
+        await src.close()
+        server.close()
+    assert src.frame_time == 1 / 60 and src.counters["rate_unmeasured"] == 1 and all(f.frame_time == 1 / 60 for f in got)
+    assert any("cannot be measured" in r.getMessage() for r in caplog.records)
+
+
+async def test_a_source_that_states_its_rate_on_itself_only_still_publishes_true_numbers() -> None:
+    """A plugin written to the old docs sets source.frame_time and builds frames without it."""
+    from _genplugin import CollectSink, GenSource
+
+    class OldStyle(GenSource):
+        async def frames(self):  # type: ignore[no-untyped-def]
+            async for f in super().frames():
+                f.frame_time = 0.0  # as Frame.now(...) without frame_time= gives
+                f.t = f.frame / 8  # a slow stream, 8 Hz, paced faster here
+                self.frame_time = 1 / 8
+                yield f
+
+    src = OldStyle(actor="old", rate=240, frames=30, calc=False)
+    sink = CollectSink(queue=1000)
+    await Hub([src], [sink]).run()
+    skel = [m for p in sink.received for m in p.messages if m.kind == "skeleton"]
+    assert payload.decode(payload.finish(skel[0].body, 0))["frame_time"] == 1 / 8
+    frames = [p.frame for p in sink.received if p.frame is not None]
+    assert len({f.epoch for f in frames}) == 1 and sum(bool(np.any(f.calc.V)) for f in frames) == len(frames) - 1  # type: ignore[union-attr]

@@ -353,9 +353,9 @@ class Hub:
                 self._ratelog(f"restart:{slot.name}", "source %s failed (%s: %s); restarting in %.3g s (restart %d)", slot.name,
                               type(fault).__name__, fault, delay, slot.restarts, exc_info=fault if slot.restarts == 1 else False)
                 try:
-                    await src.close()
+                    await src.restart()
                 except Exception as err:
-                    self._ratelog(f"close:{slot.name}", "source %s: close failed: %s", slot.name, err)
+                    self._ratelog(f"close:{slot.name}", "source %s: restart failed to release: %s", slot.name, err)
                 src.state = SourceState.RESTARTING
                 await asyncio.sleep(delay)
                 delay = min(delay * 2, RESTART_MAX_S)
@@ -376,6 +376,10 @@ class Hub:
             frames = src.frames()
             burst = 0
             async for frame in frames:
+                if frame.frame_time <= 0:  # a source that states its rate on itself only (read per frame: never stale)
+                    ft = src.frame_time
+                    if isinstance(ft, (int, float)) and ft > 0:
+                        frame.frame_time = float(ft)
                 if frame.actor not in slot.actors:
                     if len(slot.actors) >= self.max_actors:
                         src.count("refused_actors")

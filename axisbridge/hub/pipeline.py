@@ -10,15 +10,19 @@
   computes both itself).
 
 Continuity (docs/protocol.md "Breaks"): per actor the pipeline keeps the
-last frame's number, ``t`` and source epoch. A frame breaks the stream when
-its source's epoch changed (a loop, a reconnect), its frame number does not
-increase, its step ``t - t_previous`` is not positive or longer than
-:func:`max_step` (a gap no derivative should span), its root moved faster
-than :data:`MAX_ROOT_SPEED_M_S` (a jump in the motion itself: a loop seam, a
-reset), or the frame before it was dropped as non-finite. At a break the
+last frame's number, ``t`` and source epoch. A frame whose calc the pipeline
+computes breaks the stream when its source's epoch changed (a loop, a
+reconnect), its frame number does not increase, its step ``t - t_previous``
+is not positive or longer than :func:`max_step` (a gap no derivative should
+span), its root moved faster than :data:`MAX_ROOT_SPEED_M_S` or a bone turned
+faster than :data:`MAX_ANGULAR_SPEED_RAD_S` (a jump in the motion itself: a
+loop seam, a reset), or the frame before it was dropped. At a break the
 causal derivatives start again (no velocity or acceleration is computed
-across it) and the published ``Frame.epoch`` increases; between breaks each
-derivative takes the actual step between the frames' ``t``. A frame holding
+across it; X's origin and the floor stay) and the published ``Frame.epoch``
+increases; between breaks each derivative takes the actual step between the
+frames' ``t``. A frame that brings its own calc (the sensor solver, a
+replayed recording, an upstream hub) carries its source's derivatives and
+breaks: its epoch is only renumbered so that it increases. A frame holding
 a NaN or an infinity, read or computed, is dropped
 (:class:`~axisbridge.errors.NonFiniteFrameError`, counted per source by the
 hub) and never reaches a sink; so is one with a value beyond float32's range
@@ -51,7 +55,7 @@ from axisbridge.presets import calc_bones_for
 from axisbridge.skeleton import POSITION_CHANNELS, Skeleton
 from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
 
-__all__ = ["Pipeline", "MAX_GAP_S", "MAX_ROOT_SPEED_M_S", "max_step"]
+__all__ = ["Pipeline", "MAX_GAP_S", "MAX_ROOT_SPEED_M_S", "MAX_ANGULAR_SPEED_RAD_S", "max_step"]
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +64,9 @@ MAX_GAP_S = 0.1
 
 MAX_ROOT_SPEED_M_S = 20.0
 """m/s: a root faster than this between two frames (no body moves so) is a jump in the motion: a break."""
+
+MAX_ANGULAR_SPEED_RAD_S = 60.0
+"""rad/s: a bone turning faster than this between two frames (a hand peaks near 30) is a jump in the motion: a break."""
 
 _CALC_KEYS = ("X", "V", "Q", "A", "W", "contact")
 
@@ -107,19 +114,25 @@ class Pipeline:
             the conversion's work and a third of the calc payload; other
             skeletons keep every joint. Calc frames a source delivers are not
             touched.
+
+    State is kept per skeleton (by value) only while some actor uses it: an
+    actor that moves to another skeleton leaves the old one's converter to be
+    dropped once no actor is on it, so skeletons that change with every frame
+    cost time, not memory.
     """
 
     def __init__(self, frame_time: float | None = None, calc_bones: tuple[str, ...] | None = None, body_only: bool = False) -> None:
         self.frame_time = frame_time
         self.calc_bones = calc_bones
         self.body_only = bool(body_only)
-        self._calc: dict[Skeleton, LiveCalc] = {}
+        self._calc: dict[Skeleton, LiveCalc] = {}  # per canonical skeleton
         self._bvh: dict[Skeleton, LiveBvh] = {}
+        self._root_columns: dict[Skeleton, np.ndarray] = {}
+        self._canon: dict[Skeleton, Skeleton] = {}  # skeleton object (by identity) -> the first equal one seen
+        self._members: dict[Skeleton, list[Skeleton]] = {}  # canonical -> the objects that map to it
+        self._users: dict[Skeleton, set[str]] = {}  # canonical -> the actors whose current skeleton equals it
         self._skeleton_of: dict[str, Skeleton] = {}
         self._streams: dict[str, _Stream] = {}
-        self._canon: dict[Skeleton, Skeleton] = {}  # skeleton object (by identity) -> the first equal one seen
-        self._canon_list: list[Skeleton] = []
-        self._root_columns: dict[Skeleton, np.ndarray] = {}
         #: breaks seen, by cause (``epoch``, ``frame``, ``step``, ``jump``, ``nonfinite``, ``skeleton``)
         self.breaks: dict[str, int] = {}
 
@@ -127,10 +140,12 @@ class Pipeline:
         """The first skeleton seen that equals ``skeleton`` (itself if it is the first)."""
         canon = self._canon.get(skeleton)
         if canon is None:
-            canon = next((c for c in self._canon_list if c is skeleton or c == skeleton), None)
+            canon = next((c for c in self._members if c is skeleton or c == skeleton), None)
             if canon is None:
                 canon = skeleton
-                self._canon_list.append(skeleton)
+                self._members[canon] = []
+                self._users[canon] = set()
+            self._members[canon].append(skeleton)
             self._canon[skeleton] = canon
         return canon
 
@@ -162,13 +177,22 @@ class Pipeline:
         unpublishable: a :class:`SkeletonMismatchError` (a frame with neither
         half, or values that do not fit its skeleton) or a
         :class:`NonFiniteFrameError`; the hub counts and skips those. Each
-        actor's frames are taken in order.
+        actor's frames are taken in order, in waves of at most one frame per
+        actor, so that a frame dropped in one wave breaks the next.
         """
         errors: list[AxisBridgeError | None] = [None] * len(frames)
+        with np.errstate(all="ignore"):  # a huge input overflows to inf: found, dropped, counted
+            for wave in _rounds(frames, list(range(len(frames)))):
+                self._wave(frames, wave, errors)
+        return errors
+
+    def _wave(self, frames: Sequence[Frame], wave: list[int], errors: list[AxisBridgeError | None]) -> None:
+        """Check, track and fill the frames of one wave (each actor at most once)."""
         to_calc: dict[Skeleton, list[int]] = {}
         to_bvh: dict[Skeleton, list[int]] = {}
         steps: dict[int, tuple[float, bool]] = {}  # frame index -> (step since the actor's previous frame, starts a history)
-        for i, frame in enumerate(frames):
+        for i in wave:
+            frame = frames[i]
             self._note_skeleton(frame)
             values, calc = frame.values, frame.calc
             if values is not None:
@@ -185,35 +209,13 @@ class Pipeline:
                 errors[i] = self._drop(frame, "its input")
                 continue
             skeleton = self._canonical(frame.skeleton)
-            steps[i] = self._continue(frame, skeleton)
-            if values is not None and calc is not None:
+            own = values is not None and calc is not None
+            steps[i] = self._continue(frame, skeleton, own)
+            if own:
                 continue
-            if values is not None:
-                to_calc.setdefault(skeleton, []).append(i)
-            else:
-                to_bvh.setdefault(skeleton, []).append(i)
-        with np.errstate(all="ignore"):  # a huge input overflows to inf: found below, dropped, counted
-            self._convert(frames, errors, steps, to_calc, to_bvh)
-        return errors
-
-    def _convert(self, frames: Sequence[Frame], errors: list[AxisBridgeError | None], steps: dict[int, tuple[float, bool]],
-                 to_calc: dict[Skeleton, list[int]], to_bvh: dict[Skeleton, list[int]]) -> None:
-        """Compute the missing halves (see :meth:`process_many`)."""
+            (to_calc if values is not None else to_bvh).setdefault(skeleton, []).append(i)
         for skeleton, idx in to_calc.items():
-            conv = self.converter(skeleton)
-            for batch in _rounds(frames, idx):
-                dt = np.array([steps[i][0] for i in batch])
-                restart = np.array([steps[i][1] for i in batch])
-                calc = conv.push_many([frames[i].actor for i in batch], np.stack([frames[i].values for i in batch]), dt, restart)  # type: ignore[misc]
-                for k, i in enumerate(batch):
-                    f = frames[i]
-                    c = f.calc = calc.frame(k)
-                    c.name = f.skeleton.name
-                    c.frame_time = self._frame_time(f)
-                    if not _finite_calc(c):
-                        f.calc = None
-                        errors[i] = self._drop(f, "the calc computed from it")
-                        conv.reset(f.actor)  # the window holds the non-finite record: a new history
+            self._fill_calc(skeleton, frames, idx, steps, errors)
         for skeleton, idx in to_bvh.items():
             self._fill_values(skeleton, [frames[i] for i in idx], errors, idx)
             for i in idx:
@@ -222,14 +224,44 @@ class Pipeline:
                     f.values = None
                     errors[i] = self._drop(f, "the BVH values solved from it")
 
+    def _fill_calc(self, skeleton: Skeleton, frames: Sequence[Frame], idx: list[int], steps: dict[int, tuple[float, bool]],
+                   errors: list[AxisBridgeError | None]) -> None:
+        """Causal calc of the frames ``idx`` (one per actor) of one skeleton; a bone turning too fast restarts its actor."""
+        conv = self.converter(skeleton)
+        actors = [frames[i].actor for i in idx]
+        values = np.stack([frames[i].values for i in idx])  # type: ignore[misc]
+        dt = np.array([steps[i][0] for i in idx])
+        restart = np.array([steps[i][1] for i in idx])
+        calc = conv.push_many(actors, values, dt, restart)
+        spin = np.einsum("abi,abi->ab", calc.W, calc.W).max(axis=1) > MAX_ANGULAR_SPEED_RAD_S**2
+        jumped = spin & ~restart
+        if jumped.any():  # a jump in the rotations: this frame starts new derivatives after all
+            k = np.flatnonzero(jumped)
+            redo = conv.push_many([actors[j] for j in k], values[k], dt[k], np.ones(k.size, dtype=bool))
+            for n, j in enumerate(k):
+                for key in _CALC_KEYS:
+                    getattr(calc, key)[j] = getattr(redo, key)[n]
+                self._rebreak(frames[idx[j]], "jump")
+        for k, i in enumerate(idx):
+            f = frames[i]
+            c = f.calc = calc.frame(k)
+            c.name = f.skeleton.name
+            c.frame_time = self._frame_time(f)
+            if not _finite_calc(c):
+                f.calc = None
+                errors[i] = self._drop(f, "the calc computed from it")
+
     def _frame_time(self, frame: Frame) -> float:
         ft = frame.frame_time
         return ft if ft > 0 else (self.frame_time or DEFAULT_CALC_FRAME_TIME)
 
-    def _continue(self, frame: Frame, skeleton: Skeleton) -> tuple[float, bool]:
-        """Track ``frame``'s actor's continuity; (its step in s, True at a break), and set ``frame.epoch``."""
+    def _continue(self, frame: Frame, skeleton: Skeleton, own: bool) -> tuple[float, bool]:
+        """Track ``frame``'s actor's continuity; (its step in s, True at a break), and set ``frame.epoch``.
+
+        ``own``: the frame brings its own calc, so only its source's epoch can break it.
+        """
         ft = self._frame_time(frame)
-        root = self._root(frame, skeleton)
+        root = None if own else self._root(frame, skeleton)
         st = self._streams.get(frame.actor)
         if st is None:
             self._streams[frame.actor] = _Stream(frame.epoch, frame.epoch, frame.frame, frame.t, root)
@@ -237,10 +269,12 @@ class Pipeline:
         dt = frame.t - st.t
         limit = max_step(ft)
         cause = None
-        if st.broken is not None:
-            cause = st.broken
-        elif frame.epoch != st.source_epoch:
+        if frame.epoch != st.source_epoch:
             cause = "epoch"
+        elif own:
+            pass
+        elif st.broken is not None:
+            cause = st.broken
         elif frame.frame <= st.frame or (frame.frame - st.frame) * ft > limit + 0.5 * ft:
             cause = "frame"
         elif not 0.0 < dt <= limit:
@@ -248,12 +282,22 @@ class Pipeline:
         elif root is not None and st.root is not None and float(np.linalg.norm(root - st.root)) > MAX_ROOT_SPEED_M_S * CM_PER_M * dt:
             cause = "jump"
         if cause is not None:
-            self.breaks[cause] = self.breaks.get(cause, 0) + 1
+            self._count_break(cause)
             st.epoch = max(st.epoch + 1, frame.epoch)
             log.debug("actor %r: break at frame %d (%s): epoch %d", frame.actor, frame.frame, cause, st.epoch)
         st.source_epoch, st.frame, st.t, st.root, st.broken = frame.epoch, frame.frame, frame.t, root, None
         frame.epoch = st.epoch
         return (ft if cause is not None else dt), cause is not None
+
+    def _count_break(self, cause: str) -> None:
+        self.breaks[cause] = self.breaks.get(cause, 0) + 1
+
+    def _rebreak(self, frame: Frame, cause: str) -> None:
+        """``frame``, already tracked, starts a new epoch after all."""
+        st = self._streams[frame.actor]
+        self._count_break(cause)
+        st.epoch += 1
+        frame.epoch = st.epoch
 
     def _root(self, frame: Frame, skeleton: Skeleton) -> np.ndarray | None:
         """The root's position channels (cm) of a frame with BVH values, None without."""
@@ -268,25 +312,48 @@ class Pipeline:
         return frame.values[cols] if cols.size else None
 
     def _drop(self, frame: Frame, what: str) -> NonFiniteFrameError:
-        """A non-finite frame: its actor's next frame starts new derivatives."""
+        """A non-publishable frame: its actor's next frame starts new derivatives."""
         st = self._streams.get(frame.actor)
         if st is not None:
             st.broken = "nonfinite"
-        return NonFiniteFrameError(f"actor {frame.actor!r} frame {frame.frame}: {what} holds NaN or infinity; frame dropped")
+        return NonFiniteFrameError(f"actor {frame.actor!r} frame {frame.frame}: {what} holds NaN, infinity or a value beyond float32; frame dropped")
 
     def _note_skeleton(self, frame: Frame) -> None:
-        """Start a fresh history when an actor's skeleton object changes."""
-        old = self._skeleton_of.get(frame.actor)
-        if old is not frame.skeleton:
-            if old is not None:
-                log.info("actor %r: new skeleton %r, restarting its converters", frame.actor, frame.skeleton)
-                conv = self._calc.get(self._canonical(old))
-                if conv is not None:
-                    conv.reset(frame.actor)
-                st = self._streams.get(frame.actor)
-                if st is not None:
-                    st.broken = "skeleton"
-            self._skeleton_of[frame.actor] = frame.skeleton
+        """Start a fresh history when an actor's skeleton object changes; drop what no actor uses any more."""
+        actor, new = frame.actor, frame.skeleton
+        old = self._skeleton_of.get(actor)
+        if old is new:
+            return
+        canon = self._canonical(new)
+        self._skeleton_of[actor] = new
+        self._users[canon].add(actor)
+        if old is None:
+            return
+        log.info("actor %r: new skeleton %r, restarting its converters", actor, new)
+        old_canon = self._canon[old]
+        conv = self._calc.get(old_canon)
+        if conv is not None:
+            conv.reset(actor)
+        st = self._streams.get(actor)
+        if st is not None:
+            st.broken = "skeleton"
+        if old_canon is not canon:
+            self._users[old_canon].discard(actor)
+            if not self._users[old_canon]:
+                self._evict(old_canon)
+                return
+        if not any(s is old for s in self._skeleton_of.values()):
+            self._members[old_canon] = [m for m in self._members[old_canon] if m is not old]
+            del self._canon[old]
+
+    def _evict(self, canon: Skeleton) -> None:
+        """Forget a skeleton no actor is on: its converters and every object that mapped to it."""
+        for member in self._members.pop(canon):
+            self._canon.pop(member, None)
+        self._users.pop(canon, None)
+        self._calc.pop(canon, None)
+        self._bvh.pop(canon, None)
+        self._root_columns.pop(canon, None)
 
     def _fill_values(self, skeleton: Skeleton, frames: list[Frame], errors: list[AxisBridgeError | None], idx: list[int]) -> None:
         conv = self._bvh.get(skeleton)
@@ -317,7 +384,12 @@ class Pipeline:
         """Drop an actor's converter state (its next frame starts afresh)."""
         for conv in self._calc.values():
             conv.reset(actor)
-        self._skeleton_of.pop(actor, None)
+        old = self._skeleton_of.pop(actor, None)
+        if old is not None:
+            canon = self._canon[old]
+            self._users[canon].discard(actor)
+            if not self._users[canon]:
+                self._evict(canon)
         self._streams.pop(actor, None)
 
 

@@ -267,12 +267,13 @@ class Source(Plugin):
     when unknown; the hub puts it in the ``skeleton/<actor>`` message) and
     ``epoch`` (increased at every break the source knows of); the pipeline
     takes the derivatives over the steps between frames' ``t`` and never
-    across a break (docs/protocol.md "Breaks"). ``frame_time`` on the source
-    itself is informational (the status line, the CLI); the hub never reads it.
+    across a break (docs/protocol.md "Breaks"). A frame whose ``frame_time``
+    is 0 takes the source's ``frame_time`` as it is when the frame is handed
+    over (so a source that only sets it on itself keeps working).
     """
 
     state: str = SourceState.STARTING
-    #: seconds per frame of this source's stream, when known (informational: frames carry their own)
+    #: seconds per frame of this source's stream, when known (for frames that carry none)
     frame_time: float | None = None
 
     def __init__(self) -> None:
@@ -289,13 +290,20 @@ class Source(Plugin):
         An :class:`~axisbridge.errors.AxisBridgeError` raised from here stops
         the source for good (state ``failed``: the user must fix something).
         Any other exception is a fault the hub survives: it calls
-        :meth:`close`, waits a capped, doubling back-off (state
+        :meth:`restart`, waits a capped, doubling back-off (state
         ``restarting``, ``restarts`` counted on the status topic) and calls
         :meth:`frames` again, which must then open afresh.
         """
 
     async def close(self) -> None:  # noqa: B027 - optional hook
-        """Release sockets, files and threads. Called after the source ends, fails or is cancelled (and before a restart)."""
+        """Release sockets, files and threads. Called once, after the source ends, fails or is cancelled."""
+
+    async def restart(self) -> None:
+        """Release what :meth:`frames` opened before the hub calls it again after an unexpected fault; default :meth:`close`.
+
+        Override to keep what lives as long as the source (an output file).
+        """
+        await self.close()
 
     def stats(self) -> dict[str, Any]:
         return {"state": self.state, **self.counters}

@@ -302,7 +302,8 @@ class LiveCalc:
         if new:
             # a history's first frame: the window is that frame three times (the floor carried over unless new)
             row[new, cs:cf] = 1.0
-            row[new, cf] = win[1, new_slots, cf]
+            floor = win[1, new_slots, cf]
+            row[new, cf] = np.where(np.isfinite(floor), floor, np.inf)  # a floor spoilt by a dropped frame starts again
             row[new, self._cdt] = 0.0
             row[new, self._cage] = 0.0
             win[:, new_slots] = row[new]

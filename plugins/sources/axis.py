@@ -87,6 +87,9 @@ log = logging.getLogger(__name__)
 DEFAULT_FRAME_TIME = 1.0 / 60.0
 """Seconds per frame of a calc packet's CalcData while the rate is measured (60 Hz: 18 or more sensors)."""
 
+RATE_GIVE_UP_S = 2.5
+"""Seconds of held frames after which an unmeasurable rate (frame numbers that do not advance) is taken as 1/60 s."""
+
 MAX_HELD_FRAMES = 8192
 """Frames held while the rate is measured, at most (the oldest beyond are dropped and counted)."""
 
@@ -156,9 +159,9 @@ class _AxisSource(Source):
         self.max_avatars = max_avatars
         self._actors: set[str] = set()  # the actors taken so far (at most max_avatars)
         self._rate_ref: tuple[int, int, str] | None = None  # (stamp_ns, frame, actor) of the first frame, for the rate check
-        self._meter = RateMeter()
-        self._meter_actor: str | None = None  # the avatar whose frame numbers are measured
+        self._meters: dict[str, RateMeter] = {}  # per avatar, while the rate is measured (at most max_avatars)
         self._held: list[Frame] = []  # frames received while the rate is measured
+        self._held_since = 0  # stamp_ns of the first frame held
         self.epoch = 0
         """The stream's continuity counter: +1 at every new connection and after damaged bytes (``Frame.epoch``)."""
         self._faults_seen = 0  # the decoder's bad packets + skipped bytes when frames were last made
@@ -265,25 +268,38 @@ class _AxisSource(Source):
         return out
 
     def _measure(self, frames: list[Frame], stamp_ns: int) -> list[Frame]:
-        """Hold ``frames`` while the rate is measured; once it is known, every held frame and these, with true ``t``."""
-        if self._meter_actor is None:
-            self._meter_actor = frames[0].actor
+        """Hold ``frames`` while the rate is measured; once it is known, every held frame and these, with true ``t``.
+
+        Every avatar's frame numbers are measured; the first avatar whose arrivals span the window gives the rate.
+        When none has after :data:`RATE_GIVE_UP_S` (frame numbers that do not advance), 1/60 s is taken, and said.
+        """
         hz = None
         for f in frames:
-            if f.actor == self._meter_actor:
-                hz = self._meter.add(stamp_ns, f.frame) or hz
+            meter = self._meters.get(f.actor)
+            if meter is None:
+                meter = self._meters[f.actor] = RateMeter()
+            hz = meter.add(stamp_ns, f.frame) or hz
         held = self._held
+        if not held:
+            self._held_since = stamp_ns
         held.extend(frames)
         if len(held) > MAX_HELD_FRAMES:
             self.count("held_frames_dropped", len(held) - MAX_HELD_FRAMES)
             del held[: len(held) - MAX_HELD_FRAMES]
-        if hz is None:
+        if hz is not None:
+            rate, snapped = snap_rate(hz)
+            self.arrival_hz = hz
+            log.warning("%s: no frame_time given; frames arrive at %.2f Hz: frame_time 1/%s s (%s; frame_time= sets it)", self.name, hz,
+                        f"{rate:g}" if snapped else f"{rate:.2f}", "the nearest common rate" if snapped else "as measured")
+        elif (stamp_ns - self._held_since) * 1e-9 >= RATE_GIVE_UP_S:
+            rate = 1.0 / DEFAULT_FRAME_TIME
+            self.count("rate_unmeasured")
+            log.warning("%s: no frame_time given and the rate cannot be measured (the frame numbers do not advance); "
+                        "frame_time 1/60 s assumed: set frame_time= in the source", self.name)
+        else:
             return []
-        rate, snapped = snap_rate(hz)
         self.frame_time = ft = 1.0 / rate
-        self.arrival_hz = hz
-        log.warning("%s: no frame_time given; frames arrive at %.2f Hz: frame_time 1/%s s (%s; frame_time= sets it)", self.name, hz,
-                    f"{rate:g}" if snapped else f"{rate:.2f}", "the nearest common rate" if snapped else "as measured")
+        self._meters.clear()
         for f in held:
             f.frame_time = ft
             f.t = f.frame * ft

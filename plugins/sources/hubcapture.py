@@ -100,6 +100,7 @@ class _HubCaptureSource(Source):
         self.overwrite = bool(overwrite)
         self.decoder = HubFrameDecoder(crc_check=None if poly is None else make_crc8(poly), name=self.describe())
         self._transport: PacketTransport | None = None
+        self._link_before: dict[str, int] = {}  # counters of links closed before a restart
         self._writer: HubRawWriter | None = None
 
     def describe(self) -> str:
@@ -147,16 +148,29 @@ class _HubCaptureSource(Source):
         t = self._transport
         return t.address if isinstance(t, UdpTransport) else None
 
-    async def close(self) -> None:
+    async def restart(self) -> None:
+        """Close the link only: the capture file stays open, so a restarted source goes on writing it."""
+        await self._close_link()
+
+    async def _close_link(self) -> None:
         if self._transport is not None:
             await self._transport.close()
+            for key, n in self._transport.counters.items():  # carried over into the next link's counts
+                self._link_before[key] = self._link_before.get(key, 0) + n
+            self._transport = None
+
+    async def close(self) -> None:
+        await self._close_link()
         if self._writer is not None:
             self._writer.close()
         if self.state != SourceState.FAILED:
             self.state = SourceState.FINISHED
 
     def stats(self) -> dict[str, Any]:
-        link = self._transport.counters if self._transport is not None else {}
+        link = dict(self._link_before)
+        if self._transport is not None:
+            for key, n in self._transport.counters.items():
+                link[key] = link.get(key, 0) + n
         out: dict[str, Any] = {
             "state": self.state,
             "bytes": link.get("bytes", 0),

@@ -29,6 +29,7 @@ server key).
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import logging
 import time
@@ -46,6 +47,9 @@ from axisbridge.net.curve import read_key_pair, read_public_key
 from axisbridge.protocols.regroup import FrameAssembler
 
 __all__ = ["ZmqSource", "MAX_MESSAGE_BYTES"]
+
+DRAIN_MAX = 256
+"""Messages taken in one go before the event loop runs its other tasks (a flood cannot block it)."""
 
 MAX_MESSAGE_BYTES = 1 << 20
 """The largest ZeroMQ message frame taken from an upstream (a 59-bone calc payload is about 4 KB, a skeleton 10 KB)."""
@@ -214,17 +218,14 @@ class ZmqSource(Source):
                     self.state = SourceState.STREAMING
                     yield frame
                 self._read_monitor()
-                now = last_monitor = time.monotonic()
-                if self.state != SourceState.STALLED and now - last_frame > self.idle:
-                    self.state = SourceState.STALLED
-                    self.count("stalls")
-                    log.warning("%s: stalled: no frame for %.3g s", self.name, self.idle)
+                last_monitor = time.monotonic()
+                self._check_idle(last_monitor - last_frame)
                 continue
             now = time.monotonic()
             if now - last_monitor >= MONITOR_EVERY_S:
                 last_monitor = now
                 self._read_monitor()
-            while True:  # drain what is queued
+            for _ in range(DRAIN_MAX):  # drain what is queued, a bounded number before the loop runs others
                 try:
                     parts = reader.recv_multipart(zmq.NOBLOCK)
                 except zmq.Again:
@@ -246,6 +247,16 @@ class ZmqSource(Source):
                     yield frame
                 self.counters.update(assembler.counters)
                 self.counters["messages"] = messages
+            else:
+                await asyncio.sleep(0)
+            self._check_idle(time.monotonic() - last_frame)  # messages that make no frame do not keep it streaming
+
+    def _check_idle(self, since_frame: float) -> None:
+        """``stalled`` (counted once per stall) when no frame came for ``idle`` seconds."""
+        if self.state != SourceState.STALLED and since_frame > self.idle:
+            self.state = SourceState.STALLED
+            self.count("stalls")
+            log.warning("%s: stalled: no frame for %.3g s", self.name, self.idle)
 
     async def close(self) -> None:
         if self._sock is not None:
