@@ -236,9 +236,9 @@ class Pipeline:
         spin = np.einsum("abi,abi->ab", calc.W, calc.W).max(axis=1) > MAX_ANGULAR_SPEED_RAD_S**2
         jumped = spin & ~restart
         if jumped.any():  # a jump in the rotations: this frame starts new derivatives after all
-            k = np.flatnonzero(jumped)
-            redo = conv.push_many([actors[j] for j in k], values[k], dt[k], np.ones(k.size, dtype=bool))
-            for n, j in enumerate(k):
+            rows = np.flatnonzero(jumped)
+            redo = conv.push_many([actors[j] for j in rows], values[rows], dt[rows], np.ones(rows.size, dtype=bool))
+            for n, j in enumerate(rows.tolist()):
                 for key in _CALC_KEYS:
                     getattr(calc, key)[j] = getattr(redo, key)[n]
                 self._rebreak(frames[idx[j]], "jump")
