@@ -121,7 +121,9 @@ def series(src: _Sources, quantity: str, bone: str) -> tuple[np.ndarray, list[st
 
 def _joint(sk: Skeleton, bone: str) -> int:
     if bone not in sk.joints:
-        raise SkeletonMismatchError(f"no joint {bone!r} in skeleton (joints: {', '.join(sk.joints[:8])}{', ...' if sk.n_joints > 8 else ''})")
+        raise SkeletonMismatchError(
+            f"no joint {bone!r} in skeleton (joints: {', '.join(sk.joints[:8])}{', ...' if sk.n_joints > 8 else ''})"
+        )
     return sk.index(bone)
 
 

@@ -45,11 +45,22 @@ def _hand(side: str) -> list[tuple[str, str]]:
 def _axis_pairs() -> list[tuple[str, str]]:
     pairs = [
         ("Hips", ""),
-        ("RightUpLeg", "Hips"), ("RightLeg", "RightUpLeg"), ("RightFoot", "RightLeg"),
-        ("LeftUpLeg", "Hips"), ("LeftLeg", "LeftUpLeg"), ("LeftFoot", "LeftLeg"),
-        ("Spine", "Hips"), ("Spine1", "Spine"), ("Spine2", "Spine1"), ("Spine3", "Spine2"),
-        ("Neck", "Spine3"), ("Head", "Neck"),
-        ("RightShoulder", "Spine3"), ("RightArm", "RightShoulder"), ("RightForeArm", "RightArm"), ("RightHand", "RightForeArm"),
+        ("RightUpLeg", "Hips"),
+        ("RightLeg", "RightUpLeg"),
+        ("RightFoot", "RightLeg"),
+        ("LeftUpLeg", "Hips"),
+        ("LeftLeg", "LeftUpLeg"),
+        ("LeftFoot", "LeftLeg"),
+        ("Spine", "Hips"),
+        ("Spine1", "Spine"),
+        ("Spine2", "Spine1"),
+        ("Spine3", "Spine2"),
+        ("Neck", "Spine3"),
+        ("Head", "Neck"),
+        ("RightShoulder", "Spine3"),
+        ("RightArm", "RightShoulder"),
+        ("RightForeArm", "RightArm"),
+        ("RightHand", "RightForeArm"),
     ]
     pairs += _hand("Right")
     pairs += [("LeftShoulder", "Spine3"), ("LeftArm", "LeftShoulder"), ("LeftForeArm", "LeftArm"), ("LeftHand", "LeftForeArm")]
@@ -65,12 +76,22 @@ assert len(AXIS_JOINTS) == 59
 # Right-side offsets in cm (SPEC section 3); the left side mirrors x.
 _BODY_OFFSETS = {
     "Hips": (0.0, 95.729, 0.0),
-    "RightUpLeg": (-9.625, -1.639, 0.0), "RightLeg": (0.0, -41.481, 0.0), "RightFoot": (0.0, -43.120, 0.0),
-    "LeftUpLeg": (9.625, -1.639, 0.0), "LeftLeg": (0.0, -43.120, 0.0), "LeftFoot": (0.0, -43.120, 0.0),
-    "Spine": (0.0, 16.395, 0.0), "Spine1": (0.0, 10.023, 0.0), "Spine2": (0.0, 10.437, 0.0), "Spine3": (0.0, 10.023, 0.0),
-    "Neck": (0.0, 10.713, 0.0), "Head": (0.0, 9.720, 0.0),
-    "RightShoulder": (-3.275, 7.142, 0.0), "RightArm": (-13.100, 0.0, 0.0),
-    "RightForeArm": (-27.250, 0.0, 0.0), "RightHand": (-26.750, 0.0, 0.0),
+    "RightUpLeg": (-9.625, -1.639, 0.0),
+    "RightLeg": (0.0, -41.481, 0.0),
+    "RightFoot": (0.0, -43.120, 0.0),
+    "LeftUpLeg": (9.625, -1.639, 0.0),
+    "LeftLeg": (0.0, -43.120, 0.0),
+    "LeftFoot": (0.0, -43.120, 0.0),
+    "Spine": (0.0, 16.395, 0.0),
+    "Spine1": (0.0, 10.023, 0.0),
+    "Spine2": (0.0, 10.437, 0.0),
+    "Spine3": (0.0, 10.023, 0.0),
+    "Neck": (0.0, 10.713, 0.0),
+    "Head": (0.0, 9.720, 0.0),
+    "RightShoulder": (-3.275, 7.142, 0.0),
+    "RightArm": (-13.100, 0.0, 0.0),
+    "RightForeArm": (-27.250, 0.0, 0.0),
+    "RightHand": (-26.750, 0.0, 0.0),
 }
 # Our plausible right hand (cm): (first segment offset, then 2nd, 3rd, end site length).
 _RIGHT_FINGER = {
@@ -88,7 +109,9 @@ def _template_offsets() -> tuple[list[tuple[float, float, float]], dict[str, tup
         if name.startswith("Right") and name not in ("RightUpLeg", "RightLeg", "RightFoot"):
             offsets["Left" + name[5:]] = (-off[0], off[1], off[2])
     ends: dict[str, tuple[float, float, float]] = {
-        "RightFoot": (0.0, -7.850, 17.850), "LeftFoot": (0.0, -7.850, 17.850), "Head": (0.0, 16.450, 0.0),
+        "RightFoot": (0.0, -7.850, 17.850),
+        "LeftFoot": (0.0, -7.850, 17.850),
+        "Head": (0.0, 16.450, 0.0),
     }
     for side, sx in (("Right", 1.0), ("Left", -1.0)):
         for finger, segs in _RIGHT_FINGER.items():
@@ -117,10 +140,27 @@ def axis_neuron_skeleton(with_displacement: bool = False, rotation_order: str = 
 
 
 CALC_BONES_21: tuple[str, ...] = (
-    "Hips", "RightUpLeg", "RightLeg", "RightFoot", "LeftUpLeg", "LeftLeg", "LeftFoot",
-    "RightShoulder", "RightArm", "RightForeArm", "RightHand",
-    "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
-    "Head", "Neck", "Spine3", "Spine2", "Spine1", "Spine",
+    "Hips",
+    "RightUpLeg",
+    "RightLeg",
+    "RightFoot",
+    "LeftUpLeg",
+    "LeftLeg",
+    "LeftFoot",
+    "RightShoulder",
+    "RightArm",
+    "RightForeArm",
+    "RightHand",
+    "LeftShoulder",
+    "LeftArm",
+    "LeftForeArm",
+    "LeftHand",
+    "Head",
+    "Neck",
+    "Spine3",
+    "Spine2",
+    "Spine1",
+    "Spine",
 )
 """Calc order of the 21 body segments (SPEC section 4)."""
 

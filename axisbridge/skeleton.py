@@ -63,8 +63,7 @@ class Skeleton:
         n = len(joints)
         if not (len(parents) == len(channels) == offsets.shape[0] == n):
             raise SkeletonMismatchError(
-                f"skeleton sizes disagree: {n} joints, {len(parents)} parents, "
-                f"{offsets.shape[0]} offsets, {len(channels)} channel lists"
+                f"skeleton sizes disagree: {n} joints, {len(parents)} parents, {offsets.shape[0]} offsets, {len(channels)} channel lists"
             )
         if len(set(joints)) != n:
             seen: set[str] = set()
@@ -170,7 +169,10 @@ class Skeleton:
         if sorted(order) != ["X", "Y", "Z"]:
             raise ValueError(f"rotation order must be a permutation of XYZ, got {order!r}")
         rot = tuple(f"{a}rotation" for a in order)
-        new = [tuple(c for c in chans if c.endswith("position")) + (rot if any(c.endswith("rotation") for c in chans) else ()) for chans in self.channels]
+        new = [
+            tuple(c for c in chans if c.endswith("position")) + (rot if any(c.endswith("rotation") for c in chans) else ())
+            for chans in self.channels
+        ]
         return self.with_channels(new)
 
     def same_layout(self, other: Skeleton) -> bool:

@@ -166,8 +166,18 @@ class CalcData:
 
     @classmethod
     def trusted(
-        cls, bones: tuple[str, ...], X: np.ndarray, V: np.ndarray, Q: np.ndarray, A: np.ndarray, W: np.ndarray,
-        contact: np.ndarray, frame_time: float, metadata: list[str], name: str, origin: np.ndarray | None,
+        cls,
+        bones: tuple[str, ...],
+        X: np.ndarray,
+        V: np.ndarray,
+        Q: np.ndarray,
+        A: np.ndarray,
+        W: np.ndarray,
+        contact: np.ndarray,
+        frame_time: float,
+        metadata: list[str],
+        name: str,
+        origin: np.ndarray | None,
     ) -> CalcData:
         """Calc data from float64 arrays already of the checked shapes: no checks, no copies (``__post_init__`` skipped).
 
@@ -187,12 +197,35 @@ class CalcData:
         i %= n
         s = slice(i, i + 1)
         # rows of arrays this object already validated: the checks cost more than the slicing
-        return CalcData.trusted(self.bones, self.X[s], self.V[s], self.Q[s], self.A[s], self.W[s], self.contact[s],
-                                self.frame_time, self.metadata, self.name, self.origin)
+        return CalcData.trusted(
+            self.bones,
+            self.X[s],
+            self.V[s],
+            self.Q[s],
+            self.A[s],
+            self.W[s],
+            self.contact[s],
+            self.frame_time,
+            self.metadata,
+            self.name,
+            self.origin,
+        )
 
     def slice(self, start: int = 0, stop: int | None = None) -> CalcData:
         s = slice(start, stop)
-        return CalcData(self.bones, self.X[s], self.V[s], self.Q[s], self.A[s], self.W[s], self.contact[s], self.frame_time, self.metadata, self.name, self.origin)
+        return CalcData(
+            self.bones,
+            self.X[s],
+            self.V[s],
+            self.Q[s],
+            self.A[s],
+            self.W[s],
+            self.contact[s],
+            self.frame_time,
+            self.metadata,
+            self.name,
+            self.origin,
+        )
 
     def to_take(self, skeleton: Skeleton | None = None) -> Take:
         """BVH motion from these calc frames (local angles in the skeleton's order, hip from X)."""

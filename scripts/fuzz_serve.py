@@ -87,8 +87,9 @@ class Inputs:
     def __init__(self, seed: int) -> None:
         self.rng = random.Random(seed)
         take = read_bvh(demo_path()).slice(0, 240)
-        self.sensor_sim = SensorSimulation(take, noise="realistic", seed=seed, tpose_seconds=2.5, transition_seconds=0.5, hub_id=HUB_ID,
-                                           loop=True)
+        self.sensor_sim = SensorSimulation(
+            take, noise="realistic", seed=seed, tpose_seconds=2.5, transition_seconds=0.5, hub_id=HUB_ID, loop=True
+        )
         self.sensor_packets = [encode_packet(p) for p in self.sensor_sim.packets(count=240)]
         self.sensor_payloads = [encode_payload(p) for p in self.sensor_sim.packets(count=60)]
         axis = AxisNeuronSimulator(take, bvh_port=None, calc_port=None, avatars=2)
@@ -114,9 +115,14 @@ class Inputs:
         i = self.zmq_frame
         self.zmq_frame += 1
         calc = self.take.slice(i % 20, i % 20 + 1).to_calc()
-        f = Frame("upstream", self.take.skeleton, i, i * self.take.frame_time, time.time_ns(), self.take.motion[i % self.take.n_frames], calc)
-        return [(b"skeleton/upstream", self.skeleton_body), (b"bvh/upstream", pl.finish(pl.encode_bvh(f, i), 1)),
-                (b"calc/upstream", pl.finish(pl.encode_calc(f, i), 1))]
+        f = Frame(
+            "upstream", self.take.skeleton, i, i * self.take.frame_time, time.time_ns(), self.take.motion[i % self.take.n_frames], calc
+        )
+        return [
+            (b"skeleton/upstream", self.skeleton_body),
+            (b"bvh/upstream", pl.finish(pl.encode_bvh(f, i), 1)),
+            (b"calc/upstream", pl.finish(pl.encode_calc(f, i), 1)),
+        ]
 
     def hub_frame(self, i: int) -> bytes:
         if i % 3:
@@ -174,7 +180,9 @@ class Inputs:
             return "long index", digits + b" walker " + self.axis_string(0).split(b" ", 2)[2]
         if r < 0.9:
             return "garbage glued", self._random(40) + self.axis_string(self.rng.randrange(1000))
-        return "tokens", b" ".join(self.rng.choice([b"nan", b"inf", b"1e999", b"-0", b"||", b"\n", b"4294967296", b"\xff", b"0x1"]) for _ in range(300))
+        return "tokens", b" ".join(
+            self.rng.choice([b"nan", b"inf", b"1e999", b"-0", b"||", b"\n", b"4294967296", b"\xff", b"0x1"]) for _ in range(300)
+        )
 
     def zmq_hostile(self) -> tuple[str, list[bytes]]:
         good = self.zmq_messages()
@@ -185,8 +193,27 @@ class Inputs:
         if r < 0.7:  # a field of another type, nesting or size
             d = msgpack.unpackb(body, raw=False)
             key = self.rng.choice(list(d))
-            d[key] = self.rng.choice(["x", b"\x00", None, True, -1, 2**64 - 1, -(2**63), float("inf"), float("nan"), [], [[[[[]]]]],
-                                      {"a": [1, 2]}, ["j"] * 5000, 2**40, "9" * 5000, [1.0, "a"], msgpack.ExtType(3, b"e")])
+            d[key] = self.rng.choice(
+                [
+                    "x",
+                    b"\x00",
+                    None,
+                    True,
+                    -1,
+                    2**64 - 1,
+                    -(2**63),
+                    float("inf"),
+                    float("nan"),
+                    [],
+                    [[[[[]]]]],
+                    {"a": [1, 2]},
+                    ["j"] * 5000,
+                    2**40,
+                    "9" * 5000,
+                    [1.0, "a"],
+                    msgpack.ExtType(3, b"e"),
+                ]
+            )
             return f"field {key}", [topic, msgpack.packb(d, use_bin_type=True)]
         if r < 0.8:
             return "random", [topic, self._random()]
@@ -429,8 +456,13 @@ def _hub_frames(status: dict[str, Any]) -> int:
     return sum(int(s.get("frames", 0)) for name, s in status.get("source_stats", {}).items() if name.startswith("hub+udp"))
 
 
-def _report(sources: dict[str, str], sent: dict[str, dict[str, int]], sent_bytes: dict[str, int], watch: Watch,
-            expect: dict[str, Callable[[], bool]]) -> None:
+def _report(
+    sources: dict[str, str],
+    sent: dict[str, dict[str, int]],
+    sent_bytes: dict[str, int],
+    watch: Watch,
+    expect: dict[str, Callable[[], bool]],
+) -> None:
     stats = watch.status.get("source_stats", {})
     states = watch.status.get("sources", {})
     names = list(stats)
@@ -438,12 +470,16 @@ def _report(sources: dict[str, str], sent: dict[str, dict[str, int]], sent_bytes
     for k, name in enumerate(sources):
         key = names[k] if k < len(names) else name
         counters = {c: v for c, v in stats.get(key, {}).items() if c != "state"}
-        print(f"- {name} [{key}: {states.get(key, '?')}] sent {sum(sent[name].values())} inputs, {sent_bytes[name]:,} bytes "
-              f"({', '.join(f'{c} {n}' for c, n in sorted(sent[name].items()))}); good input published: {expect[name]()}")
+        print(
+            f"- {name} [{key}: {states.get(key, '?')}] sent {sum(sent[name].values())} inputs, {sent_bytes[name]:,} bytes "
+            f"({', '.join(f'{c} {n}' for c, n in sorted(sent[name].items()))}); good input published: {expect[name]()}"
+        )
         print(f"    {json.dumps(counters, sort_keys=True)}")
-    actors = sorted({t.split('/', 1)[1] for t in watch.counts if t.startswith('bvh/')})
-    print(f"topics published: {len(watch.counts)} ({len(actors)} actors); messages: {sum(watch.counts.values())}; "
-          f"ingest_dropped: {watch.status.get('ingest_dropped')}")
+    actors = sorted({t.split("/", 1)[1] for t in watch.counts if t.startswith("bvh/")})
+    print(
+        f"topics published: {len(watch.counts)} ({len(actors)} actors); messages: {sum(watch.counts.values())}; "
+        f"ingest_dropped: {watch.status.get('ingest_dropped')}"
+    )
 
 
 def main() -> int:

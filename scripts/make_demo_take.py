@@ -38,8 +38,10 @@ from axisbridge.presets import axis_neuron_skeleton
 from axisbridge.take import Take
 
 ROOT = Path(__file__).resolve().parents[1]
-SOURCE = next((d / "meredith_walk.bvh" for d in (ROOT.parent / "shared" / "data", ROOT / "tests" / "data")
-               if (d / "meredith_walk.bvh").is_file()), ROOT / "tests" / "data" / "meredith_walk.bvh")
+SOURCE = next(
+    (d / "meredith_walk.bvh" for d in (ROOT.parent / "shared" / "data", ROOT / "tests" / "data") if (d / "meredith_walk.bvh").is_file()),
+    ROOT / "tests" / "data" / "meredith_walk.bvh",
+)
 """The capture: ../shared/data beside the project root, else the copy a clone ships in tests/data."""
 OUT = ROOT / "axisbridge" / "data" / "demo_walk.bvh"
 FINGER_CURL_DEG = {1: 12.0, 2: 18.0, 3: 10.0}
@@ -63,8 +65,9 @@ def main() -> None:
     if not SOURCE.is_file():
         sys.exit(f"make_demo_take: no {SOURCE.name} in ../shared/data or tests/data")
     flat, scaled = "--flat-floor" in sys.argv, "--scaled-hip" in sys.argv
-    walk = retarget_to_axis(read_bvh(SOURCE), target=axis_neuron_skeleton(name="demo"), name="demo",
-                            keep_contacts=not scaled, pin_vertical=not (flat or scaled))
+    walk = retarget_to_axis(
+        read_bvh(SOURCE), target=axis_neuron_skeleton(name="demo"), name="demo", keep_contacts=not scaled, pin_vertical=not (flat or scaled)
+    )
     take = curl_fingers(walk)
     write_bvh(Take(take.skeleton, np.round(take.motion, 4), take.frame_time, "demo"), OUT)
     print(f"wrote {OUT} ({take.n_frames} frames, {take.skeleton.n_joints} joints)")

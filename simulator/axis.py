@@ -98,7 +98,9 @@ def stream_motion(take: Take, with_disp: bool) -> tuple[Skeleton, np.ndarray]:
     if with_disp:
         values = full.reshape(frames, 6 * n)
     else:
-        cols = [c for i, p in enumerate(skel.parents) for c in ((6 * i + k for k in range(6)) if p < 0 else (6 * i + 3 + k for k in range(3)))]
+        cols = [
+            c for i, p in enumerate(skel.parents) for c in ((6 * i + k for k in range(6)) if p < 0 else (6 * i + 3 + k for k in range(3)))
+        ]
         values = full.reshape(frames, 6 * n)[:, cols]
     return stream_layout(skel, with_disp, order), values
 
@@ -295,8 +297,10 @@ class AxisNeuronSimulator:
             else:
                 parts.append(f"{kind} on tcp://{self.host}:{self.ports[kind]}")
         rate = 1.0 / self.frame_time
-        return (f"{self.names[0]}: {self.take.skeleton.n_joints} joints, {self.take.n_frames} frames at {rate:.4g} Hz x{self.speed:g}, "
-                f"{self.n_avatars} avatar(s), {self.fmt}, " + ", ".join(parts))
+        return (
+            f"{self.names[0]}: {self.take.skeleton.n_joints} joints, {self.take.n_frames} frames at {rate:.4g} Hz x{self.speed:g}, "
+            f"{self.n_avatars} avatar(s), {self.fmt}, " + ", ".join(parts)
+        )
 
     async def _serve(self, channel: _Channel, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         peer = writer.get_extra_info("peername")

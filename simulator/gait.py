@@ -111,15 +111,15 @@ class WalkParameters:
     def __post_init__(self) -> None:
         for name in ("speed", "cycle_s", "rate_hz", "clearance_cm"):
             _check(name, getattr(self, name), low=0.0, low_open=True)
-        for name in ("width_cm", "width_jitter_cm", "knee_margin_cm", "bob_cm", "sway_cm", "pelvis_yaw_deg",
-                     "arm_swing_deg", "radius_cm"):
+        for name in ("width_cm", "width_jitter_cm", "knee_margin_cm", "bob_cm", "sway_cm", "pelvis_yaw_deg", "arm_swing_deg", "radius_cm"):
             _check(name, getattr(self, name), low=0.0)
         _check("heel_strike_deg", self.heel_strike_deg, low=0.0, high=30.0)
         _check("toe_off_deg", self.toe_off_deg, low=0.0, high=60.0)
         _check("step_jitter", self.step_jitter, low=0.0, high=0.1)
         if 0 < self.radius_cm < MIN_RADIUS_CM:
-            raise ConfigError(f"must be 0 (straight) or at least {MIN_RADIUS_CM:g} cm (a walk, not a spin), "
-                              f"got {self.radius_cm!r}", key="radius_cm")
+            raise ConfigError(
+                f"must be 0 (straight) or at least {MIN_RADIUS_CM:g} cm (a walk, not a spin), got {self.radius_cm!r}", key="radius_cm"
+            )
 
 
 def _check(name: str, value: float, low: float, high: float = np.inf, low_open: bool = False) -> None:
@@ -188,8 +188,9 @@ class _Path:
 class _Foot:
     """One foot's steps: heel strikes (s), each step's flat-foot ankle (world cm) and heading (deg), heel and toe (foot axes, cm)."""
 
-    def __init__(self, strikes: np.ndarray, flat_ankle: np.ndarray, heading: np.ndarray, heel: np.ndarray, toe: np.ndarray,
-                 params: WalkParameters) -> None:
+    def __init__(
+        self, strikes: np.ndarray, flat_ankle: np.ndarray, heading: np.ndarray, heel: np.ndarray, toe: np.ndarray, params: WalkParameters
+    ) -> None:
         self.strikes, self.cycles, self.flat_ankle, self.heading = strikes, np.diff(strikes), flat_ankle, heading
         self.heel, self.toe, self.params = heel, toe, params
 
@@ -234,8 +235,21 @@ def _smoothed_path(t: np.ndarray, knots_t: np.ndarray, knots: np.ndarray, window
     return np.convolve(np.interp(wide, knots_t, knots), w / w.sum(), mode="valid")
 
 
-_BODY_JOINTS = ("Hips", "LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot", "Spine", "Neck",
-                "LeftArm", "RightArm", "LeftForeArm", "RightForeArm")
+_BODY_JOINTS = (
+    "Hips",
+    "LeftUpLeg",
+    "LeftLeg",
+    "LeftFoot",
+    "RightUpLeg",
+    "RightLeg",
+    "RightFoot",
+    "Spine",
+    "Neck",
+    "LeftArm",
+    "RightArm",
+    "LeftForeArm",
+    "RightForeArm",
+)
 
 
 def _check_skeleton(sk: Skeleton) -> None:
@@ -245,12 +259,13 @@ def _check_skeleton(sk: Skeleton) -> None:
     for foot in ("LeftFoot", "RightFoot"):
         below = [sk.joints[j] for j, parent in enumerate(sk.parents) if parent == sk.index(foot)]
         if below or foot not in sk.end_sites:
-            raise SkeletonMismatchError(f"walk needs {foot} to end in an End Site (its toe); skeleton {sk.name!r} has "
-                                        f"{'joints ' + ', '.join(below) if below else 'no End Site'} below it")
+            raise SkeletonMismatchError(
+                f"walk needs {foot} to end in an End Site (its toe); skeleton {sk.name!r} has "
+                f"{'joints ' + ', '.join(below) if below else 'no End Site'} below it"
+            )
 
 
-def walk_take(seconds: float = 60.0, seed: int = 0, params: WalkParameters | None = None,
-              skeleton: Skeleton | None = None) -> Take:
+def walk_take(seconds: float = 60.0, seed: int = 0, params: WalkParameters | None = None, skeleton: Skeleton | None = None) -> Take:
     """A walk of ``seconds``, straight or in laps (see the module docstring), starting and ending mid-stride.
 
     Args:
@@ -297,8 +312,11 @@ def walk_take(seconds: float = 60.0, seed: int = 0, params: WalkParameters | Non
         feet[side] = _Foot(strikes[side], flat, heading, heel_toe[2 * j], heel_toe[2 * j + 1], walk)
 
     # pelvis: over each stance ankle at a quarter of its cycle (mid-stance), smoothed; bob, sway, yaw
-    mids = sorted((float(strikes[side][i] + 0.25 * feet[side].cycles[i]), float(arc[side][i])) for side in sides
-                  for i in range(len(feet[side].cycles)))
+    mids = sorted(
+        (float(strikes[side][i] + 0.25 * feet[side].cycles[i]), float(arc[side][i]))
+        for side in sides
+        for i in range(len(feet[side].cycles))
+    )
     mid_t, mid_arc = np.array(mids).T
     pelvis_arc = _smoothed_path(t, mid_t, mid_arc, 0.3)
     _, left_u = feet["Left"].cycle_fraction(t)
@@ -321,12 +339,15 @@ def walk_take(seconds: float = 60.0, seed: int = 0, params: WalkParameters | Non
             raise ConfigError("walk strides are longer than the legs reach: lower the speed or shorten the cycle", key="speed")
         room = ankles[side][0][:, 1] + np.sqrt(reach[side] ** 2 - horizontal) - hip_offset[side][:, 1] - bob
         height = min(height, float(room.min()))
-    standing = min(-(sk.offsets[legs[side][0]][1] + sk.offsets[legs[side][1]][1] + sk.offsets[legs[side][2]][1]
-                     + heel_toe[2 * j + 1][1]) for j, side in enumerate(sides))
+    standing = min(
+        -(sk.offsets[legs[side][0]][1] + sk.offsets[legs[side][1]][1] + sk.offsets[legs[side][2]][1] + heel_toe[2 * j + 1][1])
+        for j, side in enumerate(sides)
+    )
     drop = standing - height
     if drop > MAX_PELVIS_DROP * min(reach.values()):
-        raise ConfigError(f"walking this fast crouches the pelvis {drop:.0f} cm below standing: lower the speed or shorten "
-                          "the cycle", key="speed")
+        raise ConfigError(
+            f"walking this fast crouches the pelvis {drop:.0f} cm below standing: lower the speed or shorten the cycle", key="speed"
+        )
     pelvis[:, 1] = height + bob
 
     # upper body: trunk counter-rotation, head facing the walk, arms hanging and swinging
@@ -349,8 +370,8 @@ def walk_take(seconds: float = 60.0, seed: int = 0, params: WalkParameters | Non
         along = d / dist[:, None]
         ahead = forward - np.sum(forward * along, axis=-1, keepdims=True) * along
         ahead /= np.linalg.norm(ahead, axis=-1, keepdims=True)
-        cos_hip = np.clip((thigh_cm[side] ** 2 + dist ** 2 - shank_cm[side] ** 2) / (2 * thigh_cm[side] * dist), -1.0, 1.0)
-        knee = hip + thigh_cm[side] * (cos_hip[:, None] * along + np.sqrt(1.0 - cos_hip ** 2)[:, None] * ahead)
+        cos_hip = np.clip((thigh_cm[side] ** 2 + dist**2 - shank_cm[side] ** 2) / (2 * thigh_cm[side] * dist), -1.0, 1.0)
+        knee = hip + thigh_cm[side] * (cos_hip[:, None] * along + np.sqrt(1.0 - cos_hip**2)[:, None] * ahead)
         hinge = np.cross(ahead, along)  # the knee's axis: +X (the avatar's left) when standing
         g[:, thigh] = _bone_rotations(knee - hip, hinge, sk.offsets[shank])
         g[:, shank] = _bone_rotations(ankle - knee, hinge, sk.offsets[foot])

@@ -215,18 +215,38 @@ def disturbance_field(positions_cm: np.ndarray, amplitude_ut: float, rng: np.ran
 
 _POSE_LOCAL: dict[str, dict[str, tuple[tuple[float, float, float], float]]] = {
     "T": {},
-    "A": {"LeftArm": ((0, 0, 1), -80.0), "RightArm": ((0, 0, 1), 80.0), "LeftForeArm": ((0, 0, 1), -5.0),
-          "RightForeArm": ((0, 0, 1), 5.0)},
-    "S": {"Hips": ((1, 0, 0), 25.0), "Spine2": ((1, 0, 0), 10.0), "Head": ((1, 0, 0), 10.0),
-          "LeftUpLeg": ((1, 0, 0), -75.0), "RightUpLeg": ((1, 0, 0), -75.0), "LeftLeg": ((1, 0, 0), 90.0),
-          "RightLeg": ((1, 0, 0), 90.0), "LeftFoot": ((1, 0, 0), -15.0), "RightFoot": ((1, 0, 0), -15.0),
-          "LeftArm": ((0, 1, 0), -80.0), "RightArm": ((0, 1, 0), 80.0), "LeftShoulder": ((0, 0, 1), 5.0),
-          "RightShoulder": ((0, 0, 1), -5.0)},
-    "L": {"Hips": ((0, 0, 1), 12.0), "Spine2": ((0, 0, 1), 10.0), "Head": ((0, 0, 1), 10.0),
-          "LeftFoot": ((0, 0, 1), -12.0), "RightFoot": ((0, 0, 1), -12.0),
-          "LeftArm": ((0, 0, 1), -80.0), "RightArm": ((0, 0, 1), 80.0)},
-    "Q": {"Hips": ((0, 1, 0), 90.0), "LeftArm": ((0, 0, 1), -80.0), "RightArm": ((0, 0, 1), 80.0),
-          "LeftForeArm": ((0, 0, 1), -5.0), "RightForeArm": ((0, 0, 1), 5.0)},
+    "A": {"LeftArm": ((0, 0, 1), -80.0), "RightArm": ((0, 0, 1), 80.0), "LeftForeArm": ((0, 0, 1), -5.0), "RightForeArm": ((0, 0, 1), 5.0)},
+    "S": {
+        "Hips": ((1, 0, 0), 25.0),
+        "Spine2": ((1, 0, 0), 10.0),
+        "Head": ((1, 0, 0), 10.0),
+        "LeftUpLeg": ((1, 0, 0), -75.0),
+        "RightUpLeg": ((1, 0, 0), -75.0),
+        "LeftLeg": ((1, 0, 0), 90.0),
+        "RightLeg": ((1, 0, 0), 90.0),
+        "LeftFoot": ((1, 0, 0), -15.0),
+        "RightFoot": ((1, 0, 0), -15.0),
+        "LeftArm": ((0, 1, 0), -80.0),
+        "RightArm": ((0, 1, 0), 80.0),
+        "LeftShoulder": ((0, 0, 1), 5.0),
+        "RightShoulder": ((0, 0, 1), -5.0),
+    },
+    "L": {
+        "Hips": ((0, 0, 1), 12.0),
+        "Spine2": ((0, 0, 1), 10.0),
+        "Head": ((0, 0, 1), 10.0),
+        "LeftFoot": ((0, 0, 1), -12.0),
+        "RightFoot": ((0, 0, 1), -12.0),
+        "LeftArm": ((0, 0, 1), -80.0),
+        "RightArm": ((0, 0, 1), 80.0),
+    },
+    "Q": {
+        "Hips": ((0, 1, 0), 90.0),
+        "LeftArm": ((0, 0, 1), -80.0),
+        "RightArm": ((0, 0, 1), 80.0),
+        "LeftForeArm": ((0, 0, 1), -5.0),
+        "RightForeArm": ((0, 0, 1), 5.0),
+    },
 }
 """Local rotations (axis in bone axes, degrees) of each calibration pose; every other joint keeps the identity."""
 
@@ -292,10 +312,21 @@ class SensorSimulation:
         mounting: (17, 4) module-in-bone quaternions overriding the random misalignment.
     """
 
-    def __init__(self, take: Take, noise: str | NoiseModel = "realistic", seed: int = 0, tpose_seconds: float = 3.0,
-                 transition_seconds: float = 1.0, loop: bool = False, rate_hz: float = RATE_HZ, hub_id: int = 1,
-                 mounting: np.ndarray | None = None, magnetometer: bool = True,
-                 calibration_poses: Sequence[str] = CALIBRATION_POSES, pose_seconds: float = 2.0) -> None:
+    def __init__(
+        self,
+        take: Take,
+        noise: str | NoiseModel = "realistic",
+        seed: int = 0,
+        tpose_seconds: float = 3.0,
+        transition_seconds: float = 1.0,
+        loop: bool = False,
+        rate_hz: float = RATE_HZ,
+        hub_id: int = 1,
+        mounting: np.ndarray | None = None,
+        magnetometer: bool = True,
+        calibration_poses: Sequence[str] = CALIBRATION_POSES,
+        pose_seconds: float = 2.0,
+    ) -> None:
         sk = take.skeleton
         missing = [b for b in SENSORED_BONES if b not in sk.joints]
         if missing:
@@ -307,8 +338,10 @@ class SensorSimulation:
             raise ConfigError("tpose_seconds, transition_seconds and pose_seconds must not be negative", key="tpose_seconds")
         poses = tuple(p.upper() for p in calibration_poses)
         if not poses or poses[0] != "T" or any(p not in POSES for p in poses):
-            raise ConfigError(f"calibration poses must start with T and be among {', '.join(POSES)}, got {','.join(calibration_poses)!r}",
-                              key="calibration_poses")
+            raise ConfigError(
+                f"calibration poses must start with T and be among {', '.join(POSES)}, got {','.join(calibration_poses)!r}",
+                key="calibration_poses",
+            )
         self.calibration_poses = poses
         self.pose_seconds = float(pose_seconds)
         self.magnetometer = magnetometer
@@ -407,8 +440,13 @@ class SensorSimulation:
             h_p = _pose_hip(sk, g_p, t_hip)
             if n_b:
                 w = _smoothstep(n_b)[:, None]
-                parts_q.append(slerp(np.broadcast_to(last_q, (n_b,) + last_q.shape), np.broadcast_to(g_p, (n_b,) + g_p.shape),
-                                     np.broadcast_to(w, (n_b, sk.n_joints))))
+                parts_q.append(
+                    slerp(
+                        np.broadcast_to(last_q, (n_b,) + last_q.shape),
+                        np.broadcast_to(g_p, (n_b,) + g_p.shape),
+                        np.broadcast_to(w, (n_b, sk.n_joints)),
+                    )
+                )
                 parts_h.append(last_hip * (1 - w) + h_p * w)
             parts_q.append(np.broadcast_to(g_p, (n_p,) + g_p.shape))
             parts_h.append(np.broadcast_to(h_p, (n_p, 3)))

@@ -30,8 +30,7 @@ log = logging.getLogger(__name__)
 T = TypeVar("T")
 
 
-async def paced(items: Iterable[T], rate_hz: float = RATE_HZ, duration: float | None = None,
-                max_lag: float = 0.5) -> AsyncIterator[T]:
+async def paced(items: Iterable[T], rate_hz: float = RATE_HZ, duration: float | None = None, max_lag: float = 0.5) -> AsyncIterator[T]:
     """Yield ``items`` on absolute deadlines ``t0 + i / rate_hz`` (loop clock, seconds).
 
     Stops after ``duration`` seconds when given. Falling more than
@@ -61,8 +60,7 @@ def _frames(packets: Iterable[SensorPacket | bytes]) -> Iterable[bytes]:
         yield p if isinstance(p, (bytes, bytearray)) else encode_packet(p)
 
 
-async def send_udp_bytes(datagrams: Iterable[bytes], host: str, port: int, rate_hz: float = RATE_HZ,
-                         duration: float | None = None) -> int:
+async def send_udp_bytes(datagrams: Iterable[bytes], host: str, port: int, rate_hz: float = RATE_HZ, duration: float | None = None) -> int:
     """Send each item as one UDP datagram to ``host:port``, paced; returns the count sent."""
     loop = asyncio.get_running_loop()
     try:
@@ -80,14 +78,16 @@ async def send_udp_bytes(datagrams: Iterable[bytes], host: str, port: int, rate_
     return n
 
 
-async def send_udp(packets: Iterable[SensorPacket | bytes], host: str, port: int, rate_hz: float = RATE_HZ,
-                   duration: float | None = None) -> int:
+async def send_udp(
+    packets: Iterable[SensorPacket | bytes], host: str, port: int, rate_hz: float = RATE_HZ, duration: float | None = None
+) -> int:
     """Send sensor packets, one framed packet per datagram, paced at ``rate_hz``."""
     return await send_udp_bytes(_frames(packets), host, port, rate_hz, duration)
 
 
-async def send_serial_bytes(chunks: Iterable[bytes], device: str, baudrate: int = 921600, rate_hz: float = RATE_HZ,
-                            duration: float | None = None, port: Any = None) -> int:
+async def send_serial_bytes(
+    chunks: Iterable[bytes], device: str, baudrate: int = 921600, rate_hz: float = RATE_HZ, duration: float | None = None, port: Any = None
+) -> int:
     """Write each chunk to the serial ``device`` (pyserial), paced; returns the count written.
 
     ``port`` may be an already open ``serial.Serial`` (then it is not closed).
@@ -111,7 +111,8 @@ async def send_serial_bytes(chunks: Iterable[bytes], device: str, baudrate: int 
     return n
 
 
-async def send_serial(packets: Iterable[SensorPacket | bytes], device: str, baudrate: int = 921600,
-                      rate_hz: float = RATE_HZ, duration: float | None = None) -> int:
+async def send_serial(
+    packets: Iterable[SensorPacket | bytes], device: str, baudrate: int = 921600, rate_hz: float = RATE_HZ, duration: float | None = None
+) -> int:
     """Write framed sensor packets to a serial device, paced at ``rate_hz``."""
     return await send_serial_bytes(_frames(packets), device, baudrate, rate_hz, duration)

@@ -59,8 +59,17 @@ class GenSource(Source):
         "t_scale": Option(float, 1.0, "timeline seconds per frame time (0: t stands still, a stalled timeline)", minimum=0.0),
     }
 
-    def __init__(self, actor: str = "gen", rate: float = 120.0, frames: int = 0, calc: bool = True, skeleton_every: int = 0, fail_after: int = 0,
-                 t_scale: float = 1.0, crash_after: int = 0) -> None:
+    def __init__(
+        self,
+        actor: str = "gen",
+        rate: float = 120.0,
+        frames: int = 0,
+        calc: bool = True,
+        skeleton_every: int = 0,
+        fail_after: int = 0,
+        t_scale: float = 1.0,
+        crash_after: int = 0,
+    ) -> None:
         super().__init__()
         self.crash_after = crash_after
         self.passes = 0
@@ -101,8 +110,15 @@ class GenSource(Source):
             if self.skeleton_every and i and i % self.skeleton_every == 0:
                 skeleton = axis_neuron_skeleton(name=self.actor)
             calc = synthetic_calc(self.frame_time) if self.with_calc else None
-            yield Frame.now(self.actor, skeleton, i, i * self.frame_time * self.t_scale, values=self.motion[i % len(self.motion)].copy(), calc=calc,
-                            frame_time=self.frame_time)
+            yield Frame.now(
+                self.actor,
+                skeleton,
+                i,
+                i * self.frame_time * self.t_scale,
+                values=self.motion[i % len(self.motion)].copy(),
+                calc=calc,
+                frame_time=self.frame_time,
+            )
             self.yielded += 1
             i += 1
 

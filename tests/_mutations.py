@@ -25,9 +25,9 @@ def mutate(data: bytes, ops: list[Mutation]) -> bytes:
     for op, a, b, blob in ops:
         n = len(buf)
         if op == "truncate":
-            del buf[a % (n + 1):]
+            del buf[a % (n + 1) :]
         elif op == "cut":
-            del buf[a % 72:]
+            del buf[a % 72 :]
         elif op == "insert":
             p = a % (n + 1)
             buf[p:p] = blob
@@ -39,21 +39,24 @@ def mutate(data: bytes, ops: list[Mutation]) -> bytes:
             buf[a % n] = b % 256
         elif op == "duplicate":
             s = a % n
-            span = bytes(buf[s:s + 1 + b % 200])
+            span = bytes(buf[s : s + 1 + b % 200])
             p = (a + b) % (n + 1)
             buf[p:p] = span
         elif op == "delete":
             s = a % n
-            del buf[s:s + 1 + b % 200]
+            del buf[s : s + 1 + b % 200]
         elif op == "huge":
             p = a % n
-            buf[p:p + 1 + b % 8] = b"\xff" * (1 + b % 8)
+            buf[p : p + 1 + b % 8] = b"\xff" * (1 + b % 8)
         else:  # zero
             p = a % n
-            buf[p:p + 1 + b % 8] = bytes(1 + b % 8)
+            buf[p : p + 1 + b % 8] = bytes(1 + b % 8)
     return bytes(buf)
 
 
 def random_ops(rng: random.Random, most: int = 4) -> list[Mutation]:
     """Up to ``most`` random mutations."""
-    return [(rng.choice(OPS), rng.getrandbits(20), rng.getrandbits(16), rng.randbytes(rng.randrange(25))) for _ in range(rng.randrange(1, most + 1))]
+    return [
+        (rng.choice(OPS), rng.getrandbits(20), rng.getrandbits(16), rng.randbytes(rng.randrange(25)))
+        for _ in range(rng.randrange(1, most + 1))
+    ]

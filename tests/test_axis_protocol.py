@@ -25,8 +25,15 @@ def _calc(n_bones: int, seed: int = 0) -> CalcData:
     q = rng.normal(size=(3, n_bones, 4))
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
     bones = CALC_BONES_21 if n_bones == 21 else CALC_BONES_59
-    return CalcData(bones, rng.normal(size=(3, n_bones, 3)), rng.normal(size=(3, n_bones, 3)), q,
-                    rng.normal(size=(3, n_bones, 3)), rng.normal(size=(3, n_bones, 3)), rng.uniform(0, 1, (3, 2)))
+    return CalcData(
+        bones,
+        rng.normal(size=(3, n_bones, 3)),
+        rng.normal(size=(3, n_bones, 3)),
+        q,
+        rng.normal(size=(3, n_bones, 3)),
+        rng.normal(size=(3, n_bones, 3)),
+        rng.uniform(0, 1, (3, 2)),
+    )
 
 
 def _stream(n: int = 6, with_calc: bool = True) -> tuple[bytes, list[tuple[str, int, int]]]:
@@ -162,7 +169,7 @@ def test_stream_fed_one_byte_at_a_time_equals_whole() -> None:
     dec = an.StreamDecoder()
     got: list[an.AxisPacket] = []
     for i in range(len(data)):
-        got += dec.feed(data[i:i + 1])
+        got += dec.feed(data[i : i + 1])
     assert _ids(got) == want
     for a, b in zip(got, whole):
         np.testing.assert_array_equal(a.values, b.values)

@@ -116,7 +116,7 @@ async def test_binary_bvh_frames_per_avatar_split_across_reads() -> None:
         for k, name in enumerate(("Alice", "")):
             packets.append(an.encode_bvh_binary(_values(180, 10 * i + k), k, name, 1000 + i))
     data = b"".join(packets)
-    chunks = [data[j:j + 333] for j in range(0, len(data), 333)]  # every packet split across writes
+    chunks = [data[j : j + 333] for j in range(0, len(data), 333)]  # every packet split across writes
     async with _server(_writer_of(chunks, pause=0.001)) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?frame_time=0.01")
         frames = await _collect(src, 12)
@@ -148,7 +148,7 @@ async def test_garbage_in_the_tcp_stream_is_skipped_and_counted() -> None:
     wrong = an.encode_bvh_binary(_values(99), 0, "A", 99)
     cut = good[2][:200]
     stream = garbage[0] + good[0] + garbage[1] + good[1] + cut + good[2] + wrong + garbage[2] + good[3] + good[4]
-    chunks = [stream[j:j + 97] for j in range(0, len(stream), 97)]
+    chunks = [stream[j : j + 97] for j in range(0, len(stream), 97)]
     async with _server(_writer_of(chunks, pause=0.001)) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?frame_time=1/120")
         frames = await _collect(src, 5)
@@ -265,7 +265,7 @@ async def test_server_restart_is_survived() -> None:
     second = b"".join(an.encode_bvh_binary(_values(180, i), 0, "A", i) for i in range(500, 502))
     src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.02&reconnect_max=0.1&frame_time=1/120")
     got: list[Frame] = []
-    task = asyncio.create_task(_collect(src, 4, until=lambda fr: got.extend(fr[len(got):]) or False))
+    task = asyncio.create_task(_collect(src, 4, until=lambda fr: got.extend(fr[len(got) :]) or False))
     async with _server(_writer_of([first], close=True), port=port):
         for _ in range(1000):
             if len(got) >= 2:
@@ -317,7 +317,9 @@ async def test_udp_binary_bvh_with_garbage_datagrams() -> None:
 
 async def test_udp_calc_lines_without_prefix() -> None:
     vals = [_calc_values(59, i) for i in range(3)]
-    frames, _src = await _udp_frames("axis+udp://127.0.0.1:PORT?data=calc&format=string&frame_time=1/120", [an.encode_calc_line(v) for v in vals], 3)
+    frames, _src = await _udp_frames(
+        "axis+udp://127.0.0.1:PORT?data=calc&format=string&frame_time=1/120", [an.encode_calc_line(v) for v in vals], 3
+    )
     assert [f.actor for f in frames] == ["avatar0"] * 3 and [f.frame for f in frames] == [0, 1, 2]
     for f, v in zip(frames, vals):
         np.testing.assert_allclose(an.calc_to_values(f.calc, 0), v, atol=5e-6)  # type: ignore[arg-type]
@@ -371,9 +373,12 @@ def _paced_writer(rate_hz: float, seconds: float) -> Handler:
     return handler
 
 
-@pytest.mark.parametrize("option, warned", [("?frame_time=1/60", True), ("?frame_time=1/120", False)], ids=["frame_time-1/60", "frame_time-1/120"])
-async def test_frames_arriving_at_another_rate_than_frame_time_are_told(option: str, warned: bool, monkeypatch: pytest.MonkeyPatch,
-                                                                        caplog: pytest.LogCaptureFixture) -> None:
+@pytest.mark.parametrize(
+    "option, warned", [("?frame_time=1/60", True), ("?frame_time=1/120", False)], ids=["frame_time-1/60", "frame_time-1/120"]
+)
+async def test_frames_arriving_at_another_rate_than_frame_time_are_told(
+    option: str, warned: bool, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
     # an explicit frame_time wins; a 120 Hz stream said to be 1/60 s would have t run twice as fast, V and A off: told once
     monkeypatch.setattr("axisbridge_plugins.sources.axis.RATE_CHECK_S", 0.5)
     async with _server(_paced_writer(120.0, 1.0)) as (_srv, port):
@@ -383,15 +388,18 @@ async def test_frames_arriving_at_another_rate_than_frame_time_are_told(option: 
     assert frames[0].frame_time == src.frame_time == pytest.approx(1 / 60 if warned else 1 / 120)
     told = [r.getMessage() for r in caplog.records if "frames arrive at about" in r.getMessage()]
     if warned:
-        assert len(told) == 1 and re.search(r"but frame_time is 1/60 s \(frame_time option\): t runs (1\.[89]\d|2\.[01]\d)x real time", told[0]), told
+        assert len(told) == 1 and re.search(
+            r"but frame_time is 1/60 s \(frame_time option\): t runs (1\.[89]\d|2\.[01]\d)x real time", told[0]
+        ), told
         assert "set frame_time=1/120" in told[0] and src.stats()["frame_time_mismatch"] == 1
     else:
         assert told == [] and "frame_time_mismatch" not in src.stats()
 
 
 @pytest.mark.parametrize("rate_hz, want_hz", [(120.0, 120.0), (60.0, 60.0), (75.0, None)], ids=["120", "60", "75-as-measured"])
-async def test_without_frame_time_the_rate_is_measured_and_every_frame_has_it(rate_hz: float, want_hz: float | None,
-                                                                              caplog: pytest.LogCaptureFixture) -> None:
+async def test_without_frame_time_the_rate_is_measured_and_every_frame_has_it(
+    rate_hz: float, want_hz: float | None, caplog: pytest.LogCaptureFixture
+) -> None:
     """The first second is held and measured; the first published frame already has the true t (frame / rate)."""
     caplog.set_level(logging.INFO, logger="axisbridge_plugins.sources.axis")
     async with _server(_paced_writer(rate_hz, 1.6)) as (_srv, port):

@@ -216,7 +216,7 @@ def test_format_numbers_is_exact(values: np.ndarray) -> None:
 
 
 @settings(max_examples=40, deadline=None)
-@given(st.integers(0, 6), hnp.arrays(np.int64, (5, 3), elements=st.integers(-10**8, 10**8)))
+@given(st.integers(0, 6), hnp.arrays(np.int64, (5, 3), elements=st.integers(-(10**8), 10**8)))
 def test_column_decimals_finds_the_printed_precision(p: int, ints: np.ndarray) -> None:
     values = np.array([[float(f"{v / 10**p:.{p}f}") for v in row] for row in ints.tolist()])
     for col, found in enumerate(column_decimals(values)):

@@ -52,14 +52,12 @@ async def test_simulator_to_zmq_subscriber(transport: str, fmt: str) -> None:
         sim = AxisNeuronSimulator(take, bvh_port=0, calc_port=0, fmt=fmt, speed=2.0)
         await sim.start()
         bvh_src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{sim.ports['bvh']}?format={fmt}&frame_time={ft}")
-        calc_src = AxisTcpSource.from_uri(
-            f"axis+tcp://127.0.0.1:{sim.ports['calc']}?format={fmt}&data=calc&actor=solver&frame_time={ft}")
+        calc_src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{sim.ports['calc']}?format={fmt}&data=calc&actor=solver&frame_time={ft}")
     else:  # Axis Neuron sends datagrams, the sources listen
         bvh_udp, calc_udp = ("127.0.0.1", free_port(socket.SOCK_DGRAM)), ("127.0.0.1", free_port(socket.SOCK_DGRAM))
         sim = AxisNeuronSimulator(take, bvh_port=None, calc_port=None, fmt=fmt, udp=bvh_udp, calc_udp=calc_udp, speed=2.0)
         bvh_src = AxisUdpSource.from_uri(f"axis+udp://127.0.0.1:{bvh_udp[1]}?format={fmt}&frame_time={ft}")
-        calc_src = AxisUdpSource.from_uri(
-            f"axis+udp://127.0.0.1:{calc_udp[1]}?format={fmt}&data=calc&actor=solver&frame_time={ft}")
+        calc_src = AxisUdpSource.from_uri(f"axis+udp://127.0.0.1:{calc_udp[1]}?format={fmt}&data=calc&actor=solver&frame_time={ft}")
     sink = ZmqSink.from_uri("zmq+tcp://127.0.0.1:0")
     hub = Hub([bvh_src, calc_src], [sink], status_interval=0.2)
     running = asyncio.create_task(hub.run(duration=TIMEOUT))
@@ -81,8 +79,17 @@ async def test_simulator_to_zmq_subscriber(transport: str, fmt: str) -> None:
         sub.connect(f"tcp://127.0.0.1:{sink.port}")
 
         def enough() -> bool:
-            return all(len(seen.get(t, [])) >= n for t, n in
-                       (("skeleton/walker", 1), ("bvh/walker", 20), ("calc/walker", 5), ("calc/solver", 20), ("bvh/solver", 5), ("status", 1)))
+            return all(
+                len(seen.get(t, [])) >= n
+                for t, n in (
+                    ("skeleton/walker", 1),
+                    ("bvh/walker", 20),
+                    ("calc/walker", 5),
+                    ("calc/solver", 20),
+                    ("bvh/solver", 5),
+                    ("status", 1),
+                )
+            )
 
         async def receive() -> None:
             while not enough():

@@ -71,7 +71,9 @@ def test_convert_rotation_order(run_cli, shared_data: Path, tmp_path: Path) -> N
 
 
 def test_bad_file_one_line_exit_1(run_cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
-    (tmp_path / "bad.bvh").write_text("HIERARCHY\nROOT Hips\n{\n\tOFFSET 0 0 0\n\tCHANNELS 3 Xrotation Yrotation\n}\nMOTION\nFrames: 0\nFrame Time: 0.1\n")
+    (tmp_path / "bad.bvh").write_text(
+        "HIERARCHY\nROOT Hips\n{\n\tOFFSET 0 0 0\n\tCHANNELS 3 Xrotation Yrotation\n}\nMOTION\nFrames: 0\nFrame Time: 0.1\n"
+    )
     for args in (("convert", "bad.bvh", "out.csv"), ("inspect", "bad.bvh"), ("plot", "bad.bvh", "--out", "p.png")):
         proc = run_cli(*args)
         assert proc.returncode == 1, args
@@ -82,8 +84,12 @@ def test_bad_file_one_line_exit_1(run_cli, tmp_path: Path) -> None:  # type: ign
 
 def test_missing_file_exit_2(run_cli) -> None:  # type: ignore[no-untyped-def]
     # a file named on the command line that is not there: the command line is wrong (exit 2), not the run
-    for args in (("inspect", "nowhere.bvh"), ("convert", "nowhere.bvh", "out.csv"), ("plot", "nowhere.bvh"),
-                 ("simulate", "sensors", "--file", "nowhere.bvh", "--udp", "127.0.0.1:9")):
+    for args in (
+        ("inspect", "nowhere.bvh"),
+        ("convert", "nowhere.bvh", "out.csv"),
+        ("plot", "nowhere.bvh"),
+        ("simulate", "sensors", "--file", "nowhere.bvh", "--udp", "127.0.0.1:9"),
+    ):
         proc = run_cli(*args)
         assert proc.returncode == 2, (args, proc.stderr)
         assert "no such file 'nowhere.bvh'" in _one_error_line(proc), proc.stderr
@@ -137,7 +143,10 @@ def test_a_wrong_command_line_is_said_by_the_command_it_was_given_to(run_cli, ar
     [
         (("simulate", "sensors", "--udp", "127.0.0.1:9", "--seed", "-1"), "--seed: must be a whole number of at least 0, got -1"),
         (("simulate", "sensors", "--serial", "/dev/null", "--baudrate", "-1"), "--baudrate: must be a positive bit rate, got -1"),
-        (("simulate", "sensors", "--udp", "127.0.0.1:9", "--transition-seconds", "-2"), "--transition-seconds: must be a number of seconds"),
+        (
+            ("simulate", "sensors", "--udp", "127.0.0.1:9", "--transition-seconds", "-2"),
+            "--transition-seconds: must be a number of seconds",
+        ),
         (("simulate", "walk", "--out", "w.txt"), "--out: w.txt: unsupported suffix '.txt'"),
     ],
 )
@@ -151,8 +160,13 @@ def test_a_reader_that_stops_early_is_no_error(shared_data: Path) -> None:
     read_end, write_end = os.pipe()
     os.close(read_end)
     try:
-        proc = subprocess.run([sys.executable, "-m", "axisbridge", "inspect", str(shared_data / "meredith_walk.bvh")],
-                              stdout=write_end, stderr=subprocess.PIPE, text=True, timeout=120)
+        proc = subprocess.run(
+            [sys.executable, "-m", "axisbridge", "inspect", str(shared_data / "meredith_walk.bvh")],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+        )
     finally:
         os.close(write_end)
     assert proc.returncode == 0 and proc.stderr == "", proc.stderr
@@ -196,8 +210,20 @@ def test_inspect_calc_json(run_cli, axis_take: Take, tmp_path: Path) -> None:  #
 
 def test_plot_writes_png(run_cli, shared_data: Path, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
     proc = run_cli(
-        "plot", shared_data / "meredith_walk.bvh", "--bones", "Hips,RightFoot",
-        "--quantity", "rotation", "--quantity", "X,A", "--out", "walk.png", "--start", "1", "--end", "3",
+        "plot",
+        shared_data / "meredith_walk.bvh",
+        "--bones",
+        "Hips,RightFoot",
+        "--quantity",
+        "rotation",
+        "--quantity",
+        "X,A",
+        "--out",
+        "walk.png",
+        "--start",
+        "1",
+        "--end",
+        "3",
     )
     assert proc.returncode == 0, proc.stderr
     data = (tmp_path / "walk.png").read_bytes()

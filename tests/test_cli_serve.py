@@ -76,9 +76,24 @@ def test_serve_publishes_every_topic_on_zmq(env: dict[str, str], sub: zmq.Socket
     port = free_port()
     sub.connect(f"tcp://127.0.0.1:{port}")
     proc = subprocess.Popen(
-        [PY, "-m", "axisbridge", "serve", "--source", "gen:alice?rate=120", "--source", "gen:bob?rate=60",
-         "--sink", f"zmq+tcp://127.0.0.1:{port}", "--duration", "3"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            PY,
+            "-m",
+            "axisbridge",
+            "serve",
+            "--source",
+            "gen:alice?rate=120",
+            "--source",
+            "gen:bob?rate=60",
+            "--sink",
+            f"zmq+tcp://127.0.0.1:{port}",
+            "--duration",
+            "3",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     try:
         wait_for_message(sub, proc)
@@ -103,9 +118,24 @@ def test_signal_stops_serve_promptly_with_exit_0(env: dict[str, str], sub: zmq.S
     sub.connect(f"tcp://127.0.0.1:{port}")
     out = tmp_path / "rec.mcap"
     proc = subprocess.Popen(
-        [PY, "-m", "axisbridge", "serve", "--source", "gen:s?rate=120", "--sink", f"zmq+tcp://127.0.0.1:{port}",
-         "--sink", f"record:{out}", "--duration", "30"],
-        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        [
+            PY,
+            "-m",
+            "axisbridge",
+            "serve",
+            "--source",
+            "gen:s?rate=120",
+            "--sink",
+            f"zmq+tcp://127.0.0.1:{port}",
+            "--sink",
+            f"record:{out}",
+            "--duration",
+            "30",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
     )
     wait_for_message(sub, proc)
     t0 = time.monotonic()
@@ -132,7 +162,9 @@ def test_serve_embedded_default_publishes_on_7100_and_vmc(sub: zmq.Socket) -> No
         vmc.close()
         vmc = None
     sub.connect("tcp://127.0.0.1:7100")
-    proc = subprocess.Popen([PY, "-m", "axisbridge", "serve", "--duration", "2.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [PY, "-m", "axisbridge", "serve", "--duration", "2.5"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
     try:
         first = wait_for_message(sub, proc)
         msgs = [first, *receive(sub, 1.2)]
@@ -170,7 +202,8 @@ def test_serve_with_config_file(env: dict[str, str], tmp_path: Path) -> None:
     cfg = tmp_path / "hub.toml"
     cfg.write_text(
         f'[hub]\nstatus_interval = 0.5\n[[sources]]\ntype = "gen"\nactor = "cfg"\nrate = 100\nframes = 40\n'
-        f'[[sinks]]\ntype = "example-jsonl"\npath = "{out}"\n', encoding="utf-8",
+        f'[[sinks]]\ntype = "example-jsonl"\npath = "{out}"\n',
+        encoding="utf-8",
     )
     t0 = time.monotonic()
     r = cli(["serve", "-c", str(cfg), "--duration", "20"], env)
@@ -264,7 +297,10 @@ def test_status_line_is_drawn_in_place_on_a_tty_only(env: dict[str, str]) -> Non
     try:
         proc = subprocess.Popen(
             [PY, "-m", "axisbridge", "serve", "--source", "gen:tty?rate=100", "--sink", "collect:", "--duration", "2.5"],
-            env=env, stdin=slave, stdout=slave, stderr=slave,
+            env=env,
+            stdin=slave,
+            stdout=slave,
+            stderr=slave,
         )
         os.close(slave)
         chunks = []
@@ -293,7 +329,9 @@ def test_example_plugin_installed_with_pip_runs_in_serve(tmp_path: Path) -> None
     site = tmp_path / "site"
     proc = subprocess.run(
         [PY, "-m", "pip", "install", "--quiet", "--no-deps", "--no-input", "--target", str(site), str(EXAMPLE)],
-        capture_output=True, text=True, timeout=300,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
     assert list(site.glob("axisbridge_example_jsonl-*.dist-info/entry_points.txt"))

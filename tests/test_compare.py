@@ -58,8 +58,12 @@ def test_a_turned_take_is_off_by_the_turn_and_a_moving_hip_by_its_speed(truth: T
     expected = np.linalg.norm(tips[..., [0, 2]], axis=-1) * 2 * np.sin(np.radians(1.0))
     assert r["end_effector_mean_cm"] == pytest.approx(float(expected.mean()), rel=1e-3)
     assert r["hip_drift_cm_per_min"] == pytest.approx(30.0 * (truth.n_frames - 1) / truth.n_frames, rel=1e-6)
-    assert r["targets_met"] == {"orientation_mean_deg": True, "orientation_p95_deg": True, "end_effector_mean_cm": True,
-                                "hip_drift_cm_per_min": False}
+    assert r["targets_met"] == {
+        "orientation_mean_deg": True,
+        "orientation_p95_deg": True,
+        "end_effector_mean_cm": True,
+        "hip_drift_cm_per_min": False,
+    }
     exact = compare(truth, np.arange(truth.n_frames), truth)
     assert exact["orientation_max_deg"] < 1e-3 and exact["end_effector_mean_cm"] < 1e-6 and exact["hip_drift_cm_per_min"] < 1e-6
 
@@ -97,9 +101,11 @@ def test_the_command_prints_the_scores_and_refuses_bad_input_in_one_line(truth: 
     assert "240 frames" in out.stdout and "mean 2.00 deg (target <= 3: met)" in out.stdout
     js = run_cli("compare", "solved.bvh", "truth.bvh", "--json", "--start", "100")
     assert json.loads(js.stdout)["frames"] == 140
-    for args, code, message in ((("missing.mcap", "truth.bvh"), 2, "SOLVED: no such file"),
-                                (("solved.bvh", "truth.bvh", "--start", "-1"), 2, "--start"),
-                                (("solved.bvh", "truth.bvh", "--start", "5000"), 1, "no SOLVED frame")):
+    for args, code, message in (
+        (("missing.mcap", "truth.bvh"), 2, "SOLVED: no such file"),
+        (("solved.bvh", "truth.bvh", "--start", "-1"), 2, "--start"),
+        (("solved.bvh", "truth.bvh", "--start", "5000"), 1, "no SOLVED frame"),
+    ):
         bad = run_cli("compare", *args)
         assert bad.returncode == code and message in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
         assert len(bad.stderr.strip().splitlines()) == 1
@@ -123,13 +129,51 @@ def test_a_sensor_run_recorded_by_serve_scores_against_the_simulator_s_truth(tru
     write_bvh(truth.slice(0, 120), take)
     port = free_port(socket.SOCK_DGRAM)
     py = sys.executable
-    serve = subprocess.Popen([py, "-m", "axisbridge", "serve", "--no-status", "--source", f"sensors+udp://127.0.0.1:{port}?skeleton={take}",
-                              "--sink", f"record:{rec}", "--duration", "60"], stderr=subprocess.PIPE, text=True)
+    serve = subprocess.Popen(
+        [
+            py,
+            "-m",
+            "axisbridge",
+            "serve",
+            "--no-status",
+            "--source",
+            f"sensors+udp://127.0.0.1:{port}?skeleton={take}",
+            "--sink",
+            f"record:{rec}",
+            "--duration",
+            "60",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         time.sleep(1.5)  # serve binds its port; the simulator's T-pose outlasts a late start
-        sim = subprocess.run([py, "-m", "axisbridge", "simulate", "sensors", "--file", str(take), "--udp", f"127.0.0.1:{port}",
-                              "--noise", "none", "--calibration-poses", "T", "--tpose-seconds", "2.5", "--transition-seconds", "0.5",
-                              "--truth", str(truth_path)], capture_output=True, text=True, timeout=60)
+        sim = subprocess.run(
+            [
+                py,
+                "-m",
+                "axisbridge",
+                "simulate",
+                "sensors",
+                "--file",
+                str(take),
+                "--udp",
+                f"127.0.0.1:{port}",
+                "--noise",
+                "none",
+                "--calibration-poses",
+                "T",
+                "--tpose-seconds",
+                "2.5",
+                "--transition-seconds",
+                "0.5",
+                "--truth",
+                str(truth_path),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert sim.returncode == 0, sim.stderr
         time.sleep(0.5)
     finally:
@@ -137,8 +181,12 @@ def test_a_sensor_run_recorded_by_serve_scores_against_the_simulator_s_truth(tru
         err = serve.communicate(timeout=30)[1]
     assert serve.returncode == 0, err
     start = int(sim.stderr.split("take from frame ")[1].split(",")[0])
-    out = subprocess.run([py, "-m", "axisbridge", "compare", str(rec), str(truth_path), "--start", str(start), "--json"],
-                         capture_output=True, text=True, timeout=60)
+    out = subprocess.run(
+        [py, "-m", "axisbridge", "compare", str(rec), str(truth_path), "--start", str(start), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert out.returncode == 0, out.stderr
     r = json.loads(out.stdout)
     assert (r["frames"], r["first_frame"], r["missing_frames"]) == (120, start, 0)  # every frame of the take, by number

@@ -67,7 +67,9 @@ def test_configs_default_is_the_embedded_default() -> None:
 
 
 def test_demo_token_and_hub_table(tmp_path: Path, test_plugins: None) -> None:
-    p = write(tmp_path, '[hub]\nstatus_interval = 0.5\n[[sources]]\ntype = "gen"\nactor = "@demo"\nname = "suit"\n[[sinks]]\ntype = "collect"\n')
+    p = write(
+        tmp_path, '[hub]\nstatus_interval = 0.5\n[[sources]]\ntype = "gen"\nactor = "@demo"\nname = "suit"\n[[sinks]]\ntype = "collect"\n'
+    )
     cfg = load_config(p)
     assert cfg.hub["status_interval"] == 0.5 and cfg.hub["skeleton_interval"] == 1.0
     assert cfg.sources[0].actor == str(demo_path())
@@ -85,7 +87,10 @@ def test_missing_tables_are_none_and_empty_sinks_allowed(tmp_path: Path, test_pl
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ('[[sinks]]\ntype = "zmq+tcp"\n[[sinks]]\ntype = "zmq+tcp"\nport = "abc"\n', "x.toml: sinks[1].port: expected an integer, got 'abc'"),
+        (
+            '[[sinks]]\ntype = "zmq+tcp"\n[[sinks]]\ntype = "zmq+tcp"\nport = "abc"\n',
+            "x.toml: sinks[1].port: expected an integer, got 'abc'",
+        ),
         ('[[sources]]\ntype = "gen"\nrate = 10\nspeed = 2\n', "x.toml: sources[0].speed: unknown option for gen (known: actor, calc"),
         ('[[sources]]\nactor = "a"\n', "x.toml: sources[0].type: required key is missing"),
         ('[[sources]]\ntype = "nosuch"\n', "x.toml: sources[0].type: unknown source 'nosuch' (known sources: "),
@@ -94,14 +99,17 @@ def test_missing_tables_are_none_and_empty_sinks_allowed(tmp_path: Path, test_pl
         ("[[sources]]\n", "x.toml: sources[0].type: required key is missing"),
         ('sources = "replay"\n', "x.toml: sources: expected an array of tables"),
         ("sources = []\n", "x.toml: sources: empty"),
-        ('[output]\nport = 1\n', "x.toml: output: unknown key (known: hub, sources, sinks)"),
+        ("[output]\nport = 1\n", "x.toml: output: unknown key (known: hub, sources, sinks)"),
         ("[hub]\nstatus_intervall = 1\n", "x.toml: hub.status_intervall: unknown hub option (known: status_interval"),
         ("[hub]\nstatus_interval = 5\n", "x.toml: hub.status_interval: must be at most 1.0, got 5.0"),
         ('[hub]\nstatus_interval = "fast"\n', "x.toml: hub.status_interval: expected a number, got 'fast'"),
         ('[hub]\ncalc_bones = "fingers"\n', "x.toml: hub.calc_bones: must be one of all, body, got 'fingers'"),
         ("hub = 3\n", "x.toml: hub: expected a table"),
         # raised by the plugin itself, named by the table it came from
-        ('[[sinks]]\ntype = "zmq+tcp"\n[[sinks]]\ntype = "zmq+tcp"\nport = 70000\n', "x.toml: sinks[1].port: port must be 0..65535, got 70000"),
+        (
+            '[[sinks]]\ntype = "zmq+tcp"\n[[sinks]]\ntype = "zmq+tcp"\nport = 70000\n',
+            "x.toml: sinks[1].port: port must be 0..65535, got 70000",
+        ),
         ('[[sinks]]\ntype = "zmq+tcp"\nport = 7100.9\n', "x.toml: sinks[0].port: expected an integer, got 7100.9"),
         ("[hub]\ndrain_timeout = inf\n", "x.toml: hub.drain_timeout: expected a finite number, got inf"),
     ],

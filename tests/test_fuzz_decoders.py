@@ -61,7 +61,9 @@ FAST = settings(max_examples=120, deadline=5000, suppress_health_check=[HealthCh
 SLOW = settings(max_examples=40, deadline=10000, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 
 # ------------------------------------------------------------------ mutations
-mutation_ops = st.lists(st.tuples(st.sampled_from(OPS), st.integers(0, 1 << 20), st.integers(0, 1 << 16), st.binary(max_size=24)), max_size=5)
+mutation_ops = st.lists(
+    st.tuples(st.sampled_from(OPS), st.integers(0, 1 << 20), st.integers(0, 1 << 16), st.binary(max_size=24)), max_size=5
+)
 
 
 def chunked(data: bytes, cuts: list[int]) -> list[bytes]:
@@ -83,7 +85,9 @@ def sensor_packet(seed: int) -> SensorPacket:
         mag = rng.normal(size=3) * 50 if rng.random() < 0.5 else None
         quat = rng.normal(size=4) if rng.random() < 0.5 else None
         records.append(SensorRecord(int(mid), rng.normal(size=3), rng.normal(size=3) * 5, mag, quat))
-    return SensorPacket(1, int(rng.integers(0, 1 << 16)), int(rng.integers(0, 1 << 32)), int(rng.integers(0, 1 << 63)), records, int(rng.integers(0, 2)))
+    return SensorPacket(
+        1, int(rng.integers(0, 1 << 16)), int(rng.integers(0, 1 << 32)), int(rng.integers(0, 1 << 63)), records, int(rng.integers(0, 2))
+    )
 
 
 def refit_crc(payload: bytes) -> bytes:
@@ -130,9 +134,12 @@ def header_and_records(count: int, flags: int, records: bytes) -> bytes:
 
 
 @FAST
-@given(data=st.binary(max_size=2500) | st.builds(lambda s, ops: mutate(encode_packet(sensor_packet(s)), ops), st.integers(0, 10**6), mutation_ops)
-       | st.builds(lambda s, ops: refit_crc(mutate(encode_payload(sensor_packet(s)), ops)), st.integers(0, 10**6), mutation_ops)
-       | st.builds(header_and_records, st.integers(0, 255), st.integers(0, 255), st.binary(max_size=120)))
+@given(
+    data=st.binary(max_size=2500)
+    | st.builds(lambda s, ops: mutate(encode_packet(sensor_packet(s)), ops), st.integers(0, 10**6), mutation_ops)
+    | st.builds(lambda s, ops: refit_crc(mutate(encode_payload(sensor_packet(s)), ops)), st.integers(0, 10**6), mutation_ops)
+    | st.builds(header_and_records, st.integers(0, 255), st.integers(0, 255), st.binary(max_size=120))
+)
 def test_sensor_datagram_decoders_raise_only_sensor_packet_errors(data: bytes) -> None:
     for decode in (decode_datagram, decode_datagram_packets):
         try:
@@ -175,10 +182,16 @@ def test_sensor_transport_sequence_tracking_counts_only(seqs: list[tuple[int, in
 
 
 @FAST
-@given(poly=st.integers(0, 255), init=st.integers(0, 255), xorout=st.integers(0, 255), data=st.binary(min_size=1, max_size=40),
-       planted=st.lists(st.tuples(st.integers(0, 39), st.integers(0, 39)), max_size=4))
-def test_crc8_span_keys_say_exactly_which_spans_end_in_their_crc(poly: int, init: int, xorout: int, data: bytes,
-                                                               planted: list[tuple[int, int]]) -> None:
+@given(
+    poly=st.integers(0, 255),
+    init=st.integers(0, 255),
+    xorout=st.integers(0, 255),
+    data=st.binary(min_size=1, max_size=40),
+    planted=st.lists(st.tuples(st.integers(0, 39), st.integers(0, 39)), max_size=4),
+)
+def test_crc8_span_keys_say_exactly_which_spans_end_in_their_crc(
+    poly: int, init: int, xorout: int, data: bytes, planted: list[tuple[int, int]]
+) -> None:
     crc = Crc8(poly, init, xorout)
     buf = bytearray(data)
     for p, e in planted:  # make some spans end in their own CRC
@@ -194,8 +207,9 @@ def test_crc8_span_keys_say_exactly_which_spans_end_in_their_crc(poly: int, init
 # ------------------------------------------------------------------ vendor hub frames
 
 
-def reference_hub_decode(chunks: list[bytes], final: bool, crc_check: Callable[[bytes], int] | None, max_frame: int,
-                         lengths: Mapping[int, int]) -> tuple[list[bytes], dict[str, int]]:
+def reference_hub_decode(
+    chunks: list[bytes], final: bool, crc_check: Callable[[bytes], int] | None, max_frame: int, lengths: Mapping[int, int]
+) -> tuple[list[bytes], dict[str, int]]:
     """The frame search as specified in hub_frame's docstring, one candidate start and end at a time (quadratic)."""
     buf = bytearray()
     frames: list[bytes] = []
@@ -206,7 +220,7 @@ def reference_hub_decode(chunks: list[bytes], final: bool, crc_check: Callable[[
         del buf[:n]
 
     def crc_ok(n: int) -> bool:
-        return crc_check is None or crc_check(bytes(buf[:n - 2])) == buf[n - 2]
+        return crc_check is None or crc_check(bytes(buf[: n - 2])) == buf[n - 2]
 
     def variable_end() -> int | None:
         j = buf.find(END, MIN_FRAME_BYTES - 1)
@@ -283,10 +297,16 @@ hub_pieces = st.lists(st.builds(_hub_piece, st.integers(0, 3), st.integers(0, 25
 
 
 @FAST
-@given(pieces=hub_pieces, ops=mutation_ops, cuts=cut_lists, crc=st.sampled_from([None, 0x07, 0x1D, 0x06, 0x00]),
-       max_frame=st.sampled_from([16, 64, 512]))
-def test_hub_decoder_datagrams_match_the_specified_search(pieces: list[bytes], ops: list, cuts: list[int], crc: int | None,
-                                                          max_frame: int) -> None:
+@given(
+    pieces=hub_pieces,
+    ops=mutation_ops,
+    cuts=cut_lists,
+    crc=st.sampled_from([None, 0x07, 0x1D, 0x06, 0x00]),
+    max_frame=st.sampled_from([16, 64, 512]),
+)
+def test_hub_decoder_datagrams_match_the_specified_search(
+    pieces: list[bytes], ops: list, cuts: list[int], crc: int | None, max_frame: int
+) -> None:
     data = mutate(b"".join(pieces), ops)
     chunks = chunked(data, cuts)
     check = None if crc is None else make_crc8(crc)
@@ -299,8 +319,12 @@ def test_hub_decoder_datagrams_match_the_specified_search(pieces: list[bytes], o
 
 
 @FAST
-@given(pieces=hub_pieces, ops=mutation_ops, cuts=cut_lists, crc=st.sampled_from([None, 0x07, 0x06]), max_frame=st.sampled_from([16, 64, 512]))
-def test_hub_decoder_stream_matches_the_specified_search(pieces: list[bytes], ops: list, cuts: list[int], crc: int | None, max_frame: int) -> None:
+@given(
+    pieces=hub_pieces, ops=mutation_ops, cuts=cut_lists, crc=st.sampled_from([None, 0x07, 0x06]), max_frame=st.sampled_from([16, 64, 512])
+)
+def test_hub_decoder_stream_matches_the_specified_search(
+    pieces: list[bytes], ops: list, cuts: list[int], crc: int | None, max_frame: int
+) -> None:
     data = mutate(b"".join(pieces), ops)
     chunks = chunked(data, cuts)
     check = None if crc is None else make_crc8(crc)
@@ -366,8 +390,12 @@ def check_axis_packets(packets: list[an.AxisPacket], dec: an.StreamDecoder | an.
 
 
 @FAST
-@given(parts=st.lists(st.tuples(st.integers(0, 3), st.integers(0, 10**6)), min_size=1, max_size=5), ops=mutation_ops, cuts=cut_lists,
-       noise=st.binary(max_size=300))
+@given(
+    parts=st.lists(st.tuples(st.integers(0, 3), st.integers(0, 10**6)), min_size=1, max_size=5),
+    ops=mutation_ops,
+    cuts=cut_lists,
+    noise=st.binary(max_size=300),
+)
 def test_axis_binary_stream_decoder_never_raises(parts: list[tuple[int, int]], ops: list, cuts: list[int], noise: bytes) -> None:
     data = mutate(b"".join(axis_binary(k, s) for k, s in parts), ops) + noise
     dec = an.StreamDecoder()
@@ -394,15 +422,37 @@ def axis_text(kind: int, seed: int) -> bytes:
     return an.encode_string(_values(946, seed), 0, "calc")
 
 
-_TOKENS = [b" ", b"||", b"|", b"\n", b"\r\n", b"9" * 5000, b"4294967296", b"4294967295", b"-1", b"nan", b"inf", b"1e999", b"\xff\xfe", b"0x10", b"1_0"]
+_TOKENS = [
+    b" ",
+    b"||",
+    b"|",
+    b"\n",
+    b"\r\n",
+    b"9" * 5000,
+    b"4294967296",
+    b"4294967295",
+    b"-1",
+    b"nan",
+    b"inf",
+    b"1e999",
+    b"\xff\xfe",
+    b"0x10",
+    b"1_0",
+]
 
 
 @FAST
-@given(parts=st.lists(st.tuples(st.integers(0, 3), st.integers(0, 10**6)), min_size=1, max_size=4), ops=mutation_ops, cuts=cut_lists,
-       inserts=st.lists(st.tuples(st.integers(0, 1 << 20), st.sampled_from(_TOKENS)), max_size=3),
-       kind=st.sampled_from(["bvh", "calc"]), prefixed=st.sampled_from([None, True, False]))
-def test_axis_string_decoder_never_raises(parts: list[tuple[int, int]], ops: list, cuts: list[int], inserts: list[tuple[int, bytes]],
-                                          kind: str, prefixed: bool | None) -> None:
+@given(
+    parts=st.lists(st.tuples(st.integers(0, 3), st.integers(0, 10**6)), min_size=1, max_size=4),
+    ops=mutation_ops,
+    cuts=cut_lists,
+    inserts=st.lists(st.tuples(st.integers(0, 1 << 20), st.sampled_from(_TOKENS)), max_size=3),
+    kind=st.sampled_from(["bvh", "calc"]),
+    prefixed=st.sampled_from([None, True, False]),
+)
+def test_axis_string_decoder_never_raises(
+    parts: list[tuple[int, int]], ops: list, cuts: list[int], inserts: list[tuple[int, bytes]], kind: str, prefixed: bool | None
+) -> None:
     data = mutate(b"".join(axis_text(k, s) for k, s in parts), ops + [("insert", a, 0, t) for a, t in inserts])
     dec = an.StringStreamDecoder(kind, prefixed=prefixed)  # type: ignore[arg-type]
     got = [p for chunk in chunked(data, cuts) for p in dec.feed(chunk)] + dec.flush()
@@ -428,8 +478,16 @@ def test_axis_string_frames_survive_garbage_glued_in_front(seed: int, garbage: l
 
 def _payloads(frame: int) -> dict[str, bytes]:
     rng = np.random.default_rng(frame)
-    calc = CalcData(CALC_BONES_21, rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 4)),
-                    rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 3)), np.array([[1.0, 0.0]]), 1 / 120)
+    calc = CalcData(
+        CALC_BONES_21,
+        rng.normal(size=(1, 21, 3)),
+        rng.normal(size=(1, 21, 3)),
+        rng.normal(size=(1, 21, 4)),
+        rng.normal(size=(1, 21, 3)),
+        rng.normal(size=(1, 21, 3)),
+        np.array([[1.0, 0.0]]),
+        1 / 120,
+    )
     f = Frame("alice", SKEL, frame, frame / 120, 1_700_000_000_000_000_000 + frame, rng.uniform(-90, 90, SKEL.n_channels), calc)
     return {
         "skeleton": pl.finish(pl.encode_skeleton("alice", SKEL, CALC_BONES_21, frame, frame, f.t, f.stamp_ns, 1 / 120), 1),
@@ -486,8 +544,11 @@ def test_payload_byte_mutations_decode_or_raise_protocol_error(kind: str, ops: l
 
 
 @FAST
-@given(kind=st.sampled_from(["skeleton", "bvh", "calc"]), edits=st.lists(st.tuples(st.integers(0, 1100), msgpack_values), max_size=4),
-       drops=st.lists(st.integers(0, 30), max_size=2))
+@given(
+    kind=st.sampled_from(["skeleton", "bvh", "calc"]),
+    edits=st.lists(st.tuples(st.integers(0, 1100), msgpack_values), max_size=4),
+    drops=st.lists(st.integers(0, 30), max_size=2),
+)
 def test_payload_fields_of_any_type_decode_or_raise_protocol_error(kind: str, edits: list[tuple[int, object]], drops: list[int]) -> None:
     decode_any(kind, structurally_mutated(kind, edits, drops))
 
@@ -499,8 +560,13 @@ def test_payload_decode_of_any_bytes(data: bytes) -> None:
         decode_any(kind, data)
 
 
-message = st.tuples(st.sampled_from(["skeleton", "bvh", "calc", "status", "other"]), st.sampled_from(["alice", "bob", ""]),
-                    st.sampled_from(["good", "bytes", "fields"]), mutation_ops, st.lists(st.tuples(st.integers(0, 1100), msgpack_values), max_size=2))
+message = st.tuples(
+    st.sampled_from(["skeleton", "bvh", "calc", "status", "other"]),
+    st.sampled_from(["alice", "bob", ""]),
+    st.sampled_from(["good", "bytes", "fields"]),
+    mutation_ops,
+    st.lists(st.tuples(st.integers(0, 1100), msgpack_values), max_size=2),
+)
 
 
 @FAST
@@ -510,13 +576,24 @@ def test_frame_assembler_never_raises_and_still_assembles(messages: list, eager:
     out: list[tuple[Frame, int]] = []
     for kind, actor, how, ops, edits in messages:
         base = GOOD.get(kind, GOOD["bvh"])
-        payload = base if how == "good" else mutate(base, ops) if how == "bytes" else structurally_mutated(kind if kind in GOOD else "bvh", edits, [])
+        payload = (
+            base
+            if how == "good"
+            else mutate(base, ops)
+            if how == "bytes"
+            else structurally_mutated(kind if kind in GOOD else "bvh", edits, [])
+        )
         out += asm.feed(f"{kind}/{actor}" if actor or kind != "status" else kind, payload)
     out += asm.flush()
     for frame, _log in out:
         check_frame(frame)
     later = _payloads(9)
-    got = asm.feed("skeleton/alice", later["skeleton"]) + asm.feed("bvh/alice", later["bvh"]) + asm.feed("calc/alice", later["calc"]) + asm.flush()
+    got = (
+        asm.feed("skeleton/alice", later["skeleton"])
+        + asm.feed("bvh/alice", later["bvh"])
+        + asm.feed("calc/alice", later["calc"])
+        + asm.flush()
+    )
     assert [f.frame for f, _ in got] == [9]
     assert all(isinstance(v, int) and v >= 0 for v in asm.counters.values())
     msgpack.packb(asm.counters)  # the hub publishes them in its status: they must stay encodable
@@ -526,16 +603,38 @@ def test_frame_assembler_never_raises_and_still_assembles(messages: list, eager:
 
 
 def _small_take() -> Take:
-    sk = Skeleton(("Hips", "Spine", "Head"), (-1, 0, 1), np.array([[0, 90, 0], [0, 10, 0], [0, 20, 0.5]]),
-                  (("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"), ("Zrotation", "Xrotation", "Yrotation"), ()),
-                  {"Head": np.array([0, 5, 0])}, "small")
+    sk = Skeleton(
+        ("Hips", "Spine", "Head"),
+        (-1, 0, 1),
+        np.array([[0, 90, 0], [0, 10, 0], [0, 20, 0.5]]),
+        (("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"), ("Zrotation", "Xrotation", "Yrotation"), ()),
+        {"Head": np.array([0, 5, 0])},
+        "small",
+    )
     motion = np.round(np.random.default_rng(0).uniform(-90, 90, (4, 9)), 3)
     return Take(sk, motion, 1 / 30, "small")
 
 
 BVH_TEXT = format_bvh(_small_take()).encode()
-_BVH_TOKENS = [b"{", b"}", b"ROOT x", b"JOINT y", b"End Site", b"CHANNELS 7", b"CHANNELS 99999999999999999999", b"OFFSET 1e999 0 0",
-               b"MOTION", b"Frames: 99999999999999", b"Frames: " + b"9" * 5000, b"Frame Time: 0", b"nan", b"\x00", b"\xef\xbb\xbf", b"\r", b"\t"]
+_BVH_TOKENS = [
+    b"{",
+    b"}",
+    b"ROOT x",
+    b"JOINT y",
+    b"End Site",
+    b"CHANNELS 7",
+    b"CHANNELS 99999999999999999999",
+    b"OFFSET 1e999 0 0",
+    b"MOTION",
+    b"Frames: 99999999999999",
+    b"Frames: " + b"9" * 5000,
+    b"Frame Time: 0",
+    b"nan",
+    b"\x00",
+    b"\xef\xbb\xbf",
+    b"\r",
+    b"\t",
+]
 
 
 @FAST
@@ -561,8 +660,16 @@ def test_bvh_reader_on_random_bytes(data: bytes) -> None:
 def _small_calc() -> CalcData:
     rng = np.random.default_rng(1)
     q = rng.normal(size=(3, 21, 4))
-    return CalcData(CALC_BONES_21, np.round(rng.normal(size=(3, 21, 3)), 4), np.round(rng.normal(size=(3, 21, 3)), 4), np.round(q, 4),
-                    np.round(rng.normal(size=(3, 21, 3)), 4), np.round(rng.normal(size=(3, 21, 3)), 4), np.zeros((3, 2)), 1 / 120)
+    return CalcData(
+        CALC_BONES_21,
+        np.round(rng.normal(size=(3, 21, 3)), 4),
+        np.round(rng.normal(size=(3, 21, 3)), 4),
+        np.round(q, 4),
+        np.round(rng.normal(size=(3, 21, 3)), 4),
+        np.round(rng.normal(size=(3, 21, 3)), 4),
+        np.zeros((3, 2)),
+        1 / 120,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -573,8 +680,23 @@ def texts(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bytes | Path]:
     return {"calc": (folder / "good.calc").read_bytes(), "csv": (folder / "good.csv").read_bytes(), "dir": folder}
 
 
-_CALC_TOKENS = [b"99999999-X-x", b"9999-X-x", b"00000000000000000001-X-x", b"0" * 5000 + b"1-X-x", b"\xd9\xa3-X-x", b"01-Q-w", b"contactL", b"bones:\t59",
-                b"bone-names:\tA\tB", b"origin:\t1\t2", b"frame-time:\t-1", b"1e999", b"nan", b"\t\t", b"\n"]
+_CALC_TOKENS = [
+    b"99999999-X-x",
+    b"9999-X-x",
+    b"00000000000000000001-X-x",
+    b"0" * 5000 + b"1-X-x",
+    b"\xd9\xa3-X-x",
+    b"01-Q-w",
+    b"contactL",
+    b"bones:\t59",
+    b"bone-names:\tA\tB",
+    b"origin:\t1\t2",
+    b"frame-time:\t-1",
+    b"1e999",
+    b"nan",
+    b"\t\t",
+    b"\n",
+]
 
 
 @FAST

@@ -42,11 +42,17 @@ def _bent_skeleton() -> Skeleton:
     return Skeleton(sk.joints, sk.parents, offsets, sk.channels, sk.end_sites, "bent")
 
 
-@pytest.mark.parametrize(("speed", "cycle_s", "radius_cm", "seed", "bent"),
-                         [(1.15, 1.06, 0.0, 3, False), (1.15, 1.06, 250.0, 3, False), (0.8, 1.2, 150.0, 5, False),
-                          (1.4, 0.98, 500.0, 1, False), (1.15, 1.06, 0.0, 2, True)])
-def test_the_walk_always_stands_on_still_points_of_the_floor(speed: float, cycle_s: float, radius_cm: float, seed: int,
-                                                             bent: bool) -> None:
+@pytest.mark.parametrize(
+    ("speed", "cycle_s", "radius_cm", "seed", "bent"),
+    [
+        (1.15, 1.06, 0.0, 3, False),
+        (1.15, 1.06, 250.0, 3, False),
+        (0.8, 1.2, 150.0, 5, False),
+        (1.4, 0.98, 500.0, 1, False),
+        (1.15, 1.06, 0.0, 2, True),
+    ],
+)
+def test_the_walk_always_stands_on_still_points_of_the_floor(speed: float, cycle_s: float, radius_cm: float, seed: int, bent: bool) -> None:
     walk = WalkParameters(speed=speed, cycle_s=cycle_s, radius_cm=radius_cm)
     take = walk_take(12.0, seed=seed, params=walk, skeleton=_bent_skeleton() if bent else None)
     hip, c = _contacts(take)
@@ -62,9 +68,9 @@ def test_the_walk_always_stands_on_still_points_of_the_floor(speed: float, cycle
     assert path / take.duration == pytest.approx(100.0 * speed, rel=0.03)
     # and each foot leaves it in every swing, lifted well clear of the floor
     for foot in (0, 1):
-        low = heights[:, 2 * foot:2 * foot + 2].min(axis=1)
+        low = heights[:, 2 * foot : 2 * foot + 2].min(axis=1)
         off = np.flatnonzero(np.diff((low > 0.5).astype(int)))  # lift-offs and landings
-        swings = [low[a:b + 1].max() for a, b in zip(off[::2], off[1::2], strict=False)]
+        swings = [low[a : b + 1].max() for a, b in zip(off[::2], off[1::2], strict=False)]
         assert len(swings) >= take.duration / cycle_s - 3, len(swings)
         assert min(swings) > 5.0, min(swings)
 
@@ -109,18 +115,21 @@ def test_the_knees_bend_forward_and_the_walk_is_a_valid_bvh(tmp_path: Path, radi
     assert back.skeleton.joints == sk.joints and np.allclose(back.motion, take.motion, atol=1e-3)
 
 
-@pytest.mark.parametrize(("call", "key", "reason"), [
-    (lambda: walk_take(5.0, params=WalkParameters(speed=3.0)), "speed", "longer than the legs reach"),
-    (lambda: walk_take(5.0, params=WalkParameters(speed=1.8)), "speed", "crouches the pelvis"),
-    (lambda: WalkParameters(radius_cm=-1.0), "radius_cm", "must be at least 0"),
-    (lambda: WalkParameters(radius_cm=50.0), "radius_cm", "or at least 100 cm"),  # a spin, not a walk
-    (lambda: WalkParameters(radius_cm=float("inf")), "radius_cm", "finite"),
-    (lambda: WalkParameters(heel_strike_deg=-20.0), "heel_strike_deg", "from 0 to 30"),
-    (lambda: WalkParameters(toe_off_deg=90.0), "toe_off_deg", "from 0 to 60"),
-    (lambda: walk_take(0.0), "seconds", "more than 0"),
-    (lambda: walk_take(0.001), "seconds", "two frames"),
-    (lambda: walk_take(5.0, seed=-1), "seed", "at least 0"),
-])
+@pytest.mark.parametrize(
+    ("call", "key", "reason"),
+    [
+        (lambda: walk_take(5.0, params=WalkParameters(speed=3.0)), "speed", "longer than the legs reach"),
+        (lambda: walk_take(5.0, params=WalkParameters(speed=1.8)), "speed", "crouches the pelvis"),
+        (lambda: WalkParameters(radius_cm=-1.0), "radius_cm", "must be at least 0"),
+        (lambda: WalkParameters(radius_cm=50.0), "radius_cm", "or at least 100 cm"),  # a spin, not a walk
+        (lambda: WalkParameters(radius_cm=float("inf")), "radius_cm", "finite"),
+        (lambda: WalkParameters(heel_strike_deg=-20.0), "heel_strike_deg", "from 0 to 30"),
+        (lambda: WalkParameters(toe_off_deg=90.0), "toe_off_deg", "from 0 to 60"),
+        (lambda: walk_take(0.0), "seconds", "more than 0"),
+        (lambda: walk_take(0.001), "seconds", "two frames"),
+        (lambda: walk_take(5.0, seed=-1), "seed", "at least 0"),
+    ],
+)
 def test_bad_walk_parameters_name_what_is_wrong(call, key: str, reason: str) -> None:  # type: ignore[no-untyped-def]
     with pytest.raises(ConfigError, match=reason) as err:
         call()
@@ -128,8 +137,13 @@ def test_bad_walk_parameters_name_what_is_wrong(call, key: str, reason: str) -> 
 
 
 def test_a_skeleton_the_walk_cannot_use_is_refused() -> None:
-    legless = Skeleton(("Hips", "Spine"), (-1, 0), np.zeros((2, 3)), (("Xposition", "Yposition", "Zposition", "Yrotation", "Xrotation", "Zrotation"),
-                                                                        ("Yrotation", "Xrotation", "Zrotation")), name="legless")
+    legless = Skeleton(
+        ("Hips", "Spine"),
+        (-1, 0),
+        np.zeros((2, 3)),
+        (("Xposition", "Yposition", "Zposition", "Yrotation", "Xrotation", "Zrotation"), ("Yrotation", "Xrotation", "Zrotation")),
+        name="legless",
+    )
     with pytest.raises(SkeletonMismatchError, match="LeftUpLeg"):
         walk_take(5.0, skeleton=legless)
     sk = axis_neuron_skeleton()

@@ -113,10 +113,21 @@ async def test_type_confused_upstream_messages_then_good_frames_are_published() 
     try:
         async with publishing_hub(src) as sub:
             good = _calc_frame_payloads(3)
-            hostile = [("bvh", "t", "x"), ("bvh", "frame", 1.5), ("bvh", "frame", float("inf")), ("bvh", "stamp_ns", [1]),
-                       ("calc", "bones", 2**40), ("calc", "contact", "ab"), ("calc", "contact", [1e308, float("nan")]),
-                       ("skeleton", "joints", [1, 2]), ("skeleton", "frame_time", float("inf")), ("skeleton", "parents", "x"),
-                       ("skeleton", "calc_bones", 7), ("skeleton", "end_sites", {"Hips": "abc"}), ("bvh", "actor", {"a": 1})]
+            hostile = [
+                ("bvh", "t", "x"),
+                ("bvh", "frame", 1.5),
+                ("bvh", "frame", float("inf")),
+                ("bvh", "stamp_ns", [1]),
+                ("calc", "bones", 2**40),
+                ("calc", "contact", "ab"),
+                ("calc", "contact", [1e308, float("nan")]),
+                ("skeleton", "joints", [1, 2]),
+                ("skeleton", "frame_time", float("inf")),
+                ("skeleton", "parents", "x"),
+                ("skeleton", "calc_bones", 7),
+                ("skeleton", "end_sites", {"Hips": "abc"}),
+                ("bvh", "actor", {"a": 1}),
+            ]
             frame = 100
 
             async def upstream() -> None:

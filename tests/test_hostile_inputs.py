@@ -44,8 +44,9 @@ def run_capped(code: str, mem_mib: int = 1024) -> subprocess.CompletedProcess[st
     """Run ``code`` in a child Python whose address space is capped (RLIMIT_AS) at ``mem_mib`` MiB."""
     prologue = f"import resource; resource.setrlimit(resource.RLIMIT_AS, ({mem_mib << 20}, {mem_mib << 20}))\n"
     env = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-    return subprocess.run([sys.executable, "-c", prologue + textwrap.dedent(code)], capture_output=True, text=True,
-                          timeout=100, env=env, cwd=ROOT)
+    return subprocess.run(
+        [sys.executable, "-c", prologue + textwrap.dedent(code)], capture_output=True, text=True, timeout=100, env=env, cwd=ROOT
+    )
 
 
 # ---------------------------------------------------------------- 1: sensor packet
@@ -81,8 +82,16 @@ def _calc_frame_payloads(frame: int = 3) -> dict[str, bytes]:
     from axisbridge.take import CalcData
 
     rng = np.random.default_rng(frame)
-    calc = CalcData(CALC_BONES_21, rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 4)),
-                    rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 3)), np.array([[1.0, 0.0]]), 1 / 120)
+    calc = CalcData(
+        CALC_BONES_21,
+        rng.normal(size=(1, 21, 3)),
+        rng.normal(size=(1, 21, 3)),
+        rng.normal(size=(1, 21, 4)),
+        rng.normal(size=(1, 21, 3)),
+        rng.normal(size=(1, 21, 3)),
+        np.array([[1.0, 0.0]]),
+        1 / 120,
+    )
     f = Frame("alice", SKEL, frame, frame / 120, 1_700_000_000_000_000_000 + frame, rng.uniform(-90, 90, SKEL.n_channels), calc)
     return {
         "skeleton": pl.finish(pl.encode_skeleton("alice", SKEL, CALC_BONES_21, frame, frame, f.t, f.stamp_ns, 1 / 120), 1),
@@ -110,15 +119,40 @@ def test_bvh_payload_with_a_string_t_is_a_bad_message() -> None:
     with pytest.raises(ProtocolError, match="field 't'"):
         pl.decode(hostile)
     asm = FrameAssembler()
-    got = _frames(asm, [("skeleton/alice", good["skeleton"]), ("bvh/alice", hostile), ("bvh/alice", nxt["bvh"]), ("calc/alice", nxt["calc"])])
+    got = _frames(
+        asm, [("skeleton/alice", good["skeleton"]), ("bvh/alice", hostile), ("bvh/alice", nxt["bvh"]), ("calc/alice", nxt["calc"])]
+    )
     assert got == [4] and asm.counters["bad_messages"] == 1
 
 
 # every msgpack type, nesting and size a field might hold
 HOSTILE_VALUES: list[object] = [
-    "x", "", b"\x00\xff", None, True, False, 0, -1, 2**64 - 1, -(2**63), 1.5, float("inf"), float("-inf"), float("nan"),
-    [], [1, "a"], [[1.0, 2.0, 3.0]], [[[[[[]]]]]], {"a": 1}, {"Hips": [1, 2]}, ["Hips"] * 5000, "9" * 5000,
-    msgpack.ExtType(5, b"x"), [float("inf")] * 3, [None, None], [True, False],
+    "x",
+    "",
+    b"\x00\xff",
+    None,
+    True,
+    False,
+    0,
+    -1,
+    2**64 - 1,
+    -(2**63),
+    1.5,
+    float("inf"),
+    float("-inf"),
+    float("nan"),
+    [],
+    [1, "a"],
+    [[1.0, 2.0, 3.0]],
+    [[[[[[]]]]]],
+    {"a": 1},
+    {"Hips": [1, 2]},
+    ["Hips"] * 5000,
+    "9" * 5000,
+    msgpack.ExtType(5, b"x"),
+    [float("inf")] * 3,
+    [None, None],
+    [True, False],
 ]
 
 
@@ -150,8 +184,13 @@ def test_any_type_in_any_field_is_a_protocol_error_or_a_value(kind: str) -> None
             # and the assembler takes it in stride: the next good frame still comes out
             asm = FrameAssembler()
             later = _calc_frame_payloads(9)
-            msgs = [("skeleton/alice", good["skeleton"] if kind != "skeleton" else payload), (f"{kind}/alice", payload),
-                    ("skeleton/alice", later["skeleton"]), ("bvh/alice", later["bvh"]), ("calc/alice", later["calc"])]
+            msgs = [
+                ("skeleton/alice", good["skeleton"] if kind != "skeleton" else payload),
+                (f"{kind}/alice", payload),
+                ("skeleton/alice", later["skeleton"]),
+                ("bvh/alice", later["bvh"]),
+                ("calc/alice", later["calc"]),
+            ]
             assert 9 in _frames(asm, msgs)
     assert checked > len(keys)  # most of them are refused
 
@@ -163,9 +202,15 @@ def test_assembler_survives_every_hostile_field() -> None:
         for key in msgpack.unpackb(good[kind], raw=False):
             for value in HOSTILE_VALUES:
                 asm = FrameAssembler(eager=True)
-                msgs = [("skeleton/alice", good["skeleton"]), (f"{kind}/alice", _with(good[kind], key, value)),
-                        ("bvh/alice", good["bvh"]), ("calc/alice", good["calc"]),
-                        ("skeleton/alice", later["skeleton"]), ("bvh/alice", later["bvh"]), ("calc/alice", later["calc"])]
+                msgs = [
+                    ("skeleton/alice", good["skeleton"]),
+                    (f"{kind}/alice", _with(good[kind], key, value)),
+                    ("bvh/alice", good["bvh"]),
+                    ("calc/alice", good["calc"]),
+                    ("skeleton/alice", later["skeleton"]),
+                    ("bvh/alice", later["bvh"]),
+                    ("calc/alice", later["calc"]),
+                ]
                 assert 9 in _frames(asm, msgs), (kind, key, value)
 
 
@@ -209,8 +254,10 @@ def test_non_finite_values_are_bad_packets_in_every_axis_format() -> None:
     values = np.arange(180) * 0.5
     nan = values.copy()
     nan[7] = np.nan
-    for dec, bad, good in ((an.StreamDecoder(), an.encode_bvh_binary(nan, 0, "A", 1), an.encode_bvh_binary(values, 0, "A", 2)),
-                           (an.StringStreamDecoder("bvh"), an.encode_string(nan, 0, "A"), an.encode_string(values, 0, "A"))):
+    for dec, bad, good in (
+        (an.StreamDecoder(), an.encode_bvh_binary(nan, 0, "A", 1), an.encode_bvh_binary(values, 0, "A", 2)),
+        (an.StringStreamDecoder("bvh"), an.encode_string(nan, 0, "A"), an.encode_string(values, 0, "A")),
+    ):
         got = dec.feed(bad + good)
         got += dec.flush()
         assert len(got) == 1 and dec.bad_packets == 1 and "value 7" in dec.last_error
@@ -395,7 +442,7 @@ def test_string_frames_after_garbage_bursts_are_all_decoded(seed: int) -> None:
     dec = an.StringStreamDecoder("bvh")
     got = []
     for start in range(0, len(stream), 1000):  # a TCP stream read in pieces
-        got += dec.feed(stream[start:start + 1000])
+        got += dec.feed(stream[start : start + 1000])
     got += dec.flush()
     assert len(got) == len(sent), dec.counters()
     # garbage ending in nothing but digits and spaces reads as part of the index: the one reading no decoder can tell
@@ -418,8 +465,11 @@ def test_binary_frames_after_the_same_garbage_bursts_are_all_decoded() -> None:
 def test_listen_names_a_type_confused_payload_instead_of_crashing() -> None:
     from axisbridge.cli.listen import summarize
 
-    for topic, d in (("skeleton/a", {"seq": 1, "joints": 5, "channels": "xy"}), ("calc/a", {"seq": 2, "X": 7, "contact": "xy"}),
-                     ("bvh/a", {"seq": 3, "values": "not an array", "t": "x"})):
+    for topic, d in (
+        ("skeleton/a", {"seq": 1, "joints": 5, "channels": "xy"}),
+        ("calc/a", {"seq": 2, "X": 7, "contact": "xy"}),
+        ("bvh/a", {"seq": 3, "values": "not an array", "t": "x"}),
+    ):
         line = summarize(topic, d)
         assert line.startswith(topic) and "malformed payload" in line
 

@@ -236,8 +236,9 @@ async def test_the_skeleton_comes_at_least_once_a_second_of_wall_time_and_of_the
     for rate, frames in ((120.0, 300), (0.0, 600)):  # paced: 2.5 s; unpaced, 5 s of the timeline in a blink
         sink = CollectSink(queue=2000)
         await run(Hub([GenSource(actor="s", rate=rate, frames=frames)], [sink]))
-        sent = [(p.frame.stamp_ns, p.frame.t) for p in sink.received if p.frame is not None
-                and any(m.topic == "skeleton/s" for m in p.messages)]
+        sent = [
+            (p.frame.stamp_ns, p.frame.t) for p in sink.received if p.frame is not None and any(m.topic == "skeleton/s" for m in p.messages)
+        ]
         assert len(sent) >= 3, sent
         wall = np.diff([s[0] for s in sent]) / 1e9
         timeline = np.diff([s[1] for s in sent])

@@ -92,8 +92,10 @@ def test_decoder_truncated_datagram_and_overlong_frame() -> None:
 def read_capture(path: Path) -> list[tuple[str, str, int, dict]]:
     with open(path, "rb") as fh:
         reader = make_reader(fh)
-        return [(ch.topic, ch.message_encoding, msg.log_time, msgpack.unpackb(msg.data, raw=False))
-                for _schema, ch, msg in reader.iter_messages()]
+        return [
+            (ch.topic, ch.message_encoding, msg.log_time, msgpack.unpackb(msg.data, raw=False))
+            for _schema, ch, msg in reader.iter_messages()
+        ]
 
 
 async def run_source(src: HubUdpCaptureSource | HubUsbCaptureSource) -> tuple[asyncio.Task[None], list[Frame]]:

@@ -27,7 +27,11 @@ def arm() -> Skeleton:
         joints=("Root", "Arm", "Hand"),
         parents=(-1, 0, 1),
         offsets=[[0, 100, 0], [10, 0, 0], [20, 0, 0]],
-        channels=[("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"), ("Zrotation", "Xrotation", "Yrotation"), ("Zrotation", "Xrotation", "Yrotation")],
+        channels=[
+            ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"),
+            ("Zrotation", "Xrotation", "Yrotation"),
+            ("Zrotation", "Xrotation", "Yrotation"),
+        ],
         end_sites={"Hand": [5, 0, 0]},
     )
 
@@ -63,7 +67,12 @@ def test_forward_kinematics_hand_computed() -> None:
 
 
 def test_position_channels_replace_offsets_on_named_axes_only() -> None:
-    sk = Skeleton(("R", "C"), (-1, 0), [[5, 6, 7], [1, 2, 3]], [("Yposition", "Yrotation", "Xrotation", "Zrotation"), ("Xposition", "Zrotation", "Xrotation", "Yrotation")])
+    sk = Skeleton(
+        ("R", "C"),
+        (-1, 0),
+        [[5, 6, 7], [1, 2, 3]],
+        [("Yposition", "Yrotation", "Xrotation", "Zrotation"), ("Xposition", "Zrotation", "Xrotation", "Yrotation")],
+    )
     pos, _ = forward_kinematics(sk, np.array([[50.0, 0, 0, 0, 9.0, 0, 0, 0]]))
     np.testing.assert_allclose(pos[0, 0], [5, 50, 7])
     np.testing.assert_allclose(pos[0, 1], [5 + 9, 50 + 2, 7 + 3])

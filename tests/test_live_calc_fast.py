@@ -115,7 +115,11 @@ def test_live_calc_without_feet_and_with_a_bone_subset() -> None:
         joints=("Root", "Arm", "Hand"),
         parents=(-1, 0, 1),
         offsets=[[0, 100, 0], [10, 0, 0], [20, 0, 0]],
-        channels=[("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"), ("Zrotation", "Xrotation", "Yrotation"), ("Zrotation", "Xrotation", "Yrotation")],
+        channels=[
+            ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"),
+            ("Zrotation", "Xrotation", "Yrotation"),
+            ("Zrotation", "Xrotation", "Yrotation"),
+        ],
         end_sites={"Hand": [5, 0, 0]},
     )
     for sk, bones in ((arm, None), (axis_neuron_skeleton(), CALC_BONES_21)):

@@ -51,7 +51,10 @@ def test_round_trip_and_mcap_oracle(tmp_path: Path) -> None:
     assert [(g.topic, g.payload, g.log_time_ns) for g in got] == [(m.topic, pl.finish(m.body, pub), m.stamp_ns) for m, pub in msgs]
     with open(path, "rb") as f:  # the mcap package's own reader agrees on channels, encoding and times
         reader = make_reader(f)
-        seen = [(ch.topic, ch.message_encoding, schema, msg.log_time, msg.publish_time, msg.data) for schema, ch, msg in reader.iter_messages(log_time_order=False)]
+        seen = [
+            (ch.topic, ch.message_encoding, schema, msg.log_time, msg.publish_time, msg.data)
+            for schema, ch, msg in reader.iter_messages(log_time_order=False)
+        ]
         summary = reader.get_summary()
     assert [s[0] for s in seen] == [m.topic for m, _ in msgs]
     assert all(s[1] == "msgpack" and s[2] is None for s in seen)
@@ -265,7 +268,8 @@ def test_killed_recorder_leaves_a_readable_file(tmp_path: Path) -> None:
     out = tmp_path / "killed.mcap"
     proc = subprocess.Popen(
         [sys.executable, "-m", "axisbridge", "record", str(out), "--source", f"replay:{bvh}?loop=1", "--duration", "60"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
     )
     try:
         deadline = time.monotonic() + 30

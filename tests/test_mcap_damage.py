@@ -92,9 +92,12 @@ def base(tmp_path_factory: pytest.TempPathFactory) -> Base:
     messages = []
     for r in records:
         if r.opcode == CHUNK:
-            chunk = Chunk.read(ReadDataStream(io.BytesIO(data[r.offset + 9:r.end])))
-            messages += [(r.offset, topics[m.channel_id], bytes(m.data), m.log_time)
-                         for m in breakup_chunk(chunk, validate_crc=True) if isinstance(m, McapMessage)]
+            chunk = Chunk.read(ReadDataStream(io.BytesIO(data[r.offset + 9 : r.end])))
+            messages += [
+                (r.offset, topics[m.channel_id], bytes(m.data), m.log_time)
+                for m in breakup_chunk(chunk, validate_crc=True)
+                if isinstance(m, McapMessage)
+            ]
     base = Base(rec, data, records, messages)
     assert [(t, p, lt) for _at, t, p, lt in messages] == oracle
     assert len(base.chunks()) >= 4 and sum(1 for m in base.messages if m[1].startswith("bvh/")) == FRAMES
@@ -170,16 +173,16 @@ def test_huge_lengths_are_not_allocated_and_cost_only_their_chunk(base: Base, tm
         assert reader.damaged == 1, name
     # a chunk whose zstd frame declares 2**40 bytes (zstd allocates what a frame declares), its lengths made to add up
     c = chunks[2]
-    body = base.data[c.offset + 9:c.end]
+    body = base.data[c.offset + 9 : c.end]
     frame = body[44:]
     assert body[28:36] == b"\x04\x00\x00\x00zstd" and frame[:4] == b"\x28\xb5\x2f\xfd"
     fhd = frame[4]
     width = {0: 1 if fhd & 0x20 else 0, 1: 2, 2: 4, 3: 8}[fhd >> 6]
     assert fhd & 0x03 == 0  # no dictionary id
-    blocks = frame[5 + (0 if fhd & 0x20 else 1) + width:]
+    blocks = frame[5 + (0 if fhd & 0x20 else 1) + width :]
     forged = frame[:4] + bytes([(fhd & 0x04) | 0xE0]) + struct.pack("<Q", 2**40) + blocks  # single segment, 8-byte size
     record = body[:36] + struct.pack("<Q", len(forged)) + forged
-    bad = base.data[:c.offset] + _HEAD.pack(CHUNK, len(record)) + record + base.data[c.end:]
+    bad = base.data[: c.offset] + _HEAD.pack(CHUNK, len(record)) + record + base.data[c.end :]
     path = tmp_path / "bomb.mcap"
     path.write_bytes(bad)
     tracemalloc.start()
@@ -280,15 +283,15 @@ def _mutate(base: Base, draw: st.DataObject) -> bytes:
         elif kind == "cut":
             del bad[at:]
         elif kind in ("delete", "duplicate"):
-            span = bad[at:at + draw.draw(st.integers(1, 2048))]
-            bad[at:at + len(span)] = span + span if kind == "duplicate" else b""
+            span = bad[at : at + draw.draw(st.integers(1, 2048))]
+            bad[at : at + len(span)] = span + span if kind == "duplicate" else b""
         elif kind == "length":  # a record's length or a chunk's size field set to something huge
             record = draw.draw(st.sampled_from(base.records))
             field = record.offset + draw.draw(st.sampled_from([1, 9 + 16, 9 + 32 + 4 + 4]))
             if field + 8 <= len(bad):
                 struct.pack_into("<Q", bad, field, draw.draw(st.sampled_from([2**60, 2**64 - 1, 2**32, len(bad)])))
         else:
-            bad[at:at + 64] = draw.draw(st.binary(min_size=1, max_size=64))
+            bad[at : at + 64] = draw.draw(st.binary(min_size=1, max_size=64))
     return bytes(bad)
 
 

@@ -24,8 +24,15 @@ def _calc(n: int = 21, seed: int = 0) -> CalcData:
     rng = np.random.default_rng(seed)
     q = rng.normal(size=(1, n, 4))
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return CalcData(CALC_BONES_21[:n], rng.normal(size=(1, n, 3)), rng.normal(size=(1, n, 3)), q,
-                    rng.normal(size=(1, n, 3)), rng.normal(size=(1, n, 3)), [[0.25, 1.0]])
+    return CalcData(
+        CALC_BONES_21[:n],
+        rng.normal(size=(1, n, 3)),
+        rng.normal(size=(1, n, 3)),
+        q,
+        rng.normal(size=(1, n, 3)),
+        rng.normal(size=(1, n, 3)),
+        [[0.25, 1.0]],
+    )
 
 
 def _frame(seed: int = 0) -> Frame:
@@ -164,19 +171,44 @@ def test_bodies_equal_a_plain_msgpack_map_of_the_same_entries() -> None:
     """An independent oracle: msgpack.packb of the whole map (pub_ns last) gives the finished payload."""
     sk = axis_neuron_skeleton()
     rng = np.random.default_rng(5)
-    calc = CalcData(CALC_BONES_21, rng.normal(size=(2, 21, 3)), rng.normal(size=(2, 21, 3)), rng.normal(size=(2, 21, 4)),
-                    rng.normal(size=(2, 21, 3)), rng.normal(size=(2, 21, 3)), rng.random((2, 2)))
+    calc = CalcData(
+        CALC_BONES_21,
+        rng.normal(size=(2, 21, 3)),
+        rng.normal(size=(2, 21, 3)),
+        rng.normal(size=(2, 21, 4)),
+        rng.normal(size=(2, 21, 3)),
+        rng.normal(size=(2, 21, 3)),
+        rng.random((2, 2)),
+    )
     values = rng.normal(size=sk.n_channels)
     for actor, seq, stamp in (("a", 0, 1), ("actor-with-a-much-longer-name-than-31-bytes", 70000, 2**62), ("\u00fc", 2**33, 5)):
         frame = Frame(actor, sk, 7, 0.25, stamp, values, calc.frame(1))
         common = {"v": 1, "actor": actor, "seq": seq, "frame": 7, "t": 0.25, "stamp_ns": stamp}
         want_bvh = {**common, "epoch": 0, "values": values.astype("<f4").tobytes(), "pub_ns": 2**40}
         assert pl.finish(pl.encode_bvh(frame, seq), 2**40) == msgpack.packb(want_bvh, use_bin_type=True)
-        want_calc = {**common, "epoch": 0, "bones": 21, **{k: getattr(calc, k)[1].astype("<f4").tobytes() for k in ("X", "V", "Q", "A", "W")},
-                     "contact": [float(c) for c in calc.contact[1]], "pub_ns": 2**63}
+        want_calc = {
+            **common,
+            "epoch": 0,
+            "bones": 21,
+            **{k: getattr(calc, k)[1].astype("<f4").tobytes() for k in ("X", "V", "Q", "A", "W")},
+            "contact": [float(c) for c in calc.contact[1]],
+            "pub_ns": 2**63,
+        }
         assert pl.finish(pl.encode_calc(frame, seq), 2**63) == msgpack.packb(want_calc, use_bin_type=True)
     extra = {f"k{i:02d}": i for i in range(20)}  # more than 15 list items and map entries
-    want = {"v": 1, "actor": "", "seq": 3, "frame": 3, "t": 1.5, "stamp_ns": 1_500_000_000, "fps": {"a": 1.0}, "dropped": {}, "sources": {}, **extra, "pub_ns": 2**41}
+    want = {
+        "v": 1,
+        "actor": "",
+        "seq": 3,
+        "frame": 3,
+        "t": 1.5,
+        "stamp_ns": 1_500_000_000,
+        "fps": {"a": 1.0},
+        "dropped": {},
+        "sources": {},
+        **extra,
+        "pub_ns": 2**41,
+    }
     assert pl.finish(pl.encode_status(3, 1_500_000_000, {"a": 1.0}, {}, {}, extra), 2**41) == msgpack.packb(want, use_bin_type=True)
 
 
@@ -189,7 +221,11 @@ def test_encode_frames_equals_encoding_each_frame() -> None:
         return CalcData(bones, *(rng.normal(size=(frames, len(bones), w)) for w in (3, 3, 4, 3, 3)), rng.random((frames, 2)))
 
     same = [Frame(f"a{k}", sk, k, 0.1 * k, 1000 + k, rng.normal(size=sk.n_channels), calc(21)) for k in range(5)]
-    mixed = same[:2] + [Frame("b", sk, 9, 0.9, 5, rng.normal(size=sk.n_channels), calc(59))] + [Frame("c", sk, 1, 0.0, 6, rng.normal(size=sk.n_channels), calc(21, 3))]
+    mixed = (
+        same[:2]
+        + [Frame("b", sk, 9, 0.9, 5, rng.normal(size=sk.n_channels), calc(59))]
+        + [Frame("c", sk, 1, 0.0, 6, rng.normal(size=sk.n_channels), calc(21, 3))]
+    )
     for frames in (same, mixed, same[:1]):
         seqs = [(7 * k, 300 + k) for k in range(len(frames))]
         want = [(pl.encode_bvh(f, sb), pl.encode_calc(f, sc)) for f, (sb, sc) in zip(frames, seqs)]

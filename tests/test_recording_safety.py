@@ -36,15 +36,23 @@ OLD = b"an earlier take, not to be lost\n"
 
 
 def cli(args: list[str], cwd: Path, size_limit: int | None = None, timeout: float = 90) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([PY, "-m", "axisbridge", *args], cwd=cwd, capture_output=True, text=True, timeout=timeout,
-                          preexec_fn=_limit(size_limit) if size_limit else None)
+    return subprocess.run(
+        [PY, "-m", "axisbridge", *args],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        preexec_fn=_limit(size_limit) if size_limit else None,
+    )
 
 
 def _limit(size: int) -> Callable[[], None]:
     """In the child: files may not grow past ``size`` bytes, and a write that would is an error (EFBIG), not a signal."""
+
     def apply() -> None:
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
         resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
+
     return apply
 
 
@@ -101,8 +109,9 @@ def test_record_sinks_refuse_an_existing_file_unless_their_overwrite_option(tmp_
     refused(cli(["replay", str(take_bvh), "--sink", f"record:{old}"], tmp_path), str(old), "overwrite=1")
     assert old.read_bytes() == OLD
     config = tmp_path / "rec.toml"
-    config.write_text(f'[[sources]]\ntype = "replay"\npath = "{take_bvh}"\nspeed = 20\n\n[[sinks]]\ntype = "record"\npath = "{old}"\n',
-                      encoding="utf-8")
+    config.write_text(
+        f'[[sources]]\ntype = "replay"\npath = "{take_bvh}"\nspeed = 20\n\n[[sinks]]\ntype = "record"\npath = "{old}"\n', encoding="utf-8"
+    )
     refused(cli(["serve", "-c", str(config)], tmp_path), str(old), "overwrite = true")
     assert old.read_bytes() == OLD
     config.write_text(config.read_text(encoding="utf-8") + "overwrite = true\n", encoding="utf-8")
@@ -120,8 +129,11 @@ def test_hub_capture_refuses_an_existing_out_file_before_it_binds(tmp_path: Path
     config = tmp_path / "cap.toml"
     config.write_text(f'sinks = []\n\n[[sources]]\ntype = "hub+udp"\nhost = "127.0.0.1"\nport = {port}\nout = "{old}"\n', encoding="utf-8")
     refused(cli(["serve", "-c", str(config), "--duration", "30"], tmp_path), str(old), "overwrite = true")
-    refused(cli(["serve", "--source", f"hub+udp://127.0.0.1:{port}?out={old}", "--sink", "record:other.mcap", "--duration", "30"],
-                tmp_path), str(old), "overwrite=1")
+    refused(
+        cli(["serve", "--source", f"hub+udp://127.0.0.1:{port}?out={old}", "--sink", "record:other.mcap", "--duration", "30"], tmp_path),
+        str(old),
+        "overwrite=1",
+    )
     assert old.read_bytes() == OLD and not (tmp_path / "other.mcap").exists()
     config.write_text(config.read_text(encoding="utf-8") + "overwrite = true\n", encoding="utf-8")
     r = cli(["serve", "-c", str(config), "--duration", "0.5"], tmp_path)
@@ -138,8 +150,24 @@ def test_commands_that_write_a_file_refuse_an_existing_one_unless_overwrite(tmp_
     args = {
         "convert": ["convert", str(take_bvh), str(out)],
         "simulate walk": ["simulate", "walk", "--out", str(out), "--seconds", "1"],
-        "simulate sensors": ["simulate", "sensors", "--file", str(take_bvh), "--truth", str(out), "--udp", f"127.0.0.1:{port}",
-                             "--tpose-seconds", "0", "--pose-seconds", "0", "--calibration-poses", "T", "--noise", "none"],
+        "simulate sensors": [
+            "simulate",
+            "sensors",
+            "--file",
+            str(take_bvh),
+            "--truth",
+            str(out),
+            "--udp",
+            f"127.0.0.1:{port}",
+            "--tpose-seconds",
+            "0",
+            "--pose-seconds",
+            "0",
+            "--calibration-poses",
+            "T",
+            "--noise",
+            "none",
+        ],
         "plot": ["plot", str(take_bvh), "--out", str(out)],
     }[command]
     out.write_bytes(OLD)
@@ -197,11 +225,19 @@ def test_a_sink_may_not_write_a_file_a_source_reads(tmp_path: Path, how: str) ->
         "config": ["serve", "-c", str(tmp_path / "same.toml"), "--duration", "5"],
         "symlink": ["replay", str(link), "--sink", f"record:{rec}"],
         "hard link": ["replay", str(link), "--sink", f"record:{rec}"],
-        "two writers": ["serve", "--source", f"hub+udp://127.0.0.1:0?out={tmp_path}/cap.mcap", "--sink", f"record:{tmp_path}/cap.mcap",
-                        "--duration", "5"],
+        "two writers": [
+            "serve",
+            "--source",
+            f"hub+udp://127.0.0.1:0?out={tmp_path}/cap.mcap",
+            "--sink",
+            f"record:{tmp_path}/cap.mcap",
+            "--duration",
+            "5",
+        ],
     }[how]
     (tmp_path / "same.toml").write_text(
-        f'[[sources]]\ntype = "replay"\npath = "{rec}"\n\n[[sinks]]\ntype = "record"\npath = "{rec}"\n', encoding="utf-8")
+        f'[[sources]]\ntype = "replay"\npath = "{rec}"\n\n[[sinks]]\ntype = "record"\npath = "{rec}"\n', encoding="utf-8"
+    )
     line = refused(cli(args, tmp_path))
     assert ("both write" if how == "two writers" else "reads") in line, line
     assert rec.read_bytes() == before and not (tmp_path / "cap.mcap").exists()
@@ -219,9 +255,25 @@ def test_full_disk_closes_the_recording_and_the_other_sinks_go_on(tmp_path: Path
     sub.setsockopt(zmq.LINGER, 0)
     sub.connect(f"tcp://127.0.0.1:{port}")
     proc = subprocess.Popen(
-        [PY, "-m", "axisbridge", "replay", str(bvh), "--speed", "3", "--no-status",
-         "--sink", f"record:{out}?flush_interval=0.05", "--sink", f"zmq+tcp://127.0.0.1:{port}"],
-        cwd=tmp_path, stderr=subprocess.PIPE, text=True, preexec_fn=_limit(600_000))
+        [
+            PY,
+            "-m",
+            "axisbridge",
+            "replay",
+            str(bvh),
+            "--speed",
+            "3",
+            "--no-status",
+            "--sink",
+            f"record:{out}?flush_interval=0.05",
+            "--sink",
+            f"zmq+tcp://127.0.0.1:{port}",
+        ],
+        cwd=tmp_path,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_limit(600_000),
+    )
     frames: list[int] = []
     try:
         while proc.poll() is None or sub.poll(0):
@@ -294,10 +346,16 @@ def test_full_disk_closes_the_hub_capture(tmp_path: Path, alone: bool) -> None:
     config.write_text(f'sinks = []\n\n[[sources]]\ntype = "hub+udp"\nhost = "127.0.0.1"\nport = {port}\nout = "{out}"\n', encoding="utf-8")
     if not alone:
         ab.save(make_axis_take(n_frames=360), tmp_path / "other.bvh")
-        config.write_text(config.read_text(encoding="utf-8") + f'\n[[sources]]\ntype = "replay"\npath = "{tmp_path / "other.bvh"}"\n',
-                          encoding="utf-8")
-    proc = subprocess.Popen([PY, "-m", "axisbridge", "serve", "-c", str(config), "--no-status", "--duration", "60"],
-                            cwd=tmp_path, stderr=subprocess.PIPE, text=True, preexec_fn=_limit(150_000))
+        config.write_text(
+            config.read_text(encoding="utf-8") + f'\n[[sources]]\ntype = "replay"\npath = "{tmp_path / "other.bvh"}"\n', encoding="utf-8"
+        )
+    proc = subprocess.Popen(
+        [PY, "-m", "axisbridge", "serve", "-c", str(config), "--no-status", "--duration", "60"],
+        cwd=tmp_path,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_limit(150_000),
+    )
     sent = 0
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
@@ -376,9 +434,12 @@ def test_a_failed_write_keeps_every_whole_chunk_however_little_room_is_left(tmp_
             continue
         with path.open("rb") as f:  # a complete MCAP: the mcap package's reader agrees
             assert sum(1 for _ in make_reader(f).iter_messages(log_time_order=False)) == kept, (limit, text)
-    assert {"closed with its summary", "closed with a summary of its channels and statistics (no room for its chunk indexes)",
-            "closed with a footer but no summary (no room for one)",
-            "left ending at its last whole chunk (no room for a footer: read as cut short)"} <= endings, endings
+    assert {
+        "closed with its summary",
+        "closed with a summary of its channels and statistics (no room for its chunk indexes)",
+        "closed with a footer but no summary (no room for one)",
+        "left ending at its last whole chunk (no room for a footer: read as cut short)",
+    } <= endings, endings
 
 
 @pytest.mark.parametrize("command", ["convert", "convert --skeleton", "simulate walk", "simulate sensors"])
@@ -389,8 +450,17 @@ def test_a_command_may_not_write_a_file_it_reads(tmp_path: Path, take_bvh: Path,
         "convert": ["convert", str(take_bvh), str(tmp_path / "." / "take.bvh"), "--overwrite"],
         "convert --skeleton": ["convert", str(take_bvh.with_suffix(".calc")), str(take_bvh), "--skeleton", str(take_bvh), "--overwrite"],
         "simulate walk": ["simulate", "walk", "--out", str(take_bvh), "--skeleton", str(take_bvh), "--seconds", "1", "--overwrite"],
-        "simulate sensors": ["simulate", "sensors", "--file", str(take_bvh), "--truth", str(take_bvh), "--udp", f"127.0.0.1:{port}",
-                             "--overwrite"],
+        "simulate sensors": [
+            "simulate",
+            "sensors",
+            "--file",
+            str(take_bvh),
+            "--truth",
+            str(take_bvh),
+            "--udp",
+            f"127.0.0.1:{port}",
+            "--overwrite",
+        ],
     }[command]
     ab.save(make_axis_take(n_frames=10), take_bvh.with_suffix(".calc"))
     refused(cli(args, tmp_path), str(take_bvh), "also read")

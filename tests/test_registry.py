@@ -20,9 +20,16 @@ BUILTIN_SINKS = {"zmq+tcp", "osc", "record"}
 @pytest.fixture
 def test_plugins(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     site = make_dist(
-        tmp_path / "site", "axisbridge_testplugins", TEST_SOURCES,
-        {**TEST_SINKS, "broken": "no_such_module_for_axisbridge:Thing", "notaplugin": "json:dumps", "missingattr": "json:NoSuchThing",
-         "asource": "_genplugin:GenSource"},
+        tmp_path / "site",
+        "axisbridge_testplugins",
+        TEST_SOURCES,
+        {
+            **TEST_SINKS,
+            "broken": "no_such_module_for_axisbridge:Thing",
+            "notaplugin": "json:dumps",
+            "missingattr": "json:NoSuchThing",
+            "asource": "_genplugin:GenSource",
+        },
     )
     monkeypatch.syspath_prepend(str(site))
     monkeypatch.syspath_prepend(str(TESTS))

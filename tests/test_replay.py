@@ -127,7 +127,12 @@ async def test_calc_replay_carries_calc(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     "uri, key",
-    [("replay:/no/such/file.bvh", "path"), ("replay:notes.txt", "path"), ("replay:x.bvh?speed=fast", "speed"), ("replay:x.bvh?bogus=1", "bogus")],
+    [
+        ("replay:/no/such/file.bvh", "path"),
+        ("replay:notes.txt", "path"),
+        ("replay:x.bvh?speed=fast", "speed"),
+        ("replay:x.bvh?bogus=1", "bogus"),
+    ],
 )
 def test_bad_replay_options(uri: str, key: str) -> None:
     with pytest.raises(ConfigError) as err:
@@ -152,8 +157,10 @@ async def test_a_recording_with_nothing_to_replay_is_an_error(bvh_file: Path, tm
     rec = tmp_path / "session.mcap"
     await asyncio.wait_for(Hub([ReplaySource(str(bvh_file), speed=8.0)], [RecordSink(str(rec))]).run(), 60)
     assert len(await collect(ReplaySource(str(rec), speed=50.0))) == make_take().n_frames
-    for source, expected in ((ReplaySource(str(rec), actor="nobody"), "actor 'nobody'"),
-                             (ReplaySource(str(rec), start=5.0), "from 5 s on")):
+    for source, expected in (
+        (ReplaySource(str(rec), actor="nobody"), "actor 'nobody'"),
+        (ReplaySource(str(rec), start=5.0), "from 5 s on"),
+    ):
         with pytest.raises(RecordingError) as err:
             await collect(source)
         assert expected in str(err.value) and str(rec) in str(err.value)

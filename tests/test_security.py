@@ -88,8 +88,9 @@ async def test_curve_admits_the_listed_subscriber_only(keys: dict[str, Path]) ->
     assert isinstance(sink, ZmqSink) and sink.curve is not None
     await sink.start()
     good = ZmqSource.from_options({"port": sink.port, "curve_secret": str(keys["good_secret"]), "curve_server": str(keys["server"])})
-    stranger = ZmqSource.from_options({"port": sink.port, "curve_secret": str(keys["stranger_secret"]),
-                                       "curve_server": str(keys["server"])})
+    stranger = ZmqSource.from_options(
+        {"port": sink.port, "curve_secret": str(keys["stranger_secret"]), "curve_server": str(keys["server"])}
+    )
     assert isinstance(good, ZmqSource) and isinstance(stranger, ZmqSource)
     ctx = zmq.asyncio.Context()
     plain = ctx.socket(zmq.SUB)  # no CURVE at all
@@ -144,8 +145,9 @@ async def test_curve_client_with_the_wrong_server_key_gets_nothing(keys: dict[st
     sink = ZmqSink.from_options({"port": 0, "curve_secret": str(keys["server_secret"]), "curve_clients": [str(keys["good"])]})
     await sink.start()
     # the admitted client, but it takes the stranger's public key for the server's
-    src = ZmqSource.from_options({"port": sink.port, "curve_secret": str(keys["good_secret"]), "curve_server": str(keys["stranger"]),
-                                  "idle": 0.2})
+    src = ZmqSource.from_options(
+        {"port": sink.port, "curve_secret": str(keys["good_secret"]), "curve_server": str(keys["stranger"]), "idle": 0.2}
+    )
     got: list[Frame] = []
 
     async def consume() -> None:
@@ -173,9 +175,21 @@ async def test_listen_subscribes_with_curve_keys(keys: dict[str, Path]) -> None:
     await sink.start()
     try:
         proc = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "axisbridge", "listen", sink.endpoint, "--count", "5", "--json",
-            "--curve-secret", str(keys["good_secret"]), "--curve-server", str(keys["server"]),
-            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+            sys.executable,
+            "-m",
+            "axisbridge",
+            "listen",
+            sink.endpoint,
+            "--count",
+            "5",
+            "--json",
+            "--curve-secret",
+            str(keys["good_secret"]),
+            "--curve-server",
+            str(keys["server"]),
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+        )
         i = 0
         while proc.returncode is None and i < 3000:  # publish until the listener has had enough
             sink.publish_now(_publication(i))
@@ -213,8 +227,11 @@ def test_misconfigured_key_files_are_one_line_config_errors_naming_option_and_fi
         (lambda: ZmqSink(port=0, curve_secret=str(garbage), curve_clients=[str(keys["clients"])]), "curve_secret", garbage),
         (lambda: ZmqSink(port=0, curve_secret=str(keys["server_secret"]), curve_clients=[str(empty)]), "curve_clients", empty),
         (lambda: ZmqSink(port=0, curve_secret=str(keys["server_secret"]), curve_clients=[str(short)]), "curve_clients", short),
-        (lambda: ZmqSink(port=0, curve_secret=str(keys["server_secret"]), curve_clients=[str(keys["good_secret"])]), "curve_clients",
-         keys["good_secret"]),
+        (
+            lambda: ZmqSink(port=0, curve_secret=str(keys["server_secret"]), curve_clients=[str(keys["good_secret"])]),
+            "curve_clients",
+            keys["good_secret"],
+        ),
         (lambda: ZmqSource(curve_secret=str(keys["good"]), curve_server=str(keys["server"])), "curve_secret", keys["good"]),
         (lambda: ZmqSource(curve_secret=str(keys["good_secret"]), curve_server=str(missing)), "curve_server", missing),
         (lambda: ZmqSource(curve_secret=str(keys["good_secret"]), curve_server=str(tmp_path)), "curve_server", tmp_path),
@@ -229,8 +246,10 @@ def test_misconfigured_key_files_are_one_line_config_errors_naming_option_and_fi
 
 def test_a_config_file_names_its_path_the_table_the_option_and_the_key_file(keys: dict[str, Path], tmp_path: Path) -> None:
     cfg = tmp_path / "hub.toml"
-    cfg.write_text(f'[[sources]]\ntype = "replay"\npath = "@demo"\n\n[[sinks]]\ntype = "zmq+tcp"\nport = 0\n'
-                   f'curve_secret = "{keys["server"]}"\ncurve_clients = ["{keys["clients"]}"]\n')
+    cfg.write_text(
+        f'[[sources]]\ntype = "replay"\npath = "@demo"\n\n[[sinks]]\ntype = "zmq+tcp"\nport = 0\n'
+        f'curve_secret = "{keys["server"]}"\ncurve_clients = ["{keys["clients"]}"]\n'
+    )
     text = _one_line_error(lambda: load_config(cfg))
     assert text.startswith(f"{cfg}: sinks[0].curve_secret: ") and str(keys["server"]) in text and "secret" in text
 
@@ -298,7 +317,8 @@ UDP_CASES = [
 @pytest.mark.parametrize("allow", ["127.0.0.1", "127.0.0.0/31,fd00::/8"])
 @pytest.mark.parametrize("uri,datagram", UDP_CASES, ids=[u.split(":")[0] for u, _ in UDP_CASES])
 async def test_udp_datagrams_from_senders_not_allowed_are_counted_and_never_decoded(
-        uri: str, datagram: Callable[[int], bytes], allow: str) -> None:
+    uri: str, datagram: Callable[[int], bytes], allow: str
+) -> None:
     port = free_port(socket.SOCK_DGRAM)
     src = source_from_uri(uri.replace("PORT", str(port)) + f"allow={allow}")
     got: list[Frame] = []
@@ -358,8 +378,10 @@ async def test_udp_source_without_allow_takes_every_sender() -> None:
 
 
 @pytest.mark.parametrize("scheme", ["axis+udp", "sensors+udp", "hub+udp"])
-@pytest.mark.parametrize("entry,why", [("10.0.0.300", "not an IP address"), ("10.0.0.5/24", "host bits"), ("suit.local", "not an IP"),
-                                       ("fe80::/200", "not an IP")])
+@pytest.mark.parametrize(
+    "entry,why",
+    [("10.0.0.300", "not an IP address"), ("10.0.0.5/24", "host bits"), ("suit.local", "not an IP"), ("fe80::/200", "not an IP")],
+)
 def test_a_bad_allow_entry_is_a_one_line_config_error_naming_the_key(scheme: str, entry: str, why: str) -> None:
     text = _one_line_error(lambda: source_from_uri(f"{scheme}://127.0.0.1:0?allow=127.0.0.1,{entry}"))
     assert "allow" in text and entry in text and why in text, text
@@ -409,8 +431,11 @@ def test_builtins_declare_what_they_bind() -> None:
     for client in ("axis+tcp://10.0.0.5:7001", "zmq+tcp://10.0.0.5:7100", "replay:@demo"):
         assert source_from_uri(client).listens == []
     assert sink_from_uri("osc://127.0.0.1:39539").listens == []
-    assert on_every_interface(["a://0.0.0.0:1", "b://[::]:2", "c://127.0.0.1:3", "d://[::1]:4", "e://*:5"]) == \
-        ["a://0.0.0.0:1", "b://[::]:2", "e://*:5"]
+    assert on_every_interface(["a://0.0.0.0:1", "b://[::]:2", "c://127.0.0.1:3", "d://[::1]:4", "e://*:5"]) == [
+        "a://0.0.0.0:1",
+        "b://[::]:2",
+        "e://*:5",
+    ]
     assert isinstance(Plugin.__dict__["listens"], property)  # declared on the base: every plugin answers
 
 

@@ -119,9 +119,23 @@ def test_module_segments_cover_the_sensored_bones() -> None:
     # SPEC section 7's node ids, written out (the simulator shares the table, so no round trip would see a swap);
     # the shoulders' 0x5B and 0x7E are ours (docs/sensor-protocol.md)
     assert MODULE_SEGMENTS == {
-        0x01: "Hips", 0x02: "RightUpLeg", 0x03: "RightLeg", 0x04: "RightFoot", 0x24: "LeftUpLeg", 0x25: "LeftLeg",
-        0x26: "LeftFoot", 0x48: "Spine3", 0x5A: "Head", 0x5B: "RightShoulder", 0x5C: "RightArm", 0x5D: "RightForeArm",
-        0x5E: "RightHand", 0x7E: "LeftShoulder", 0x7F: "LeftArm", 0x80: "LeftForeArm", 0x81: "LeftHand",
+        0x01: "Hips",
+        0x02: "RightUpLeg",
+        0x03: "RightLeg",
+        0x04: "RightFoot",
+        0x24: "LeftUpLeg",
+        0x25: "LeftLeg",
+        0x26: "LeftFoot",
+        0x48: "Spine3",
+        0x5A: "Head",
+        0x5B: "RightShoulder",
+        0x5C: "RightArm",
+        0x5D: "RightForeArm",
+        0x5E: "RightHand",
+        0x7E: "LeftShoulder",
+        0x7F: "LeftArm",
+        0x80: "LeftForeArm",
+        0x81: "LeftHand",
     }
 
 
@@ -166,11 +180,11 @@ vec4 = st.lists(finite32, min_size=4, max_size=4)
 def packets(draw: st.DrawFn) -> SensorPacket:
     ids = draw(st.lists(st.integers(0, 255), unique=True, max_size=MAX_RECORDS))
     recs = [
-        SensorRecord(m, f32(draw(vec3)), f32(draw(vec3)), draw(st.none() | vec3.map(f32)), draw(st.none() | vec4.map(f32)))
-        for m in ids
+        SensorRecord(m, f32(draw(vec3)), f32(draw(vec3)), draw(st.none() | vec3.map(f32)), draw(st.none() | vec4.map(f32))) for m in ids
     ]
-    return SensorPacket(1, draw(st.integers(0, 0xFFFF)), draw(st.integers(0, 0xFFFFFFFF)),
-                        draw(st.integers(0, 2**64 - 1)), recs, draw(st.integers(0, 255)))
+    return SensorPacket(
+        1, draw(st.integers(0, 0xFFFF)), draw(st.integers(0, 0xFFFFFFFF)), draw(st.integers(0, 2**64 - 1)), recs, draw(st.integers(0, 255))
+    )
 
 
 @settings(max_examples=50, deadline=None)
@@ -329,10 +343,17 @@ def test_bad_contents_with_good_crc_are_bad_packets() -> None:
     mixed.records[1] = SensorRecord(mixed.records[1].module_id, mixed.records[1].accel, mixed.records[1].gyro)
     mixed_raw = encode_payload(mixed)
     trailing_mixed = bytearray(mixed_raw[:-4] + b"\x07" + mixed_raw[-4:])
-    cases = {"unsupported packet version 9": bad_version, "flags 0x04 set bits unknown": bad_flags,
-             "appears twice": dup_raw, "non-finite": nan_raw, "record count 33 exceeds": too_many,
-             "needs 54 bytes, 10 left": bytearray(good[:-4][:30] + good[-4:]), "bad magic": bad_magic,
-             "1 bytes follow the last of 3 records": trailing, "1 bytes follow the last of 3 records ": trailing_mixed}
+    cases = {
+        "unsupported packet version 9": bad_version,
+        "flags 0x04 set bits unknown": bad_flags,
+        "appears twice": dup_raw,
+        "non-finite": nan_raw,
+        "record count 33 exceeds": too_many,
+        "needs 54 bytes, 10 left": bytearray(good[:-4][:30] + good[-4:]),
+        "bad magic": bad_magic,
+        "1 bytes follow the last of 3 records": trailing,
+        "1 bytes follow the last of 3 records ": trailing_mixed,
+    }
     dec = PacketDecoder()
     frames = [reframe(bytes(c)) for c in cases.values()]
     stream = b"".join(frames) + encode_packet(make_packet(2, n=3))
@@ -393,11 +414,22 @@ def _doc_hex(marker: str) -> bytes:
 
 
 def test_doc_example_hex_equals_encoder_output() -> None:
-    p = SensorPacket(1, 1, 42, 1_000_000, [
-        SensorRecord(0x01, np.array([0.0, 1.0, 0.0]), np.array([0.5, -0.25, 0.125]),
-                     np.array([20.5, -3.25, 42.0]), np.array([1.0, 0.0, 0.0, 0.0])),
-        SensorRecord(0x5A, np.array([0.0625, 0.96875, -0.125]), np.array([0.0, 0.0, 1.5])),
-    ])
+    p = SensorPacket(
+        1,
+        1,
+        42,
+        1_000_000,
+        [
+            SensorRecord(
+                0x01,
+                np.array([0.0, 1.0, 0.0]),
+                np.array([0.5, -0.25, 0.125]),
+                np.array([20.5, -3.25, 42.0]),
+                np.array([1.0, 0.0, 0.0, 0.0]),
+            ),
+            SensorRecord(0x5A, np.array([0.0625, 0.96875, -0.125]), np.array([0.0, 0.0, 1.5])),
+        ],
+    )
     payload, wire = _doc_hex("example-payload"), _doc_hex("example-wire")
     assert encode_payload(p) == payload
     assert encode_packet(p) == wire

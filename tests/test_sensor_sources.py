@@ -33,8 +33,7 @@ PY = sys.executable
 
 
 def _sim(frames: int = 60, tpose: float = 2.5) -> SensorSimulation:
-    return SensorSimulation(read_bvh(demo_path()).slice(0, frames), noise="realistic", seed=4, tpose_seconds=tpose,
-                            transition_seconds=0.5)
+    return SensorSimulation(read_bvh(demo_path()).slice(0, frames), noise="realistic", seed=4, tpose_seconds=tpose, transition_seconds=0.5)
 
 
 async def _collect(frames: AsyncIterator[Frame], n: int, timeout: float = 30.0) -> list[Frame]:
@@ -120,9 +119,24 @@ def test_uri_options_are_validated() -> None:
 
 def _serve_sensors(udp: int, zport: int, *extra: str) -> subprocess.Popen[str]:
     """``axisbridge serve`` with a sensors+udp source (1.5 s T-pose calibration) and a ZeroMQ sink."""
-    return subprocess.Popen([PY, "-m", "axisbridge", "serve", *extra, "--source", f"sensors+udp://127.0.0.1:{udp}?calibrate_seconds=1.5",
-                             "--sink", f"zmq+tcp://127.0.0.1:{zport}", "--duration", "60"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "axisbridge",
+            "serve",
+            *extra,
+            "--source",
+            f"sensors+udp://127.0.0.1:{udp}?calibrate_seconds=1.5",
+            "--sink",
+            f"zmq+tcp://127.0.0.1:{zport}",
+            "--duration",
+            "60",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _subscriber(ctx: zmq.Context, zport: int, topic: bytes) -> zmq.Socket:
@@ -159,9 +173,29 @@ def test_simulate_sensors_into_serve_publishes_calc_on_zmq(tmp_path: Path) -> No
     sim = None
     try:
         time.sleep(1.0)  # let serve bind its UDP port; the simulator's T-pose lasts long enough anyway
-        sim = subprocess.Popen([PY, "-m", "axisbridge", "simulate", "sensors", "--udp", f"127.0.0.1:{udp}", "--tpose-seconds", "3",
-                                "--seed", "9", "--truth", str(truth), "--loop", "--duration", "30"],
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        sim = subprocess.Popen(
+            [
+                PY,
+                "-m",
+                "axisbridge",
+                "simulate",
+                "sensors",
+                "--udp",
+                f"127.0.0.1:{udp}",
+                "--tpose-seconds",
+                "3",
+                "--seed",
+                "9",
+                "--truth",
+                str(truth),
+                "--loop",
+                "--duration",
+                "30",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         got: list[dict] = []
         end = time.monotonic() + 30
         while time.monotonic() < end and len(got) < 20:
@@ -207,9 +241,31 @@ def test_sigusr1_recalibrates_the_sensor_sources_of_serve(tmp_path: Path) -> Non
 
     try:
         time.sleep(1.0)
-        sim = subprocess.Popen([PY, "-m", "axisbridge", "simulate", "sensors", "--udp", f"127.0.0.1:{udp}", "--file", str(short),
-                                "--tpose-seconds", "2", "--calibration-poses", "T", "--transition-seconds", "0.5",
-                                "--loop", "--duration", "40"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        sim = subprocess.Popen(
+            [
+                PY,
+                "-m",
+                "axisbridge",
+                "simulate",
+                "sensors",
+                "--udp",
+                f"127.0.0.1:{udp}",
+                "--file",
+                str(short),
+                "--tpose-seconds",
+                "2",
+                "--calibration-poses",
+                "T",
+                "--transition-seconds",
+                "0.5",
+                "--loop",
+                "--duration",
+                "40",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         first = stats(time.monotonic() + 20, lambda st: st.get("calibrations", 0) >= 1 and st.get("solver") == "tracking")
         assert first["calibrations"] == 1 and first.get("recalibrations_requested", 0) == 0
         time.sleep(2.5)  # more than one pass: without the signal nothing calibrates again
@@ -235,10 +291,31 @@ def test_simulate_sensors_can_keep_a_retargeted_take_s_contacts(tmp_path: Path, 
         for flag in ([], ["--keep-contacts"], ["--keep-contacts", "3d"]):
             truth = tmp_path / f"truth{len(flag)}.bvh"
             proc = subprocess.run(
-                [PY, "-m", "axisbridge", "simulate", "sensors", "--udp", f"127.0.0.1:{rx.getsockname()[1]}",
-                 "--file", str(shared_data / "meredith_walk.bvh"), "--tpose-seconds", "0.2", "--calibration-poses", "T",
-                 "--transition-seconds", "0", "--truth", str(truth), "--duration", "0.2", *flag],  # the truth is written first
-                capture_output=True, text=True, timeout=120,
+                [
+                    PY,
+                    "-m",
+                    "axisbridge",
+                    "simulate",
+                    "sensors",
+                    "--udp",
+                    f"127.0.0.1:{rx.getsockname()[1]}",
+                    "--file",
+                    str(shared_data / "meredith_walk.bvh"),
+                    "--tpose-seconds",
+                    "0.2",
+                    "--calibration-poses",
+                    "T",
+                    "--transition-seconds",
+                    "0",
+                    "--truth",
+                    str(truth),
+                    "--duration",
+                    "0.2",
+                    *flag,
+                ],  # the truth is written first
+                capture_output=True,
+                text=True,
+                timeout=120,
             )
             assert proc.returncode == 0, proc.stderr
             assert ("its contacts kept" in proc.stderr) == bool(flag) and ("in 3D" in proc.stderr) == ("3d" in flag)
@@ -262,10 +339,32 @@ def test_kept_contacts_of_a_slower_take_hold_at_the_packet_rate(tmp_path: Path, 
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
         rx.bind(("127.0.0.1", 0))
         proc = subprocess.run(
-            [PY, "-m", "axisbridge", "simulate", "sensors", "--udp", f"127.0.0.1:{rx.getsockname()[1]}",
-             "--file", str(shared_data / "mixamo_zyx.bvh"), "--tpose-seconds", "0.2", "--calibration-poses", "T",
-             "--transition-seconds", "0", "--truth", str(truth), "--duration", "0.2", "--keep-contacts", "3d"],
-            capture_output=True, text=True, timeout=120,
+            [
+                PY,
+                "-m",
+                "axisbridge",
+                "simulate",
+                "sensors",
+                "--udp",
+                f"127.0.0.1:{rx.getsockname()[1]}",
+                "--file",
+                str(shared_data / "mixamo_zyx.bvh"),
+                "--tpose-seconds",
+                "0.2",
+                "--calibration-poses",
+                "T",
+                "--transition-seconds",
+                "0",
+                "--truth",
+                str(truth),
+                "--duration",
+                "0.2",
+                "--keep-contacts",
+                "3d",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
     assert proc.returncode == 0, proc.stderr
     take = read_bvh(truth)
@@ -290,10 +389,28 @@ def test_simulate_sensors_retargets_a_take_on_another_skeleton(tmp_path: Path, s
         rx.settimeout(30)
         truth = tmp_path / "truth.bvh"
         proc = subprocess.run(
-            [PY, "-m", "axisbridge", "simulate", "sensors", "--udp", f"127.0.0.1:{rx.getsockname()[1]}",
-             "--file", str(shared_data / "mixamo_zyx.bvh"), "--tpose-seconds", "0.2", "--calibration-poses", "T",
-             "--transition-seconds", "0", "--truth", str(truth)],
-            capture_output=True, text=True, timeout=120,
+            [
+                PY,
+                "-m",
+                "axisbridge",
+                "simulate",
+                "sensors",
+                "--udp",
+                f"127.0.0.1:{rx.getsockname()[1]}",
+                "--file",
+                str(shared_data / "mixamo_zyx.bvh"),
+                "--tpose-seconds",
+                "0.2",
+                "--calibration-poses",
+                "T",
+                "--transition-seconds",
+                "0",
+                "--truth",
+                str(truth),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=120,
         )
         assert proc.returncode == 0, proc.stderr
         assert "retargeted onto the Axis template" in proc.stderr
@@ -312,10 +429,16 @@ def test_simulate_sensors_retargets_a_take_on_another_skeleton(tmp_path: Path, s
 
 def test_simulate_sensors_refuses_a_take_it_cannot_map(tmp_path: Path) -> None:
     odd = tmp_path / "odd.bvh"
-    odd.write_text("HIERARCHY\nROOT Body\n{\n\tOFFSET 0 0 0\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
-                   "\tEnd Site\n\t{\n\t\tOFFSET 0 10 0\n\t}\n}\nMOTION\nFrames: 2\nFrame Time: 0.01\n0 0 0 0 0 0\n0 0 0 0 0 0\n")
-    proc = subprocess.run([PY, "-m", "axisbridge", "simulate", "sensors", "--udp", "127.0.0.1:9", "--file", str(odd)],
-                          capture_output=True, text=True, timeout=60)
+    odd.write_text(
+        "HIERARCHY\nROOT Body\n{\n\tOFFSET 0 0 0\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\n"
+        "\tEnd Site\n\t{\n\t\tOFFSET 0 10 0\n\t}\n}\nMOTION\nFrames: 2\nFrame Time: 0.01\n0 0 0 0 0 0\n0 0 0 0 0 0\n"
+    )
+    proc = subprocess.run(
+        [PY, "-m", "axisbridge", "simulate", "sensors", "--udp", "127.0.0.1:9", "--file", str(odd)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 1
     assert "cannot retarget" in proc.stderr and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1

@@ -30,8 +30,10 @@ TIMEOUT = 15.0
 
 def packet(seq: int, hub: int = 2) -> SensorPacket:
     rng = np.random.default_rng(seq)
-    recs = [SensorRecord(m, rng.normal(0, 1, 3).astype(np.float32).astype(float), rng.normal(0, 1, 3).astype(np.float32).astype(float))
-            for m in list(MODULE_SEGMENTS)[:6]]
+    recs = [
+        SensorRecord(m, rng.normal(0, 1, 3).astype(np.float32).astype(float), rng.normal(0, 1, 3).astype(np.float32).astype(float))
+        for m in list(MODULE_SEGMENTS)[:6]
+    ]
     return SensorPacket(1, hub, seq, seq * 8333, recs)
 
 
@@ -179,8 +181,9 @@ async def test_serial_transport_over_pty_survives_unplug_and_replug(tmp_path: Pa
     assert t.state == SourceState.FINISHED
 
 
-async def test_serial_transport_waits_for_a_missing_device(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                                        caplog: pytest.LogCaptureFixture) -> None:
+async def test_serial_transport_waits_for_a_missing_device(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
     monkeypatch.setattr("axisbridge.sensors.transport.OPEN_WARNING_INTERVAL_S", 0.0)  # 10 s in use
     dev = FakePlug(tmp_path / "later")
     t = SerialTransport(str(dev.link), 115200, max_backoff=0.1)
@@ -210,6 +213,7 @@ async def test_a_path_that_is_no_serial_device_is_an_error_not_a_wait(tmp_path: 
         path.write_text("not a tty")
     else:
         path = Path(os.devnull)
+
     async def read() -> None:
         async for _ in SerialTransport(str(path), 115200, max_backoff=0.1).packets():
             pass

@@ -158,7 +158,9 @@ async def test_udp_bvh_and_calc_equal_the_take(fmt: str) -> None:
     take = _take()
     calc = take.to_calc()
     bvh_src = AxisUdpSource.from_uri(f"axis+udp://127.0.0.1:{free_port(socket.SOCK_DGRAM)}?format={fmt}&frame_time={take.frame_time}")
-    calc_src = AxisUdpSource.from_uri(f"axis+udp://127.0.0.1:{free_port(socket.SOCK_DGRAM)}?format={fmt}&data=calc&frame_time={take.frame_time}")
+    calc_src = AxisUdpSource.from_uri(
+        f"axis+udp://127.0.0.1:{free_port(socket.SOCK_DGRAM)}?format={fmt}&data=calc&frame_time={take.frame_time}"
+    )
     readers = [asyncio.create_task(_collect(bvh_src, 15)), asyncio.create_task(_collect(calc_src, 15))]
     for _ in range(1000):
         if bvh_src.bound and calc_src.bound:
@@ -263,8 +265,26 @@ def _parser() -> argparse.ArgumentParser:
 
 def test_cli_parses_the_contract_flags() -> None:
     args = _parser().parse_args(
-        ["simulate", "axis", "--file", "x.bvh", "--bvh-port", "7101", "--calc-port", "7103", "--format", "string",
-         "--udp", "127.0.0.1:9000", "--avatars", "3", "--duration", "2.5", "--with-disp", "--with-reference"]
+        [
+            "simulate",
+            "axis",
+            "--file",
+            "x.bvh",
+            "--bvh-port",
+            "7101",
+            "--calc-port",
+            "7103",
+            "--format",
+            "string",
+            "--udp",
+            "127.0.0.1:9000",
+            "--avatars",
+            "3",
+            "--duration",
+            "2.5",
+            "--with-disp",
+            "--with-reference",
+        ]
     )
     assert (args.target, args.file, args.bvh_port, args.calc_port, args.format) == ("axis", "x.bvh", 7101, 7103, "string")
     assert (args.udp, args.avatars, args.duration, args.with_disp, args.with_reference) == (("127.0.0.1", 9000), 3, 2.5, True, True)
@@ -283,8 +303,16 @@ def test_simulate_sensors_offers_every_noise_profile() -> None:
         _parser().parse_args(["simulate", "sensors", "--udp", "127.0.0.1:9", "--noise", "perfect"])
 
 
-@pytest.mark.parametrize("argv", [["simulate"], ["simulate", "axis", "--udp", "nohost"], ["simulate", "axis", "--avatars", "0"],
-                                  ["simulate", "axis", "--bvh-port", "70000"], ["simulate", "axis", "--format", "xml"]])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate"],
+        ["simulate", "axis", "--udp", "nohost"],
+        ["simulate", "axis", "--avatars", "0"],
+        ["simulate", "axis", "--bvh-port", "70000"],
+        ["simulate", "axis", "--format", "xml"],
+    ],
+)
 def test_cli_bad_arguments_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as info:
         _parser().parse_args(argv)
@@ -304,8 +332,19 @@ def test_cli_missing_file_is_one_line_exit_2() -> None:
 
 async def test_cli_serves_the_demo_take_over_tcp() -> None:
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "axisbridge", "simulate", "axis", "--bvh-port", "0", "--calc-port", "0", "--duration", "60",
-        stderr=asyncio.subprocess.PIPE, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        sys.executable,
+        "-m",
+        "axisbridge",
+        "simulate",
+        "axis",
+        "--bvh-port",
+        "0",
+        "--calc-port",
+        "0",
+        "--duration",
+        "60",
+        stderr=asyncio.subprocess.PIPE,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     try:
         assert proc.stderr is not None

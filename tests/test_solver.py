@@ -131,8 +131,9 @@ def test_the_pose_axes_fix_the_facing_that_the_mountings_yaw_biases_in_9d(demo: 
 
 
 @pytest.mark.parametrize("shoulders_ride_on_the_back", [True, False])
-def test_the_pose_axes_give_each_6d_module_its_yaw_on_the_segment(demo: Take, shoulders_ride_on_the_back: bool,
-                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_pose_axes_give_each_6d_module_its_yaw_on_the_segment(
+    demo: Take, shoulders_ride_on_the_back: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
     if not shoulders_ride_on_the_back:
         monkeypatch.setattr("axisbridge.solver.body.RIDES_ON", {})
     sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0), seed=3, magnetometer=False)
@@ -203,8 +204,11 @@ def test_a_recalibration_gives_the_legs_their_heading_from_its_own_poses(demo: T
     for p in sim.packets(count=2 * cycle):
         solver.solve(p)
         if p.sequence in (cycle - 30, cycle + sim.tpose_frames - 1, cycle + sim.take_start - 1):
-            seen[p.sequence] = (solver.counters["calibrations"], solver.stats()["legs_heading_from_poses"],
-                                _module_heading_errors(sim, solver, p.sequence)[legs].max())
+            seen[p.sequence] = (
+                solver.counters["calibrations"],
+                solver.stats()["legs_heading_from_poses"],
+                _module_heading_errors(sim, solver, p.sequence)[legs].max(),
+            )
         if p.sequence == cycle - 30:
             solver.recalibrate()
     assert seen[cycle - 30][:2] == (1, 6)
@@ -213,8 +217,11 @@ def test_a_recalibration_gives_the_legs_their_heading_from_its_own_poses(demo: T
     assert (count, turned) == (2, 6) and err < 1.0, err  # measured 0.50 deg
 
 
-@pytest.mark.parametrize("noise, poses", [("realistic-sloppy", ("T", "A", "S", "L")), ("realistic", ("T", "A", "S")),
-                                         ("realistic", ("T", "A", "S", "A", "S"))], ids=["loose-poses", "no-side-lean", "squat-twice"])
+@pytest.mark.parametrize(
+    "noise, poses",
+    [("realistic-sloppy", ("T", "A", "S", "L")), ("realistic", ("T", "A", "S")), ("realistic", ("T", "A", "S", "A", "S"))],
+    ids=["loose-poses", "no-side-lean", "squat-twice"],
+)
 def test_the_legs_keep_their_magnetic_yaw_when_the_poses_cannot_be_trusted(demo: Take, noise: str, poses: tuple[str, ...]) -> None:
     # poses taken up to 5 deg off at every joint give the legs' yaw worse than the magnetometer does (their own two
     # axes disagree by more than AXIS_SD_TRUST_DEG); without the side lean no leg turns about a second axis to tell,
@@ -240,7 +247,7 @@ def test_the_fusion_turns_a_magnetic_heading_from_the_calibration_instant() -> N
     gyro = np.zeros((n, 2, 3))
     accel = np.tile([0.0, 0.0, -1.0], (n, 2, 1))
     mag = np.tile([20.0, 0.0, -40.0], (n, 2, 1))
-    mag[n // 2:, 0] = [20.0 * np.cos(np.radians(30.0)), 20.0 * np.sin(np.radians(30.0)), -40.0]  # after the instant: a turned field
+    mag[n // 2 :, 0] = [20.0 * np.cos(np.radians(30.0)), 20.0 * np.sin(np.radians(30.0)), -40.0]  # after the instant: a turned field
     mag[:, 1] = np.nan  # module 1 has no magnetometer: 6D
     at_calibration = fusion.replay(gyro, accel, mag, n // 2)
     end = fusion.quats()
@@ -320,8 +327,13 @@ def test_the_solver_rejects_a_field_disturbance_during_the_take(demo: Take) -> N
     for p in sim.packets():
         a = clean.solve(p)
         if start <= p.sequence < start + 240:
-            p = SensorPacket(p.version, p.hub_id, p.sequence, p.timestamp_us,
-                             [SensorRecord(r.module_id, r.accel, r.gyro, 1.5 * r.mag + [15.0, 0.0, 0.0], r.quat) for r in p.records])
+            p = SensorPacket(
+                p.version,
+                p.hub_id,
+                p.sequence,
+                p.timestamp_us,
+                [SensorRecord(r.module_id, r.accel, r.gyro, 1.5 * r.mag + [15.0, 0.0, 0.0], r.quat) for r in p.records],
+            )
         b = disturbed.solve(p)
         if p.sequence == sim.take_start:
             assert clean.stats()["mag_disturbed"] == 0
@@ -350,7 +362,9 @@ def test_facing_from_pose_rotations_reads_lateral_and_forward_axes() -> None:
     facing = np.radians(30.0)
     n = 6
     rng = np.random.default_rng(4)
-    q_t = quat_mul(yaw_quat(facing + np.radians(rng.uniform(-6, 6, size=n))), quat_from_axis_angle(rng.normal(size=(n, 3)), np.full(n, 0.1)))
+    q_t = quat_mul(
+        yaw_quat(facing + np.radians(rng.uniform(-6, 6, size=n))), quat_from_axis_angle(rng.normal(size=(n, 3)), np.full(n, 0.1))
+    )
     lateral = quat_rotate(yaw_quat(facing), np.array([1.0, 0.0, 0.0]))
     forward = quat_rotate(yaw_quat(facing), np.array([0.0, 0.0, 1.0]))
     up = np.array([0.0, 1.0, 0.0])
@@ -391,8 +405,7 @@ def test_without_the_quarter_turn_the_feet_keep_their_bias_along_the_lateral_axi
         sim = SensorSimulation(demo.slice(0, 10), noise="realistic", seed=0, calibration_poses=poses)
         solver, _ = _solve(sim, sim.take_start)
         lateral = quat_rotate(quat_conj(sim.mounting[feet]), np.array([1.0, 0.0, 0.0]))  # the bone's X in module axes
-        along[len(poses)] = (np.einsum("ij,ij->i", solver.accel_bias[feet], lateral),
-                             np.einsum("ij,ij->i", sim.accel_bias[feet], lateral))
+        along[len(poses)] = (np.einsum("ij,ij->i", solver.accel_bias[feet], lateral), np.einsum("ij,ij->i", sim.accel_bias[feet], lateral))
     estimate, true = along[4]
     assert np.all(np.abs(true) > 0.02), true  # seed 0: 51.6 and -21.1 mg
     assert np.all(np.abs(estimate) < 3e-3), estimate  # not observed
@@ -490,8 +503,9 @@ def straight() -> Take:
 
 @pytest.mark.parametrize("magnetometer", [True, False], ids=["9d", "6d"])
 @pytest.mark.parametrize(("walk", "bound"), [("laps", 5.0), ("straight", 15.0)])
-def test_the_hip_follows_a_walk_whose_feet_do_not_slide(walk: str, bound: float, magnetometer: bool,
-                                                        request: pytest.FixtureRequest) -> None:
+def test_the_hip_follows_a_walk_whose_feet_do_not_slide(
+    walk: str, bound: float, magnetometer: bool, request: pytest.FixtureRequest
+) -> None:
     # noise-free packets: the drift left is the solver's own (measured, laps 1.6 cm/min in 9D and 1.5 in 6D, straight
     # 10.8 and 10.7, mostly along the path: the tracker fed this take's true poses ends 5.9 off, the fused
     # orientations' strides, 0.17 % long, add the rest. The tracker pins points that move 0.03 cm/s on average; the
@@ -606,7 +620,12 @@ def test_a_skeleton_without_the_sensored_segments_is_refused() -> None:
     from axisbridge.errors import SkeletonMismatchError
     from axisbridge.skeleton import Skeleton
 
-    sk = Skeleton(("Hips", "Spine"), (-1, 0), [[0, 90, 0], [0, 10, 0]], [("Xposition", "Yposition", "Zposition", "Yrotation", "Xrotation", "Zrotation"), ("Yrotation", "Xrotation", "Zrotation")])
+    sk = Skeleton(
+        ("Hips", "Spine"),
+        (-1, 0),
+        [[0, 90, 0], [0, 10, 0]],
+        [("Xposition", "Yposition", "Zposition", "Yrotation", "Xrotation", "Zrotation"), ("Yrotation", "Xrotation", "Zrotation")],
+    )
     with pytest.raises(SkeletonMismatchError, match="sensored segment"):
         BodySolver(sk)
 
@@ -757,9 +776,11 @@ def test_leg_modules_fuse_the_magnetometer_only_near_their_calibration_attitude(
     up = np.array([0.0, np.sin(np.radians(30.0)), -np.cos(np.radians(30.0))])  # module axes (Z down through the LED face)
     gyro, accel = np.zeros((3, 3)), np.tile(up, (3, 1))  # at rest the accelerometer reads +1 g along up
     north = np.cross(up, [1.0, 0.0, 0.0])
+
     def field(deg: float) -> np.ndarray:  # 20 uT horizontal (turned by deg about the vertical), 40 uT down
         turn = quat_from_axis_angle(up, np.radians(deg))
         return np.tile(20.0 * quat_rotate(turn, north / np.linalg.norm(north)) - 40.0 * up, (3, 1))
+
     for _ in range(30 * 120):
         q0 = fusion.update(gyro, accel, field(0.0))
     attitude = q0.copy()

@@ -65,7 +65,9 @@ def test_a_still_subject_does_not_move_and_the_pin_does_not_hop() -> None:
     tracker = StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))
     tracker.reset((10.0, -5.0))
     rel = pos[0] - pos[0, 0]
-    for _ in range(600):  # 5 s at 120 Hz, each joint shaking by 0.05 mm (the fused poses shake by about 0.01) and the accelerometer by 2 cm/s^2
+    for _ in range(
+        600
+    ):  # 5 s at 120 Hz, each joint shaking by 0.05 mm (the fused poses shake by about 0.01) and the accelerometer by 2 cm/s^2
         hip = tracker.update(rel + rng.normal(0.0, 0.005, rel.shape), quat[0], 1 / 120, rng.normal(0.0, 2.0, 3))
     assert np.hypot(hip[0] - 10.0, hip[2] + 5.0) < 1.0
     assert tracker.switches <= 2

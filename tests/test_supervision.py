@@ -103,8 +103,9 @@ async def test_a_burst_of_20000_avatars_leaves_the_axis_source_and_the_hub_bound
         await running
     assert len(src._actors) == src.max_avatars == 32 and len(src._skeletons) <= 32 and len(src._counters) <= 32
     assert len(status["fps"]) <= 32
-    body = payload.encode_status(0, 0, status["fps"], status["dropped"], status["sources"],
-                                 {"sinks": status["sinks"], "source_stats": status["source_stats"]})
+    body = payload.encode_status(
+        0, 0, status["fps"], status["dropped"], status["sources"], {"sinks": status["sinks"], "source_stats": status["source_stats"]}
+    )
     assert len(body) < 8192 and msgpack.unpackb(payload.finish(body, 0))["v"] == 1
 
 

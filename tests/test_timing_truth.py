@@ -46,7 +46,7 @@ def root_positions(path: Path) -> tuple[np.ndarray, float]:
     cols = [chans.index(c) for c in ("Xposition", "Yposition", "Zposition")]
     k = next(i for i, ln in enumerate(lines) if ln.startswith("Frame Time:"))
     dt = float(lines[k].split(":")[1])
-    rows = np.array([[float(v) for v in ln.split()] for ln in lines[k + 1:] if ln.strip()])
+    rows = np.array([[float(v) for v in ln.split()] for ln in lines[k + 1 :] if ln.strip()])
     return rows[:, cols], dt
 
 
@@ -144,8 +144,9 @@ def test_a_looped_replay_breaks_at_the_seam_without_a_spike(sub: zmq.Socket) -> 
     port = free_port()
     sub.connect(f"tcp://127.0.0.1:{port}")
     time.sleep(0.3)
-    calc, skel = run_and_receive(["replay", "@demo", "--loop", "--speed", "4", "--duration", "3.4", "--no-status",
-                                  "--sink", f"zmq+tcp://127.0.0.1:{port}"], sub)
+    calc, skel = run_and_receive(
+        ["replay", "@demo", "--loop", "--speed", "4", "--duration", "3.4", "--no-status", "--sink", f"zmq+tcp://127.0.0.1:{port}"], sub
+    )
     x, dt = root_positions(demo)
     n = len(x)
     frames = np.array([m["frame"] for m in calc])
@@ -197,15 +198,22 @@ def test_the_record_recipe_beside_simulate_axis_records_true_t_v_and_a(tmp_path:
     take = _short_take(tmp_path)
     x, dt = root_positions(take)
     n = len(x)
-    sim = subprocess.Popen([PY, "-m", "axisbridge", "simulate", "axis", "--file", str(take), "--bvh-port", "0", "--calc-port", "0",
-                            "--duration", "30"], stderr=subprocess.PIPE, text=True)
+    sim = subprocess.Popen(
+        [PY, "-m", "axisbridge", "simulate", "axis", "--file", str(take), "--bvh-port", "0", "--calc-port", "0", "--duration", "30"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert sim.stderr is not None
         line = sim.stderr.readline()
         port = int(line.split("bvh on tcp://127.0.0.1:")[1].split(",")[0].split()[0])
         rec = tmp_path / "session.mcap"
-        done = subprocess.run([PY, "-m", "axisbridge", "record", str(rec), "--source", f"axis+tcp://127.0.0.1:{port}", "--duration", "4"],
-                              capture_output=True, text=True, timeout=60)
+        done = subprocess.run(
+            [PY, "-m", "axisbridge", "record", str(rec), "--source", f"axis+tcp://127.0.0.1:{port}", "--duration", "4"],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
     finally:
         sim.terminate()
         sim.wait(10)
@@ -405,7 +413,6 @@ async def test_an_in_place_take_looped_by_the_simulator_breaks_at_its_seam_by_it
     assert max(float(np.linalg.norm(f.calc.A, axis=-1).max()) for f in got) <= a_max + 1e-6  # type: ignore[union-attr]
 
 
-
 def test_frames_that_bring_their_own_calc_keep_their_sources_derivatives_and_breaks() -> None:
     """A gap longer than the pipeline would span, on frames with calc: the source's epoch stands, its V untouched."""
     from axisbridge.hub.pipeline import Pipeline
@@ -450,8 +457,9 @@ def test_a_batch_gives_the_same_frames_and_epochs_as_one_frame_at_a_time() -> No
             np.testing.assert_array_equal(a.calc.X, b.calc.X)  # type: ignore[union-attr]
 
 
-async def test_frame_numbers_that_do_not_advance_are_published_after_the_hold_with_a_warning(caplog: pytest.LogCaptureFixture,
-                                                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+async def test_frame_numbers_that_do_not_advance_are_published_after_the_hold_with_a_warning(
+    caplog: pytest.LogCaptureFixture, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """A rate that cannot be measured (FrameIndex stuck at 0) does not hold the frames for ever."""
     import axisbridge.protocols.axis_neuron as an
     from axisbridge_plugins.sources import axis as axis_source

@@ -28,8 +28,16 @@ def make_frame(i: int, actor: str = "alice") -> Frame:
     rng = np.random.default_rng(i)
     q = rng.normal(size=(1, 21, 4))
     q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    calc = CalcData(CALC_BONES_21, rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 3)), q,
-                    rng.normal(size=(1, 21, 3)), rng.normal(size=(1, 21, 3)), [[1.0, 0.0]], 1 / 120)
+    calc = CalcData(
+        CALC_BONES_21,
+        rng.normal(size=(1, 21, 3)),
+        rng.normal(size=(1, 21, 3)),
+        q,
+        rng.normal(size=(1, 21, 3)),
+        rng.normal(size=(1, 21, 3)),
+        [[1.0, 0.0]],
+        1 / 120,
+    )
     return Frame(actor, SKEL, i, i / 120, time.time_ns(), rng.uniform(-90, 90, SKEL.n_channels), calc)
 
 
@@ -37,7 +45,11 @@ def publication(i: int, actor: str = "alice", skeleton: bool = False) -> Publica
     f = make_frame(i, actor)
     msgs = []
     if skeleton:
-        msgs.append(Message(f"skeleton/{actor}", pl.encode_skeleton(actor, SKEL, CALC_BONES_21, i, i, f.t, f.stamp_ns, frame_time=1 / 120), f.stamp_ns))
+        msgs.append(
+            Message(
+                f"skeleton/{actor}", pl.encode_skeleton(actor, SKEL, CALC_BONES_21, i, i, f.t, f.stamp_ns, frame_time=1 / 120), f.stamp_ns
+            )
+        )
     msgs.append(Message(f"bvh/{actor}", pl.encode_bvh(f, i), f.stamp_ns))
     msgs.append(Message(f"calc/{actor}", pl.encode_calc(f, i), f.stamp_ns))
     return Publication(msgs, f)
@@ -259,8 +271,14 @@ async def _run_listen(sink: ZmqSink, *args: str) -> tuple[int, str, str]:
     import sys
 
     proc = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "axisbridge", "listen", sink.endpoint, *args,
-        stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE,
+        sys.executable,
+        "-m",
+        "axisbridge",
+        "listen",
+        sink.endpoint,
+        *args,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
     )
     i = 0
     while proc.returncode is None and i < 3000:  # publish until the listener has had enough
@@ -344,9 +362,9 @@ def _zmq_io_threads() -> dict[str, int]:
                 stat = f.read()
         except OSError:
             continue
-        name = stat[stat.index("(") + 1:stat.rindex(")")]
+        name = stat[stat.index("(") + 1 : stat.rindex(")")]
         if name.startswith("ZMQbg/IO"):
-            out[tid] = int(stat[stat.rindex(")") + 2:].split()[38])  # field 41: policy
+            out[tid] = int(stat[stat.rindex(")") + 2 :].split()[38])  # field 41: policy
     return out
 
 

@@ -92,32 +92,82 @@ class FakeUsbBackend(usb.backend.IBackend):
 
     def get_device_descriptor(self, dev: Any) -> _Desc:
         d = self.device
-        return _Desc(dict(
-            bLength=18, bDescriptorType=1, bcdUSB=0x0200, bDeviceClass=0, bDeviceSubClass=0, bDeviceProtocol=0,
-            bMaxPacketSize0=64, idVendor=d.vid, idProduct=d.pid, bcdDevice=0x0100, iManufacturer=0, iProduct=0,
-            iSerialNumber=0, bNumConfigurations=1, address=7, bus=1, port_number=2, port_numbers=(2,), speed=3,
-        ))
+        return _Desc(
+            dict(
+                bLength=18,
+                bDescriptorType=1,
+                bcdUSB=0x0200,
+                bDeviceClass=0,
+                bDeviceSubClass=0,
+                bDeviceProtocol=0,
+                bMaxPacketSize0=64,
+                idVendor=d.vid,
+                idProduct=d.pid,
+                bcdDevice=0x0100,
+                iManufacturer=0,
+                iProduct=0,
+                iSerialNumber=0,
+                bNumConfigurations=1,
+                address=7,
+                bus=1,
+                port_number=2,
+                port_numbers=(2,),
+                speed=3,
+            )
+        )
 
     def get_configuration_descriptor(self, dev: Any, config: int) -> _Desc:
         if config != 0:
             raise IndexError(config)
-        return _Desc(dict(bLength=9, bDescriptorType=2, wTotalLength=39, bNumInterfaces=1, bConfigurationValue=1,
-                          iConfiguration=0, bmAttributes=0x80, bMaxPower=50, extra_descriptors=[]))
+        return _Desc(
+            dict(
+                bLength=9,
+                bDescriptorType=2,
+                wTotalLength=39,
+                bNumInterfaces=1,
+                bConfigurationValue=1,
+                iConfiguration=0,
+                bmAttributes=0x80,
+                bMaxPower=50,
+                extra_descriptors=[],
+            )
+        )
 
     def get_interface_descriptor(self, dev: Any, intf: int, alt: int, config: int) -> _Desc:
         if intf != 0 or alt != 0 or config != 0:
             raise IndexError((intf, alt, config))
-        return _Desc(dict(bLength=9, bDescriptorType=4, bInterfaceNumber=0, bAlternateSetting=0, bNumEndpoints=2,
-                          bInterfaceClass=0xFF, bInterfaceSubClass=0, bInterfaceProtocol=0, iInterface=0,
-                          extra_descriptors=[]))
+        return _Desc(
+            dict(
+                bLength=9,
+                bDescriptorType=4,
+                bInterfaceNumber=0,
+                bAlternateSetting=0,
+                bNumEndpoints=2,
+                bInterfaceClass=0xFF,
+                bInterfaceSubClass=0,
+                bInterfaceProtocol=0,
+                iInterface=0,
+                extra_descriptors=[],
+            )
+        )
 
     def get_endpoint_descriptor(self, dev: Any, ep: int, intf: int, alt: int, config: int) -> _Desc:
         if ep not in (0, 1) or intf != 0 or alt != 0 or config != 0:
             raise IndexError((ep, intf, alt, config))
         address, attributes = (INTR_IN, 0x03) if ep == 0 else (BULK_IN, 0x02)
-        return _Desc(dict(bLength=7, bDescriptorType=5, bEndpointAddress=address, bmAttributes=attributes,
-                          wMaxPacketSize=64, bInterval=1 if ep == 0 else 0, bRefresh=0, bSynchAddress=0,
-                          extra_descriptors=[]))
+        return _Desc(
+            dict(
+                bLength=7,
+                bDescriptorType=5,
+                bEndpointAddress=address,
+                bmAttributes=attributes,
+                wMaxPacketSize=64,
+                bInterval=1 if ep == 0 else 0,
+                bRefresh=0,
+                bSynchAddress=0,
+                extra_descriptors=[],
+            )
+        )
 
     def open_device(self, dev: Any) -> _Handle:
         if not self.device.connected or dev[1] != self.device.generation:

@@ -37,15 +37,25 @@ MISALIGNED_DEG = 30.0
 
 
 def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
-    parser = subparsers.add_parser("compare", help="score a solved take (.mcap, .bvh, .calc) against its truth",
-                                   description=description(__doc__), formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = subparsers.add_parser(
+        "compare",
+        help="score a solved take (.mcap, .bvh, .calc) against its truth",
+        description=description(__doc__),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     parser.add_argument("solved", metavar="SOLVED", help="the solved take: a recording (.mcap) or a .bvh / .calc")
     parser.add_argument("truth", metavar="TRUTH", help="the truth (.bvh, .calc or .mcap), frame i = row i")
     parser.add_argument("--actor", help="which actor of an .mcap SOLVED (default: the first)")
-    parser.add_argument("--start", type=int, default=0, metavar="FRAME",
-                        help="compare from this truth frame on (default 0: every frame both have)")
-    parser.add_argument("--first-frame", type=int, default=0, metavar="FRAME",
-                        help="the truth frame of a .bvh / .calc SOLVED's first row (default 0; a recording carries its own numbers)")
+    parser.add_argument(
+        "--start", type=int, default=0, metavar="FRAME", help="compare from this truth frame on (default 0: every frame both have)"
+    )
+    parser.add_argument(
+        "--first-frame",
+        type=int,
+        default=0,
+        metavar="FRAME",
+        help="the truth frame of a .bvh / .calc SOLVED's first row (default 0; a recording carries its own numbers)",
+    )
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.set_defaults(func=run)
     return parser
@@ -73,9 +83,12 @@ def run(args: argparse.Namespace) -> int:
     result = score_take(solved, numbers, truth, start=args.start)
     print(json.dumps(result, indent=2) if args.json else _text(result, args.solved, args.truth))
     if not recording and result["orientation_mean_deg"] > MISALIGNED_DEG:
-        print(f"axisbridge compare: note: {result['orientation_mean_deg']:.0f} deg off on average: do the rows line up? "
-              f"A .bvh / .calc SOLVED is row i = TRUTH frame --first-frame + i (a file converted from a recording starts "
-              f"at its first published frame); the .mcap recording lines up by itself", file=sys.stderr)
+        print(
+            f"axisbridge compare: note: {result['orientation_mean_deg']:.0f} deg off on average: do the rows line up? "
+            f"A .bvh / .calc SOLVED is row i = TRUTH frame --first-frame + i (a file converted from a recording starts "
+            f"at its first published frame); the .mcap recording lines up by itself",
+            file=sys.stderr,
+        )
     return 0
 
 
@@ -86,13 +99,15 @@ def _text(r: dict[str, Any], solved: str, truth: str) -> str:
         return f"(target <= {TARGETS[key]:g}: {'met' if met[key] else 'NOT met'})"
 
     worst = ", ".join(f"{b} {r['orientation_by_segment_deg'][b]:.2f}" for b in r["worst_segments"])
-    return "\n".join([
-        f"{solved} against {truth}: {r['frames']} frames, {r['first_frame']}-{r['last_frame']} "
-        f"({r['seconds']:.1f} s; {r['missing_frames']} missing)",
-        f"orientation (21 segments): mean {r['orientation_mean_deg']:.2f} deg {mark('orientation_mean_deg')}, "
-        f"p95 {r['orientation_p95_deg']:.2f} deg {mark('orientation_p95_deg')}, max {r['orientation_max_deg']:.1f} deg",
-        f"worst segments (mean deg): {worst}",
-        f"end effectors (head, hands, feet; relative to the hip): mean {r['end_effector_mean_cm']:.2f} cm "
-        f"{mark('end_effector_mean_cm')}, p95 {r['end_effector_p95_cm']:.2f} cm",
-        f"hip drift: {r['hip_drift_cm_per_min']:.1f} cm/min {mark('hip_drift_cm_per_min')}",
-    ])
+    return "\n".join(
+        [
+            f"{solved} against {truth}: {r['frames']} frames, {r['first_frame']}-{r['last_frame']} "
+            f"({r['seconds']:.1f} s; {r['missing_frames']} missing)",
+            f"orientation (21 segments): mean {r['orientation_mean_deg']:.2f} deg {mark('orientation_mean_deg')}, "
+            f"p95 {r['orientation_p95_deg']:.2f} deg {mark('orientation_p95_deg')}, max {r['orientation_max_deg']:.1f} deg",
+            f"worst segments (mean deg): {worst}",
+            f"end effectors (head, hands, feet; relative to the hip): mean {r['end_effector_mean_cm']:.2f} cm "
+            f"{mark('end_effector_mean_cm')}, p95 {r['end_effector_p95_cm']:.2f} cm",
+            f"hip drift: {r['hip_drift_cm_per_min']:.1f} cm/min {mark('hip_drift_cm_per_min')}",
+        ]
+    )

@@ -47,12 +47,20 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     parser.add_argument("input", metavar="IN", help="input file: .bvh, .calc or .mcap")
     parser.add_argument("output", metavar="OUT", help="output file: .bvh, .calc, .csv (or .mcap)")
-    parser.add_argument("--skeleton", metavar="AVATAR.bvh", help="avatar BVH giving offsets and channel layout for calc input (default: Axis Neuron template)")
-    parser.add_argument("--frame-time", type=positive_float, metavar="S", help="seconds per frame (calc files store none: default 1/120; overrides a BVH's)")
+    parser.add_argument(
+        "--skeleton",
+        metavar="AVATAR.bvh",
+        help="avatar BVH giving offsets and channel layout for calc input (default: Axis Neuron template)",
+    )
+    parser.add_argument(
+        "--frame-time", type=positive_float, metavar="S", help="seconds per frame (calc files store none: default 1/120; overrides a BVH's)"
+    )
     parser.add_argument("--world", action="store_true", help="CSV of global positions (cm, BVH axes) and rotations (s x y z) per joint")
     parser.add_argument("--rotation-order", type=rotation_order, metavar="ORDER", help="write BVH rotations in this Euler order, e.g. ZXY")
     parser.add_argument("--bones", type=int, choices=(21, 59), help="calc output: 21 body segments or 59 with fingers (Axis skeletons)")
-    parser.add_argument("--precision", type=int, choices=range(10), metavar="N", help="decimals to write (default: exact, the input's own precision)")
+    parser.add_argument(
+        "--precision", type=int, choices=range(10), metavar="N", help="decimals to write (default: exact, the input's own precision)"
+    )
     parser.add_argument("--actor", help="which actor of an .mcap recording")
     add_overwrite(parser, "OUT")
     parser.set_defaults(func=run)
@@ -139,8 +147,17 @@ def _subset_bones(calc: CalcData, bones: int) -> CalcData:
         raise UnsupportedFormatError(f"--bones {bones}: the input has {calc.n_bones} calc bones; only 59 -> 21 can be selected")
     s = slice(0, 21)
     return CalcData(
-        calc.bones[s], calc.X[:, s], calc.V[:, s], calc.Q[:, s], calc.A[:, s], calc.W[:, s], calc.contact,
-        calc.frame_time, [], calc.name, calc.origin,
+        calc.bones[s],
+        calc.X[:, s],
+        calc.V[:, s],
+        calc.Q[:, s],
+        calc.A[:, s],
+        calc.W[:, s],
+        calc.contact,
+        calc.frame_time,
+        [],
+        calc.name,
+        calc.origin,
     )
 
 

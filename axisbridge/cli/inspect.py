@@ -80,8 +80,9 @@ def describe(obj: Take | CalcData, path: Path | None = None, frame_time_given: b
     if isinstance(obj, CalcData):
         info["format"] = "calc"
         stored = stored_frame_time(obj.metadata) is not None
-        info["frame_time_source"] = ("given" if frame_time_given else "the file's frame-time: line" if stored
-                                     else "default (Axis Neuron's calc files store no rate)")
+        info["frame_time_source"] = (
+            "given" if frame_time_given else "the file's frame-time: line" if stored else "default (Axis Neuron's calc files store no rate)"
+        )
         info["bones"] = list(obj.bones)
         info["metadata_keys"] = [line.split(None, 1)[0] for line in obj.metadata if line.strip()]
         ranges: dict[str, Any] = {}
@@ -102,7 +103,12 @@ def describe(obj: Take | CalcData, path: Path | None = None, frame_time_given: b
         "channel_counts": dict(sorted(Counter(len(c) for c in sk.channels).items())),
         "end_sites": list(sk.end_sites),
         "hierarchy": [
-            {"joint": j, "parent": (sk.joints[p] if p >= 0 else None), "offset_cm": sk.offsets[i].tolist(), "channels": list(sk.channels[i])}
+            {
+                "joint": j,
+                "parent": (sk.joints[p] if p >= 0 else None),
+                "offset_cm": sk.offsets[i].tolist(),
+                "channels": list(sk.channels[i]),
+            }
             for i, (j, p) in enumerate(zip(sk.joints, sk.parents))
         ],
     }
@@ -121,8 +127,9 @@ def _damage(d: dict[str, Any]) -> str:
     parts = []
     if d["damaged_chunks"] or d["damaged_spans"]:
         chunks, spans = d["damaged_chunks"], d["damaged_spans"]
-        parts.append(f"{chunks} damaged chunk{'s' * (chunks != 1)} and {spans} damaged span{'s' * (spans != 1)} skipped "
-                     f"({d['skipped_bytes']} bytes)")
+        parts.append(
+            f"{chunks} damaged chunk{'s' * (chunks != 1)} and {spans} damaged span{'s' * (spans != 1)} skipped ({d['skipped_bytes']} bytes)"
+        )
     if d["skipped_messages"]:
         parts.append(f"{d['skipped_messages']} messages skipped")
     if d["truncated_at"] is not None:

@@ -111,8 +111,20 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="subscribe to a hub's ZeroMQ output and print one line per message",
         description=description(__doc__),
     )
-    p.add_argument("endpoint", nargs="?", default=DEFAULT_ENDPOINT, type=normalize_endpoint, help=f"PUB endpoint to connect to (default {DEFAULT_ENDPOINT})")
-    p.add_argument("--topic", action="append", default=None, metavar="PREFIX", help="topic prefix to subscribe to, e.g. bvh/ or skeleton/alice (repeatable; default all)")
+    p.add_argument(
+        "endpoint",
+        nargs="?",
+        default=DEFAULT_ENDPOINT,
+        type=normalize_endpoint,
+        help=f"PUB endpoint to connect to (default {DEFAULT_ENDPOINT})",
+    )
+    p.add_argument(
+        "--topic",
+        action="append",
+        default=None,
+        metavar="PREFIX",
+        help="topic prefix to subscribe to, e.g. bvh/ or skeleton/alice (repeatable; default all)",
+    )
     p.add_argument("--count", type=positive_int, default=None, metavar="N", help="exit after N messages")
     p.add_argument("--duration", type=positive_seconds, default=None, metavar="SECONDS", help="exit after this many seconds")
     p.add_argument("--json", action="store_true", help="print each decoded payload as a JSON line")

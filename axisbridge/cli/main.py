@@ -45,8 +45,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 class _StrictSubparsers(argparse._SubParsersAction):
-    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
-                 option_string: str | None = None) -> None:
+    def __call__(
+        self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option_string: str | None = None
+    ) -> None:
         super().__call__(parser, namespace, values, option_string)
         extras = getattr(namespace, _EXTRAS, None)
         if extras:  # what this subcommand did not recognise (its own subcommands have reported theirs)

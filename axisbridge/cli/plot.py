@@ -47,13 +47,19 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     parser.add_argument("file", metavar="FILE", help=".bvh, .calc or .mcap file")
     parser.add_argument("--bones", metavar="A,B", help="comma-separated joint / calc bone names (default: the root)")
     parser.add_argument(
-        "--quantity", "-q", action="append", type=_quantities, metavar="Q[,Q]",
+        "--quantity",
+        "-q",
+        action="append",
+        type=_quantities,
+        metavar="Q[,Q]",
         help=f"what to plot, repeatable or comma-separated: {', '.join(_QUANTITIES)} (default: rotation and position for BVH, X and Q for calc)",
     )
     parser.add_argument("--out", "-o", metavar="PLOT.png", help="output image (default: FILE's stem + .png in the current folder)")
     parser.add_argument("--start", type=_seconds, metavar="S", help="first second to plot")
     parser.add_argument("--end", type=_seconds, metavar="S", help="last second to plot")
-    parser.add_argument("--skeleton", metavar="AVATAR.bvh", help="avatar for a calc file's rotation/position (default: Axis Neuron template)")
+    parser.add_argument(
+        "--skeleton", metavar="AVATAR.bvh", help="avatar for a calc file's rotation/position (default: Axis Neuron template)"
+    )
     parser.add_argument("--frame-time", type=positive_float, metavar="S", help="seconds per frame for a calc file (default 1/120)")
     add_overwrite(parser, "the --out image")
     parser.set_defaults(func=run)
@@ -83,6 +89,8 @@ def run(args: argparse.Namespace) -> int:
     if out.suffix.lower() not in PLOT_SUFFIXES:
         args.command_parser.error(f"--out {out}: unsupported suffix {out.suffix or '(none)'!r}; use {', '.join(PLOT_SUFFIXES)}")
     new_output(out, args.overwrite, reads=(args.file, args.skeleton))
-    plot_file(path, bones, quantities, out, args.start, args.end, skeleton=args.skeleton, frame_time=args.frame_time, overwrite=args.overwrite)
+    plot_file(
+        path, bones, quantities, out, args.start, args.end, skeleton=args.skeleton, frame_time=args.frame_time, overwrite=args.overwrite
+    )
     print(f"wrote {out}")
     return 0

@@ -22,7 +22,8 @@ __all__ = ["register"]
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "record", help="record sources to an MCAP file",
+        "record",
+        help="record sources to an MCAP file",
         description="Record every topic (skeleton, bvh, calc, status) to OUT.mcap until Ctrl-C, SIGTERM or --duration; "
         "with no --source, the embedded default (the demo take).",
     )
@@ -40,5 +41,12 @@ def _record(args: argparse.Namespace) -> int:
     except ConfigError as err:  # the plugin's "path" is the positional argument here
         raise as_usage_error(err, {"path": "OUT.mcap"}) from None
     sources, sinks, hub = resolve(None, args.source, (), sinks=[sink])  # type: ignore[list-item]
-    return run_hub(sources, sinks, with_cli_options(hub, args), args.duration, status_line=not args.no_status, command="record",
-                   overwrite_hints={sink: "--overwrite"})
+    return run_hub(
+        sources,
+        sinks,
+        with_cli_options(hub, args),
+        args.duration,
+        status_line=not args.no_status,
+        command="record",
+        overwrite_hints={sink: "--overwrite"},
+    )

@@ -29,7 +29,8 @@ def _speed(text: str) -> float:
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "replay", help="replay a .bvh, .calc or .mcap file through the hub",
+        "replay",
+        help="replay a .bvh, .calc or .mcap file through the hub",
         description="Replay FILE (.bvh, .calc or .mcap) at its recorded rate (times --speed) to the sinks; "
         "a recording reproduces its original pacing and payloads.",
     )

@@ -29,10 +29,14 @@ __all__ = ["register", "with_cli_options", "add_duration", "add_sink_uris", "add
 
 
 def add_duration(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--duration", type=positive_seconds, metavar="SECONDS", help="stop after this many seconds (default: run until Ctrl-C)")
+    parser.add_argument(
+        "--duration", type=positive_seconds, metavar="SECONDS", help="stop after this many seconds (default: run until Ctrl-C)"
+    )
     parser.add_argument("--no-status", action="store_true", help="do not draw the live status line on the terminal")
     parser.add_argument(
-        "--calc-bones", choices=HUB_OPTIONS["calc_bones"].choices, default=None,
+        "--calc-bones",
+        choices=HUB_OPTIONS["calc_bones"].choices,
+        default=None,
         help="calc computed from BVH frames: all bones (default; 59 with fingers for Axis Neuron) or the 21 body segments "
         "(overrides [hub] calc_bones)",
     )
@@ -40,7 +44,10 @@ def add_duration(parser: argparse.ArgumentParser) -> None:
 
 def add_source_uris(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--source", action="append", default=[], metavar="URI",
+        "--source",
+        action="append",
+        default=[],
+        metavar="URI",
         help="a source URI, repeatable; replaces the configured / default sources "
         "(replay:PATH?speed=1&loop=1, axis+tcp://HOST:PORT, axis+udp://BIND:PORT, serial:DEVICE, usb:VID:PID, sensors+udp://BIND:PORT, zmq+tcp://HOST:PORT)",
     )
@@ -48,19 +55,25 @@ def add_source_uris(parser: argparse.ArgumentParser) -> None:
 
 def add_sink_uris(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--sink", action="append", default=[], metavar="URI",
+        "--sink",
+        action="append",
+        default=[],
+        metavar="URI",
         help="a sink URI, repeatable; replaces the configured / default sinks (zmq+tcp://HOST:PORT, osc://HOST:PORT?profile=vmc|native, record:PATH.mcap)",
     )
 
 
 def register(subparsers: Any) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
-        "serve", help="run the hub (default: the demo take to ZeroMQ :7100 and VMC :39539)",
+        "serve",
+        help="run the hub (default: the demo take to ZeroMQ :7100 and VMC :39539)",
         description="Run the streaming hub until Ctrl-C, SIGTERM or --duration; SIGUSR1 recalibrates the sensor sources "
         "(at the next still T-pose). With no config and no URIs: "
         "the bundled demo take in a loop, to ZeroMQ tcp://127.0.0.1:7100 and VMC over OSC to 127.0.0.1:39539.",
     )
-    p.add_argument("-c", "--config", metavar="CONFIG.toml", help="a TOML config with [[sources]], [[sinks]] and [hub] tables (see configs/)")
+    p.add_argument(
+        "-c", "--config", metavar="CONFIG.toml", help="a TOML config with [[sources]], [[sinks]] and [hub] tables (see configs/)"
+    )
     add_source_uris(p)
     add_sink_uris(p)
     add_duration(p)
@@ -143,8 +156,15 @@ def _open_to_all(plugins: Sequence[Source | Sink]) -> str:
     return f"; listening on all interfaces: {', '.join(wide)} (see docs/security.md)" if wide else ""
 
 
-def run_hub(sources: Sequence[Source], sinks: Sequence[Sink], hub_options: dict[str, Any], duration: float | None, status_line: bool = True,
-            command: str = "serve", overwrite_hints: Mapping[Plugin, str] | None = None) -> int:
+def run_hub(
+    sources: Sequence[Source],
+    sinks: Sequence[Sink],
+    hub_options: dict[str, Any],
+    duration: float | None,
+    status_line: bool = True,
+    command: str = "serve",
+    overwrite_hints: Mapping[Plugin, str] | None = None,
+) -> int:
     """Run a hub to completion in a fresh event loop; SIGINT / SIGTERM stop it gracefully.
 
     First refuses a run whose plugins would destroy a file
@@ -162,8 +182,9 @@ def run_hub(sources: Sequence[Source], sinks: Sequence[Sink], hub_options: dict[
     return asyncio.run(_run(list(sources), list(sinks), hub_options, duration, status_line, command))
 
 
-async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], duration: float | None, status_line: bool,
-               command: str) -> int:
+async def _run(
+    sources: list[Source], sinks: list[Sink], opts: dict[str, Any], duration: float | None, status_line: bool, command: str
+) -> int:
     from axisbridge.cli.outputs import label
     from axisbridge.hub.hub import Hub
     from axisbridge.hub.pipeline import Pipeline
@@ -171,7 +192,8 @@ async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], d
 
     line = StatusLine(enabled=None if (status_line and opts.get("status_line", True)) else False)
     hub = Hub(
-        sources, sinks,
+        sources,
+        sinks,
         status_interval=opts.get("status_interval", 1.0),
         skeleton_interval=opts.get("skeleton_interval", 1.0),
         drain_timeout=opts.get("drain_timeout", 2.0),
@@ -198,9 +220,11 @@ async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], d
             loop.remove_signal_handler(sig)
         line.close()
     sink_stats = hub.status()["sinks"]
-    sent = ", ".join(f"{name} {info['published']} published, {info['dropped']} dropped"
-                     + (f", {info['undelivered']} not delivered (failed)" if info.get("undelivered") else "")
-                     for name, info in sink_stats.items())
+    sent = ", ".join(
+        f"{name} {info['published']} published, {info['dropped']} dropped"
+        + (f", {info['undelivered']} not delivered (failed)" if info.get("undelivered") else "")
+        for name, info in sink_stats.items()
+    )
     print(f"axisbridge {command}: stopped ({sent or 'no sinks'})", file=sys.stderr, flush=True)
     losses = [_loss(name, sink, info) for sink, (name, info) in zip(sinks, sink_stats.items()) if sink.failed is not None]
     losses += [f"{label(src)} failed: {src.failed}" for src in sources if src.failed is not None]
@@ -212,7 +236,9 @@ async def _run(sources: list[Source], sinks: list[Sink], opts: dict[str, Any], d
 
 def _loss(name: str, sink: Sink, info: dict[str, Any]) -> str:
     """One sink's failure and what it cost: the messages it had taken and lost, the publications it was not given."""
-    lost = [f"{info['lost']} messages it had taken" if info.get("lost") else "",
-            f"{info['undelivered']} publications after the failure" if info.get("undelivered") else ""]
+    lost = [
+        f"{info['lost']} messages it had taken" if info.get("lost") else "",
+        f"{info['undelivered']} publications after the failure" if info.get("undelivered") else "",
+    ]
     text = ", ".join(part for part in lost if part)
     return f"{name} failed: {sink.failed}" + (f"; not recorded: {text}" if text else "")

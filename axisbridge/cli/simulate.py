@@ -92,7 +92,9 @@ def register_axis(targets: Any) -> argparse.ArgumentParser:
     p.add_argument("--format", choices=("binary", "string"), default="binary", help="broadcast format (default binary)")
     p.add_argument("--udp", type=_host_port, metavar="HOST:PORT", help="send BVH datagrams to HOST:PORT instead of serving TCP")
     p.add_argument("--calc-udp", type=_host_port, metavar="HOST:PORT", help="send calc datagrams to HOST:PORT (UDP mode)")
-    p.add_argument("--avatars", type=_avatar_count, default=1, help=f"copies of the avatar to send, 1 m apart (default 1, at most {MAX_AVATARS})")
+    p.add_argument(
+        "--avatars", type=_avatar_count, default=1, help=f"copies of the avatar to send, 1 m apart (default 1, at most {MAX_AVATARS})"
+    )
     p.add_argument("--duration", type=positive_seconds, metavar="SECONDS", help="stop after this many seconds")
     p.add_argument("--speed", type=positive_float, default=1.0, help="playback speed factor (default 1)")
     p.add_argument("--once", action="store_true", help="play the take once instead of looping")

@@ -39,33 +39,53 @@ def register(targets: Any) -> argparse.ArgumentParser:
             "120 Hz, with realistic MEMS errors (accelerometer, gyroscope, magnetometer) unless --noise none. Send them to an axisbridge sensors+udp:// or serial: source."
         ),
     )
-    p.add_argument("--file", "-f", help="take to encode (.bvh, .calc, .mcap; default: the bundled demo); a take on another skeleton is retargeted onto the Axis Neuron template by joint names")
+    p.add_argument(
+        "--file",
+        "-f",
+        help="take to encode (.bvh, .calc, .mcap; default: the bundled demo); a take on another skeleton is retargeted onto the Axis Neuron template by joint names",
+    )
     dest = p.add_mutually_exclusive_group(required=True)
     dest.add_argument("--udp", type=_host_port, metavar="HOST:PORT", help="send one packet per UDP datagram to HOST:PORT")
     dest.add_argument("--serial", metavar="DEVICE", help="write the packets to this serial device (e.g. a pty)")
     p.add_argument("--baudrate", type=int, default=921600, help="serial bit rate (default 921600)")
-    p.add_argument("--noise", choices=NOISE_CHOICES, default="realistic",
-                   help="sensor errors (default realistic; realistic-sway: also a subject swaying while holding the poses; "
-                        "realistic-sloppy: also a subject taking the A, S, L, Q poses up to 5 deg off at every joint; "
-                        "realistic-stable: a tenth of the gyro bias drift, modules at a steady temperature; "
-                        "realistic-trimmed: accelerometer bias 10 mg instead of 40, factory-trimmed modules)")
+    p.add_argument(
+        "--noise",
+        choices=NOISE_CHOICES,
+        default="realistic",
+        help="sensor errors (default realistic; realistic-sway: also a subject swaying while holding the poses; "
+        "realistic-sloppy: also a subject taking the A, S, L, Q poses up to 5 deg off at every joint; "
+        "realistic-stable: a tenth of the gyro bias drift, modules at a steady temperature; "
+        "realistic-trimmed: accelerometer bias 10 mg instead of 40, factory-trimmed modules)",
+    )
     p.add_argument("--seed", type=int, default=0, help="random seed: the same seed sends the same packets (default 0)")
     p.add_argument("--truth", metavar="OUT.bvh", help="also write the exact motion encoded (frame i = packet sequence i)")
     p.add_argument("--tpose-seconds", type=float, default=3.0, help="still T-pose before the take (default 3)")
-    p.add_argument("--transition-seconds", type=float, default=1.0, help="blend from one calibration pose to the next and into the take (default 1)")
-    p.add_argument("--calibration-poses", default="T,A,S,L,Q", metavar="POSES",
-                   help="the calibration sequence held before the take, comma separated, starting with T: T (T-pose), "
-                   "A (steady pose: arms down), S (half squat on the balls of the feet, arms forward), L (side lean, "
-                   "arms down), Q (a quarter turn on the spot, arms down); default T,A,S,L,Q (the vendor's T, A, S, "
-                   "then a side lean and a quarter turn); T alone: the T-pose only")
+    p.add_argument(
+        "--transition-seconds", type=float, default=1.0, help="blend from one calibration pose to the next and into the take (default 1)"
+    )
+    p.add_argument(
+        "--calibration-poses",
+        default="T,A,S,L,Q",
+        metavar="POSES",
+        help="the calibration sequence held before the take, comma separated, starting with T: T (T-pose), "
+        "A (steady pose: arms down), S (half squat on the balls of the feet, arms forward), L (side lean, "
+        "arms down), Q (a quarter turn on the spot, arms down); default T,A,S,L,Q (the vendor's T, A, S, "
+        "then a side lean and a quarter turn); T alone: the T-pose only",
+    )
     p.add_argument("--pose-seconds", type=float, default=2.0, help="hold of each pose after the T-pose (default 2)")
     p.add_argument("--no-mag", action="store_true", help="6-axis modules: no magnetometer in the records")
-    p.add_argument("--keep-contacts", nargs="?", const="horizontal", choices=("horizontal", "3d"), default=None,
-                   help="a take retargeted from another skeleton keeps its contacts: the hip follows the heel or toe the "
-                        "take planted and the lowest stands on the floor (walking, standing; not for jumps); '3d': the "
-                        "planted point keeps its height too, as a foot on the ground does, and the take is levelled onto the "
-                        "floor as a whole (as the bundled demo is built); either way at the packet rate (a take at another rate "
-                        "is resampled first); by default its hip path is scaled by the leg lengths, and its planted feet may slide")
+    p.add_argument(
+        "--keep-contacts",
+        nargs="?",
+        const="horizontal",
+        choices=("horizontal", "3d"),
+        default=None,
+        help="a take retargeted from another skeleton keeps its contacts: the hip follows the heel or toe the "
+        "take planted and the lowest stands on the floor (walking, standing; not for jumps); '3d': the "
+        "planted point keeps its height too, as a foot on the ground does, and the take is levelled onto the "
+        "floor as a whole (as the bundled demo is built); either way at the packet rate (a take at another rate "
+        "is resampled first); by default its hip path is scaled by the leg lengths, and its planted feet may slide",
+    )
     p.add_argument("--loop", action="store_true", help="repeat (back to the T-pose after each pass) until stopped")
     p.add_argument("--duration", type=positive_seconds, metavar="SECONDS", help="stop after this many seconds")
     p.add_argument("--hub-id", type=int, default=1, help="hub id in the packet headers (default 1)")
@@ -90,7 +110,9 @@ def run_sensors(args: argparse.Namespace) -> int:
         raise UsageError(f"must be a positive bit rate, got {args.baudrate}", key="--baudrate")
     poses = tuple(p.strip().upper() for p in args.calibration_poses.split(",") if p.strip())
     if not poses or poses[0] != "T" or any(p not in POSES for p in poses):
-        raise UsageError(f"expected T followed by any of A, S, L, Q (e.g. T,A,S,L,Q), got {args.calibration_poses!r}", key="--calibration-poses")
+        raise UsageError(
+            f"expected T followed by any of A, S, L, Q (e.g. T,A,S,L,Q), got {args.calibration_poses!r}", key="--calibration-poses"
+        )
     if not 0 <= args.hub_id <= 0xFFFF:
         raise UsageError(f"must be 0..65535, got {args.hub_id}", key="--hub-id")
     take = _load_take(args.file)
@@ -101,23 +123,42 @@ def run_sensors(args: argparse.Namespace) -> int:
 
         if args.keep_contacts is not None:  # at the packet rate first, so the planted point is still in every packet's frame
             take = resample_take(take, 1.0 / RATE_HZ)
-        take = retarget_to_axis(take, keep_contacts=args.keep_contacts is not None,  # SkeletonMismatchError names the joints it could not match
-                                pin_vertical=args.keep_contacts == "3d")
+        take = retarget_to_axis(
+            take,
+            keep_contacts=args.keep_contacts is not None,  # SkeletonMismatchError names the joints it could not match
+            pin_vertical=args.keep_contacts == "3d",
+        )
         kept = {None: "", "horizontal": ", its contacts kept", "3d": ", its contacts kept in 3D"}[args.keep_contacts]
-        print(f"axisbridge simulate sensors: {args.file}: not an Axis Neuron skeleton, retargeted onto the Axis template "
-              f"by joint names{kept} (--truth writes the retargeted take)",
-              file=sys.stderr, flush=True)
-    sim = SensorSimulation(take, noise=args.noise, seed=args.seed, tpose_seconds=args.tpose_seconds,
-                           transition_seconds=args.transition_seconds, loop=args.loop, hub_id=args.hub_id,
-                           magnetometer=not args.no_mag, calibration_poses=poses, pose_seconds=args.pose_seconds)
+        print(
+            f"axisbridge simulate sensors: {args.file}: not an Axis Neuron skeleton, retargeted onto the Axis template "
+            f"by joint names{kept} (--truth writes the retargeted take)",
+            file=sys.stderr,
+            flush=True,
+        )
+    sim = SensorSimulation(
+        take,
+        noise=args.noise,
+        seed=args.seed,
+        tpose_seconds=args.tpose_seconds,
+        transition_seconds=args.transition_seconds,
+        loop=args.loop,
+        hub_id=args.hub_id,
+        magnetometer=not args.no_mag,
+        calibration_poses=poses,
+        pose_seconds=args.pose_seconds,
+    )
     if args.truth:
         from axisbridge.formats.bvh import write_bvh
 
         write_bvh(sim.truth, args.truth, overwrite=args.overwrite)
     where = f"UDP {args.udp[0]}:{args.udp[1]}" if args.udp else f"serial {args.serial}"
-    print(f"axisbridge simulate sensors: {sim.n_frames} frames a pass ({sim.tpose_frames} T-pose, poses {','.join(poses)}, "
-          f"take from frame {sim.take_start}, {'6' if args.no_mag else '9'}-axis), noise {args.noise}, "
-          f"seed {args.seed}, to {where}{' (looping)' if args.loop else ''}", file=sys.stderr, flush=True)
+    print(
+        f"axisbridge simulate sensors: {sim.n_frames} frames a pass ({sim.tpose_frames} T-pose, poses {','.join(poses)}, "
+        f"take from frame {sim.take_start}, {'6' if args.no_mag else '9'}-axis), noise {args.noise}, "
+        f"seed {args.seed}, to {where}{' (looping)' if args.loop else ''}",
+        file=sys.stderr,
+        flush=True,
+    )
     sent = asyncio.run(_send(sim, args))
     print(f"axisbridge simulate sensors: {'stopped' if sent < 0 else f'sent {sent} packets'}", file=sys.stderr)
     return 0

@@ -38,13 +38,24 @@ def register(targets: Any) -> argparse.ArgumentParser:
             "truth that does not slide its feet. Straight, or laps of a circle with --radius. Reproducible from --seed."
         ),
     )
-    p.add_argument("--out", "-o", required=True, metavar="WALK.bvh", help="file to write: .bvh (what simulate sensors --file takes), or .calc, .csv, .mcap by its suffix")
+    p.add_argument(
+        "--out",
+        "-o",
+        required=True,
+        metavar="WALK.bvh",
+        help="file to write: .bvh (what simulate sensors --file takes), or .calc, .csv, .mcap by its suffix",
+    )
     p.add_argument("--seconds", type=positive_seconds, default=60.0, help="length of the walk (default 60)")
     p.add_argument("--seed", type=int, default=0, help="seed of the per-step variation (default 0)")
     p.add_argument("--speed", type=positive_float, default=1.15, help="walking speed in m/s (default 1.15)")
     p.add_argument("--cycle", type=positive_float, default=1.06, help="gait cycle (two steps) in s (default 1.06)")
-    p.add_argument("--radius", type=float, default=0.0, metavar="CM",
-                   help="walk laps of a circle of this radius in cm (at least 100), turning left (default 0: a straight line)")
+    p.add_argument(
+        "--radius",
+        type=float,
+        default=0.0,
+        metavar="CM",
+        help="walk laps of a circle of this radius in cm (at least 100), turning left (default 0: a straight line)",
+    )
     p.add_argument("--skeleton", metavar="AVATAR.bvh", help="avatar whose bone lengths to use (default the Axis Neuron template)")
     add_overwrite(p, "--out")
     p.set_defaults(func=run_walk)
@@ -57,7 +68,9 @@ def run_walk(args: argparse.Namespace) -> int:
     from axisbridge_simulator.gait import WalkParameters, walk_take
 
     if Path(args.out).suffix.lower() not in WRITE_SUFFIXES:
-        raise UsageError(f"{args.out}: unsupported suffix {Path(args.out).suffix or '(none)'!r}; use {', '.join(WRITE_SUFFIXES)}", key="--out")
+        raise UsageError(
+            f"{args.out}: unsupported suffix {Path(args.out).suffix or '(none)'!r}; use {', '.join(WRITE_SUFFIXES)}", key="--out"
+        )
     skeleton = None
     if args.skeleton:
         from axisbridge.cli.simulate import _load_take
@@ -71,6 +84,9 @@ def run_walk(args: argparse.Namespace) -> int:
     new_output(args.out, args.overwrite, reads=(args.skeleton,))  # once every option is known to be good, before the file is opened
     save(take, args.out, overwrite=args.overwrite)
     path = "straight" if args.radius == 0 else f"laps of a {args.radius:g} cm circle"
-    print(f"axisbridge simulate walk: {take.n_frames} frames at {1 / take.frame_time:g} Hz ({args.seconds:g} s, {path}, "
-          f"{args.speed:g} m/s, seed {args.seed}) -> {args.out}", file=sys.stderr)
+    print(
+        f"axisbridge simulate walk: {take.n_frames} frames at {1 / take.frame_time:g} Hz ({args.seconds:g} s, {path}, "
+        f"{args.speed:g} m/s, seed {args.seed}) -> {args.out}",
+        file=sys.stderr,
+    )
     return 0

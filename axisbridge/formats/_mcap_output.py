@@ -106,10 +106,12 @@ class Sealed(NamedTuple):
     ending: str
 
     def describe(self) -> str:
-        return {"summary": "closed with its summary",
-                "short summary": "closed with a summary of its channels and statistics (no room for its chunk indexes)",
-                "footer": "closed with a footer but no summary (no room for one)",
-                "cut": "left ending at its last whole chunk (no room for a footer: read as cut short)"}[self.ending]
+        return {
+            "summary": "closed with its summary",
+            "short summary": "closed with a summary of its channels and statistics (no room for its chunk indexes)",
+            "footer": "closed with a footer but no summary (no room for one)",
+            "cut": "left ending at its last whole chunk (no room for a footer: read as cut short)",
+        }[self.ending]
 
 
 def seal(out: RecordFile, channels: Sequence[Channel]) -> Sealed:
@@ -127,8 +129,11 @@ def seal(out: RecordFile, channels: Sequence[Channel]) -> Sealed:
         if data_end <= len(scan.MAGIC):  # not even the header record is whole: start the file again
             cut_at, head = 0, scan.MAGIC + _record_bytes(Header(profile="", library="axisbridge"))
         start = cut_at + len(head)
-        attempts = [("summary", _tail(start, channels, stats, indexes)), ("short summary", _tail(start, channels, stats, [])),
-                    ("footer", _tail(start, [], None, []))]
+        attempts = [
+            ("summary", _tail(start, channels, stats, indexes)),
+            ("short summary", _tail(start, channels, stats, [])),
+            ("footer", _tail(start, [], None, [])),
+        ]
         for ending, tail in attempts:
             try:
                 out._rewrite_tail(cut_at, head + tail)
@@ -142,8 +147,17 @@ def seal(out: RecordFile, channels: Sequence[Channel]) -> Sealed:
 
 def _index(f: IO[bytes], end: int) -> tuple[int, list[ChunkIndex], Statistics]:
     """Chunk indexes and statistics of the records in ``[8, end)`` (the writer's own), and where its data section ends."""
-    stats = Statistics(message_count=0, schema_count=0, channel_count=0, attachment_count=0, metadata_count=0, chunk_count=0,
-                       message_start_time=0, message_end_time=0, channel_message_counts={})
+    stats = Statistics(
+        message_count=0,
+        schema_count=0,
+        channel_count=0,
+        attachment_count=0,
+        metadata_count=0,
+        chunk_count=0,
+        message_start_time=0,
+        message_end_time=0,
+        channel_message_counts={},
+    )
     indexes: list[ChunkIndex] = []
     unindexed: tuple[int, scan.ChunkHead] | None = None  # the last chunk, until its message indexes follow
     at = len(scan.MAGIC)
@@ -163,9 +177,19 @@ def _index(f: IO[bytes], end: int) -> tuple[int, list[ChunkIndex], Statistics]:
             unindexed = (at, head)
             _add_times(stats, start_ns, end_ns)
             stats.chunk_count += 1
-            indexes.append(ChunkIndex(message_start_time=start_ns, message_end_time=end_ns, chunk_start_offset=at,
-                                      chunk_length=scan.HEAD.size + length, message_index_offsets={}, message_index_length=0,
-                                      compression=head.compression, compressed_size=head.records_length, uncompressed_size=head.size))
+            indexes.append(
+                ChunkIndex(
+                    message_start_time=start_ns,
+                    message_end_time=end_ns,
+                    chunk_start_offset=at,
+                    chunk_length=scan.HEAD.size + length,
+                    message_index_offsets={},
+                    message_index_length=0,
+                    compression=head.compression,
+                    compressed_size=head.records_length,
+                    uncompressed_size=head.size,
+                )
+            )
         elif opcode == Opcode.MESSAGE_INDEX and indexes:
             channel_id, n = struct.unpack("<HI", f.read(6))
             indexes[-1].message_index_offsets[channel_id] = at
@@ -215,7 +239,10 @@ def _tail(data_end: int, channels: Sequence[Channel], stats: Statistics | None, 
     offsets: list[SummaryOffset] = []
     if stats is not None:
         groups: list[tuple[int, Sequence[Channel | Statistics | ChunkIndex]]] = [
-            (Opcode.CHANNEL, channels), (Opcode.STATISTICS, [stats]), (Opcode.CHUNK_INDEX, indexes)]
+            (Opcode.CHANNEL, channels),
+            (Opcode.STATISTICS, [stats]),
+            (Opcode.CHUNK_INDEX, indexes),
+        ]
         for opcode, group in groups:
             start = summary.count
             for record in group:

@@ -67,8 +67,9 @@ _SYNC = re.compile(rb"[\x06\x07\x0f]")  # the opcodes resync looks for: chunk, m
 _WINDOW = 1 << 20
 
 #: records that only the summary section holds: the data section is over when one comes
-SUMMARY_OPCODES = frozenset({Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX, Opcode.STATISTICS, Opcode.METADATA_INDEX,
-                              Opcode.SUMMARY_OFFSET, Opcode.FOOTER})
+SUMMARY_OPCODES = frozenset(
+    {Opcode.CHUNK_INDEX, Opcode.ATTACHMENT_INDEX, Opcode.STATISTICS, Opcode.METADATA_INDEX, Opcode.SUMMARY_OFFSET, Opcode.FOOTER}
+)
 
 
 class Channel(NamedTuple):
@@ -134,7 +135,7 @@ def chunk_head(body: bytes | memoryview, length: int) -> ChunkHead | None:
     at = _CHUNK_FIXED.size
     if clen > 4 or len(body) < at + clen + 8:
         return None
-    compression = bytes(body[at:at + clen])
+    compression = bytes(body[at : at + clen])
     if compression not in _COMPRESSIONS:
         return None
     (records_length,) = _U64.unpack_from(body, at + clen)
@@ -195,7 +196,7 @@ def _string(body: bytes | memoryview, at: int) -> tuple[str, int]:
     if n > len(body) - at:
         raise Bad("a string runs past its record")
     try:
-        return bytes(body[at:at + n]).decode("utf-8"), at + n
+        return bytes(body[at : at + n]).decode("utf-8"), at + n
     except UnicodeDecodeError:
         raise Bad("a string that is not UTF-8") from None
 
@@ -226,7 +227,7 @@ def parse_message(body: bytes | memoryview, offset: int) -> Message:
     if len(body) < _MESSAGE_FIXED.size:
         raise Bad("a message record too short")
     cid, _seq, log_time, _pub = _MESSAGE_FIXED.unpack_from(body)
-    return Message(offset, cid, log_time, bytes(body[_MESSAGE_FIXED.size:]))
+    return Message(offset, cid, log_time, bytes(body[_MESSAGE_FIXED.size :]))
 
 
 def _check_schema(body: bytes | memoryview) -> None:
@@ -287,7 +288,7 @@ def chunk_records(data: bytes, offset: int) -> list[Channel | Message]:
         body_at = at + HEAD.size
         if length > n - body_at:
             raise Bad(f"a record at byte {at} of its records runs past them")
-        body = view[body_at:body_at + length]
+        body = view[body_at : body_at + length]
         if opcode == Opcode.MESSAGE:
             out.append(parse_message(body, offset))
         elif opcode == Opcode.CHANNEL:
@@ -322,10 +323,10 @@ def _footer(f: IO[bytes], size: int) -> tuple[int, int, int, int, bool] | None:
         return None
     f.seek(footer_at)
     tail = f.read(tail_size)
-    if len(tail) != tail_size or tail[:HEAD.size] != HEAD.pack(Opcode.FOOTER, _FOOTER.size):
+    if len(tail) != tail_size or tail[: HEAD.size] != HEAD.pack(Opcode.FOOTER, _FOOTER.size):
         return None
     summary_start, offset_start, crc = _FOOTER.unpack_from(tail, HEAD.size)
-    return footer_at, summary_start, offset_start, crc, tail[-len(MAGIC):] == MAGIC
+    return footer_at, summary_start, offset_start, crc, tail[-len(MAGIC) :] == MAGIC
 
 
 def summary_crc(summary: bytes, summary_start: int, offset_start: int) -> int:
@@ -333,8 +334,9 @@ def summary_crc(summary: bytes, summary_start: int, offset_start: int) -> int:
     return zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, _FOOTER.size, summary_start, offset_start), zlib.crc32(summary))
 
 
-def _footer_section(f: IO[bytes], footer_at: int, summary_start: int, offset_start: int, crc: int,
-                    magic: bool) -> tuple[int, list[Channel]] | None:
+def _footer_section(
+    f: IO[bytes], footer_at: int, summary_start: int, offset_start: int, crc: int, magic: bool
+) -> tuple[int, list[Channel]] | None:
     end = summary_start or footer_at
     if not magic or not len(MAGIC) + HEAD.size <= end <= footer_at:
         return None
@@ -359,8 +361,9 @@ def _footer_section(f: IO[bytes], footer_at: int, summary_start: int, offset_sta
     return end, channels
 
 
-def _moved_summary_channels(f: IO[bytes], footer_at: int, summary_start: int, offset_start: int, crc: int, _magic: bool,
-                            tries: int = 4) -> list[Channel]:
+def _moved_summary_channels(
+    f: IO[bytes], footer_at: int, summary_start: int, offset_start: int, crc: int, _magic: bool, tries: int = 4
+) -> list[Channel]:
     """The channels of a summary the footer's offset misses but its CRC confirms, after one of the last data end records."""
     if not crc:
         return []  # nothing could tell a summary from records that only look like one
@@ -373,7 +376,7 @@ def _moved_summary_channels(f: IO[bytes], footer_at: int, summary_start: int, of
         if at < 0:
             return []
         found = start + at + 13
-        summary = tail[at + 13:]
+        summary = tail[at + 13 :]
         # the CRC covers the footer's offsets as they were written: the old ones (the file moved) or the found one (damaged)
         if crc in (summary_crc(summary, summary_start, offset_start), summary_crc(summary, found, offset_start)):
             try:
@@ -395,14 +398,14 @@ def _summary_channels(summary: bytes, offset: int) -> list[Channel]:
         if length > len(summary) - at - HEAD.size:
             raise Bad("a summary record runs past the summary")
         if opcode == Opcode.CHANNEL:
-            out.append(parse_channel(view[at + HEAD.size:at + HEAD.size + length], offset + at))
+            out.append(parse_channel(view[at + HEAD.size : at + HEAD.size + length], offset + at))
         at += HEAD.size + length
     return out
 
 
 def _sync_at(f: IO[bytes], buf: bytes, i: int, at: int, limit: int) -> bool:
     """Whether a chunk, message index or data end record whose fields add up starts at ``at`` (``buf[i]``)."""
-    head = buf[i:i + _CHUNK_PREFIX]
+    head = buf[i : i + _CHUNK_PREFIX]
     if len(head) < _CHUNK_PREFIX and at + len(head) < limit:
         f.seek(at)
         head = f.read(min(_CHUNK_PREFIX, limit - at))
@@ -412,9 +415,9 @@ def _sync_at(f: IO[bytes], buf: bytes, i: int, at: int, limit: int) -> bool:
     if length > limit - at - HEAD.size:
         return False
     if opcode == Opcode.CHUNK:
-        return chunk_head(head[HEAD.size:], length) is not None
+        return chunk_head(head[HEAD.size :], length) is not None
     if opcode == Opcode.MESSAGE_INDEX:
-        return _message_index_ok(head[HEAD.size:], length)
+        return _message_index_ok(head[HEAD.size :], length)
     return length == 4  # data end
 
 
@@ -498,8 +501,11 @@ def walk(f: IO[bytes], size: int, limit: int) -> Iterator[Event]:
         elif opcode in SUMMARY_OPCODES:
             if not closed and _summary_record_ok(opcode, f.read(min(length, 1 << 20)), length):
                 return  # the summary begins (no data end record before it)
-            reason = f"a record of opcode {opcode:#04x} whose fields do not add up to its length" if not closed else \
-                f"a summary record (opcode {opcode:#04x}) in the data section"
+            reason = (
+                f"a record of opcode {opcode:#04x} whose fields do not add up to its length"
+                if not closed
+                else f"a summary record (opcode {opcode:#04x}) in the data section"
+            )
         elif opcode in (Opcode.CHANNEL, Opcode.MESSAGE, Opcode.SCHEMA, Opcode.HEADER):
             if length > MAX_RECORD_BYTES:
                 reason = f"a record of {length} bytes (more than the {MAX_RECORD_BYTES} read)"
@@ -525,7 +531,9 @@ def walk(f: IO[bytes], size: int, limit: int) -> Iterator[Event]:
                     if isinstance(event, Message) and event.channel_id not in unchunked:
                         # nothing checks a message outside chunks but its channel: one on a channel that only chunks
                         # declare is a damaged record (a message index whose opcode lost a bit), not data
-                        yield Skipped(at, f"a message outside chunks on channel {event.channel_id}, which no record outside chunks declares")
+                        yield Skipped(
+                            at, f"a message outside chunks on channel {event.channel_id}, which no record outside chunks declares"
+                        )
                     elif event is not None:
                         yield event
                     at = end

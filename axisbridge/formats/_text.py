@@ -142,8 +142,6 @@ class Lines:
         return self.error_type(message, self.path, self.number if line is None else line)
 
 
-
-
 def write_rows(fh: IO[str], lines: Iterator[str], progress: Callable[[int], None] | None = None) -> int:
     """Write ``lines`` (each without its newline) in chunks; returns the count, reporting it to ``progress``."""
     n = 0

@@ -144,7 +144,9 @@ def _parse_header(lines: Lines) -> _Header:
                 raise lines.error("End Site outside a joint's braces")
             owner = stack[-1][0]
             if owner in end_site_of:
-                raise lines.error(f"joint {h.joints[owner]!r} has a second End Site (first on line {end_site_of[owner]}); one per joint is supported")
+                raise lines.error(
+                    f"joint {h.joints[owner]!r} has a second End Site (first on line {end_site_of[owner]}); one per joint is supported"
+                )
             end_site_of[owner] = lines.number
             current_end_owner = owner
             end_offset = None
@@ -218,7 +220,9 @@ def _parse_header(lines: Lines) -> _Header:
         elif key == "HIERARCHY":
             raise lines.error("second HIERARCHY line")
         else:
-            raise lines.error(f"unexpected {tok[0][:40]!r} in HIERARCHY (expected ROOT, JOINT, End Site, OFFSET, CHANNELS, braces or MOTION)")
+            raise lines.error(
+                f"unexpected {tok[0][:40]!r} in HIERARCHY (expected ROOT, JOINT, End Site, OFFSET, CHANNELS, braces or MOTION)"
+            )
 
     frames_text, h.frames_line = _preamble_value(lines, "Frames")
     frame_time_text, _ = _preamble_value(lines, "Frame Time")
@@ -296,7 +300,10 @@ def _check_frame_count(h: _Header, n_channels: int, remaining: int, path: str | 
     if n_channels == 0 and h.frames > remaining + 1:
         raise BvhFormatError(
             f"'Frames: {h.frames}' but the hierarchy has no channels and the file has {remaining} bytes "
-            "(one line end per frame) after the header", path, h.frames_line)
+            "(one line end per frame) after the header",
+            path,
+            h.frames_line,
+        )
 
 
 def _finish(

@@ -115,7 +115,9 @@ def _parse_columns(tokens: list[str], lines: Lines) -> tuple[int, np.ndarray, li
         m = _COLUMN.match(name)
         if m:
             if m.group(3) not in COMPONENTS[m.group(2)]:
-                raise lines.error(f"column {col + 1}: {name!r} is not a calc column ({m.group(2)} has components {', '.join(COMPONENTS[m.group(2)])})")
+                raise lines.error(
+                    f"column {col + 1}: {name!r} is not a calc column ({m.group(2)} has components {', '.join(COMPONENTS[m.group(2)])})"
+                )
             digits = m.group(1).lstrip("0") or "0"
             if len(digits) > _BONE_DIGITS:
                 raise lines.error(f"column {col + 1}: bone number {m.group(1)[:20]}... is larger than the most bones ({MAX_JOINTS})")
@@ -195,7 +197,9 @@ def read_calc(path: str | os.PathLike[str], frame_time: float | None = None, nam
                 raise lines.error(f"column-name line must start with 01-X-x, found {tokens[0][:40]!r}")
             metadata.append(line.rstrip("\r\n"))
             if len(metadata) > _MAX_METADATA_LINES:
-                raise CalcFormatError(f"no column-name line in the first {_MAX_METADATA_LINES} lines: expected a header such as '01-X-x 01-X-y ...'", path)
+                raise CalcFormatError(
+                    f"no column-name line in the first {_MAX_METADATA_LINES} lines: expected a header such as '01-X-x 01-X-y ...'", path
+                )
         header_line = lines.number
         n, index, contact_cols = _parse_columns(tokens, lines)
         bones = _bone_names(metadata, n, path)  # 21 or 59 bones, or as many as bone-names: lists, before any row is read
@@ -222,8 +226,17 @@ def read_calc(path: str | os.PathLike[str], frame_time: float | None = None, nam
         k += w
     contact = data[:, contact_cols] if contact_cols is not None else np.zeros((data.shape[0], 2))
     return CalcData(
-        bones, parts["X"], parts["V"], parts["Q"], parts["A"], parts["W"], contact, frame_time, metadata,
-        path.stem if name is None else name, origin,
+        bones,
+        parts["X"],
+        parts["V"],
+        parts["Q"],
+        parts["A"],
+        parts["W"],
+        contact,
+        frame_time,
+        metadata,
+        path.stem if name is None else name,
+        origin,
     )
 
 

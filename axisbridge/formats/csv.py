@@ -46,8 +46,14 @@ def _times(n_frames: int, frame_time: float) -> np.ndarray:
     return np.round(np.arange(n_frames) * frame_time, 9)
 
 
-def _write(path: str | os.PathLike[str], header: list[str], values: np.ndarray, precision: int | None, progress: Callable[[int], None] | None,
-           overwrite: bool) -> None:
+def _write(
+    path: str | os.PathLike[str],
+    header: list[str],
+    values: np.ndarray,
+    precision: int | None,
+    progress: Callable[[int], None] | None,
+    overwrite: bool,
+) -> None:
     with create(path, "w", overwrite, encoding="utf-8", newline="\n") as fh:
         fh.write(",".join(header) + "\n")
         if values.shape[0]:

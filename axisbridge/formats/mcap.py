@@ -84,8 +84,15 @@ class RecordingWriter:
     :attr:`failed` and raised again by every later write.
     """
 
-    def __init__(self, path: str | os.PathLike[str], flush_interval: float = 1.0, chunk_size: int = 1 << 20, *,
-                 overwrite: bool = True, library: str | None = None) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        flush_interval: float = 1.0,
+        chunk_size: int = 1 << 20,
+        *,
+        overwrite: bool = True,
+        library: str | None = None,
+    ) -> None:
         self.path = os.fspath(path)
         self.flush_interval = float(flush_interval)
         self.failed: RecordingWriteError | None = None
@@ -115,13 +122,22 @@ class RecordingWriter:
     def _fail(self, err: OSError) -> RecordingWriteError:
         assert self._file is not None
         file, self._file = self._file, None
-        sealed = seal(file, [Channel(id=cid, topic=topic, message_encoding=MESSAGE_ENCODING, metadata={}, schema_id=0)
-                             for topic, cid in self._channels.items()])
+        sealed = seal(
+            file,
+            [
+                Channel(id=cid, topic=topic, message_encoding=MESSAGE_ENCODING, metadata={}, schema_id=0)
+                for topic, cid in self._channels.items()
+            ],
+        )
         what = err.strerror or str(err)
         self.failed = RecordingWriteError(
             f"{self.path}: writing failed ({what}); {sealed.describe()}, holding the {sealed.messages} messages of its "
             f"{sealed.chunks} whole chunks",
-            self.path, sealed.messages, self.messages - sealed.messages, err)
+            self.path,
+            sealed.messages,
+            self.messages - sealed.messages,
+            err,
+        )
         return self.failed
 
     def channel(self, topic: str) -> int:
@@ -141,8 +157,12 @@ class RecordingWriter:
         channel = self.channel(topic)
         self.messages += 1
         self._guarded(
-            self._writer.add_message, channel, log_time=int(log_time_ns), data=payload,
-            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns), sequence=(self.messages - 1) & 0xFFFFFFFF,
+            self._writer.add_message,
+            channel,
+            log_time=int(log_time_ns),
+            data=payload,
+            publish_time=int(log_time_ns if publish_time_ns is None else publish_time_ns),
+            sequence=(self.messages - 1) & 0xFFFFFFFF,
         )
         if time.monotonic() - self._last_flush >= self.flush_interval:
             self.flush()
@@ -228,8 +248,11 @@ class RecordingReader:
                     self.skipped_messages += 1
                     if event.channel_id not in unknown:
                         unknown.add(event.channel_id)
-                        self._warn("messages on channel %d skipped: no readable channel record names it (first at byte %d)",
-                                   event.channel_id, event.offset)
+                        self._warn(
+                            "messages on channel %d skipped: no readable channel record names it (first at byte %d)",
+                            event.channel_id,
+                            event.offset,
+                        )
                 elif isinstance(event, scan.Channel):
                     self.channels[event.id] = _channel(event)
                 elif isinstance(event, scan.Damage):
@@ -246,11 +269,20 @@ class RecordingReader:
                 else:
                     self.truncated, self.truncated_at = True, event.offset
                     if self._passes == 1:
-                        log.warning("%s: recording ends without a footer at byte %d (cut short?); read up to its last complete chunk",
-                                    self.path, event.offset)
+                        log.warning(
+                            "%s: recording ends without a footer at byte %d (cut short?); read up to its last complete chunk",
+                            self.path,
+                            event.offset,
+                        )
         if self._warnings > self.MAX_WARNINGS and self._passes == 1:
-            log.warning("%s: %d more damaged or unreadable parts skipped (%d damaged chunks, %d damaged spans, %d bytes in all)",
-                        self.path, self._warnings - self.MAX_WARNINGS, self.bad_chunks, self.damaged_spans, self.skipped_bytes)
+            log.warning(
+                "%s: %d more damaged or unreadable parts skipped (%d damaged chunks, %d damaged spans, %d bytes in all)",
+                self.path,
+                self._warnings - self.MAX_WARNINGS,
+                self.bad_chunks,
+                self.damaged_spans,
+                self.skipped_bytes,
+            )
 
     def _warn(self, msg: str, *args: object) -> None:
         self._warnings += 1
@@ -304,8 +336,11 @@ def _calc_entry(d: dict[str, Any]) -> dict[str, Any]:
     if not all(isinstance(a, np.ndarray) and a.ndim == 2 for a in arrays) or len({a.shape[0] for a in arrays}) != 1:  # type: ignore[union-attr]
         raise ProtocolError("a calc message without X, V, Q, A and W for the same bones")
     contact = d.get("contact")
-    if contact is not None and not (isinstance(contact, (list, tuple)) and len(contact) == 2
-                                    and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in contact)):
+    if contact is not None and not (
+        isinstance(contact, (list, tuple))
+        and len(contact) == 2
+        and all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in contact)
+    ):
         raise ProtocolError("a calc message whose contact is not two numbers")
     if not isinstance(d.get("frame", 0), int):
         raise ProtocolError("a calc message whose frame is not an integer")
@@ -334,7 +369,9 @@ def _read_actors(path: str, report: ReadReport | None = None) -> dict[str, _Acto
             if kind == "skeleton":
                 info = pl.skeleton_from_payload(d)
                 if a.info is not None and not a.info.skeleton.same_layout(info.skeleton) and (a.values or a.calc):
-                    raise RecordingError(f"the skeleton of actor {actor!r} changes its layout at frame {d.get('frame')}; split the recording", path)
+                    raise RecordingError(
+                        f"the skeleton of actor {actor!r} changes its layout at frame {d.get('frame')}; split the recording", path
+                    )
                 if a.info is None or not (a.values or a.calc):
                     a.info = info
             elif a.info is None:
@@ -413,8 +450,9 @@ def load_mcap(path: str | os.PathLike[str], actor: str | None = None, *, report:
     return load_mcap_numbered(path, actor, report=report)[0]
 
 
-def load_mcap_numbered(path: str | os.PathLike[str], actor: str | None = None, *,
-                       report: ReadReport | None = None) -> tuple[Take, np.ndarray]:
+def load_mcap_numbered(
+    path: str | os.PathLike[str], actor: str | None = None, *, report: ReadReport | None = None
+) -> tuple[Take, np.ndarray]:
     """:func:`load_mcap` and the recorded frame number of each of its rows, (frames,) int64.
 
     The numbers are the payloads' ``frame`` (the source's own count: a sensor
@@ -478,7 +516,9 @@ def save_mcap(
                 body = pl.encode_skeleton(name, take.skeleton, bones, seq_skeleton, int(numbers[i]), t, stamp, frame_time=take.frame_time)
                 w.write(Message(f"skeleton/{name}", body, stamp), stamp)
                 seq_skeleton += 1
-            frame = Frame(name, take.skeleton, int(numbers[i]), t, stamp, take.motion[i], calc_data.frame(i) if calc_data is not None else None)
+            frame = Frame(
+                name, take.skeleton, int(numbers[i]), t, stamp, take.motion[i], calc_data.frame(i) if calc_data is not None else None
+            )
             w.write(Message(f"bvh/{name}", pl.encode_bvh(frame, i), stamp), stamp)
             if calc_data is not None:
                 w.write(Message(f"calc/{name}", pl.encode_calc(frame, i), stamp), stamp)

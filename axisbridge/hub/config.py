@@ -46,10 +46,16 @@ HUB_OPTIONS: dict[str, Option] = {
     "skeleton_interval": Option(float, 1.0, "longest gap in seconds between two skeleton/<actor> messages (at most 1)", minimum=0.01),
     "drain_timeout": Option(float, 2.0, "seconds a stopping hub waits for sinks to empty their queues", minimum=0.0),
     "status_line": Option(bool, True, "show the one-line live status on a terminal"),
-    "calc_bones": Option(str, "all", "calc computed from BVH frames: 'all' (the skeleton's bones; 59 with fingers for "
-                         "Axis Neuron) or 'body' (the 21 body segments: half the work)", choices=("all", "body")),
-    "max_actors": Option(int, 32, "distinct actors each source may bring; frames of further ones are dropped and counted",
-                         minimum=1, maximum=4096),
+    "calc_bones": Option(
+        str,
+        "all",
+        "calc computed from BVH frames: 'all' (the skeleton's bones; 59 with fingers for "
+        "Axis Neuron) or 'body' (the 21 body segments: half the work)",
+        choices=("all", "body"),
+    ),
+    "max_actors": Option(
+        int, 32, "distinct actors each source may bring; frames of further ones are dropped and counted", minimum=1, maximum=4096
+    ),
 }
 _MAXIMA = {"status_interval": 1.0, "skeleton_interval": 1.0}
 _TOP_KEYS = ("hub", "sources", "sinks")

@@ -257,7 +257,9 @@ class Hub:
         status_task: asyncio.Task[None] | None = None
         try:
             for name, sink in zip(names, self._sink_list):
-                slot = _SinkSlot(name, sink, asyncio.Queue(maxsize=max(1, int(sink.queue_size))), inline=bool(getattr(sink, "inline", False)))
+                slot = _SinkSlot(
+                    name, sink, asyncio.Queue(maxsize=max(1, int(sink.queue_size))), inline=bool(getattr(sink, "inline", False))
+                )
                 await sink.start()
                 started.append(slot)
             self._sinks = started
@@ -350,8 +352,16 @@ class Hub:
                 if time.monotonic() - started >= RESTART_MAX_S:
                     delay = RESTART_MIN_S
                 slot.restarts += 1
-                self._ratelog(f"restart:{slot.name}", "source %s failed (%s: %s); restarting in %.3g s (restart %d)", slot.name,
-                              type(fault).__name__, fault, delay, slot.restarts, exc_info=fault if slot.restarts == 1 else False)
+                self._ratelog(
+                    f"restart:{slot.name}",
+                    "source %s failed (%s: %s); restarting in %.3g s (restart %d)",
+                    slot.name,
+                    type(fault).__name__,
+                    fault,
+                    delay,
+                    slot.restarts,
+                    exc_info=fault if slot.restarts == 1 else False,
+                )
                 try:
                     await src.restart()
                 except Exception as err:
@@ -383,8 +393,13 @@ class Hub:
                 if frame.actor not in slot.actors:
                     if len(slot.actors) >= self.max_actors:
                         src.count("refused_actors")
-                        self._ratelog(f"actors:{slot.name}", "source %s: frame of a further actor %.40r refused: at most %d actors a source",
-                                      slot.name, frame.actor, self.max_actors)
+                        self._ratelog(
+                            f"actors:{slot.name}",
+                            "source %s: frame of a further actor %.40r refused: at most %d actors a source",
+                            slot.name,
+                            frame.actor,
+                            self.max_actors,
+                        )
                         continue
                     slot.actors.add(frame.actor)
                 if ingest.full():
@@ -484,7 +499,11 @@ class Hub:
         return [(sb, sc, b, c) for (sb, sc), (b, c) in zip(seqs, bodies)]
 
     def _on_frame(
-        self, slot: _SourceSlot, frame: Frame, now: float, bodies: tuple[int, int, bytes, bytes] | None,
+        self,
+        slot: _SourceSlot,
+        frame: Frame,
+        now: float,
+        bodies: tuple[int, int, bytes, bytes] | None,
     ) -> Publication | None:
         """Encode a filled frame once into its publication; a frame that cannot be encoded is counted and skipped (None).
 
@@ -502,12 +521,21 @@ class Hub:
             # stalls or a slowed replay, one frame period early so that the frame carrying it still comes within the
             # interval (on a timeline that moves the timeline's rule comes first: the clock's would need its frame to
             # lag a whole period more than the last skeleton's did)
-            skeleton_due = (frame.skeleton is not actor.skeleton or not 0.0 <= since < self.skeleton_interval - 1.5 * period
-                            or now - actor.skeleton_sent >= self.skeleton_interval - period)
+            skeleton_due = (
+                frame.skeleton is not actor.skeleton
+                or not 0.0 <= since < self.skeleton_interval - 1.5 * period
+                or now - actor.skeleton_sent >= self.skeleton_interval - period
+            )
             if skeleton_due:
                 assert frame.calc is not None
                 body = payload.encode_skeleton(
-                    frame.actor, frame.skeleton, frame.calc.bones, actor.seq_skeleton, frame.frame, frame.t, stamp,
+                    frame.actor,
+                    frame.skeleton,
+                    frame.calc.bones,
+                    actor.seq_skeleton,
+                    frame.frame,
+                    frame.t,
+                    stamp,
                     frame_time=frame.frame_time,
                 )
                 messages.append(Message(actor.topic_skeleton, body, stamp))
@@ -543,7 +571,14 @@ class Hub:
                     slot.published += 1
                 except Exception as err:
                     slot.errors += 1
-                    self._ratelog(f"sink:{slot.name}", "sink %s: publish failed (%d so far): %s", slot.name, slot.errors, err, exc_info=slot.errors == 1)
+                    self._ratelog(
+                        f"sink:{slot.name}",
+                        "sink %s: publish failed (%d so far): %s",
+                        slot.name,
+                        slot.errors,
+                        err,
+                        exc_info=slot.errors == 1,
+                    )
                 continue
             q = slot.queue
             try:
@@ -571,7 +606,9 @@ class Hub:
                     slot.undelivered += 1
                     continue
                 slot.errors += 1
-                self._ratelog(f"sink:{slot.name}", "sink %s: publish failed (%d so far): %s", slot.name, slot.errors, err, exc_info=slot.errors == 1)
+                self._ratelog(
+                    f"sink:{slot.name}", "sink %s: publish failed (%d so far): %s", slot.name, slot.errors, err, exc_info=slot.errors == 1
+                )
             finally:
                 q.task_done()
 
@@ -595,8 +632,14 @@ class Hub:
             except Exception as err:
                 self._ratelog(f"stats:{s.name}", "sink %s: stats() failed: %s", s.name, err)
                 extra = {}
-            sinks[s.name] = {**extra, "dropped": s.dropped, "errors": s.errors, "published": s.published, "queued": s.queue.qsize(),
-                             "undelivered": s.undelivered}
+            sinks[s.name] = {
+                **extra,
+                "dropped": s.dropped,
+                "errors": s.errors,
+                "published": s.published,
+                "queued": s.queue.qsize(),
+                "undelivered": s.undelivered,
+            }
         source_stats: dict[str, Any] = {}
         for src in self._sources:
             try:

@@ -203,7 +203,9 @@ class Pipeline:
                     )
                     continue
             elif calc is None:
-                errors[i] = SkeletonMismatchError(f"actor {frame.actor!r} frame {frame.frame}: the frame has neither BVH values nor calc data")
+                errors[i] = SkeletonMismatchError(
+                    f"actor {frame.actor!r} frame {frame.frame}: the frame has neither BVH values nor calc data"
+                )
                 continue
             if not (np.isfinite(frame.t) and (values is None or _publishable(values)) and (calc is None or _finite_calc(calc))):
                 errors[i] = self._drop(frame, "its input")
@@ -224,8 +226,14 @@ class Pipeline:
                     f.values = None
                     errors[i] = self._drop(f, "the BVH values solved from it")
 
-    def _fill_calc(self, skeleton: Skeleton, frames: Sequence[Frame], idx: list[int], steps: dict[int, tuple[float, bool]],
-                   errors: list[AxisBridgeError | None]) -> None:
+    def _fill_calc(
+        self,
+        skeleton: Skeleton,
+        frames: Sequence[Frame],
+        idx: list[int],
+        steps: dict[int, tuple[float, bool]],
+        errors: list[AxisBridgeError | None],
+    ) -> None:
         """Causal calc of the frames ``idx`` (one per actor) of one skeleton; a bone turning too fast restarts its actor."""
         conv = self.converter(skeleton)
         actors = [frames[i].actor for i in idx]
@@ -308,7 +316,8 @@ class Pipeline:
             root = skeleton.parents.index(-1)
             start = sum(len(c) for c in skeleton.channels[:root])
             cols = self._root_columns[skeleton] = np.array(
-                [start + k for k, name in enumerate(skeleton.channels[root]) if name in POSITION_CHANNELS], dtype=np.intp)
+                [start + k for k, name in enumerate(skeleton.channels[root]) if name in POSITION_CHANNELS], dtype=np.intp
+            )
         return frame.values[cols] if cols.size else None
 
     def _drop(self, frame: Frame, what: str) -> NonFiniteFrameError:
@@ -316,7 +325,9 @@ class Pipeline:
         st = self._streams.get(frame.actor)
         if st is not None:
             st.broken = "nonfinite"
-        return NonFiniteFrameError(f"actor {frame.actor!r} frame {frame.frame}: {what} holds NaN, infinity or a value beyond float32; frame dropped")
+        return NonFiniteFrameError(
+            f"actor {frame.actor!r} frame {frame.frame}: {what} holds NaN, infinity or a value beyond float32; frame dropped"
+        )
 
     def _note_skeleton(self, frame: Frame) -> None:
         """Start a fresh history when an actor's skeleton object changes; drop what no actor uses any more."""

@@ -208,7 +208,9 @@ class Plugin(abc.ABC):  # noqa: B024 (no abstract method of its own: Source and 
             opt = cls.OPTIONS.get(key)
             if opt is None:
                 known = ", ".join(sorted(cls.OPTIONS)) or "none"
-                raise ConfigError(f"unknown option for {cls.plugin_name or cls.__name__} (known: {known})", path, f"{where}.{key}" if where else key)
+                raise ConfigError(
+                    f"unknown option for {cls.plugin_name or cls.__name__} (known: {known})", path, f"{where}.{key}" if where else key
+                )
             try:
                 values[key] = opt.convert(value)
             except ValueError as err:

@@ -60,7 +60,14 @@ def _entry_points(kind: str) -> dict[str, EntryPoint]:
     for ep in entry_points(group=_group(kind)):
         if ep.name in found:
             if found[ep.name].value != ep.value:
-                log.warning("%s plugin %r is registered twice (%s and %s); using %s", kind, ep.name, found[ep.name].value, ep.value, found[ep.name].value)
+                log.warning(
+                    "%s plugin %r is registered twice (%s and %s); using %s",
+                    kind,
+                    ep.name,
+                    found[ep.name].value,
+                    ep.value,
+                    found[ep.name].value,
+                )
             continue
         found[ep.name] = ep
     return found
@@ -155,7 +162,9 @@ def from_table(kind: Kind, table: Mapping[str, Any], where: str, path: str | Non
     options = dict(table)
     name = options.pop("type", None)
     if name is None:
-        raise ConfigError(f"required key is missing: the {kind} plugin name (known: {', '.join(available(kind)) or 'none'})", path, f"{where}.type")
+        raise ConfigError(
+            f"required key is missing: the {kind} plugin name (known: {', '.join(available(kind)) or 'none'})", path, f"{where}.type"
+        )
     if not isinstance(name, str):
         raise ConfigError(f"expected a string, got {name!r}", path, f"{where}.type")
     try:

@@ -34,8 +34,19 @@ from axisbridge.presets import axis_neuron_skeleton, calc_bones_for
 from axisbridge.skeleton import Skeleton
 from axisbridge.take import CalcData, Take
 
-__all__ = ["take_to_calc", "calc_to_take", "foot_contact", "feet_contact", "contact_points", "contact_point_positions", "place_points", "foot_joints", "calc_arrays",
-           "CONTACT_HEIGHT_CM", "CONTACT_SPEED_M_S"]
+__all__ = [
+    "take_to_calc",
+    "calc_to_take",
+    "foot_contact",
+    "feet_contact",
+    "contact_points",
+    "contact_point_positions",
+    "place_points",
+    "foot_joints",
+    "calc_arrays",
+    "CONTACT_HEIGHT_CM",
+    "CONTACT_SPEED_M_S",
+]
 
 CONTACT_HEIGHT_CM = (2.0, 6.0)
 """Foot height above the floor (cm) below which contact is 1, above which it is 0."""

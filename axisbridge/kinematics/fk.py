@@ -113,8 +113,16 @@ def _plan(skeleton: Skeleton) -> _Plan:
         members = order_of[depth[order_of] == d]
         start = int(rank[members[0]])
         levels.append((start, start + members.size, rank[parents[members]]))
-    return _Plan(groups, tuple(partial), np.array(pj, dtype=np.intp), np.array(pa, dtype=np.intp),
-                 np.array(pc, dtype=np.intp), np.ascontiguousarray(skeleton.offsets[order_of].T), tuple(levels), rank)
+    return _Plan(
+        groups,
+        tuple(partial),
+        np.array(pj, dtype=np.intp),
+        np.array(pa, dtype=np.intp),
+        np.array(pc, dtype=np.intp),
+        np.ascontiguousarray(skeleton.offsets[order_of].T),
+        tuple(levels),
+        rank,
+    )
 
 
 def _pruned_plan(skeleton: Skeleton, plan: _Plan, joints: Sequence[int]) -> _Plan:
@@ -138,8 +146,16 @@ def _pruned_plan(skeleton: Skeleton, plan: _Plan, joints: Sequence[int]) -> _Pla
         members = np.arange(start, stop)[new[start:stop] >= 0]
         if members.size:  # a level's kept joints stay contiguous: the order is the full one, filtered
             levels.append((int(new[members[0]]), int(new[members[0]]) + members.size, new[parents[members - start]]))
-    return _Plan(groups, partial, new[plan.pos_joints[pos_keep]], plan.pos_axes[pos_keep], plan.pos_cols[pos_keep],
-                 np.ascontiguousarray(plan.offsets[:, kept]), tuple(levels), new[plan.rank])
+    return _Plan(
+        groups,
+        partial,
+        new[plan.pos_joints[pos_keep]],
+        plan.pos_axes[pos_keep],
+        plan.pos_cols[pos_keep],
+        np.ascontiguousarray(plan.offsets[:, kept]),
+        tuple(levels),
+        new[plan.rank],
+    )
 
 
 def local_matrices(skeleton: Skeleton, motion: np.ndarray) -> np.ndarray:
@@ -324,8 +340,17 @@ def _ik_plan(skeleton: Skeleton) -> _IkPlan:
                 oc.append(col)
                 ov.append(float(skeleton.offsets[j][axis]))
     child = np.nonzero(parents >= 0)[0]
-    return _IkPlan(child, parents[child], groups, tuple(partial), np.array(rc, dtype=np.intp), np.array(ra, dtype=np.intp),
-                   np.array(rv), np.array(oc, dtype=np.intp), np.array(ov))
+    return _IkPlan(
+        child,
+        parents[child],
+        groups,
+        tuple(partial),
+        np.array(rc, dtype=np.intp),
+        np.array(ra, dtype=np.intp),
+        np.array(rv),
+        np.array(oc, dtype=np.intp),
+        np.array(ov),
+    )
 
 
 def motion_from_pose(
@@ -384,6 +409,7 @@ def motion_from_pose(
 
 def _euler_monomials(order: str) -> np.ndarray:
     """(27, 9): the entries of ``R_i(a0) R_j(a1) R_k(a2)`` as sums of products ``u0[a] u1[b] u2[c]``, u = (cos, sin, 1)."""
+
     def parts(axis: int) -> list[np.ndarray]:
         b, d = (axis + 1) % 3, (axis + 2) % 3
         c, s, one = np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3))
@@ -467,8 +493,11 @@ class SmallBatchFk:
         groups: dict[str, list[int]] = {}
         for j, o in enumerate(orders):
             groups.setdefault(o, []).append(j)
-        self._groups = tuple((_affine_monomials(o), slice(None)) for o in groups) if len(groups) == 1 else tuple(
-            (_affine_monomials(o), np.array(js, dtype=np.intp)) for o, js in groups.items())
+        self._groups = (
+            tuple((_affine_monomials(o), slice(None)) for o in groups)
+            if len(groups) == 1
+            else tuple((_affine_monomials(o), np.array(js, dtype=np.intp)) for o, js in groups.items())
+        )
         local = np.zeros((n, 4, 4))
         local[:, :3, 3] = plan.offsets.T
         local[:, 3, 3] = 1.0
@@ -520,7 +549,11 @@ class SmallBatchFk:
         r = self._n_roots
         glob[:, :r] = local[:, :r]
         for start, stop, parents in self._levels:
-            np.matmul(glob[:, parents] if isinstance(parents, slice) else glob.take(parents, axis=1), local[:, start:stop], out=glob[:, start:stop])
+            np.matmul(
+                glob[:, parents] if isinstance(parents, slice) else glob.take(parents, axis=1),
+                local[:, start:stop],
+                out=glob[:, start:stop],
+            )
         return glob
 
 
@@ -535,8 +568,9 @@ def chain_matrix(skeleton: Skeleton) -> np.ndarray:
     return m
 
 
-def positions_from_globals(skeleton: Skeleton, global_quats: np.ndarray, chain: np.ndarray | None = None,
-                           root: np.ndarray | None = None) -> np.ndarray:
+def positions_from_globals(
+    skeleton: Skeleton, global_quats: np.ndarray, chain: np.ndarray | None = None, root: np.ndarray | None = None
+) -> np.ndarray:
     """(..., joints, 3) joint positions in cm from global rotations (..., joints, 4): one pose or a batch of poses.
 
     ``p_j = p_parent + R(g_parent) offset_j``: every offset is rotated at once, then summed

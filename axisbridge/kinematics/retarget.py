@@ -65,7 +65,8 @@ ALIASES: dict[str, tuple[str, ...]] = {
 }
 #: limb joint -> the child that gives its rest bone direction
 LIMB_CHILD: dict[str, str] = {
-    f"{s}{a}": f"{s}{b}" for s in ("Left", "Right")
+    f"{s}{a}": f"{s}{b}"
+    for s in ("Left", "Right")
     for a, b in (("Shoulder", "Arm"), ("Arm", "ForeArm"), ("ForeArm", "Hand"), ("UpLeg", "Leg"), ("Leg", "Foot"))
 }
 
@@ -86,7 +87,11 @@ def guess_mapping(source: Skeleton) -> dict[str, str]:
         for alias in ALIASES[axis]:
             src = by_base.get(alias.lower())
             if src is not None and src not in used:
-                if axis.endswith("Shoulder") and alias.endswith("Shoulder") and any(_base(c).endswith("collar") or _base(c).endswith("clavicle") for c in source.joints):
+                if (
+                    axis.endswith("Shoulder")
+                    and alias.endswith("Shoulder")
+                    and any(_base(c).endswith("collar") or _base(c).endswith("clavicle") for c in source.joints)
+                ):
                     continue  # in a rig with collars, "...Shoulder" is the upper arm
                 out[axis] = src
                 used.add(src)
@@ -102,8 +107,14 @@ def _rest_positions(sk: Skeleton) -> np.ndarray:
     return forward_kinematics(sk, rest)[0][0]
 
 
-def retarget_to_axis(source: Take, mapping: Mapping[str, str] | None = None, target: Skeleton | None = None, name: str = "",
-                     keep_contacts: bool = False, pin_vertical: bool = False) -> Take:
+def retarget_to_axis(
+    source: Take,
+    mapping: Mapping[str, str] | None = None,
+    target: Skeleton | None = None,
+    name: str = "",
+    keep_contacts: bool = False,
+    pin_vertical: bool = False,
+) -> Take:
     """``source`` on the Axis Neuron skeleton (``target``, default the template); see the module docstring.
 
     ``mapping`` (Axis joint -> source joint) defaults to :func:`guess_mapping`; it must name
@@ -226,8 +237,9 @@ def level_ground(axis: Skeleton, g: np.ndarray, hip: np.ndarray, iterations: int
             break
     turn_deg = float(np.degrees(quat_angle(tilt, np.array([1.0, 0.0, 0.0, 0.0]))))
     if turn_deg > MAX_LEVELLING_DEG:
-        log.warning("level_ground: the take's ground slopes %.1f deg, more than %.0f: taken for a ramp, not turned",
-                    turn_deg, MAX_LEVELLING_DEG)
+        log.warning(
+            "level_ground: the take's ground slopes %.1f deg, more than %.0f: taken for a ramp, not turned", turn_deg, MAX_LEVELLING_DEG
+        )
         tilt = np.array([1.0, 0.0, 0.0, 0.0])
     floor = lowest_points(tilt)[:, 1].mean()
     g = quat_mul(tilt, g)
@@ -237,8 +249,9 @@ def level_ground(axis: Skeleton, g: np.ndarray, hip: np.ndarray, iterations: int
     return g, hip
 
 
-def hip_on_planted_points(src: Skeleton, s_pos: np.ndarray, s_quat: np.ndarray, src_feet: tuple[int, int],
-                          axis: Skeleton, g: np.ndarray, vertical: bool = False) -> np.ndarray:
+def hip_on_planted_points(
+    src: Skeleton, s_pos: np.ndarray, s_quat: np.ndarray, src_feet: tuple[int, int], axis: Skeleton, g: np.ndarray, vertical: bool = False
+) -> np.ndarray:
     """(frames, 3) hip position (cm) for the Axis pose ``g`` (frames, joints, 4 global rotations) that keeps the
     source's contacts: X, Z from 0 so that each frame step the Axis contact point matching the source's least moving
     one (of its two feet's heels and toes, from the source's FK ``s_pos``, ``s_quat``) keeps its place; Y so that the

@@ -40,7 +40,6 @@ from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
 __all__ = ["LiveCalc", "LiveBvh"]
 
 
-
 # matrix -> quaternion (Shepperd) in one product: a transform's 16 entries (row major, the last
 # the constant 1) -> 4 diagonal combinations, 1 + each, and the 6 off-diagonal sums and differences
 _SHEPPERD = np.zeros((16, 14))
@@ -57,8 +56,9 @@ _SHEPPERD_PICK = np.array([[4, 8, 9, 10, 4], [8, 5, 11, 12, 5], [9, 11, 6, 13, 6
 _SHEPPERD_CASES = np.ascontiguousarray(_SHEPPERD[:, np.r_[_SHEPPERD_PICK.reshape(-1), 0:4]])  # (16, 24)
 # conj(a) * b as a matrix of a applied to b: rows gather a's components with these signs
 _CONJ_MUL = np.zeros((4, 16))  # a (4,) -> the (4, 4) matrix of conj(a) * . (row major)
-for _r, (_idx, _row_signs) in enumerate(zip(((0, 1, 2, 3), (1, 0, 3, 2), (2, 3, 0, 1), (3, 2, 1, 0)),
-                                             ((1, 1, 1, 1), (-1, 1, 1, -1), (-1, -1, 1, 1), (-1, 1, -1, 1)))):
+for _r, (_idx, _row_signs) in enumerate(
+    zip(((0, 1, 2, 3), (1, 0, 3, 2), (2, 3, 0, 1), (3, 2, 1, 0)), ((1, 1, 1, 1), (-1, 1, 1, -1), (-1, -1, 1, 1), (-1, 1, -1, 1)))
+):
     for _col, (_i, _g) in enumerate(zip(_idx, _row_signs)):
         _CONJ_MUL[_i, 4 * _r + _col] = _g
 _GRAVITY_UP = GRAVITY * UP_BVH
@@ -134,10 +134,14 @@ class LiveCalc:
             self._feet_points = points  # per foot, its heel and toe in homogeneous foot coordinates
             # foot_contact's two ramps side by side, (height above the floor, distance moved in a frame) per point
             self._ramp_hi = np.array([CONTACT_HEIGHT_CM[1], CONTACT_SPEED_M_S[1] * ft])
-            self._ramp_gain = 1.0 / np.array([CONTACT_HEIGHT_CM[1] - CONTACT_HEIGHT_CM[0], (CONTACT_SPEED_M_S[1] - CONTACT_SPEED_M_S[0]) * ft])
+            self._ramp_gain = 1.0 / np.array(
+                [CONTACT_HEIGHT_CM[1] - CONTACT_HEIGHT_CM[0], (CONTACT_SPEED_M_S[1] - CONTACT_SPEED_M_S[0]) * ft]
+            )
             # the same ramps on (height, speed in m/s), for rows whose step is not frame_time
             self._ramp_hi_speed = np.array([CONTACT_HEIGHT_CM[1], CONTACT_SPEED_M_S[1]])
-            self._ramp_gain_speed = 1.0 / np.array([CONTACT_HEIGHT_CM[1] - CONTACT_HEIGHT_CM[0], CONTACT_SPEED_M_S[1] - CONTACT_SPEED_M_S[0]])
+            self._ramp_gain_speed = 1.0 / np.array(
+                [CONTACT_HEIGHT_CM[1] - CONTACT_HEIGHT_CM[0], CONTACT_SPEED_M_S[1] - CONTACT_SPEED_M_S[0]]
+            )
         # per slot, the two frames before the newest one (oldest first), each a record: positions (m, BVH
         # axes) of the bones then the feet's heel and toe points, X (m, N-E-D from the origin), raw global rotations, per bone the
         # sign of q . q_previous (+1 for a first frame), the floor (cm, the lowest foot point so far), the step (s) from the
@@ -181,7 +185,9 @@ class LiveCalc:
         """One-frame calc data for the next BVH ``values`` (channels,) of ``actor``, ``dt`` s after its previous one."""
         return self.push_many([actor], np.asarray(values, dtype=np.float64)[None], None if dt is None else np.array([dt]))
 
-    def push_many(self, actors: Sequence[str], values: np.ndarray, dt: np.ndarray | None = None, restart: np.ndarray | None = None) -> CalcData:
+    def push_many(
+        self, actors: Sequence[str], values: np.ndarray, dt: np.ndarray | None = None, restart: np.ndarray | None = None
+    ) -> CalcData:
         """Calc data for the next frame of each of ``actors`` (distinct), row i for actors[i].
 
         ``values`` is (len(actors), channels); ``dt`` (len(actors),) the

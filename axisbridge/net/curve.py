@@ -30,8 +30,14 @@ from zmq.utils import z85
 from axisbridge.errors import ConfigError
 
 __all__ = [
-    "PUBLIC_SUFFIX", "SECRET_SUFFIX", "ClientKeys", "read_public_key", "read_key_pair", "read_client_keys",
-    "start_authenticator", "write_key_pair",
+    "PUBLIC_SUFFIX",
+    "SECRET_SUFFIX",
+    "ClientKeys",
+    "read_public_key",
+    "read_key_pair",
+    "read_client_keys",
+    "start_authenticator",
+    "write_key_pair",
 ]
 
 log = logging.getLogger(__name__)
@@ -61,8 +67,9 @@ def _load(path: str | os.PathLike[str], option: str) -> tuple[bytes, bytes | Non
     try:
         public, secret = zmq.auth.load_certificate(p)
     except ValueError:
-        raise ConfigError(f"{str(p)!r} is not a ZeroMQ key file (no public-key line; make one with 'axisbridge keys NAME')",
-                          key=option) from None
+        raise ConfigError(
+            f"{str(p)!r} is not a ZeroMQ key file (no public-key line; make one with 'axisbridge keys NAME')", key=option
+        ) from None
     except OSError as err:
         raise ConfigError(f"cannot read {str(p)!r}: {err.strerror or err}", key=option) from None
     if not _z85_key(public):
@@ -84,13 +91,13 @@ def read_key_pair(path: str | os.PathLike[str], option: str) -> tuple[bytes, byt
     """
     public, secret = _load(path, option)
     if secret is None:
-        raise ConfigError(f"{str(path)!r} holds no secret key: give the NAME{SECRET_SUFFIX} file "
-                          f"(NAME{PUBLIC_SUFFIX} is the public half)", key=option)
+        raise ConfigError(
+            f"{str(path)!r} holds no secret key: give the NAME{SECRET_SUFFIX} file (NAME{PUBLIC_SUFFIX} is the public half)", key=option
+        )
     with contextlib.suppress(OSError):
         mode = os.stat(path).st_mode
         if os.name == "posix" and mode & (stat.S_IRWXG | stat.S_IRWXO):
-            log.warning("%s: the secret key file %s can be read by other users (mode %o): chmod 600 it",
-                        option, path, stat.S_IMODE(mode))
+            log.warning("%s: the secret key file %s can be read by other users (mode %o): chmod 600 it", option, path, stat.S_IMODE(mode))
     return public, secret
 
 
@@ -113,8 +120,11 @@ def read_client_keys(entries: Iterable[str], option: str) -> frozenset[bytes]:
         for f in files:
             public, secret = _load(f, option)
             if secret is not None:
-                raise ConfigError(f"{str(f)!r} is a secret key file: list the client's public NAME{PUBLIC_SUFFIX} instead "
-                                  "(and keep the secret on the client)", key=option)
+                raise ConfigError(
+                    f"{str(f)!r} is a secret key file: list the client's public NAME{PUBLIC_SUFFIX} instead "
+                    "(and keep the secret on the client)",
+                    key=option,
+                )
             keys.add(public)
     return frozenset(keys)
 
@@ -167,10 +177,19 @@ def _write_private(path: Path, text: str, mode: int, overwrite: bool) -> None:
 
 
 def _certificate(kind: str, public: bytes, secret: bytes | None = None) -> str:
-    lines = [f"#   ZeroMQ CURVE {kind} Certificate, written by axisbridge keys",
-             "#   " + ("DO NOT GIVE THIS FILE TO ANYONE: it proves who you are." if secret else
-                      "Give this file to the other side (a server lists its clients' public keys)."),
-             "", "metadata", "curve", f'    public-key = "{public.decode("ascii")}"']
+    lines = [
+        f"#   ZeroMQ CURVE {kind} Certificate, written by axisbridge keys",
+        "#   "
+        + (
+            "DO NOT GIVE THIS FILE TO ANYONE: it proves who you are."
+            if secret
+            else "Give this file to the other side (a server lists its clients' public keys)."
+        ),
+        "",
+        "metadata",
+        "curve",
+        f'    public-key = "{public.decode("ascii")}"',
+    ]
     if secret is not None:
         lines.append(f'    secret-key = "{secret.decode("ascii")}"')
     return "\n".join(lines) + "\n"
@@ -191,8 +210,9 @@ def write_key_pair(directory: str | os.PathLike[str], name: str, overwrite: bool
     if not overwrite:
         for p in (public_path, secret_path):
             if p.exists():
-                raise FileExistsError(f"{p} exists (give --overwrite to replace the key pair; clients or servers holding "
-                                      "the old public key will be refused)")
+                raise FileExistsError(
+                    f"{p} exists (give --overwrite to replace the key pair; clients or servers holding the old public key will be refused)"
+                )
     public, secret = zmq.curve_keypair()
     _write_private(secret_path, _certificate("Secret", public, secret), 0o600, overwrite)
     _write_private(public_path, _certificate("Public", public), 0o644, overwrite)

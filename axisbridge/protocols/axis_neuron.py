@@ -210,8 +210,18 @@ def encode_bvh_binary(
     if count > 0xFFFF:
         raise ProtocolError(f"{count} BVH values do not fit the u16 DataCount")
     header = BVH_HEADER.pack(
-        BVH_TOKEN1, data_version, count, int(bool(with_disp)), int(bool(with_reference)), avatar_index,
-        _name_bytes(avatar_name), frame_index & 0xFFFFFFFF, 0, 0, 0, BVH_TOKEN2,
+        BVH_TOKEN1,
+        data_version,
+        count,
+        int(bool(with_disp)),
+        int(bool(with_reference)),
+        avatar_index,
+        _name_bytes(avatar_name),
+        frame_index & 0xFFFFFFFF,
+        0,
+        0,
+        0,
+        BVH_TOKEN2,
     )
     return header + body
 
@@ -226,8 +236,16 @@ def encode_calc_binary(
     """One calc binary packet: 64-byte header + float32 values (see :func:`calc_to_values`)."""
     body = _f32(values)
     header = CALC_HEADER.pack(
-        CALC_TOKEN1, data_version, len(body) // 4, avatar_index, _name_bytes(avatar_name),
-        frame_index & 0xFFFFFFFF, 0, 0, 0, CALC_TOKEN2,
+        CALC_TOKEN1,
+        data_version,
+        len(body) // 4,
+        avatar_index,
+        _name_bytes(avatar_name),
+        frame_index & 0xFFFFFFFF,
+        0,
+        0,
+        0,
+        CALC_TOKEN2,
     )
     return header + body
 
@@ -335,13 +353,15 @@ def values_to_calc(
         bones = CALC_BONES_21 if n == 21 else CALC_BONES_59
     k = 21 * CALC_VALUES_PER_BONE
     if has_contact:
-        contact = values[k:k + 2]
-        per_bone = np.concatenate([values[:k], values[k + 2:]])
+        contact = values[k : k + 2]
+        per_bone = np.concatenate([values[:k], values[k + 2 :]])
     else:
         contact = np.zeros(2)
         per_bone = values
     b = per_bone.reshape(1, n, CALC_VALUES_PER_BONE)
-    return CalcData(tuple(bones), b[..., 0:3], b[..., 3:6], b[..., 6:10], b[..., 10:13], b[..., 13:16], contact.reshape(1, 2), frame_time, name=name)
+    return CalcData(
+        tuple(bones), b[..., 0:3], b[..., 3:6], b[..., 6:10], b[..., 10:13], b[..., 13:16], contact.reshape(1, 2), frame_time, name=name
+    )
 
 
 # ------------------------------------------------------------------ decoders
@@ -390,8 +410,10 @@ class _Counting:
                 calc_layout(n, self.calc_bone_counts)
             if not np.isfinite(packet.values).all():
                 k = int(np.argmin(np.isfinite(packet.values)))
-                raise ProtocolError(f"{packet.kind} packet of avatar {packet.avatar_index} ({packet.avatar_name!r}): value "
-                                    f"{k} is {packet.values[k]!r}, not a finite number")
+                raise ProtocolError(
+                    f"{packet.kind} packet of avatar {packet.avatar_index} ({packet.avatar_name!r}): value "
+                    f"{k} is {packet.values[k]!r}, not a finite number"
+                )
         except ProtocolError as err:
             self._bad(str(err))
             return False
@@ -492,7 +514,7 @@ class StreamDecoder(_Counting):
                 # the rest of the packet is still to come, or the rest of a header that may start inside it
                 self._scanned = max(2, n - HEADER_SIZE + 1 - pos)
                 break
-            packet = decode_binary(memoryview(buf)[pos:pos + length])
+            packet = decode_binary(memoryview(buf)[pos : pos + length])
             pos += length
             if self._check(packet):
                 out.append(packet)
@@ -636,7 +658,9 @@ class StringStreamDecoder(_Counting):
             return found
         return self._packet(index, name, values, piece, tokens, prefixed)
 
-    def _packet(self, index: int, name: str, values: np.ndarray, piece: bytes | None, tokens: list[bytes], prefixed: bool) -> AxisPacket | None:
+    def _packet(
+        self, index: int, name: str, values: np.ndarray, piece: bytes | None, tokens: list[bytes], prefixed: bool
+    ) -> AxisPacket | None:
         """The packet of a parsed frame, if its value count fits the skeleton (else counted; ``piece`` given: resync first)."""
         disp = ref = False
         if self.kind == "bvh":
@@ -745,7 +769,7 @@ def _is_index(token: bytes) -> bool:
 def _digit_tail(token: bytes) -> bytes:
     """The ASCII digits ``token`` ends with (``b""`` if none)."""
     stripped = token.rstrip(b"0123456789")
-    return token[len(stripped):]
+    return token[len(stripped) :]
 
 
 def _is_float(token: bytes) -> bool:

@@ -104,8 +104,14 @@ def _crc32c_slicing(buf: bytes, crc: int = 0) -> int:
     for lo, hi in _WORDS.iter_unpack(buf[:n8]):
         lo ^= c
         c = (
-            t7[lo & 0xFF] ^ t6[(lo >> 8) & 0xFF] ^ t5[(lo >> 16) & 0xFF] ^ t4[lo >> 24]
-            ^ t3[hi & 0xFF] ^ t2[(hi >> 8) & 0xFF] ^ t1[(hi >> 16) & 0xFF] ^ t0[hi >> 24]
+            t7[lo & 0xFF]
+            ^ t6[(lo >> 8) & 0xFF]
+            ^ t5[(lo >> 16) & 0xFF]
+            ^ t4[lo >> 24]
+            ^ t3[hi & 0xFF]
+            ^ t2[(hi >> 8) & 0xFF]
+            ^ t1[(hi >> 16) & 0xFF]
+            ^ t0[hi >> 24]
         )
     for b in buf[n8:]:
         c = t0[(c ^ b) & 0xFF] ^ (c >> 8)

@@ -70,17 +70,32 @@ MAX_FRAME_BYTES = 512
 """Longest variable-length frame accepted before resynchronising (our bound)."""
 
 FRAME_TYPES: dict[int, str] = {
-    0x01: "call", 0x02: "ack", 0x03: "value", 0x04: "data",
-    0x07: "firmware", 0x09: "imu", 0x0A: "set",
+    0x01: "call",
+    0x02: "ack",
+    0x03: "value",
+    0x04: "data",
+    0x07: "firmware",
+    0x09: "imu",
+    0x0A: "set",
 }
 NODE_NAMES: dict[int, str] = {
     0x01: "waist",
-    0x02: "right thigh", 0x03: "right calf", 0x04: "right foot",
-    0x24: "left thigh", 0x25: "left calf", 0x26: "left foot",
-    0x48: "back", 0x5A: "head",
-    0x5C: "right upper arm", 0x5D: "right forearm", 0x5E: "right hand",
-    0x7F: "left upper arm", 0x80: "left forearm", 0x81: "left hand",
-    0xA0: "server", 0xC0: "hub",
+    0x02: "right thigh",
+    0x03: "right calf",
+    0x04: "right foot",
+    0x24: "left thigh",
+    0x25: "left calf",
+    0x26: "left foot",
+    0x48: "back",
+    0x5A: "head",
+    0x5C: "right upper arm",
+    0x5D: "right forearm",
+    0x5E: "right hand",
+    0x7F: "left upper arm",
+    0x80: "left forearm",
+    0x81: "left hand",
+    0xA0: "server",
+    0xC0: "hub",
 }
 DEFAULT_PAYLOAD_LENGTHS: Mapping[int, int] = {0x09: 31}
 
@@ -120,8 +135,15 @@ class HubFrame:
         return FRAME_TYPES.get(self.type, f"0x{self.type:02X}")
 
 
-def encode_hub_frame(type: int, transaction: int, source: int, destination: int, payload: bytes = b"",
-                     crc: int | None = None, crc_check: CrcCheck = default_crc8) -> bytes:
+def encode_hub_frame(
+    type: int,
+    transaction: int,
+    source: int,
+    destination: int,
+    payload: bytes = b"",
+    crc: int | None = None,
+    crc_check: CrcCheck = default_crc8,
+) -> bytes:
     """Build a vendor frame; the CRC byte is ``crc`` or ``crc_check(0xFD..payload)``."""
     for name, value in (("type", type), ("transaction", transaction), ("source", source), ("destination", destination)):
         if not 0 <= value <= 0xFF:
@@ -144,8 +166,13 @@ class HubFrameDecoder:
 
     COUNTERS = ("frames", "framing_errors", "crc_errors", "skipped_bytes")
 
-    def __init__(self, crc_check: CrcCheck | None = None, payload_lengths: Mapping[int, int] | None = None,
-                 max_frame_bytes: int = MAX_FRAME_BYTES, name: str = "hub stream") -> None:
+    def __init__(
+        self,
+        crc_check: CrcCheck | None = None,
+        payload_lengths: Mapping[int, int] | None = None,
+        max_frame_bytes: int = MAX_FRAME_BYTES,
+        name: str = "hub stream",
+    ) -> None:
         self.crc_check = crc_check
         self.payload_lengths = dict(DEFAULT_PAYLOAD_LENGTHS if payload_lengths is None else payload_lengths)
         self.max_frame_bytes = max_frame_bytes
@@ -197,11 +224,17 @@ class HubFrameDecoder:
                 if size - p < n:
                     break
                 if buf[p + n - 1] != END:
-                    self._fault(ProtocolError(f"{FRAME_TYPES.get(buf[p + 1], hex(buf[p + 1]))} frame of {n} bytes does not end in 0xFE (found 0x{buf[p + n - 1]:02X})", self._start), "framing_errors")
+                    self._fault(
+                        ProtocolError(
+                            f"{FRAME_TYPES.get(buf[p + 1], hex(buf[p + 1]))} frame of {n} bytes does not end in 0xFE (found 0x{buf[p + n - 1]:02X})",
+                            self._start,
+                        ),
+                        "framing_errors",
+                    )
                     self._skip(1)
                     p += 1
                     continue
-                if not self._emit(bytes(buf[p:p + n]), out):
+                if not self._emit(bytes(buf[p : p + n]), out):
                     self._skip(n)
                 else:
                     self._consume(n)
@@ -222,7 +255,7 @@ class HubFrameDecoder:
                 self._skip(1)
                 p += 1
                 continue
-            self._emit(bytes(buf[p:p + end]), out)
+            self._emit(bytes(buf[p : p + end]), out)
             self._consume(end)
             p += end
         del buf[:p]
@@ -323,7 +356,7 @@ class _Ends:
         if crc is not None and self.start_keys is None:  # a plain callable: try each candidate in turn
             while k < len(candidates) and candidates[k] < hi:
                 j = candidates[k]
-                if crc(self.buf[p:j - 1]) == self.buf[j - 1]:
+                if crc(self.buf[p : j - 1]) == self.buf[j - 1]:
                     return j + 1 - p
                 k += 1
         elif k < len(candidates) and candidates[k] < hi:
@@ -345,7 +378,7 @@ class _Ends:
             return True
         if self.start_keys is not None and self.end_keys is not None:
             return bool(self.end_keys[j - 1] == self.start_keys[p])
-        return crc(self.buf[p:j - 1]) == self.buf[j - 1]
+        return crc(self.buf[p : j - 1]) == self.buf[j - 1]
 
 
 def _split_sorted(keys: np.ndarray, values: np.ndarray) -> tuple[list[int], list[list[int]]]:

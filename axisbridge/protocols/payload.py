@@ -178,7 +178,9 @@ def encode_calc(frame: Frame, seq: int) -> bytes:
         raise ValueError(f"frame {frame.frame} of {frame.actor!r} has no calc data to encode")
     i = calc.X.shape[0] - 1
     arrays = [getattr(calc, key)[i].astype(_F32).tobytes() for key, _width in _CALC_ARRAYS]
-    return _body(frame.actor, seq, frame.frame, frame.t, frame.stamp_ns, _calc_fields(frame.epoch, len(calc.bones), arrays, calc.contact[i].tolist()))
+    return _body(
+        frame.actor, seq, frame.frame, frame.t, frame.stamp_ns, _calc_fields(frame.epoch, len(calc.bones), arrays, calc.contact[i].tolist())
+    )
 
 
 #: the calc body's arrays in payload order, with their widths
@@ -216,8 +218,15 @@ def encode_frames(frames: Sequence[Frame], seqs: Sequence[tuple[int, int]]) -> l
     contact = np.concatenate([c.contact for c in calcs]).tolist()  # type: ignore[union-attr]
     out = []
     for k, (frame, (seq_bvh, seq_calc)) in enumerate(zip(frames, seqs)):
-        bvh = _body(frame.actor, seq_bvh, frame.frame, frame.t, frame.stamp_ns, (("epoch", int(frame.epoch)), ("values", flat[k * width:(k + 1) * width])))
-        fields = _calc_fields(frame.epoch, bones, [blob[k * size:(k + 1) * size] for blob, size in blobs], contact[k])
+        bvh = _body(
+            frame.actor,
+            seq_bvh,
+            frame.frame,
+            frame.t,
+            frame.stamp_ns,
+            (("epoch", int(frame.epoch)), ("values", flat[k * width : (k + 1) * width])),
+        )
+        fields = _calc_fields(frame.epoch, bones, [blob[k * size : (k + 1) * size] for blob, size in blobs], contact[k])
         out.append((bvh, _body(frame.actor, seq_calc, frame.frame, frame.t, frame.stamp_ns, fields)))
     return out
 
@@ -272,6 +281,7 @@ def pub_ns_of(payload: bytes) -> int:
 # Every field of a payload from the wire may hold any msgpack type: the readers below check the type (and range)
 # of each field they use and raise ProtocolError naming the field, so that no decoded payload can make a caller
 # fail with TypeError / ValueError / OverflowError / AttributeError later.
+
 
 def _where(d: Mapping[str, Any], key: str) -> str:
     actor = d.get("actor")
@@ -377,7 +387,9 @@ def decode(payload: bytes) -> dict[str, Any]:
         elif not isinstance(off, list) or len(off) > MAX_JOINTS:
             raise ProtocolError(f"field 'offsets': expected a list of at most {MAX_JOINTS} [x, y, z], got {type(off).__name__}")
         else:
-            d["offsets"] = np.array([_floats(row, 3, f"field 'offsets' row {k}") for k, row in enumerate(off)], dtype=np.float64).reshape(-1, 3)
+            d["offsets"] = np.array([_floats(row, 3, f"field 'offsets' row {k}") for k, row in enumerate(off)], dtype=np.float64).reshape(
+                -1, 3
+            )
     return d
 
 
@@ -401,7 +413,12 @@ class SkeletonInfo:
     frame_time: float
 
     def same_as(self, other: SkeletonInfo | None) -> bool:
-        return other is not None and self.skeleton == other.skeleton and self.calc_bones == other.calc_bones and self.frame_time == other.frame_time
+        return (
+            other is not None
+            and self.skeleton == other.skeleton
+            and self.calc_bones == other.calc_bones
+            and self.frame_time == other.frame_time
+        )
 
 
 def skeleton_from_payload(d: Mapping[str, Any]) -> SkeletonInfo:
@@ -422,8 +439,10 @@ def skeleton_from_payload(d: Mapping[str, Any]) -> SkeletonInfo:
         if not isinstance(offsets, np.ndarray) or not np.isfinite(offsets).all():
             raise ProtocolError(f"{_where(d, 'offsets')}: expected finite [[x, y, z]] (cm)")
         channels = d["channels"]
-        if not isinstance(channels, list) or len(channels) != len(joints) or not all(
-            isinstance(c, list) and len(c) <= MAX_CHANNELS_PER_JOINT and all(type(n) is str for n in c) for c in channels
+        if (
+            not isinstance(channels, list)
+            or len(channels) != len(joints)
+            or not all(isinstance(c, list) and len(c) <= MAX_CHANNELS_PER_JOINT and all(type(n) is str for n in c) for c in channels)
         ):
             raise ProtocolError(f"{_where(d, 'channels')}: expected {len(joints)} lists of at most {MAX_CHANNELS_PER_JOINT} channel names")
         ends = d.get("end_sites") or {}
@@ -437,7 +456,9 @@ def skeleton_from_payload(d: Mapping[str, Any]) -> SkeletonInfo:
         calc_bones = _strings(d, "calc_bones", MAX_JOINTS) if d.get("calc_bones") is not None else ()
         frame_time = _number(d, "frame_time", 0.0) if d.get("frame_time") is not None else 0.0
         actor = d.get("actor", "")
-        skeleton = Skeleton(joints, tuple(parents), offsets, tuple(tuple(c) for c in channels), end_sites, actor if type(actor) is str else "")
+        skeleton = Skeleton(
+            joints, tuple(parents), offsets, tuple(tuple(c) for c in channels), end_sites, actor if type(actor) is str else ""
+        )
         return SkeletonInfo(skeleton, calc_bones, frame_time)
     except KeyError as err:
         raise ProtocolError(f"skeleton payload has no field {err.args[0]!r}") from None
@@ -466,7 +487,9 @@ def _calc_from_payload(d: Mapping[str, Any], info: SkeletonInfo) -> CalcData:
     elif n <= info.skeleton.n_joints:
         bones = tuple(f"bone{i + 1:02d}" for i in range(n))
     else:
-        raise ProtocolError(f"{_where(d, 'bones')}: {n} bones, but the skeleton has {len(info.calc_bones)} calc bones and {info.skeleton.n_joints} joints")
+        raise ProtocolError(
+            f"{_where(d, 'bones')}: {n} bones, but the skeleton has {len(info.calc_bones)} calc bones and {info.skeleton.n_joints} joints"
+        )
     raw = []
     for key, width in _CALC_ARRAYS:
         arr = d[key]

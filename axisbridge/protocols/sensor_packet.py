@@ -90,14 +90,22 @@ MAX_FRAME_BYTES = max_encoded_size(MAX_PAYLOAD_BYTES)
 
 MODULE_SEGMENTS: dict[int, str] = {
     0x01: "Hips",
-    0x02: "RightUpLeg", 0x03: "RightLeg", 0x04: "RightFoot",
-    0x24: "LeftUpLeg", 0x25: "LeftLeg", 0x26: "LeftFoot",
+    0x02: "RightUpLeg",
+    0x03: "RightLeg",
+    0x04: "RightFoot",
+    0x24: "LeftUpLeg",
+    0x25: "LeftLeg",
+    0x26: "LeftFoot",
     0x48: "Spine3",
     0x5A: "Head",
     0x5B: "RightShoulder",
-    0x5C: "RightArm", 0x5D: "RightForeArm", 0x5E: "RightHand",
+    0x5C: "RightArm",
+    0x5D: "RightForeArm",
+    0x5E: "RightHand",
     0x7E: "LeftShoulder",
-    0x7F: "LeftArm", 0x80: "LeftForeArm", 0x81: "LeftHand",
+    0x7F: "LeftArm",
+    0x80: "LeftForeArm",
+    0x81: "LeftHand",
 }
 """Module (node) id -> calc bone name. The ids are the vendor's (SPEC section 7)
 except the two shoulders, which SPEC does not list: 0x5B and 0x7E are our
@@ -211,8 +219,12 @@ def encode_payload(packet: SensorPacket) -> bytes:
     """
     if packet.version != VERSION:
         raise SensorPacketError(f"this encoder writes version {VERSION}, packet says {packet.version}")
-    checks = (("hub_id", packet.hub_id, 0xFFFF), ("sequence", packet.sequence, 0xFFFFFFFF),
-              ("timestamp_us", packet.timestamp_us, 0xFFFFFFFFFFFFFFFF), ("flags", packet.flags, 0xFF))
+    checks = (
+        ("hub_id", packet.hub_id, 0xFFFF),
+        ("sequence", packet.sequence, 0xFFFFFFFF),
+        ("timestamp_us", packet.timestamp_us, 0xFFFFFFFFFFFFFFFF),
+        ("flags", packet.flags, 0xFF),
+    )
     for name, value, top in checks:
         if not 0 <= int(value) <= top:
             raise SensorPacketError(f"{name} must be in 0..{top}, got {value}")
@@ -335,7 +347,9 @@ def _decode_records(body: bytes, count: int, offset: int) -> list[SensorRecord]:
         flags = body[pos + 1]
         st = _RECORD_STRUCTS.get(flags)
         if st is None:
-            raise SensorPacketError(f"record {k} (payload byte {pos + 1}): flags 0x{flags:02X} set bits unknown to version {VERSION}", offset)
+            raise SensorPacketError(
+                f"record {k} (payload byte {pos + 1}): flags 0x{flags:02X} set bits unknown to version {VERSION}", offset
+            )
         if pos + st.size > end:
             raise SensorPacketError(f"record {k} (payload byte {pos}): needs {st.size} bytes, {end - pos} left", offset)
         vals = st.unpack_from(body, pos)
@@ -493,7 +507,10 @@ class PacketDecoder:
     def _check_overflow(self) -> None:
         if len(self._buf) > self.max_frame_bytes:
             if not self._discarding:
-                self._fault(SensorFramingError(f"no frame delimiter within {self.max_frame_bytes} bytes; skipping to the next 0x00", self._start), "framing_errors")
+                self._fault(
+                    SensorFramingError(f"no frame delimiter within {self.max_frame_bytes} bytes; skipping to the next 0x00", self._start),
+                    "framing_errors",
+                )
             self.skipped_bytes += len(self._buf)
             self._start += len(self._buf)
             self._buf.clear()

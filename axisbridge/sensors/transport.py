@@ -291,7 +291,9 @@ class SerialTransport(_ThreadedTransport):
     (unplug / replug): the transport reconnects by itself.
     """
 
-    def __init__(self, device: str, baudrate: int = 921600, read_timeout: float = 0.05, max_backoff: float = 2.0, name: str | None = None) -> None:
+    def __init__(
+        self, device: str, baudrate: int = 921600, read_timeout: float = 0.05, max_backoff: float = 2.0, name: str | None = None
+    ) -> None:
         if not device:
             raise ConfigError("a serial device path is required (e.g. /dev/ttyACM0)", key="device")
         if baudrate <= 0:
@@ -312,15 +314,19 @@ class SerialTransport(_ThreadedTransport):
         except OSError:
             mode = None  # not there (yet): unplugged, or a URL handler such as socket://; pyserial says which
         if mode is not None and not stat.S_ISCHR(mode):
-            raise ConfigError(f"{self.device} is not a serial device (a {'folder' if stat.S_ISDIR(mode) else 'regular file'})", key="device")
+            raise ConfigError(
+                f"{self.device} is not a serial device (a {'folder' if stat.S_ISDIR(mode) else 'regular file'})", key="device"
+            )
         try:
             self._port = self._serial_mod.Serial(self.device, self.baudrate, timeout=self.read_timeout)
         except ValueError as err:  # pyserial's refusal of a setting (e.g. a baud rate the port cannot do)
             raise ConfigError(f"{self.device}: {err}", key="baudrate") from None
         except self._serial_mod.SerialException as err:
             if getattr(err, "errno", None) in (errno.EACCES, errno.EPERM):  # retrying will not help
-                raise ConfigError(f"{self.device}: permission denied (on Linux, add yourself to the group that owns it, "
-                                  "often dialout, and log in again)", key="device") from None
+                raise ConfigError(
+                    f"{self.device}: permission denied (on Linux, add yourself to the group that owns it, often dialout, and log in again)",
+                    key="device",
+                ) from None
             cause = err.__context__  # pyserial wraps termios' error without its errno
             if getattr(err, "errno", None) == errno.ENOTTY or (cause is not None and cause.args[:1] == (errno.ENOTTY,)):
                 raise ConfigError(f"{self.device} is not a serial device (a character device that is no terminal)", key="device") from None
@@ -355,8 +361,18 @@ class UsbTransport(_ThreadedTransport):
     ``backend`` is a pyusb backend (default: libusb, found by pyusb).
     """
 
-    def __init__(self, vid: int, pid: int, endpoint: int | None = None, interface: int = 0, read_size: int = 16384,
-                 timeout_ms: int = 100, backend: Any = None, max_backoff: float = 2.0, name: str | None = None) -> None:
+    def __init__(
+        self,
+        vid: int,
+        pid: int,
+        endpoint: int | None = None,
+        interface: int = 0,
+        read_size: int = 16384,
+        timeout_ms: int = 100,
+        backend: Any = None,
+        max_backoff: float = 2.0,
+        name: str | None = None,
+    ) -> None:
         for key, value in (("vid", vid), ("pid", pid)):
             if not 0 <= value <= 0xFFFF:
                 raise ConfigError(f"must be a 16-bit USB id, got {value}", key=key)
@@ -399,8 +415,10 @@ class UsbTransport(_ThreadedTransport):
             raise ConfigError(f"USB device {self.vid:04x}:{self.pid:04x} has no interface {self.interface}", key="interface")
 
         def is_bulk_in(ep: Any) -> bool:
-            return (util.endpoint_direction(ep.bEndpointAddress) == util.ENDPOINT_IN
-                    and util.endpoint_type(ep.bmAttributes) == util.ENDPOINT_TYPE_BULK)
+            return (
+                util.endpoint_direction(ep.bEndpointAddress) == util.ENDPOINT_IN
+                and util.endpoint_type(ep.bmAttributes) == util.ENDPOINT_TYPE_BULK
+            )
 
         if self.endpoint is None:
             ep = util.find_descriptor(intf, custom_match=is_bulk_in)
@@ -443,8 +461,9 @@ class UdpTransport(PacketTransport):
 
     datagram_mode = True
 
-    def __init__(self, host: str = "0.0.0.0", port: int = 7010, max_queued: int = 1024, name: str | None = None,
-                 allow: SenderAllowList | None = None) -> None:
+    def __init__(
+        self, host: str = "0.0.0.0", port: int = 7010, max_queued: int = 1024, name: str | None = None, allow: SenderAllowList | None = None
+    ) -> None:
         if not 0 <= port <= 0xFFFF:
             raise ConfigError(f"port must be 0..65535, got {port}", key="port")
         super().__init__(name or f"udp:{host}:{port}")

@@ -29,8 +29,14 @@ TARGETS = {"orientation_mean_deg": 3.0, "orientation_p95_deg": 8.0, "end_effecto
 """The sensor solver's accuracy targets (issue 4): at most these."""
 
 
-def pose_errors(skeleton: Skeleton, truth_motion: np.ndarray, frames: np.ndarray, globals_: np.ndarray,
-                positions: np.ndarray, truth_fk: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def pose_errors(
+    skeleton: Skeleton,
+    truth_motion: np.ndarray,
+    frames: np.ndarray,
+    globals_: np.ndarray,
+    positions: np.ndarray,
+    truth_fk: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Orientation errors (len(frames), 21) in degrees and end-effector errors (len(frames), 5) in cm.
 
     Args:
@@ -73,7 +79,8 @@ def score_take(solved: Take, frame_numbers: np.ndarray, truth: Take, start: int 
     if not solved.skeleton.same_layout(sk):
         raise SkeletonMismatchError(
             f"SOLVED's skeleton ({solved.skeleton.n_joints} joints, {solved.skeleton.n_channels} channels) is not TRUTH's "
-            f"({sk.n_joints} joints, {sk.n_channels} channels): compare takes of the same avatar")
+            f"({sk.n_joints} joints, {sk.n_channels} channels): compare takes of the same avatar"
+        )
     missing = [b for b in (*CALC_BONES_21, *END_EFFECTORS) if b not in sk.joints]
     if missing:
         raise SkeletonMismatchError(f"the skeleton has no {', '.join(missing)}: the measure needs the Axis body segments")

@@ -163,8 +163,14 @@ class SegmentPlan:
         parents = np.asarray(skeleton.parents)
         inh = np.array(inherit, dtype=np.intp)
         inherit_levels = tuple((inh[depth[inh] == k], parents[inh[depth[inh] == k]]) for k in sorted(set(depth[inh].tolist())))
-        return cls(np.array(sensor, dtype=np.intp), np.array(s_j, dtype=np.intp), np.array(s_a, dtype=np.intp),
-                   np.array(s_d, dtype=np.intp), np.array(s_f), inherit_levels)
+        return cls(
+            np.array(sensor, dtype=np.intp),
+            np.array(s_j, dtype=np.intp),
+            np.array(s_a, dtype=np.intp),
+            np.array(s_d, dtype=np.intp),
+            np.array(s_f),
+            inherit_levels,
+        )
 
     def globals_from_segments(self, segment_quats: np.ndarray, n_joints: int, root_quat: np.ndarray | None = None) -> np.ndarray:
         """(joints, 4) global rotations from the (modules, 4) segment orientations."""
@@ -245,7 +251,9 @@ class BodySolver:
         self._chain = chain_matrix(self.skeleton)
         feet = foot_joints(self.skeleton)
         if feet is None:
-            raise SkeletonMismatchError(f"skeleton {self.skeleton.name or 'unnamed'!r} has no LeftFoot / RightFoot: the hip cannot follow the feet")
+            raise SkeletonMismatchError(
+                f"skeleton {self.skeleton.name or 'unnamed'!r} has no LeftFoot / RightFoot: the hip cannot follow the feet"
+            )
         self.feet = feet
         names = (self.skeleton.joints[feet[0]], self.skeleton.joints[feet[1]])
         if not all(n in self.bones for n in names):
@@ -257,11 +265,17 @@ class BodySolver:
         self._calc_sensor = np.array([bone_pos[b] for b in self.bones], dtype=np.intp)
         self.use_mag = use_mag
         leg = [b in LEG_BONES for b in self.bones]
-        self.fusion = ModuleFusion(len(self.bones), self.frame_time, use_mag=use_mag,
-                                   tau_mag=np.where(leg, TAU_MAG_LEGS, TAU_MAG_BODY), mag_gate_deg=np.where(leg, MAG_GATE_DEG_LEGS, np.inf))
+        self.fusion = ModuleFusion(
+            len(self.bones),
+            self.frame_time,
+            use_mag=use_mag,
+            tau_mag=np.where(leg, TAU_MAG_LEGS, TAU_MAG_BODY),
+            mag_gate_deg=np.where(leg, MAG_GATE_DEG_LEGS, np.inf),
+        )
         rides_on = [self.bones.index(RIDES_ON[b]) if b in RIDES_ON else -1 for b in self.bones]
-        self.calibration = Calibration(len(self.bones), self.frame_time, calibrate_seconds, facing_deg, floor_modules=leg,
-                                       rides_on=rides_on)
+        self.calibration = Calibration(
+            len(self.bones), self.frame_time, calibrate_seconds, facing_deg, floor_modules=leg, rides_on=rides_on
+        )
         self.multi_pose = multi_pose
         self.sequence = PoseSequence(len(self.bones), self.frame_time, self.calibration.needed)
         self.accel_bias = np.zeros((len(self.bones), 3))
@@ -292,8 +306,15 @@ class BodySolver:
         self.epoch = 0
         """The solved stream's continuity counter (``Frame.epoch``): +1 at a clock reset, a gap not bridged, a new calibration."""
         self.counters: dict[str, int] = {
-            "packets": 0, "solved": 0, "calibrations": 0, "unknown_modules": 0, "missing_records": 0,
-            "bridged_periods": 0, "clock_resets": 0, "calibration_poses": 0, "silent_modules": 0,
+            "packets": 0,
+            "solved": 0,
+            "calibrations": 0,
+            "unknown_modules": 0,
+            "missing_records": 0,
+            "bridged_periods": 0,
+            "clock_resets": 0,
+            "calibration_poses": 0,
+            "silent_modules": 0,
         }
 
     # ------------------------------------------------------------------ state
@@ -314,9 +335,13 @@ class BodySolver:
         self.sequence.reset()
 
     def stats(self) -> dict[str, Any]:
-        out: dict[str, Any] = {"solver": self.state, **self.counters, "modules_seen": int(self._seen.sum()),
-                               "legs_heading_from_poses": int(self.calibration.heading_from_poses.sum()),
-                               "mag_disturbed": int(self.fusion.field_disturbed().sum())}
+        out: dict[str, Any] = {
+            "solver": self.state,
+            **self.counters,
+            "modules_seen": int(self._seen.sum()),
+            "legs_heading_from_poses": int(self.calibration.heading_from_poses.sum()),
+            "mag_disturbed": int(self.fusion.field_disturbed().sum()),
+        }
         return out
 
     # ------------------------------------------------------------------ input
@@ -347,8 +372,13 @@ class BodySolver:
         silent = self._absent >= self._silent_after
         for k in np.flatnonzero(silent & ~self._silent):
             self.counters["silent_modules"] += 1
-            log.warning("%s: module %d (%s) has sent nothing for %.0f s; its segment holds its last orientation", self.actor,
-                        self.module_ids[k], self.bones[k], SILENT_MODULE_WARN_S)
+            log.warning(
+                "%s: module %d (%s) has sent nothing for %.0f s; its segment holds its last orientation",
+                self.actor,
+                self.module_ids[k],
+                self.bones[k],
+                SILENT_MODULE_WARN_S,
+            )
         for k in np.flatnonzero(self._silent & (self._absent == 0)):
             log.warning("%s: module %d (%s) reports again", self.actor, self.module_ids[k], self.bones[k])
         self._silent = silent
@@ -362,9 +392,15 @@ class BodySolver:
             self._waiting += 1
             if self._waiting % self._warn_every == 0:  # every MISSING_MODULE_WARN_S, the first after as long
                 missing = ", ".join(f"{self.module_ids[k]} ({self.bones[k]})" for k in np.flatnonzero(~self._seen))
-                log.warning("%s: no frames yet: waiting for %d of the %d modules, which no packet has carried in %.0f s: %s "
-                            "(unplugged, a flat battery, or another module id?)", self.actor, int((~self._seen).sum()), len(self.bones),
-                            self._waiting * self.frame_time, missing)
+                log.warning(
+                    "%s: no frames yet: waiting for %d of the %d modules, which no packet has carried in %.0f s: %s "
+                    "(unplugged, a flat battery, or another module id?)",
+                    self.actor,
+                    int((~self._seen).sum()),
+                    len(self.bones),
+                    self._waiting * self.frame_time,
+                    missing,
+                )
             return None
         repeats = 1
         periods = 1  # sample periods since the last packet (the stance tracker's dt)
@@ -443,11 +479,17 @@ class BodySolver:
         self.accel_bias = bias
         self.counters["calibration_poses"] = len(seq.poses)
         turned = int(cal.heading_from_poses.sum())
-        log.info("%s: calibration refined with %d further pose(s); accelerometer bias up to %.0f mg; facing from %s%s", self.actor,
-                 len(seq.poses), 1e3 * float(np.abs(bias).max()),
-                 f"{cal.facing_from_poses} rotation axes" if cal.facing_from_poses else "the modules' mean",
-                 f"; {turned} leg module(s)' magnetic heading set from the poses (up to "
-                 f"{np.degrees(np.abs(cal.heading_turn).max()):.1f} deg off at the calibration spot)" if turned else "")
+        log.info(
+            "%s: calibration refined with %d further pose(s); accelerometer bias up to %.0f mg; facing from %s%s",
+            self.actor,
+            len(seq.poses),
+            1e3 * float(np.abs(bias).max()),
+            f"{cal.facing_from_poses} rotation axes" if cal.facing_from_poses else "the modules' mean",
+            f"; {turned} leg module(s)' magnetic heading set from the poses (up to "
+            f"{np.degrees(np.abs(cal.heading_turn).max()):.1f} deg off at the calibration spot)"
+            if turned
+            else "",
+        )
         return self.fusion.quats()
 
     def _compensation(self, module_pos_cm: np.ndarray, module_quats: np.ndarray) -> None:
@@ -520,8 +562,9 @@ class BodySolver:
         speeds = np.zeros(4) if self._prev_points is None else np.linalg.norm(points - self._prev_points, axis=-1) / dt
         contact = feet_contact(contact_cm[None, :, 1], speeds[None], self.stance.floor_cm)
         self._prev_X, self._prev_Q, self._prev_points = X, Q, points
-        return CalcData(self.calc_bones, X[None], V[None], Q[None], A[None], W[None], contact, self.frame_time, [],
-                        self.actor, self._origin)
+        return CalcData(
+            self.calc_bones, X[None], V[None], Q[None], A[None], W[None], contact, self.frame_time, [], self.actor, self._origin
+        )
 
     def push(self, packet: SensorPacket, stamp_ns: int | None = None) -> Frame | None:
         """One packet in; a hub :class:`Frame` (values and calc filled) once calibrated, else None.
@@ -534,8 +577,15 @@ class BodySolver:
         pose = self.solve(packet)
         if pose is None:
             return None
-        raw: dict[str, object] = {"sensors": {"modules": self.module_ids.tolist(), "accel": self._accel.copy(), "gyro": self._gyro.copy(),
-                           "stance": pose.stance, "hub_id": packet.hub_id}}
+        raw: dict[str, object] = {
+            "sensors": {
+                "modules": self.module_ids.tolist(),
+                "accel": self._accel.copy(),
+                "gyro": self._gyro.copy(),
+                "stance": pose.stance,
+                "hub_id": packet.hub_id,
+            }
+        }
         return Frame(self.actor, self.skeleton, pose.sequence, pose.t, stamp, pose.values, pose.calc, raw, self.frame_time, self.epoch)
 
 

@@ -67,8 +67,15 @@ from axisbridge.kinematics.rotations import (
     wrap_angle,
 )
 
-__all__ = ["StillnessDetector", "Calibration", "twist_about_y", "twist_angle", "yaw_quat", "facing_from_pose_rotations",
-           "pose_axis_offsets"]
+__all__ = [
+    "StillnessDetector",
+    "Calibration",
+    "twist_about_y",
+    "twist_angle",
+    "yaw_quat",
+    "facing_from_pose_rotations",
+    "pose_axis_offsets",
+]
 
 
 def yaw_quat(angle_rad: np.ndarray | float) -> np.ndarray:
@@ -122,9 +129,15 @@ MOUNT_YAW_WINDOW_DEG = 25.0
 mounting misaligned up to 15 deg about any axis turns it by less; 45 deg would confuse the two."""
 
 
-def facing_from_pose_rotations(q_tpose: np.ndarray, pose_rotations: Sequence[np.ndarray], prior_rad: float,
-                               min_angle_deg: float = 10.0, max_tilt_deg: float = 30.0, window_deg: float = 10.0,
-                               min_axes: int = 3) -> tuple[float, int, float] | None:
+def facing_from_pose_rotations(
+    q_tpose: np.ndarray,
+    pose_rotations: Sequence[np.ndarray],
+    prior_rad: float,
+    min_angle_deg: float = 10.0,
+    max_tilt_deg: float = 30.0,
+    window_deg: float = 10.0,
+    min_axes: int = 3,
+) -> tuple[float, int, float] | None:
     """The direction the subject faced in the T-pose, from how the segments turned into the further poses.
 
     Functional calibration: the calibration poses turn segments about the body's own axes (the
@@ -157,8 +170,14 @@ def facing_from_pose_rotations(q_tpose: np.ndarray, pose_rotations: Sequence[np.
     return float(prior_rad + centre), len(d), spread / np.sqrt(len(d))
 
 
-def pose_axis_offsets(q_tpose: np.ndarray, pose_rotations: Sequence[np.ndarray], prior_rad: float, min_angle_deg: float = 10.0,
-                      max_tilt_deg: float = 30.0, window_deg: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
+def pose_axis_offsets(
+    q_tpose: np.ndarray,
+    pose_rotations: Sequence[np.ndarray],
+    prior_rad: float,
+    min_angle_deg: float = 10.0,
+    max_tilt_deg: float = 30.0,
+    window_deg: float = 10.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """The usable rotation axes of :func:`facing_from_pose_rotations` (same arguments), one value per axis.
 
     Returns:
@@ -259,9 +278,15 @@ class Calibration:
             (the shoulders on the back: :meth:`_yaw_on_segments`).
     """
 
-    def __init__(self, n_modules: int, frame_time: float, calibrate_seconds: float = 2.0, facing_deg: float = 0.0,
-                 floor_modules: Sequence[bool] | np.ndarray | None = None,
-                 rides_on: Sequence[int] | np.ndarray | None = None) -> None:
+    def __init__(
+        self,
+        n_modules: int,
+        frame_time: float,
+        calibrate_seconds: float = 2.0,
+        facing_deg: float = 0.0,
+        floor_modules: Sequence[bool] | np.ndarray | None = None,
+        rides_on: Sequence[int] | np.ndarray | None = None,
+    ) -> None:
         if not calibrate_seconds > 0:
             raise ValueError(f"calibrate_seconds must be positive, got {calibrate_seconds!r}")
         self.n_modules = n_modules
@@ -326,8 +351,7 @@ class Calibration:
             self.detector.reset()
         return False
 
-    def calibrate(self, q_fused: np.ndarray, nine_d: np.ndarray | None = None,
-                  pose_rotations: Sequence[np.ndarray] | None = None) -> None:
+    def calibrate(self, q_fused: np.ndarray, nine_d: np.ndarray | None = None, pose_rotations: Sequence[np.ndarray] | None = None) -> None:
         """Compute every module's heading and mounting from the fused orientations (modules, 4) in the T-pose.
 
         ``nine_d`` marks the modules fused with their magnetometer: their headings share one
@@ -394,8 +418,13 @@ class Calibration:
         self.count += 1
 
     @staticmethod
-    def _yaw_on_segments(no_yaw_world: np.ndarray, modules: np.ndarray, pose_rotations: Sequence[np.ndarray] | None,
-                         facing_rad: float, rides_on: np.ndarray | None = None) -> SegmentYaws:
+    def _yaw_on_segments(
+        no_yaw_world: np.ndarray,
+        modules: np.ndarray,
+        pose_rotations: Sequence[np.ndarray] | None,
+        facing_rad: float,
+        rides_on: np.ndarray | None = None,
+    ) -> SegmentYaws:
         """Each selected module's yaw on its segment from its own rotation axes into the poses.
 
         The yaw ``psi`` is unobserved in the T-pose (6D: attributed to the heading), but the module's own rotation
@@ -416,7 +445,7 @@ class Calibration:
             return out
 
         def axes(k: int | np.integer, poses: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-            return pose_axis_offsets(no_yaw_world[k:k + 1], [r[k:k + 1] for r in poses], facing_rad, window_deg=MOUNT_YAW_WINDOW_DEG)
+            return pose_axis_offsets(no_yaw_world[k : k + 1], [r[k : k + 1] for r in poses], facing_rad, window_deg=MOUNT_YAW_WINDOW_DEG)
 
         for k in np.flatnonzero(modules):
             d, lateral = axes(k, pose_rotations)
@@ -531,8 +560,16 @@ class PoseSequence:
     ends and ``'pose'`` when a pose can be used (the body solver then re-estimates).
     """
 
-    def __init__(self, n_modules: int, frame_time: float, tpose_samples: int, pose_seconds: float = 1.0,
-                 window_seconds: float = 8.0, max_seconds: float = 40.0, max_poses: int = 8) -> None:
+    def __init__(
+        self,
+        n_modules: int,
+        frame_time: float,
+        tpose_samples: int,
+        pose_seconds: float = 1.0,
+        window_seconds: float = 8.0,
+        max_seconds: float = 40.0,
+        max_poses: int = 8,
+    ) -> None:
         self.n = n_modules
         self.dt = frame_time
         self.tpose_samples = tpose_samples
@@ -611,8 +648,11 @@ class PoseSequence:
         elif self._pose_run is not None:
             self._pose_run = None
             event = "pose"  # the pose ended: use all of it
-        if event is None and (self.count - self._last_end > self.window_samples
-                              or self.count - self._t_end > self.max_samples or len(self.poses) > self.max_poses):
+        if event is None and (
+            self.count - self._last_end > self.window_samples
+            or self.count - self._t_end > self.max_samples
+            or len(self.poses) > self.max_poses
+        ):
             self.finish()  # no further pose in time, or the sequence is long enough: free the buffer
         return event
 
@@ -688,8 +728,7 @@ class PoseSequence:
         end = self.t_run[1]
         start = max(self.t_run[0], end - max(1, int(round(gravity_seconds / self.dt))) + 1)
         ref = self._mean(self.accel, (start, end), skip=0) - bias
-        return [quat_mul(quat_between(quat_rotate(q, self._mean(self.accel, run) - bias), ref), q)
-                for q, run in zip(rotations, self.poses)]
+        return [quat_mul(quat_between(quat_rotate(q, self._mean(self.accel, run) - bias), ref), q) for q, run in zip(rotations, self.poses)]
 
     def accel_bias(self) -> np.ndarray:
         """(modules, 3) bias estimate from the T-pose and the poses recorded so far."""
@@ -708,8 +747,11 @@ class PoseSequence:
         means = [self._mean(data, windows[0], skip=0)] + [self._mean(data, run) for run in self.poses]
         rots = [np.tile([1.0, 0.0, 0.0, 0.0], (self.n, 1))] + [self._mean_rot(run) for run in self.poses]
         centre = [0.5 * (a + b) * self.dt for a, b in windows]
-        return [(means[i], means[j], quat_mul(quat_conj(rots[i]), rots[j]), min(1.0, 3.0 / (centre[j] - centre[i])) ** 2)
-                for i in range(len(windows)) for j in range(i + 1, len(windows))]
+        return [
+            (means[i], means[j], quat_mul(quat_conj(rots[i]), rots[j]), min(1.0, 3.0 / (centre[j] - centre[i])) ** 2)
+            for i in range(len(windows))
+            for j in range(i + 1, len(windows))
+        ]
 
     def mag_offset(self) -> np.ndarray | None:
         """(modules, 3) residual hard-iron offset (uT) from the same poses (the earth field is one vector too), or None.

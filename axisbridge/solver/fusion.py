@@ -96,6 +96,7 @@ def _per_module(name: str, value: float | Sequence[float] | np.ndarray, n_module
         raise ValueError(f"{name}: one value or {n_modules} (one per module), got shape {arr.shape}")
     return np.broadcast_to(arr.reshape(-1), (n_modules,)).copy()
 
+
 EARTH_TO_BVH = matrix_to_quat(np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]))
 """Rotation re-expressing VQF's z-up earth frame (E-N-U in 9D) in global BVH axes: x_E -> Z, y_E -> X, z_E -> Y."""
 
@@ -121,8 +122,14 @@ def _accept_reference(f: Any) -> None:
     norm, dip = (float(x) for x in state["magNormDip"])
     if not (norm > 0.0 and np.isfinite(dip)):
         return
-    state.update(magRefNorm=norm, magRefDip=dip, magDistDetected=False, magRejectT=0.0,
-                 magUndisturbedT=float(f.params["magMinUndisturbedTime"]), kMagInit=0.0)
+    state.update(
+        magRefNorm=norm,
+        magRefDip=dip,
+        magDistDetected=False,
+        magRejectT=0.0,
+        magUndisturbedT=float(f.params["magMinUndisturbedTime"]),
+        kMagInit=0.0,
+    )
     f.state = state
 
 
@@ -144,9 +151,15 @@ class ModuleFusion:
             default) fuses every sample. See the module docstring.
     """
 
-    def __init__(self, n_modules: int, frame_time: float, tau_acc_settle: float = 0.3, use_mag: bool = False,
-                 tau_mag: float | Sequence[float] | np.ndarray = TAU_MAG,
-                 mag_gate_deg: float | Sequence[float] | np.ndarray = np.inf) -> None:
+    def __init__(
+        self,
+        n_modules: int,
+        frame_time: float,
+        tau_acc_settle: float = 0.3,
+        use_mag: bool = False,
+        tau_mag: float | Sequence[float] | np.ndarray = TAU_MAG,
+        mag_gate_deg: float | Sequence[float] | np.ndarray = np.inf,
+    ) -> None:
         from vqf import VQF
 
         if not (np.isfinite(frame_time) and frame_time > 0):
@@ -227,8 +240,9 @@ class ModuleFusion:
         self.mag_fused[:] = 0
         self.samples = 0
 
-    def update(self, gyro: np.ndarray, accel_g: np.ndarray, mag: np.ndarray | None = None,
-               present: Sequence[bool] | np.ndarray | None = None) -> np.ndarray:
+    def update(
+        self, gyro: np.ndarray, accel_g: np.ndarray, mag: np.ndarray | None = None, present: Sequence[bool] | np.ndarray | None = None
+    ) -> np.ndarray:
         """Fuse one sample of every module; return (modules, 4) orientations in BVH axes.
 
         Args:

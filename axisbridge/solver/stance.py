@@ -73,8 +73,16 @@ class StanceTracker:
         tau_s: time constant of the held hip velocity towards the pinned point's (s).
     """
 
-    def __init__(self, skeleton: Skeleton, feet: tuple[int, int], switch_cm_s: float = 2.0, floor_cm: float = 0.0,
-                 gate_cm: float = 3.0, height_cm_s: float = 2.0, tau_s: float = 0.25) -> None:
+    def __init__(
+        self,
+        skeleton: Skeleton,
+        feet: tuple[int, int],
+        switch_cm_s: float = 2.0,
+        floor_cm: float = 0.0,
+        gate_cm: float = 3.0,
+        height_cm_s: float = 2.0,
+        tau_s: float = 0.25,
+    ) -> None:
         if not tau_s > 0:
             raise ValueError(f"tau_s must be a positive number of seconds, got {tau_s!r}")
         self.joints, self.offsets = contact_points(skeleton, feet)

@@ -92,7 +92,9 @@ class OscSink(Sink):
         "host": Option(str, None, "receiver host (default 127.0.0.1 when no targets are given)"),
         "port": Option(int, None, f"receiver UDP port (default {VMC_PORT})", minimum=1),
         "targets": Option(list, [], "more receivers, each HOST:PORT"),
-        "profile": Option(str, "vmc", "vmc (humanoid bones for VSeeFace, EVMC4U, ...) or native (global joint poses)", choices=("vmc", "native")),
+        "profile": Option(
+            str, "vmc", "vmc (humanoid bones for VSeeFace, EVMC4U, ...) or native (global joint poses)", choices=("vmc", "native")
+        ),
         "max_datagram": Option(int, DEFAULT_MAX_DATAGRAM, "largest UDP datagram in bytes; bundles are split to fit", minimum=_MIN_DATAGRAM),
         "actor": Option(str, "", "VMC only: the actor to send (default: the first actor seen)"),
         "upper_chest": Option(bool, True, "VMC only: send UpperChest (else the top spine joint is folded into Chest)"),
@@ -163,7 +165,9 @@ class OscSink(Sink):
             try:
                 infos = await loop.getaddrinfo(host, port, type=socket.SOCK_DGRAM, proto=socket.IPPROTO_UDP)
             except OSError as err:
-                raise ConfigError(f"cannot resolve OSC target {host}:{port}: {err}", key="targets" if len(self.destinations) > 1 else "host") from None
+                raise ConfigError(
+                    f"cannot resolve OSC target {host}:{port}: {err}", key="targets" if len(self.destinations) > 1 else "host"
+                ) from None
             family, _type, _proto, _canon, sockaddr = infos[0]
             sock = by_family.get(family)
             if sock is None:
@@ -226,7 +230,9 @@ class OscSink(Sink):
     def _skip(self, frame: Frame, reason: str) -> None:
         self.counters["skipped_frames"] += 1
         level = logging.WARNING if self.counters["skipped_frames"] == 1 else logging.DEBUG
-        log.log(level, "osc sink: skipped frame %d of %r (%d so far): %s", frame.frame, frame.actor, self.counters["skipped_frames"], reason)
+        log.log(
+            level, "osc sink: skipped frame %d of %r (%d so far): %s", frame.frame, frame.actor, self.counters["skipped_frames"], reason
+        )
 
     def send(self, datagrams: list[bytes]) -> None:
         """Send ``datagrams`` to every target; failures are counted and logged, not raised."""

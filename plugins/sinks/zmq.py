@@ -62,19 +62,24 @@ class ZmqSink(Sink):
     """Publish every message on a bound PUB socket."""
 
     OPTIONS: ClassVar[dict[str, Option]] = {
-        "host": Option(str, "127.0.0.1", "interface to bind (\"*\" or 0.0.0.0 for all)"),
+        "host": Option(str, "127.0.0.1", 'interface to bind ("*" or 0.0.0.0 for all)'),
         "port": Option(int, DEFAULT_PORT, "TCP port to bind (0 picks a free port)", minimum=0),
         "hwm": Option(int, 256, "messages queued per subscriber before that subscriber's frames drop", minimum=1),
         "topics": Option(list, [], "topic kinds to send (skeleton, bvh, calc, status); empty sends all"),
         "linger": Option(int, 200, "milliseconds stop() waits for messages still queued to go out", minimum=0),
-        "curve_secret": Option(str, "", "CURVE: the server's secret key file (NAME.key_secret of 'axisbridge keys NAME'); "
-                               "empty: no CURVE"),
+        "curve_secret": Option(str, "", "CURVE: the server's secret key file (NAME.key_secret of 'axisbridge keys NAME'); empty: no CURVE"),
         "curve_clients": Option(list, [], "CURVE: the subscribers admitted: their public key files, or folders of *.key files"),
     }
 
     def __init__(
-        self, host: str = "127.0.0.1", port: int = DEFAULT_PORT, hwm: int = 256, topics: list[str] | None = None, linger: int = 200,
-        curve_secret: str = "", curve_clients: list[str] | None = None,
+        self,
+        host: str = "127.0.0.1",
+        port: int = DEFAULT_PORT,
+        hwm: int = 256,
+        topics: list[str] | None = None,
+        linger: int = 200,
+        curve_secret: str = "",
+        curve_clients: list[str] | None = None,
     ) -> None:
         if not 0 <= port <= 65535:
             raise ConfigError(f"port must be 0..65535, got {port}", key="port")
@@ -95,8 +100,7 @@ class ZmqSink(Sink):
         if curve_secret:
             self.curve = read_key_pair(curve_secret, "curve_secret")
             if not curve_clients:
-                raise ConfigError("required with curve_secret: the subscribers' public key files or a folder of them",
-                                  key="curve_clients")
+                raise ConfigError("required with curve_secret: the subscribers' public key files or a folder of them", key="curve_clients")
             self.clients = ClientKeys(read_client_keys(curve_clients, "curve_clients"))
         self._auth: Any = None
         self.rejected = 0
@@ -137,8 +141,13 @@ class ZmqSink(Sink):
             sock.curve_publickey, sock.curve_secretkey = self.curve
             sock.curve_server = True
         # attached before the bind, so it sees the first subscriber's connection too
-        monitor = sock.get_monitor_socket(zmq.EVENT_ACCEPTED | zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
-                                          | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
+        monitor = sock.get_monitor_socket(
+            zmq.EVENT_ACCEPTED
+            | zmq.EVENT_DISCONNECTED
+            | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+            | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
+            | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
+        )
         try:
             if self.port == 0:
                 self.port = sock.bind_to_random_port(f"tcp://{self.host}")
@@ -154,7 +163,11 @@ class ZmqSink(Sink):
             self._ctx = None
             in_use = err.errno in (zmq.EADDRINUSE, errno.EACCES)  # taken, or below 1024 without the right
             reason = str(err.strerror).split(" (addr=")[0]  # pyzmq appends the endpoint, which the message names already
-            why = f"{reason} (another program has that port, or it needs privileges?)" if in_use else f"{reason} (check the host, {self.host!r})"
+            why = (
+                f"{reason} (another program has that port, or it needs privileges?)"
+                if in_use
+                else f"{reason} (check the host, {self.host!r})"
+            )
             raise ConfigError(f"cannot bind {self.endpoint}: {why}", key="port" if in_use else "host") from None
         self._sock = sock
         # sends go through a plain (synchronous) shadow of the same socket: a PUB

@@ -103,15 +103,21 @@ def _common_options(transport: str) -> dict[str, Option]:
     where = "host to connect to" if transport == "tcp" else "address to listen on (0.0.0.0 for all interfaces)"
     return {
         "host": Option(str, "127.0.0.1", where),
-        "port": Option(int, 0, f"port; 0 picks Axis Neuron's default ({transport.upper()} "
-                       f"{DEFAULT_PORTS[(transport, 'bvh')]} BVH, {DEFAULT_PORTS[(transport, 'calc')]} calc)", minimum=0),
+        "port": Option(
+            int,
+            0,
+            f"port; 0 picks Axis Neuron's default ({transport.upper()} "
+            f"{DEFAULT_PORTS[(transport, 'bvh')]} BVH, {DEFAULT_PORTS[(transport, 'calc')]} calc)",
+            minimum=0,
+        ),
         "format": Option(str, "binary", "Axis Neuron's broadcast format", choices=("binary", "string")),
         "data": Option(str, "bvh", "which stream: BVH motion or calculation data", choices=("bvh", "calc")),
         "skeleton": Option(str, "", "the avatar's BVH file (offsets and channel layout); empty: the Axis Neuron template"),
         "actor": Option(str, "", "actor name for avatar 0 (avatar k > 0 becomes NAME_k); empty: the avatar names"),
         "frame_time": Option(float, 0.0, "seconds per frame (e.g. 1/120); 0: measured from the first second of arrivals", minimum=0.0),
-        "max_avatars": Option(int, 32, "distinct avatars taken from the stream; packets of further ones are dropped and counted",
-                              minimum=1, maximum=4096),
+        "max_avatars": Option(
+            int, 32, "distinct avatars taken from the stream; packets of further ones are dropped and counted", minimum=1, maximum=4096
+        ),
     }
 
 
@@ -214,8 +220,11 @@ class _AxisSource(Source):
             if len(self._actors) >= self.max_avatars:
                 self.count("refused_avatars")
                 if self.counters["refused_avatars"] == 1:
-                    log.warning("%s: more than %d avatars in the stream; packets of further ones are dropped (max_avatars)",
-                                self.name, self.max_avatars)
+                    log.warning(
+                        "%s: more than %d avatars in the stream; packets of further ones are dropped (max_avatars)",
+                        self.name,
+                        self.max_avatars,
+                    )
                 return None
             self._actors.add(actor)
         if packet.frame_index is None:
@@ -289,13 +298,21 @@ class _AxisSource(Source):
         if hz is not None:
             rate, snapped = snap_rate(hz)
             self.arrival_hz = hz
-            log.warning("%s: no frame_time given; frames arrive at %.2f Hz: frame_time 1/%s s (%s; frame_time= sets it)", self.name, hz,
-                        f"{rate:g}" if snapped else f"{rate:.2f}", "the nearest common rate" if snapped else "as measured")
+            log.warning(
+                "%s: no frame_time given; frames arrive at %.2f Hz: frame_time 1/%s s (%s; frame_time= sets it)",
+                self.name,
+                hz,
+                f"{rate:g}" if snapped else f"{rate:.2f}",
+                "the nearest common rate" if snapped else "as measured",
+            )
         elif (stamp_ns - self._held_since) * 1e-9 >= RATE_GIVE_UP_S:
             rate = 1.0 / DEFAULT_FRAME_TIME
             self.count("rate_unmeasured")
-            log.warning("%s: no frame_time given and the rate cannot be measured (the frame numbers do not advance); "
-                        "frame_time 1/60 s assumed: set frame_time= in the source", self.name)
+            log.warning(
+                "%s: no frame_time given and the rate cannot be measured (the frame numbers do not advance); "
+                "frame_time 1/60 s assumed: set frame_time= in the source",
+                self.name,
+            )
         else:
             return []
         self.frame_time = ft = 1.0 / rate
@@ -329,9 +346,17 @@ class _AxisSource(Source):
         ratio = self.arrival_hz * ft
         if not 0.8 < ratio < 1.25:
             nearest, _snapped = snap_rate(self.arrival_hz)
-            log.warning("%s: frames arrive at about %.0f Hz but frame_time is 1/%.0f s (frame_time option): t runs %.2fx real time, "
-                        "the V and A computed from it %.2fx and %.2fx; set frame_time=1/%g in the source, or leave it out to measure it",
-                        self.name, self.arrival_hz, 1.0 / ft, ratio, 1.0 / ratio, 1.0 / ratio**2, round(nearest))
+            log.warning(
+                "%s: frames arrive at about %.0f Hz but frame_time is 1/%.0f s (frame_time option): t runs %.2fx real time, "
+                "the V and A computed from it %.2fx and %.2fx; set frame_time=1/%g in the source, or leave it out to measure it",
+                self.name,
+                self.arrival_hz,
+                1.0 / ft,
+                ratio,
+                1.0 / ratio,
+                1.0 / ratio**2,
+                round(nearest),
+            )
             self.count("frame_time_mismatch")
 
     def new_epoch(self) -> None:
@@ -377,12 +402,12 @@ class AxisTcpSource(_AxisSource):
         "reconnect_min": Option(float, 0.1, "first reconnect delay, seconds (doubles per failure)", minimum=0.001),
         "reconnect_max": Option(float, 5.0, "longest reconnect delay, seconds", minimum=0.001),
         "connect_timeout": Option(float, 3.0, "seconds to wait for a TCP connection", minimum=0.01),
-        "idle": Option(float, 3.0, "seconds without a frame after which the connection is stalled and reconnected; 0: never",
-                       minimum=0.0),
+        "idle": Option(float, 3.0, "seconds without a frame after which the connection is stalled and reconnected; 0: never", minimum=0.0),
     }
 
-    def __init__(self, reconnect_min: float = 0.1, reconnect_max: float = 5.0, connect_timeout: float = 3.0, idle: float = 3.0,
-                 **options: Any) -> None:
+    def __init__(
+        self, reconnect_min: float = 0.1, reconnect_max: float = 5.0, connect_timeout: float = 3.0, idle: float = 3.0, **options: Any
+    ) -> None:
         super().__init__(**options)
         if reconnect_max < reconnect_min:
             raise ConfigError(f"must be at least reconnect_min ({reconnect_min}), got {reconnect_max}", key="reconnect_max")

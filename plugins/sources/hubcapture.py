@@ -64,8 +64,9 @@ class HubRawWriter:
     def __init__(self, path: str | Path, chunk_size: int = 64 * 1024, overwrite: bool = True) -> None:
         self.path = Path(path)
         try:
-            self._writer = RecordingWriter(self.path, flush_interval=math.inf, chunk_size=chunk_size, overwrite=overwrite,
-                                           library="axisbridge hub capture")
+            self._writer = RecordingWriter(
+                self.path, flush_interval=math.inf, chunk_size=chunk_size, overwrite=overwrite, library="axisbridge hub capture"
+            )
         except RecordingError as err:
             raise ConfigError(f"cannot write {self.path}: {err.message}", key="out") from None
         self._writer.channel(RAW_TOPIC)
@@ -75,11 +76,21 @@ class HubRawWriter:
         return self._writer.messages
 
     def write(self, frame: HubFrame, stamp_ns: int) -> None:
-        body = msgpack.packb({
-            "v": 1, "seq": self._writer.messages, "type": frame.type, "transaction": frame.transaction,
-            "source": frame.source, "destination": frame.destination, "payload": frame.payload,
-            "crc": frame.crc, "crc_ok": frame.crc_ok, "stamp_ns": stamp_ns,
-        }, use_bin_type=True)
+        body = msgpack.packb(
+            {
+                "v": 1,
+                "seq": self._writer.messages,
+                "type": frame.type,
+                "transaction": frame.transaction,
+                "source": frame.source,
+                "destination": frame.destination,
+                "payload": frame.payload,
+                "crc": frame.crc,
+                "crc_ok": frame.crc_ok,
+                "stamp_ns": stamp_ns,
+            },
+            use_bin_type=True,
+        )
         self._writer.write_payload(RAW_TOPIC, body, stamp_ns, stamp_ns)
 
     def close(self) -> None:
@@ -187,9 +198,9 @@ class _HubCaptureSource(Source):
 
 
 _CAPTURE_OPTIONS: dict[str, Option] = {
-        "out": Option(str, "", "MCAP file to record the raw frames to (empty: count only)"),
-        "crc8": Option(str, "", "enforce this CRC-8 polynomial, e.g. 0x07 (default: record the CRC byte, do not check)"),
-        "overwrite": Option(bool, False, "replace out if it exists (default: refuse to start)"),
+    "out": Option(str, "", "MCAP file to record the raw frames to (empty: count only)"),
+    "crc8": Option(str, "", "enforce this CRC-8 polynomial, e.g. 0x07 (default: record the CRC byte, do not check)"),
+    "overwrite": Option(bool, False, "replace out if it exists (default: refuse to start)"),
 }
 
 
@@ -204,8 +215,15 @@ class HubUdpCaptureSource(_HubCaptureSource):
     }
     _datagrams = True
 
-    def __init__(self, host: str = "0.0.0.0", port: int = 7009, out: str = "", crc8: str = "", overwrite: bool = False,
-                 allow: list[str] | None = None) -> None:
+    def __init__(
+        self,
+        host: str = "0.0.0.0",
+        port: int = 7009,
+        out: str = "",
+        crc8: str = "",
+        overwrite: bool = False,
+        allow: list[str] | None = None,
+    ) -> None:
         self.host, self.port = host, port
         self.allow = SenderAllowList.parse(allow or (), key="allow")
         super().__init__(out, crc8, overwrite)
@@ -237,8 +255,16 @@ class HubUsbCaptureSource(UsbAddressed, _HubCaptureSource):
     }
     _datagrams = False
 
-    def __init__(self, vid: str, pid: str, endpoint: str = "", interface: int = 0, out: str = "", crc8: str = "",
-                 overwrite: bool = False, backend: Any = None) -> None:
+    def __init__(
+        self,
+        vid: str,
+        pid: str,
+        endpoint: str = "",
+        interface: int = 0,
+        out: str = "",
+        crc8: str = "",
+        overwrite: bool = False,
+        backend: Any = None,
+    ) -> None:
         self._set_usb(vid, pid, endpoint, interface, backend)
         super().__init__(out, crc8, overwrite)
-

@@ -203,7 +203,11 @@ class ReplaySource(Source):
                 batch = await asyncio.to_thread(_next_batch, it, _BATCH)
                 # decode lazily, message by message between the frames' deadlines: decoding a
                 # whole batch at once would stall the event loop for milliseconds
-                ready = (r for topic, payload, log_time in batch for r in assembler.feed(topic, payload, log_time)) if batch else iter(assembler.flush())
+                ready = (
+                    (r for topic, payload, log_time in batch for r in assembler.feed(topic, payload, log_time))
+                    if batch
+                    else iter(assembler.flush())
+                )
                 for frame, log_time in ready:
                     if first_log is None:
                         first_log = log_time
@@ -228,8 +232,12 @@ class ReplaySource(Source):
                 self.count("truncated_files")
             if sent == 0:
                 who = f"actor {self.actor!r}" if self.actor else "any actor"
-                raise RecordingError(f"no skeleton/bvh/calc messages of {who} to replay"
-                                     + (f" from {self.start:g} s on" if self.start else "") + " (is this an axisbridge recording?)", self.path)
+                raise RecordingError(
+                    f"no skeleton/bvh/calc messages of {who} to replay"
+                    + (f" from {self.start:g} s on" if self.start else "")
+                    + " (is this an axisbridge recording?)",
+                    self.path,
+                )
             if not self.loop:
                 break
             if self.passes == 0:

@@ -54,8 +54,9 @@ _COMMON: dict[str, Option] = {
     "hub_id": Option(int, -1, "take packets of this hub id only (-1: the first hub that sends 12 packets in sequence)", minimum=-1),
     "rate_hz": Option(float, RATE_HZ, "the hub's sample rate (Hz)", minimum=1.0),
     "magnetometer": Option(bool, True, "fuse the modules' magnetometer when the records carry one (9D); false: 6D"),
-    "calibration_poses": Option(bool, True, "refine the calibration from the still poses held after the T-pose "
-                                "(accelerometer bias, magnetometer offset)"),
+    "calibration_poses": Option(
+        bool, True, "refine the calibration from the still poses held after the T-pose (accelerometer bias, magnetometer offset)"
+    ),
 }
 
 
@@ -73,12 +74,27 @@ def _load_skeleton(path: str) -> Skeleton | None:
 class SensorSource(Source):
     """Common body: a packet transport feeding a body solver."""
 
-    def __init__(self, skeleton: str = "", actor: str = "sensors", calibrate_seconds: float = 2.0, facing_deg: float = 0.0,
-                 hub_id: int = -1, rate_hz: float = RATE_HZ, magnetometer: bool = True, calibration_poses: bool = True) -> None:
+    def __init__(
+        self,
+        skeleton: str = "",
+        actor: str = "sensors",
+        calibrate_seconds: float = 2.0,
+        facing_deg: float = 0.0,
+        hub_id: int = -1,
+        rate_hz: float = RATE_HZ,
+        magnetometer: bool = True,
+        calibration_poses: bool = True,
+    ) -> None:
         super().__init__()
-        self.solver = BodySolver(_load_skeleton(skeleton), frame_time=1.0 / rate_hz, calibrate_seconds=calibrate_seconds,
-                                 facing_deg=facing_deg, actor=actor or "sensors", use_mag=magnetometer,
-                                 multi_pose=calibration_poses)
+        self.solver = BodySolver(
+            _load_skeleton(skeleton),
+            frame_time=1.0 / rate_hz,
+            calibrate_seconds=calibrate_seconds,
+            facing_deg=facing_deg,
+            actor=actor or "sensors",
+            use_mag=magnetometer,
+            multi_pose=calibration_poses,
+        )
         self.hub_id = hub_id
         self._transport: PacketTransport | None = None
         self._transport_closed = False

@@ -62,8 +62,13 @@ HEARTBEAT_MISSES = 3
 MONITOR_EVERY_S = 0.25
 """Seconds between reads of the socket monitor's events while messages flow (every poll timeout otherwise)."""
 
-_MONITOR_EVENTS = (zmq.EVENT_HANDSHAKE_SUCCEEDED | zmq.EVENT_DISCONNECTED | zmq.EVENT_HANDSHAKE_FAILED_AUTH
-                   | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL)
+_MONITOR_EVENTS = (
+    zmq.EVENT_HANDSHAKE_SUCCEEDED
+    | zmq.EVENT_DISCONNECTED
+    | zmq.EVENT_HANDSHAKE_FAILED_AUTH
+    | zmq.EVENT_HANDSHAKE_FAILED_PROTOCOL
+    | zmq.EVENT_HANDSHAKE_FAILED_NO_DETAIL
+)
 
 
 class ZmqSource(Source):
@@ -76,13 +81,17 @@ class ZmqSource(Source):
         "hwm": Option(int, 1000, "messages buffered before new ones are dropped", minimum=1),
         "pair_timeout": Option(float, 0.02, "seconds to wait for a frame's calc after its bvh", minimum=0.0),
         "idle": Option(float, 2.0, "seconds without a frame after which the state turns to stalled", minimum=0.1),
-        "heartbeat": Option(float, 1.0, f"seconds between ZeroMQ heartbeats; an upstream silent for {HEARTBEAT_MISSES} "
-                            "is dropped and reconnected; 0: off", minimum=0.0),
-        "curve_secret": Option(str, "", "CURVE: this hub's secret key file (NAME.key_secret of 'axisbridge keys NAME'); "
-                               "empty: no CURVE"),
+        "heartbeat": Option(
+            float,
+            1.0,
+            f"seconds between ZeroMQ heartbeats; an upstream silent for {HEARTBEAT_MISSES} is dropped and reconnected; 0: off",
+            minimum=0.0,
+        ),
+        "curve_secret": Option(str, "", "CURVE: this hub's secret key file (NAME.key_secret of 'axisbridge keys NAME'); empty: no CURVE"),
         "curve_server": Option(str, "", "CURVE: the upstream's public key file (its NAME.key)"),
-        "max_actors": Option(int, 32, "distinct upstream actors taken; messages of further ones are dropped and counted",
-                             minimum=1, maximum=4096),
+        "max_actors": Option(
+            int, 32, "distinct upstream actors taken; messages of further ones are dropped and counted", minimum=1, maximum=4096
+        ),
     }
 
     def __init__(
@@ -131,7 +140,9 @@ class ZmqSource(Source):
         if len(self._upstream) >= self.max_actors:
             self.count("refused_actors")
             if self.counters["refused_actors"] == 1:
-                log.warning("%s: more than %d upstream actors; messages of further ones are dropped (max_actors)", self.name, self.max_actors)
+                log.warning(
+                    "%s: more than %d upstream actors; messages of further ones are dropped (max_actors)", self.name, self.max_actors
+                )
             return False
         self._upstream.add(actor)
         return True
@@ -192,14 +203,19 @@ class ZmqSource(Source):
             elif event == zmq.EVENT_HANDSHAKE_FAILED_AUTH:
                 self.count("auth_failures")
                 if self.counters["auth_failures"] == 1:
-                    log.warning("%s: the upstream refused this hub's CURVE key (is its public key in the upstream's "
-                                "curve_clients?)", self.name)
+                    log.warning(
+                        "%s: the upstream refused this hub's CURVE key (is its public key in the upstream's curve_clients?)", self.name
+                    )
             else:
                 self.count("handshake_failures")
                 if self.counters["handshake_failures"] == 1:
-                    log.warning("%s: the handshake with the upstream failed: %s", self.name,
-                                "check curve_server is the upstream's public key" if self.curve else
-                                "does the upstream require CURVE (curve_secret, curve_server)?")
+                    log.warning(
+                        "%s: the handshake with the upstream failed: %s",
+                        self.name,
+                        "check curve_server is the upstream's public key"
+                        if self.curve
+                        else "does the upstream require CURVE (curve_secret, curve_server)?",
+                    )
 
     async def frames(self) -> AsyncIterator[Frame]:
         sock = self._open()
