@@ -12,11 +12,7 @@ Units and axes follow SPEC section 1: BVH in cm and degrees with X north,
 Y up, Z east; calc X and V in metres, north-east-down.
 """
 
-from __future__ import annotations
-
-import os
-from typing import Any
-
+from axisbridge._version import __version__
 from axisbridge.errors import (
     AxisBridgeError,
     BvhFormatError,
@@ -28,11 +24,11 @@ from axisbridge.errors import (
     SensorPacketError,
     SkeletonMismatchError,
 )
-from axisbridge.presets import CALC_BONES_21, CALC_BONES_59, axis_neuron_skeleton
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import CalcData, Take
-
-__version__ = "0.1.0"
+from axisbridge.formats import load, save
+from axisbridge.model.calc import CalcData
+from axisbridge.model.presets import CALC_BONES_21, CALC_BONES_59, axis_neuron_skeleton
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.take import Take
 
 __all__ = [
     "__version__",
@@ -54,17 +50,3 @@ __all__ = [
     "SensorPacketError",
     "SkeletonMismatchError",
 ]
-
-
-def load(path: str | os.PathLike[str], **options: Any) -> Take:
-    """Read a .bvh, .calc or .mcap file as a :class:`Take` (see :mod:`axisbridge.formats`)."""
-    from axisbridge.formats import load as _load
-
-    return _load(path, **options)
-
-
-def save(take: Take | CalcData, path: str | os.PathLike[str], **options: Any) -> None:
-    """Write a take by suffix: .bvh, .calc, .csv or .mcap (see :mod:`axisbridge.formats`)."""
-    from axisbridge.formats import save as _save
-
-    _save(take, path, **options)

@@ -13,7 +13,7 @@ Quantities (one panel per quantity x bone; rows = quantities, columns = bones):
 =============  ================================================================
 
 A take's calc quantities come from ``Take.to_calc()``; calc data's
-``rotation``/``position`` from ``CalcData.to_take(skeleton)``. matplotlib is
+``rotation``/``position`` from ``Take.from_calc(calc, skeleton)``. matplotlib is
 the optional extra ``axisbridge[plot]``; the Agg backend is used (no display).
 """
 
@@ -27,8 +27,11 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from axisbridge.errors import AxisBridgeError, MissingDependencyError, SkeletonMismatchError
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import CalcData, Take
+from axisbridge.formats import load, load_calc, resolve_skeleton
+from axisbridge.formats._files import create
+from axisbridge.model.calc import CalcData
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.take import Take
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -78,7 +81,7 @@ class _Sources:
     def take(self) -> Take:
         if self._take is None:
             assert self._calc is not None
-            self._take = self._calc.to_take(self.skeleton)
+            self._take = Take.from_calc(self._calc, self.skeleton)
         return self._take
 
     @property
@@ -182,8 +185,6 @@ def plot(
     fig.suptitle(title or obj.name or "", fontsize=11)
     fig.tight_layout()
     if out is not None:
-        from axisbridge.formats._files import create
-
         with create(out, "wb", overwrite) as fh:
             fig.savefig(fh, dpi=dpi, format=Path(out).suffix.lstrip(".").lower() or None)
         plt.close(fig)
@@ -202,7 +203,6 @@ def plot_file(
     overwrite: bool = True,
 ) -> Path:
     """Read ``path`` (.bvh, .calc, .mcap) and write the plot to ``out`` (PNG; ``overwrite`` as :func:`plot`); returns ``out``."""
-    from axisbridge.formats import load, load_calc, resolve_skeleton
 
     _pyplot()  # fail early, before reading, when matplotlib is missing
     path = Path(path)

@@ -1,32 +1,28 @@
-"""A take (BVH motion over a skeleton) and calc data (per-segment X V Q A W).
+"""A take: BVH motion over a skeleton, with its world pose and calc data.
 
-Units and axes (SPEC section 1):
-
-* :class:`Take` ``motion``: (frames, channels) float64, exactly BVH MOTION
-  rows: positions in cm, angles in degrees, global BVH axes for the root
-  (X north, Y up, Z east), parent-local for the others.
-* :class:`CalcData`: X (m, N-E-D, origin = hip at the first frame),
-  V (m/s, N-E-D), Q (global BVH axes, Hamilton s, x, y, z), A (g, gravity
-  included, sensor axes), W (rad/s, sensor axes), contact (left, right) 0..1.
+Units and axes (SPEC section 1): ``motion`` is (frames, channels) float64,
+exactly BVH MOTION rows: positions in cm, angles in degrees, global BVH axes
+for the root (X north, Y up, Z east), parent-local for the others. The
+conversions are :mod:`axisbridge.kinematics` on arrays; this module wraps
+them for takes.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from axisbridge.errors import SkeletonMismatchError
-from axisbridge.skeleton import Skeleton
+from axisbridge.kinematics.calc_convert import calc_to_motion, motion_to_calc
+from axisbridge.kinematics.fk import end_site_positions, forward_kinematics
+from axisbridge.kinematics.sensor import SensorModel
+from axisbridge.model.calc import CalcData
+from axisbridge.model.presets import axis_neuron_skeleton
+from axisbridge.model.skeleton import Skeleton
 
-if TYPE_CHECKING:
-    from axisbridge.kinematics.sensor import SensorModel
-
-__all__ = ["Take", "CalcData", "DEFAULT_CALC_FRAME_TIME"]
-
-DEFAULT_CALC_FRAME_TIME = 1.0 / 120.0
-"""Calc files store no rate (SPEC section 5); 120 Hz is the documented default."""
+__all__ = ["Take", "take_to_calc", "calc_to_take"]
 
 
 @dataclass(eq=False)
@@ -74,161 +70,37 @@ class Take:
 
     def world(self) -> tuple[np.ndarray, np.ndarray]:
         """Global positions (frames, joints, 3) in cm and rotations (frames, joints, 4) s, x, y, z."""
-        from axisbridge.kinematics.fk import forward_kinematics
-
         return forward_kinematics(self.skeleton, self.motion)
 
     def end_sites(self) -> dict[str, np.ndarray]:
         """Global End Site positions, joint name -> (frames, 3) cm."""
-        from axisbridge.kinematics.fk import end_site_positions, forward_kinematics
-
         pos, quat = forward_kinematics(self.skeleton, self.motion)
         return end_site_positions(self.skeleton, pos, quat)
 
-    def to_calc(self, bones: tuple[str, ...] | None = None, sensor: SensorModel | None = None, causal: bool = False) -> CalcData:
+    def to_calc(self, bones: Sequence[str] | None = None, sensor: SensorModel | None = None, causal: bool = False) -> CalcData:
         """Calc data of this take (central differences unless ``causal``)."""
-        from axisbridge.kinematics.calc_convert import take_to_calc
-
         return take_to_calc(self, bones=bones, sensor=sensor, causal=causal)
+
+    @classmethod
+    def from_calc(cls, calc: CalcData, skeleton: Skeleton | None = None) -> Take:
+        """The take of calc frames (see :func:`calc_to_take`)."""
+        return calc_to_take(calc, skeleton)
 
     def slice(self, start: int = 0, stop: int | None = None) -> Take:
         return Take(self.skeleton, self.motion[start:stop], self.frame_time, self.name)
 
 
-@dataclass(eq=False)
-class CalcData:
-    """Calc frames: per-segment kinematics in the layout of SPEC section 5.
+def take_to_calc(take: Take, bones: Sequence[str] | None = None, sensor: SensorModel | None = None, causal: bool = False) -> CalcData:
+    """Calc data of a whole take (central differences unless ``causal``; see
+    :func:`axisbridge.kinematics.calc_convert.motion_to_calc`)."""
+    return motion_to_calc(take.skeleton, take.motion, take.frame_time, bones, sensor, causal, take.name)
 
-    Attributes:
-        bones: bone names in calc order.
-        X, V: (frames, bones, 3) m and m/s, N-E-D, origin = hip at the first frame.
-        Q: (frames, bones, 4) unit quaternions s, x, y, z in global BVH axes.
-        A: (frames, bones, 3) g, gravity included, sensor module axes.
-        W: (frames, bones, 3) rad/s, sensor module axes.
-        contact: (frames, 2) left, right foot contact 0..1.
-        frame_time: seconds between frames.
-        metadata: calc file header lines before the column names, verbatim.
-        name: actor / take name.
-        origin: hip position at the first frame (cm, global BVH axes) when
-            known (X is relative to it); lets calc -> BVH restore the absolute
-            hip position. Calc files do not store it.
+
+def calc_to_take(calc: CalcData, skeleton: Skeleton | None = None) -> Take:
+    """BVH take from calc data: local angles in each joint's order, hip position from X.
+
+    ``skeleton`` gives offsets and channel layout (default: the Axis Neuron
+    template of SPEC section 3, YXZ, hip displacement only).
     """
-
-    bones: tuple[str, ...]
-    X: np.ndarray
-    V: np.ndarray
-    Q: np.ndarray
-    A: np.ndarray
-    W: np.ndarray
-    contact: np.ndarray
-    frame_time: float = DEFAULT_CALC_FRAME_TIME
-    metadata: list[str] = field(default_factory=list)
-    name: str = ""
-    origin: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        self.bones = tuple(self.bones)
-        if self.origin is not None:
-            self.origin = np.asarray(self.origin, dtype=np.float64).reshape(3)
-        n = len(self.bones)
-        for key, width in (("X", 3), ("V", 3), ("Q", 4), ("A", 3), ("W", 3)):
-            arr = np.asarray(getattr(self, key), dtype=np.float64)
-            if arr.ndim == 2:
-                arr = arr[None]
-            if arr.ndim != 3 or arr.shape[1:] != (n, width):
-                raise SkeletonMismatchError(f"calc {key} has shape {arr.shape}, expected (frames, {n}, {width})")
-            setattr(self, key, arr)
-        contact = np.asarray(self.contact, dtype=np.float64).reshape(-1, 2)
-        self.contact = contact
-        frames = {self.X.shape[0], self.V.shape[0], self.Q.shape[0], self.A.shape[0], self.W.shape[0], contact.shape[0]}
-        if len(frames) != 1:
-            raise SkeletonMismatchError(f"calc arrays disagree on the frame count: {sorted(frames)}")
-        if not (np.isfinite(self.frame_time) and self.frame_time > 0):
-            raise ValueError(f"frame_time must be a positive number of seconds, got {self.frame_time!r}")
-
-    @property
-    def n_frames(self) -> int:
-        return int(self.X.shape[0])
-
-    @property
-    def n_bones(self) -> int:
-        return len(self.bones)
-
-    @property
-    def duration(self) -> float:
-        return self.n_frames * self.frame_time
-
-    def bone_index(self, bone: str) -> int:
-        try:
-            return self.bones.index(bone)
-        except ValueError:
-            raise KeyError(f"no bone {bone!r} in calc data (bones: {', '.join(self.bones[:8])}...)") from None
-
-    @classmethod
-    def trusted(
-        cls,
-        bones: tuple[str, ...],
-        X: np.ndarray,
-        V: np.ndarray,
-        Q: np.ndarray,
-        A: np.ndarray,
-        W: np.ndarray,
-        contact: np.ndarray,
-        frame_time: float,
-        metadata: list[str],
-        name: str,
-        origin: np.ndarray | None,
-    ) -> CalcData:
-        """Calc data from float64 arrays already of the checked shapes: no checks, no copies (``__post_init__`` skipped).
-
-        For hot paths whose arrays come from validated calc data or from
-        code that builds them in these shapes; everything else uses the constructor.
-        """
-        out = object.__new__(cls)
-        out.bones, out.frame_time, out.metadata, out.name, out.origin = bones, frame_time, metadata, name, origin
-        out.X, out.V, out.Q, out.A, out.W, out.contact = X, V, Q, A, W, contact
-        return out
-
-    def frame(self, i: int) -> CalcData:
-        """Frame ``i`` (negative: from the end) as one-frame calc data (views, no copy); IndexError out of range."""
-        n = self.n_frames
-        if not -n <= i < n:
-            raise IndexError(f"calc frame {i} out of range for {n} frames")
-        i %= n
-        s = slice(i, i + 1)
-        # rows of arrays this object already validated: the checks cost more than the slicing
-        return CalcData.trusted(
-            self.bones,
-            self.X[s],
-            self.V[s],
-            self.Q[s],
-            self.A[s],
-            self.W[s],
-            self.contact[s],
-            self.frame_time,
-            self.metadata,
-            self.name,
-            self.origin,
-        )
-
-    def slice(self, start: int = 0, stop: int | None = None) -> CalcData:
-        s = slice(start, stop)
-        return CalcData(
-            self.bones,
-            self.X[s],
-            self.V[s],
-            self.Q[s],
-            self.A[s],
-            self.W[s],
-            self.contact[s],
-            self.frame_time,
-            self.metadata,
-            self.name,
-            self.origin,
-        )
-
-    def to_take(self, skeleton: Skeleton | None = None) -> Take:
-        """BVH motion from these calc frames (local angles in the skeleton's order, hip from X)."""
-        from axisbridge.kinematics.calc_convert import calc_to_take
-
-        return calc_to_take(self, skeleton)
+    sk = skeleton if skeleton is not None else axis_neuron_skeleton(name=calc.name)
+    return Take(sk, calc_to_motion(calc, sk), calc.frame_time, calc.name or sk.name)

@@ -54,8 +54,8 @@ from _mutations import mutate, random_ops  # noqa: E402  (the tests' mutations: 
 
 from axisbridge.data import demo_path  # noqa: E402
 from axisbridge.formats.bvh import read_bvh  # noqa: E402
-from axisbridge.hub.frame import Frame  # noqa: E402
-from axisbridge.presets import CALC_BONES_59  # noqa: E402
+from axisbridge.model.frame import Frame  # noqa: E402
+from axisbridge.model.presets import CALC_BONES_59  # noqa: E402
 from axisbridge.protocols import axis_neuron as an  # noqa: E402
 from axisbridge.protocols import payload as pl  # noqa: E402
 from axisbridge.protocols.cobs import cobs_encode  # noqa: E402

@@ -3,7 +3,7 @@
 Source: ../shared/data/meredith_walk.bvh (omimo/PyMO demos, MIT (c) 2016-2017
 Omid Alemi), 1064 frames at 120 Hz. Retargeting is
 ``retarget_to_axis(keep_contacts=True, pin_vertical=True)``
-(axisbridge/kinematics/retarget.py): every Axis joint with a counterpart takes
+(axisbridge/retarget.py): every Axis joint with a counterpart takes
 the counterpart's global rotation times a fixed rest alignment, the spine and
 neck joints are spread between their neighbours by slerp, and the hip follows
 the feet: each frame step the heel or toe the capture moved least keeps its
@@ -32,9 +32,9 @@ import numpy as np
 
 from axisbridge.formats.bvh import read_bvh, write_bvh
 from axisbridge.kinematics.fk import forward_kinematics, motion_from_pose
-from axisbridge.kinematics.retarget import retarget_to_axis
 from axisbridge.kinematics.rotations import euler_to_quat, quat_mul
-from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.model.presets import axis_neuron_skeleton
+from axisbridge.retarget import retarget_to_axis
 from axisbridge.take import Take
 
 ROOT = Path(__file__).resolve().parents[1]

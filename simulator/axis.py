@@ -38,6 +38,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from axisbridge.errors import ConfigError
+from axisbridge.kinematics.rotations import euler_to_quat, quat_to_euler
+from axisbridge.model.calc import CalcData
+from axisbridge.model.skeleton import Skeleton
 from axisbridge.protocols.axis_neuron import (
     DEFAULT_PORTS,
     REFERENCE_VALUES,
@@ -47,8 +50,7 @@ from axisbridge.protocols.axis_neuron import (
     encode_calc_line,
     encode_string,
 )
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import CalcData, Take
+from axisbridge.take import Take
 
 __all__ = ["AxisNeuronSimulator", "avatar_names", "stream_layout", "stream_motion"]
 
@@ -90,8 +92,6 @@ def stream_motion(take: Take, with_disp: bool) -> tuple[Skeleton, np.ndarray]:
     rot = np.where(rcols >= 0, motion[:, np.maximum(rcols, 0)], 0.0)  # (F, J, 3) in each joint's own order
     other = [i for i, o in enumerate(skel.joint_rotation_orders) if o and o != order]
     if other:
-        from axisbridge.kinematics.rotations import euler_to_quat, quat_to_euler
-
         for i in other:
             rot[:, i] = quat_to_euler(euler_to_quat(rot[:, i], skel.joint_rotation_orders[i]), order)
     full = np.concatenate([pos, rot], axis=2)  # (F, J, 6)

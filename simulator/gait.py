@@ -52,8 +52,8 @@ from axisbridge.errors import ConfigError, SkeletonMismatchError
 from axisbridge.kinematics.calc_convert import contact_points
 from axisbridge.kinematics.fk import global_rotations, motion_from_pose
 from axisbridge.kinematics.rotations import matrix_to_quat, quat_from_axis_angle, quat_identity, quat_mul, quat_rotate, slerp
-from axisbridge.presets import axis_neuron_skeleton
-from axisbridge.skeleton import Skeleton
+from axisbridge.model.presets import axis_neuron_skeleton
+from axisbridge.model.skeleton import Skeleton
 from axisbridge.take import Take
 
 __all__ = ["MIN_RADIUS_CM", "MAX_PELVIS_DROP", "WalkParameters", "walk_take"]

@@ -60,7 +60,7 @@ from typing import Any
 import numpy as np
 
 from axisbridge.errors import ConfigError, SkeletonMismatchError
-from axisbridge.kinematics.fk import forward_kinematics, global_rotations, motion_from_pose
+from axisbridge.kinematics.fk import chain_matrix, forward_kinematics, global_rotations, motion_from_pose, positions_from_globals
 from axisbridge.kinematics.rotations import (
     quat_conj,
     quat_continuous,
@@ -74,7 +74,7 @@ from axisbridge.kinematics.rotations import (
     slerp,
 )
 from axisbridge.kinematics.sensor import virtual_imu
-from axisbridge.presets import CALC_BONES_21, SENSORED_BONES
+from axisbridge.model.presets import CALC_BONES_21, SENSORED_BONES
 from axisbridge.protocols.sensor_packet import RATE_HZ, SEGMENT_MODULES, SensorPacket, SensorRecord
 from axisbridge.take import Take
 
@@ -279,7 +279,6 @@ def pose_globals(skeleton: Any, pose: str, error_deg: float = 0.0, rng: np.rando
 
 def _pose_hip(skeleton: Any, g: np.ndarray, t_hip: np.ndarray) -> np.ndarray:
     """Hip position that keeps the toes where they are in the T-pose (on the floor)."""
-    from axisbridge.kinematics.fk import positions_from_globals
 
     ident = np.zeros_like(g)
     ident[:, 0] = 1.0
@@ -332,7 +331,7 @@ class SensorSimulation:
         if missing:
             raise SkeletonMismatchError(
                 f"take {take.name!r} has no joint for {', '.join(missing[:4])}...: retarget it onto the Axis Neuron "
-                "skeleton first (axisbridge.kinematics.retarget.retarget_to_axis)"
+                "skeleton first (axisbridge.retarget.retarget_to_axis)"
             )
         if tpose_seconds < 0 or transition_seconds < 0 or pose_seconds < 0:
             raise ConfigError("tpose_seconds, transition_seconds and pose_seconds must not be negative", key="tpose_seconds")
@@ -484,7 +483,6 @@ class SensorSimulation:
 
     def _sway(self, sk: Any, g: np.ndarray, h: np.ndarray, end: int) -> tuple[np.ndarray, np.ndarray]:
         """Postural sway over the calibration sequence (frames ``0..end``): the body turns about its feet."""
-        from axisbridge.kinematics.fk import chain_matrix, positions_from_globals
 
         rng = np.random.Generator(np.random.PCG64([self.seed, 23]))  # its own stream, like the magnetometer
         t = np.arange(end) / self.rate_hz

@@ -15,12 +15,14 @@ from typing import Any
 import numpy as np
 
 from axisbridge.errors import ProtocolError
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.messages import Publication
-from axisbridge.hub.plugin import Option, Sink, Source, SourceState
-from axisbridge.presets import CALC_BONES_21, axis_neuron_skeleton
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import CalcData
+from axisbridge.model.calc import CalcData
+from axisbridge.model.frame import Frame
+from axisbridge.model.messages import Publication
+from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.model.states import SourceState
+from axisbridge.plugin.base import Sink, Source
+from axisbridge.plugin.options import Option
 
 
 def generated_motion(skeleton: Skeleton, n_frames: int, frame_time: float) -> np.ndarray:
@@ -84,7 +86,7 @@ class GenSource(Source):
 
     @classmethod
     def options_from_uri(cls, uri: str) -> dict[str, Any]:
-        from axisbridge.hub.plugin import split_uri
+        from axisbridge.plugin.uri import split_uri
 
         _scheme, rest, query = split_uri(uri)
         return {"actor": rest, **query} if rest else dict(query)

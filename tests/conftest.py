@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.model.presets import axis_neuron_skeleton
 from axisbridge.take import Take
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]

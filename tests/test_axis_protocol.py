@@ -11,9 +11,9 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from axisbridge.errors import AxisBridgeError, ProtocolError
-from axisbridge.presets import CALC_BONES_21, CALC_BONES_59
+from axisbridge.model.calc import CalcData
+from axisbridge.model.presets import CALC_BONES_21, CALC_BONES_59
 from axisbridge.protocols import axis_neuron as an
-from axisbridge.take import CalcData
 
 
 def _values(n: int, seed: int = 0) -> np.ndarray:

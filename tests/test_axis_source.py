@@ -20,10 +20,10 @@ import pytest
 from _sockets import free_port
 
 from axisbridge.errors import ConfigError
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.plugin import SourceState
-from axisbridge.hub.registry import source_from_uri
-from axisbridge.presets import CALC_BONES_21, CALC_BONES_59, axis_neuron_skeleton
+from axisbridge.model.frame import Frame
+from axisbridge.model.presets import CALC_BONES_21, CALC_BONES_59, axis_neuron_skeleton
+from axisbridge.model.states import SourceState
+from axisbridge.plugin.registry import source_from_uri
 from axisbridge.protocols import axis_neuron as an
 from axisbridge_plugins.sources.axis import AxisTcpSource, AxisUdpSource
 

@@ -12,8 +12,8 @@ from axisbridge.errors import AxisBridgeError, BvhFormatError, CalcFormatError, 
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.formats.calc import read_calc, write_calc
 from axisbridge.formats.csv import read_csv, write_csv
-from axisbridge.presets import CALC_BONES_21
-from axisbridge.take import CalcData
+from axisbridge.model.calc import CalcData
+from axisbridge.model.presets import CALC_BONES_21
 
 GOOD = [
     "HIERARCHY",  # 1

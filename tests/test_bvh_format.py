@@ -15,7 +15,7 @@ from hypothesis.extra import numpy as hnp
 import axisbridge as ab
 from axisbridge.formats._text import column_decimals, format_numbers
 from axisbridge.formats.bvh import format_bvh, parse_bvh, read_bvh, write_bvh
-from axisbridge.skeleton import Skeleton
+from axisbridge.model.skeleton import Skeleton
 from axisbridge.take import Take
 
 REAL_BVH = ("meredith_walk.bvh", "mixamo_zyx.bvh", "mocapbank_zxy.bvh")

@@ -12,8 +12,9 @@ import axisbridge as ab
 from axisbridge.formats import load_calc
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.formats.calc import calc_columns, read_calc, write_calc
-from axisbridge.presets import CALC_BONES_21, CALC_BONES_59
-from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData, Take
+from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME, CalcData
+from axisbridge.model.presets import CALC_BONES_21, CALC_BONES_59
+from axisbridge.take import Take
 
 # The seed's metadata lines (SPEC section 5), shortened.
 SEED_METADATA = [

@@ -16,7 +16,7 @@ import zmq.asyncio
 from _sockets import free_port
 
 from axisbridge.hub.hub import Hub
-from axisbridge.presets import CALC_BONES_59, axis_neuron_skeleton
+from axisbridge.model.presets import CALC_BONES_59, axis_neuron_skeleton
 from axisbridge.protocols import payload
 from axisbridge.take import Take
 from axisbridge_plugins.sinks.zmq import ZmqSink

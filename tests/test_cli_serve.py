@@ -344,7 +344,7 @@ def test_example_plugin_installed_with_pip_runs_in_serve(tmp_path: Path) -> None
 
 @pytest.mark.parametrize("how", ["flag", "config"])
 def test_calc_bones_body_publishes_the_21_body_segments(env: dict[str, str], sub: zmq.Socket, tmp_path: Path, how: str) -> None:
-    from axisbridge.presets import CALC_BONES_21
+    from axisbridge.model.presets import CALC_BONES_21
 
     port = free_port()
     sub.connect(f"tcp://127.0.0.1:{port}")

@@ -24,7 +24,7 @@ from axisbridge.formats.bvh import read_bvh, write_bvh
 from axisbridge.formats.mcap import load_mcap_numbered, save_mcap
 from axisbridge.kinematics.fk import forward_kinematics, motion_from_pose
 from axisbridge.kinematics.rotations import quat_from_axis_angle, quat_mul, quat_rotate
-from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.model.presets import axis_neuron_skeleton
 from axisbridge.solver.accuracy import END_EFFECTORS
 from axisbridge.solver.accuracy import score_take as compare
 from axisbridge.take import Take

@@ -8,12 +8,13 @@ from pathlib import Path
 import pytest
 from _entrypoints import ROOT, TEST_SINKS, TEST_SOURCES, TESTS, make_dist
 
+from axisbridge.cli.defaults import DEFAULT_TOML
 from axisbridge.data import demo_path
 from axisbridge.errors import ConfigError
-from axisbridge.hub import registry
 from axisbridge.hub.config import build_config, load_config, parse_config, read_config
-from axisbridge.hub.defaults import DEFAULT_TOML
-from axisbridge.hub.plugin import Option, Sink, Source
+from axisbridge.plugin import registry
+from axisbridge.plugin.base import Sink, Source
+from axisbridge.plugin.options import Option
 
 CONFIGS = sorted((ROOT / "configs").glob("*.toml"))
 BUILTIN_SOURCES = {"replay", "axis+tcp", "axis+udp", "zmq+tcp", "serial", "usb", "sensors+udp", "hub+udp", "hub+usb"}

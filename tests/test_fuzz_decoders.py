@@ -28,9 +28,11 @@ from axisbridge.errors import BvhFormatError, CalcFormatError, CsvFormatError, P
 from axisbridge.formats.bvh import format_bvh, read_bvh
 from axisbridge.formats.calc import read_calc, write_calc
 from axisbridge.formats.csv import read_csv, write_csv
-from axisbridge.hub.frame import Frame
 from axisbridge.limits import MAX_AVATAR_INDEX
-from axisbridge.presets import CALC_BONES_21, axis_neuron_skeleton
+from axisbridge.model.calc import CalcData
+from axisbridge.model.frame import Frame
+from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
+from axisbridge.model.skeleton import Skeleton
 from axisbridge.protocols import axis_neuron as an
 from axisbridge.protocols import payload as pl
 from axisbridge.protocols.cobs import cobs_decode, cobs_encode
@@ -52,8 +54,7 @@ from axisbridge.protocols.sensor_packet import (
     encode_payload,
 )
 from axisbridge.sensors.transport import UdpTransport
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import CalcData, Take
+from axisbridge.take import Take
 
 SKEL = axis_neuron_skeleton(name="alice")
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")  # a decoder must not warn about hostile input either

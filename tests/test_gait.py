@@ -16,8 +16,8 @@ from axisbridge.errors import ConfigError, SkeletonMismatchError
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.fk import forward_kinematics
 from axisbridge.kinematics.rotations import quat_rotate
-from axisbridge.presets import axis_neuron_skeleton
-from axisbridge.skeleton import Skeleton
+from axisbridge.model.presets import axis_neuron_skeleton
+from axisbridge.model.skeleton import Skeleton
 from axisbridge.solver.body import BodySolver
 from axisbridge.solver.stance import StanceTracker
 from axisbridge.take import Take

@@ -28,8 +28,9 @@ from test_hostile_inputs import _calc_frame_payloads, _with, empty_record_datagr
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.hub.hub import Hub
-from axisbridge.hub.plugin import Source, SourceState
-from axisbridge.hub.registry import source_from_uri
+from axisbridge.model.states import SourceState
+from axisbridge.plugin.base import Source
+from axisbridge.plugin.registry import source_from_uri
 from axisbridge.protocols import axis_neuron as an
 from axisbridge.protocols import payload as pl
 from axisbridge.protocols.crc import make_crc8

@@ -24,7 +24,7 @@ from axisbridge.errors import BvhFormatError, CalcFormatError, ProtocolError, Se
 from axisbridge.formats.bvh import parse_bvh, read_bvh
 from axisbridge.formats.calc import read_calc
 from axisbridge.limits import MAX_AVATAR_INDEX, MAX_JOINTS
-from axisbridge.presets import CALC_BONES_21, axis_neuron_skeleton
+from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
 from axisbridge.protocols import axis_neuron as an
 from axisbridge.protocols import payload as pl
 from axisbridge.protocols.cobs import cobs_encode
@@ -78,8 +78,8 @@ def test_sensor_datagram_announcing_a_record_without_its_bytes_is_a_bad_packet()
 # ---------------------------------------------------------------- 2: payloads
 def _calc_frame_payloads(frame: int = 3) -> dict[str, bytes]:
     """Finished skeleton, bvh and calc payloads of one frame of actor alice (21-bone calc)."""
-    from axisbridge.hub.frame import Frame
-    from axisbridge.take import CalcData
+    from axisbridge.model.calc import CalcData
+    from axisbridge.model.frame import Frame
 
     rng = np.random.default_rng(frame)
     calc = CalcData(
@@ -273,7 +273,7 @@ def test_calc_payload_with_2_40_bones_allocates_nothing() -> None:
     result = run_capped("""
         import msgpack
         from axisbridge.errors import ProtocolError
-        from axisbridge.presets import CALC_BONES_21, axis_neuron_skeleton
+        from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
         from axisbridge.protocols import payload as pl
         from axisbridge.protocols.regroup import FrameAssembler
         skel = axis_neuron_skeleton(name="alice")

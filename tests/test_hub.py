@@ -18,12 +18,12 @@ import pytest
 from _genplugin import CollectSink, GenSource
 
 from axisbridge.errors import ProtocolError, SkeletonMismatchError
-from axisbridge.hub.frame import Frame
 from axisbridge.hub.hub import Hub
-from axisbridge.hub.messages import Publication
 from axisbridge.hub.pipeline import Pipeline
-from axisbridge.hub.plugin import SourceState
-from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.model.frame import Frame
+from axisbridge.model.messages import Publication
+from axisbridge.model.presets import axis_neuron_skeleton
+from axisbridge.model.states import SourceState
 from axisbridge.protocols import payload
 
 

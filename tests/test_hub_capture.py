@@ -19,9 +19,9 @@ from mcap.reader import make_reader
 from usb_double import FakeUsbBackend, FakeUsbDevice
 
 from axisbridge.errors import ConfigError
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.plugin import SourceState
-from axisbridge.hub.registry import source_from_uri
+from axisbridge.model.frame import Frame
+from axisbridge.model.states import SourceState
+from axisbridge.plugin.registry import source_from_uri
 from axisbridge.protocols.crc import make_crc8
 from axisbridge.protocols.hub_frame import HubFrameDecoder, encode_hub_frame
 from axisbridge_plugins.sources.hubcapture import RAW_TOPIC, HubUdpCaptureSource, HubUsbCaptureSource

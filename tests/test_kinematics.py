@@ -10,15 +10,14 @@ from scipy.spatial.transform import Rotation
 
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.axes import bvh_to_ned, ned_to_bvh
-from axisbridge.kinematics.calc_convert import calc_to_take, take_to_calc
 from axisbridge.kinematics.derivatives import acceleration, angular_velocity, velocity
 from axisbridge.kinematics.fk import end_site_positions, forward_kinematics, local_rotations, motion_from_pose, world_positions
 from axisbridge.kinematics.rotations import ORDERS, euler_to_quat, quat_angle, quat_from_axis_angle, quat_to_euler
 from axisbridge.kinematics.sensor import SensorModel, virtual_imu
 from axisbridge.kinematics.streaming import LiveBvh, LiveCalc
-from axisbridge.presets import CALC_BONES_21, CALC_BONES_59, axis_neuron_skeleton
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import Take
+from axisbridge.model.presets import CALC_BONES_21, CALC_BONES_59, axis_neuron_skeleton
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.take import Take, calc_to_take, take_to_calc
 
 
 def arm() -> Skeleton:
@@ -270,7 +269,7 @@ def test_bvh_calc_bvh_round_trip_on_the_axis_template() -> None:
     sk = axis_neuron_skeleton()
     motion = smooth_motion(sk, 300, seed=4, amplitude=70.0)
     take = Take(sk, motion, 1 / 120)
-    back = take.to_calc().to_take(sk)
+    back = Take.from_calc(take.to_calc(), sk)
     pos_err = np.abs(back.motion[:, :3] - motion[:, :3]).max()
     assert pos_err < 1e-4  # cm
     _, q0 = take.world()

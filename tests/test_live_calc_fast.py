@@ -8,14 +8,14 @@ import pytest
 from axisbridge.data import demo_path
 from axisbridge.errors import SkeletonMismatchError
 from axisbridge.formats.bvh import read_bvh
-from axisbridge.kinematics.calc_convert import calc_arrays, contact_point_positions, foot_joints, take_to_calc
+from axisbridge.kinematics.calc_convert import calc_arrays, contact_point_positions, foot_joints
 from axisbridge.kinematics.fk import SmallBatchFk, forward_kinematics
 from axisbridge.kinematics.rotations import quat_angle
 from axisbridge.kinematics.sensor import SensorModel
 from axisbridge.kinematics.streaming import LiveCalc
-from axisbridge.presets import CALC_BONES_21, axis_neuron_skeleton
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import Take
+from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.take import Take, take_to_calc
 
 
 def random_walk(skeleton: Skeleton, frames: int, seed: int, step_deg: float = 6.0) -> np.ndarray:

@@ -12,9 +12,9 @@ from mcap.reader import make_reader
 
 from axisbridge.errors import RecordingError
 from axisbridge.formats.mcap import RecordingReader, RecordingWriter, load_mcap, load_mcap_calc, load_mcap_numbered, save_mcap
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.messages import Message
-from axisbridge.presets import CALC_BONES_21, axis_neuron_skeleton
+from axisbridge.model.frame import Frame
+from axisbridge.model.messages import Message
+from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
 from axisbridge.protocols import payload as pl
 from axisbridge.take import Take
 
@@ -225,7 +225,7 @@ def test_save_with_calc_reads_back_calc(tmp_path: Path) -> None:
 
 # ------------------------------------------------------------ record sink
 async def test_record_sink_writes_finished_payloads(tmp_path: Path) -> None:
-    from axisbridge.hub.messages import Publication
+    from axisbridge.model.messages import Publication
     from axisbridge_plugins.sinks.record import RecordSink
 
     sink = RecordSink.from_uri(f"record:{tmp_path / 'r.mcap'}?flush_interval=0.05")

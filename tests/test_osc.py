@@ -19,16 +19,17 @@ from pythonosc.osc_server import AsyncIOOSCUDPServer
 from scipy.spatial.transform import Rotation
 
 from axisbridge.errors import AxisBridgeError, ConfigError, SkeletonMismatchError
-from axisbridge.hub.frame import Frame
 from axisbridge.hub.hub import Hub
-from axisbridge.hub.messages import Publication
-from axisbridge.hub.plugin import Source, SourceState
-from axisbridge.hub.registry import sink_from_uri
 from axisbridge.kinematics.fk import forward_kinematics
-from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.model.frame import Frame
+from axisbridge.model.messages import Publication
+from axisbridge.model.presets import axis_neuron_skeleton
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.model.states import SourceState
+from axisbridge.plugin.base import Source
+from axisbridge.plugin.registry import sink_from_uri
 from axisbridge.protocols.osc import BUNDLE_HEADER, OscEncodeError, RowEncoder, encode_bundle, encode_message, osc_string, pack_bundles
 from axisbridge.protocols.vmc import VmcEncoder, VmcMapping, bvh_to_unity_quat, humanoid_names
-from axisbridge.skeleton import Skeleton
 from axisbridge_plugins.sinks.osc import OscSink
 
 SKELETON = axis_neuron_skeleton(name="demo")

@@ -11,10 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from axisbridge.errors import ProtocolError
-from axisbridge.hub.frame import Frame
-from axisbridge.presets import CALC_BONES_21, axis_neuron_skeleton
+from axisbridge.model.calc import CalcData
+from axisbridge.model.frame import Frame
+from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
 from axisbridge.protocols import payload as pl
-from axisbridge.take import CalcData
 
 SKEL = axis_neuron_skeleton(name="alice")
 STAMP = 1_700_000_000_123_456_789

@@ -187,7 +187,7 @@ def test_commands_that_write_a_file_refuse_an_existing_one_unless_overwrite(tmp_
 async def test_writers_create_their_file_exclusively(tmp_path: Path) -> None:
     """A file that appears between the check and the open is not replaced either (the open is exclusive)."""
     from axisbridge.errors import OutputExistsError
-    from axisbridge.hub.registry import sink_from_uri
+    from axisbridge.plugin.registry import sink_from_uri
     from axisbridge_plugins.sources.hubcapture import HubRawWriter
 
     path = tmp_path / "late.mcap"

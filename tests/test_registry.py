@@ -10,8 +10,8 @@ import pytest
 from _entrypoints import TEST_SINKS, TEST_SOURCES, TESTS, make_dist
 
 from axisbridge.errors import ConfigError, PluginError
-from axisbridge.hub import registry
-from axisbridge.hub.plugin import Sink, Source
+from axisbridge.plugin import registry
+from axisbridge.plugin.base import Sink, Source
 
 BUILTIN_SOURCES = {"replay", "axis+tcp", "axis+udp", "zmq+tcp", "serial", "usb", "sensors+udp", "hub+udp", "hub+usb"}
 BUILTIN_SINKS = {"zmq+tcp", "osc", "record"}
@@ -45,7 +45,7 @@ def test_listing_and_loading_import_only_the_named_plugin(tmp_path: Path) -> Non
     site = make_dist(tmp_path / "site", "axisbridge_testplugins", TEST_SOURCES, TEST_SINKS)
     code = (
         f"import sys; sys.path[:0] = [{str(site)!r}, {str(TESTS)!r}]\n"
-        "from axisbridge.hub import registry\n"
+        "from axisbridge.plugin import registry\n"
         "registry.available('source'); registry.available('sink')\n"
         "assert not [m for m in sys.modules if m.startswith('axisbridge_plugins.')], 'listing imported plugins'\n"
         "cls = registry.load_plugin('source', 'gen')\n"
@@ -63,9 +63,9 @@ def test_load_sets_plugin_name_and_checks_the_base_class(test_plugins: Path) -> 
     assert issubclass(cls, Source) and cls.plugin_name == "gen"
     sink = registry.load_sink("collect")
     assert issubclass(sink, Sink) and sink.plugin_name == "collect"
-    with pytest.raises(PluginError, match="not a subclass of axisbridge.hub.plugin.Sink"):
+    with pytest.raises(PluginError, match="not a subclass of axisbridge.plugin.base.Sink"):
         registry.load_sink("notaplugin")
-    with pytest.raises(PluginError, match="not a subclass of axisbridge.hub.plugin.Sink"):
+    with pytest.raises(PluginError, match="not a subclass of axisbridge.plugin.base.Sink"):
         registry.load_sink("asource")  # a class, but a source registered as a sink
     with pytest.raises(PluginError, match="cannot be imported"):
         registry.load_sink("broken")
@@ -81,7 +81,7 @@ def test_a_name_registered_twice_is_the_first_distribution_s_and_said(
     monkeypatch.syspath_prepend(str(TESTS))
     monkeypatch.syspath_prepend(str(second))
     monkeypatch.syspath_prepend(str(first))  # first on sys.path
-    with caplog.at_level("WARNING", logger="axisbridge.hub.registry"):
+    with caplog.at_level("WARNING", logger="axisbridge.plugin.registry"):
         cls = registry.load_sink("twice")
     assert cls.__name__ == "CollectSink"
     assert "registered twice" in caplog.text and "_genplugin:CollectSink" in caplog.text and "json:dumps" in caplog.text

@@ -18,11 +18,11 @@ from _sockets import free_port
 import axisbridge as ab
 from axisbridge.errors import ConfigError, RecordingError
 from axisbridge.formats.mcap import RecordingReader
-from axisbridge.hub.frame import Frame
 from axisbridge.hub.hub import Hub
-from axisbridge.hub.pacing import Pacer
-from axisbridge.hub.plugin import Source
-from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.model.frame import Frame
+from axisbridge.model.presets import axis_neuron_skeleton
+from axisbridge.plugin.base import Source
+from axisbridge.plugin.pacing import Pacer
 from axisbridge.protocols import payload as pl
 from axisbridge.take import Take
 from axisbridge_plugins.sinks.record import RecordSink
@@ -325,7 +325,7 @@ async def test_subscriber_that_never_reads_does_not_slow_another(bvh_file: Path)
 
 
 def test_aligned_start_puts_pacers_of_one_period_on_one_grid() -> None:
-    from axisbridge.hub.pacing import aligned_start
+    from axisbridge.plugin.pacing import aligned_start
 
     period = 0.0123456
     a = aligned_start(period, now=1000.0)

@@ -11,8 +11,8 @@ from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.calc_convert import contact_point_positions, foot_joints
 from axisbridge.kinematics.fk import forward_kinematics, motion_from_pose
-from axisbridge.kinematics.retarget import ground_gradient, level_ground, retarget_to_axis
 from axisbridge.kinematics.rotations import quat_angle, quat_from_axis_angle, quat_mul, quat_rotate
+from axisbridge.retarget import ground_gradient, level_ground, retarget_to_axis
 from axisbridge.take import Take
 
 

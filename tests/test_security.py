@@ -34,14 +34,15 @@ from axisbridge.cli.main import main
 from axisbridge.cli.serve import run_hub
 from axisbridge.errors import ConfigError
 from axisbridge.hub.config import load_config
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.messages import Message, Publication
-from axisbridge.hub.plugin import Plugin, SourceState
-from axisbridge.hub.registry import sink_from_uri, source_from_uri
+from axisbridge.model.frame import Frame
+from axisbridge.model.messages import Message, Publication
+from axisbridge.model.presets import axis_neuron_skeleton
+from axisbridge.model.states import SourceState
 from axisbridge.net.allow import SenderAllowList
 from axisbridge.net.curve import write_key_pair
 from axisbridge.net.listen import on_every_interface
-from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.plugin.base import Plugin
+from axisbridge.plugin.registry import sink_from_uri, source_from_uri
 from axisbridge.protocols import axis_neuron as an
 from axisbridge.protocols import payload as pl
 from axisbridge.protocols.hub_frame import encode_hub_frame

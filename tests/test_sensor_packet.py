@@ -11,7 +11,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from axisbridge.errors import AxisBridgeError, SensorPacketError
-from axisbridge.presets import SENSORED_BONES
+from axisbridge.model.presets import SENSORED_BONES
 from axisbridge.protocols.cobs import cobs_decode, cobs_encode, max_encoded_size
 from axisbridge.protocols.crc import crc8, crc32c, crc32c_bytewise
 from axisbridge.protocols.sensor_packet import (

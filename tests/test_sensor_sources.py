@@ -21,8 +21,8 @@ from _sockets import free_port
 
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.registry import source_from_uri
+from axisbridge.model.frame import Frame
+from axisbridge.plugin.registry import source_from_uri
 from axisbridge.protocols import payload
 from axisbridge.protocols.sensor_packet import encode_packet
 from axisbridge_plugins.sources.sensors import SerialSensorSource, UdpSensorSource, UsbSensorSource

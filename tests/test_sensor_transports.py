@@ -20,7 +20,7 @@ from _waiting import wait_until
 from usb_double import BULK_IN, INTR_IN, FakeUsbBackend, FakeUsbDevice
 
 from axisbridge.errors import ConfigError
-from axisbridge.hub.plugin import SourceState
+from axisbridge.model.states import SourceState
 from axisbridge.protocols.sensor_packet import MODULE_SEGMENTS, PacketDecoder, SensorPacket, SensorRecord, encode_packet
 from axisbridge.sensors.transport import PacketTransport, SerialTransport, UdpTransport, UsbTransport
 from axisbridge_simulator.sensors_wire import paced, send_serial, send_udp, send_udp_bytes

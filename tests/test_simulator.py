@@ -22,9 +22,9 @@ from _sockets import free_port
 
 from axisbridge.cli import simulate as simulate_cli
 from axisbridge.formats.bvh import read_bvh
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.plugin import SourceState
-from axisbridge.presets import CALC_BONES_59, axis_neuron_skeleton
+from axisbridge.model.frame import Frame
+from axisbridge.model.presets import CALC_BONES_59, axis_neuron_skeleton
+from axisbridge.model.states import SourceState
 from axisbridge.take import Take
 from axisbridge_plugins.sources.axis import AxisTcpSource, AxisUdpSource
 from axisbridge_simulator import AxisNeuronSimulator, stream_motion

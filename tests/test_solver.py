@@ -17,7 +17,7 @@ from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.fk import forward_kinematics, positions_from_globals
 from axisbridge.kinematics.rotations import quat_angle, quat_conj, quat_from_axis_angle, quat_mul, quat_rotate
-from axisbridge.presets import SENSORED_BONES, axis_neuron_skeleton
+from axisbridge.model.presets import SENSORED_BONES, axis_neuron_skeleton
 from axisbridge.protocols.sensor_packet import SEGMENT_MODULES, SensorPacket, SensorRecord
 from axisbridge.solver.accuracy import hip_drift, pose_errors
 from axisbridge.solver.body import BodySolver, SegmentPlan
@@ -618,7 +618,7 @@ def test_positions_from_globals_match_forward_kinematics(demo: Take) -> None:
 
 def test_a_skeleton_without_the_sensored_segments_is_refused() -> None:
     from axisbridge.errors import SkeletonMismatchError
-    from axisbridge.skeleton import Skeleton
+    from axisbridge.model.skeleton import Skeleton
 
     sk = Skeleton(
         ("Hips", "Spine"),

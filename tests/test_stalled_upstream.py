@@ -22,10 +22,10 @@ from collections.abc import AsyncIterator, Callable
 import numpy as np
 from _waiting import wait_until
 
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.messages import Message, Publication
-from axisbridge.hub.plugin import SourceState
-from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.model.frame import Frame
+from axisbridge.model.messages import Message, Publication
+from axisbridge.model.presets import axis_neuron_skeleton
+from axisbridge.model.states import SourceState
 from axisbridge.protocols import axis_neuron as an
 from axisbridge.protocols import payload as pl
 from axisbridge_plugins.sinks.zmq import ZmqSink
@@ -241,8 +241,8 @@ async def test_zmq_source_whose_upstream_never_publishes_is_stalled_once() -> No
 _FROZEN_PUB = r"""
 import sys, time
 import numpy as np, zmq
-from axisbridge.hub.frame import Frame
-from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.model.frame import Frame
+from axisbridge.model.presets import axis_neuron_skeleton
 from axisbridge.protocols import payload as pl
 
 skel = axis_neuron_skeleton(name="up")

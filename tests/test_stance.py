@@ -15,7 +15,7 @@ import pytest
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.fk import forward_kinematics
-from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.model.presets import axis_neuron_skeleton
 from axisbridge.solver.stance import StanceTracker
 from axisbridge.take import Take
 from axisbridge_simulator.gait import walk_take

@@ -6,7 +6,7 @@ import io
 
 import pytest
 
-from axisbridge.hub.status import StatusLine, render_status
+from axisbridge.cli.status import StatusLine, render_status
 
 STATUS = {
     "fps": {"alice": 119.96, "bob": 60.0},

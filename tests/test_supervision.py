@@ -17,9 +17,9 @@ from _waiting import wait_until
 import axisbridge.protocols.axis_neuron as an
 from axisbridge.hub import hub as hub_module
 from axisbridge.hub.hub import Hub
-from axisbridge.hub.plugin import SourceState
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.model.states import SourceState
 from axisbridge.protocols import payload
-from axisbridge.skeleton import Skeleton
 from axisbridge_plugins.sources.axis import AxisUdpSource
 
 
@@ -155,9 +155,9 @@ async def test_a_restarted_hub_capture_goes_on_writing_its_file(tmp_path: Path) 
 
 def test_a_skeleton_that_changes_with_every_frame_leaves_the_pipeline_bounded() -> None:
     """An upstream whose skeleton differs in value in every message: converters are dropped once no actor is on them."""
-    from axisbridge.hub.frame import Frame
     from axisbridge.hub.pipeline import Pipeline
-    from axisbridge.presets import axis_neuron_skeleton
+    from axisbridge.model.frame import Frame
+    from axisbridge.model.presets import axis_neuron_skeleton
 
     base = axis_neuron_skeleton()
     pipe = Pipeline()

@@ -27,8 +27,8 @@ from _waiting import wait_until
 
 import axisbridge as ab
 from axisbridge.data import demo_path
-from axisbridge.hub.frame import Frame
 from axisbridge.hub.hub import Hub
+from axisbridge.model.frame import Frame
 from axisbridge.protocols import payload
 from axisbridge_plugins.sinks.zmq import ZmqSink
 from axisbridge_plugins.sources.zmq import ZmqSource
@@ -348,7 +348,7 @@ def test_a_frame_whose_computed_calc_overflows_is_dropped_counted_and_the_next_o
     The next frame starts new derivatives with X's origin kept: its X equals a clean run's.
     """
     from axisbridge.hub.pipeline import Pipeline
-    from axisbridge.presets import axis_neuron_skeleton
+    from axisbridge.model.presets import axis_neuron_skeleton
 
     sk = axis_neuron_skeleton(with_displacement=True)  # every joint has position channels (Axis Neuron "with displacement")
     rng = np.random.default_rng(3)
@@ -434,7 +434,7 @@ def test_frames_that_bring_their_own_calc_keep_their_sources_derivatives_and_bre
 def test_a_batch_gives_the_same_frames_and_epochs_as_one_frame_at_a_time() -> None:
     """Drops inside one batch break the actor's next frame in that batch, as they do frame by frame."""
     from axisbridge.hub.pipeline import Pipeline
-    from axisbridge.presets import axis_neuron_skeleton
+    from axisbridge.model.presets import axis_neuron_skeleton
 
     sk = axis_neuron_skeleton(with_displacement=True)
     rng = np.random.default_rng(5)

@@ -13,11 +13,11 @@ import zmq.asyncio
 from _waiting import wait_until
 
 from axisbridge.errors import ConfigError
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.messages import Message, Publication
-from axisbridge.presets import CALC_BONES_21, axis_neuron_skeleton
+from axisbridge.model.calc import CalcData
+from axisbridge.model.frame import Frame
+from axisbridge.model.messages import Message, Publication
+from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
 from axisbridge.protocols import payload as pl
-from axisbridge.take import CalcData
 from axisbridge_plugins.sinks.zmq import ZmqSink
 from axisbridge_plugins.sources.zmq import ZmqSource
 
@@ -178,7 +178,7 @@ async def test_bind_conflict_is_a_config_error(sink: ZmqSink) -> None:
 
 def test_the_default_port_is_the_contracts_7100() -> None:
     # CONTRACT: published on ZeroMQ tcp://127.0.0.1:7100 unless a port is given
-    from axisbridge.hub.registry import from_table
+    from axisbridge.plugin.registry import from_table
 
     assert ZmqSink().port == 7100
     assert ZmqSink.from_uri("zmq+tcp://127.0.0.1").port == 7100

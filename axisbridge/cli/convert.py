@@ -1,7 +1,7 @@
 """``axisbridge convert IN OUT``: between .bvh, .calc, .mcap and .bvh, .calc, .csv, by suffix.
 
 * BVH/MCAP -> calc: ``Take.to_calc`` (central differences), ``--bones 21|59``.
-* calc -> BVH: ``CalcData.to_take`` over ``--skeleton AVATAR.bvh`` (offsets
+* calc -> BVH: ``Take.from_calc`` over ``--skeleton AVATAR.bvh`` (offsets
   and channel layout; default the Axis Neuron template).
 * -> CSV: channel values, or with ``--world`` global positions (cm) and
   rotations; a calc input without ``--world`` gives the calc columns.
@@ -21,8 +21,9 @@ from axisbridge.cli import description, existing_file, positive_float
 from axisbridge.cli.outputs import add_overwrite, new_output
 from axisbridge.cli.progress import Progress
 from axisbridge.errors import UnsupportedFormatError
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import CalcData, Take
+from axisbridge.model.calc import CalcData
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.take import Take
 
 __all__ = ["register", "run", "convert", "reorder_rotations", "positive_float", "rotation_order"]
 
@@ -108,7 +109,7 @@ def convert(
     ``overwrite`` False refuses a ``dst`` that exists (:class:`~axisbridge.errors.OutputExistsError`).
     """
     from axisbridge.formats import load, load_calc, resolve_skeleton, save
-    from axisbridge.presets import calc_bones_for
+    from axisbridge.model.presets import calc_bones_for
 
     in_suffix, out_suffix = src.suffix.lower(), dst.suffix.lower()
     with Progress(f"convert {src.name}", unit="frames") as bar:
@@ -127,12 +128,12 @@ def convert(
                 obj = _subset_bones(obj, bones)
         elif isinstance(obj, CalcData) and (out_suffix != ".csv" or world):
             if order is not None and avatar is None:
-                from axisbridge.presets import axis_neuron_skeleton
+                from axisbridge.model.presets import axis_neuron_skeleton
 
                 avatar = axis_neuron_skeleton(rotation_order=order)
             elif order is not None and avatar is not None:
                 avatar = avatar.with_rotation_order(order)
-            obj = obj.to_take(avatar)
+            obj = Take.from_calc(obj, avatar)
         elif isinstance(obj, Take) and order is not None:
             obj = reorder_rotations(obj, order)
         bar.set_stage("writing", obj.n_frames)
@@ -141,7 +142,7 @@ def convert(
 
 
 def _subset_bones(calc: CalcData, bones: int) -> CalcData:
-    from axisbridge.presets import CALC_BONES_21
+    from axisbridge.model.presets import CALC_BONES_21
 
     if bones != 21 or calc.bones[:21] != CALC_BONES_21:
         raise UnsupportedFormatError(f"--bones {bones}: the input has {calc.n_bones} calc bones; only 59 -> 21 can be selected")

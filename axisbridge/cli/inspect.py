@@ -22,7 +22,8 @@ import numpy as np
 
 from axisbridge.cli import description, existing_file, positive_float
 from axisbridge.formats.calc import stored_frame_time
-from axisbridge.take import CalcData, Take
+from axisbridge.model.calc import CalcData
+from axisbridge.take import Take
 
 __all__ = ["register", "run", "describe"]
 

@@ -19,7 +19,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
-from axisbridge import __version__
+from axisbridge._version import __version__
 from axisbridge.errors import AxisBridgeError, UsageError
 
 __all__ = ["main", "build_parser", "COMMANDS"]

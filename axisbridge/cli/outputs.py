@@ -5,8 +5,8 @@
   must not exist unless ``--overwrite`` is given, and must not be one the
   command reads, ``--overwrite`` or not.
 * :func:`check_plugin_files`: the files the plugins of a run read and write
-  (:attr:`~axisbridge.hub.plugin.Plugin.input_paths`,
-  :attr:`~axisbridge.hub.plugin.Plugin.output_paths`): no plugin may write a
+  (:attr:`~axisbridge.plugin.base.Plugin.input_paths`,
+  :attr:`~axisbridge.plugin.base.Plugin.output_paths`): no plugin may write a
   file that another reads or writes, ``overwrite`` or not, and an output that
   exists is refused unless its plugin's ``overwrite`` is set.
 
@@ -22,7 +22,7 @@ import os
 from collections.abc import Mapping, Sequence
 
 from axisbridge.errors import FileConflictError, OutputExistsError
-from axisbridge.hub.plugin import Plugin
+from axisbridge.plugin.base import Plugin
 
 __all__ = ["add_overwrite", "new_output", "check_plugin_files", "same_file", "label"]
 

@@ -15,7 +15,7 @@ from axisbridge.cli import as_usage_error
 from axisbridge.cli.outputs import add_overwrite
 from axisbridge.cli.serve import add_duration, add_source_uris, resolve, run_hub, with_cli_options
 from axisbridge.errors import ConfigError
-from axisbridge.hub.registry import load_sink
+from axisbridge.plugin.registry import load_sink
 
 __all__ = ["register"]
 

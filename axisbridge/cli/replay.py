@@ -12,7 +12,7 @@ from typing import Any
 from axisbridge.cli import as_usage_error
 from axisbridge.cli.serve import add_duration, add_sink_uris, resolve, run_hub, with_cli_options
 from axisbridge.errors import ConfigError
-from axisbridge.hub.registry import load_source
+from axisbridge.plugin.registry import load_source
 
 __all__ = ["register"]
 

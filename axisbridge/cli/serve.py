@@ -2,7 +2,7 @@
 
 ``serve [-c CONFIG.toml] [--source URI]... [--sink URI]... [--duration S]``.
 With no config and no URIs it runs the embedded default
-(:mod:`axisbridge.hub.defaults`). ``--source`` replaces the configured or
+(:mod:`axisbridge.cli.defaults`). ``--source`` replaces the configured or
 default sources, ``--sink`` the sinks. SIGINT / SIGTERM stop it gracefully
 (exit 0). SIGUSR1 (POSIX) asks every source that can be recalibrated (the
 sensor sources: ``serial:``, ``usb:``, ``sensors+udp://``) to calibrate again
@@ -23,7 +23,7 @@ from typing import Any
 from axisbridge.cli import positive_seconds
 from axisbridge.errors import ConfigError, UnknownPluginError, UsageError
 from axisbridge.hub.config import HUB_OPTIONS, HubConfig, load_config
-from axisbridge.hub.plugin import Plugin, Sink, Source
+from axisbridge.plugin.base import Plugin, Sink, Source
 
 __all__ = ["register", "with_cli_options", "add_duration", "add_sink_uris", "add_source_uris", "recalibrate_sources", "resolve", "run_hub"]
 
@@ -104,7 +104,7 @@ def resolve(
     sinks: Sequence[Sink] | None = None,
 ) -> tuple[list[Source], list[Sink], dict[str, Any]]:
     """Choose sources and sinks: explicit objects, else URIs, else the config, else the embedded default."""
-    from axisbridge.hub.registry import sink_from_uri, source_from_uri
+    from axisbridge.plugin.registry import sink_from_uri, source_from_uri
 
     try:
         if sources is None and source_uris:
@@ -119,7 +119,7 @@ def resolve(
     missing = tuple(k for k, v in (("sources", sources), ("sinks", sinks)) if v is None)
     hub = dict(config.hub) if config is not None else None
     if missing:
-        from axisbridge.hub.defaults import default_config
+        from axisbridge.cli.defaults import default_config
 
         default = default_config(missing)
         sources = sources if sources is not None else default.sources
@@ -173,7 +173,7 @@ def run_hub(
     connects when it starts and what each sink published when it stops, as
     ``axisbridge COMMAND: ...`` (the live status line only draws on a
     terminal). Returns 0, or 1 when a plugin lost data it was to keep
-    (:attr:`~axisbridge.hub.plugin.Plugin.failed`: a recording's disk filled
+    (:attr:`~axisbridge.plugin.base.Plugin.failed`: a recording's disk filled
     up), after a line saying what was lost.
     """
     from axisbridge.cli.outputs import check_plugin_files
@@ -186,9 +186,9 @@ async def _run(
     sources: list[Source], sinks: list[Sink], opts: dict[str, Any], duration: float | None, status_line: bool, command: str
 ) -> int:
     from axisbridge.cli.outputs import label
+    from axisbridge.cli.status import StatusLine
     from axisbridge.hub.hub import Hub
     from axisbridge.hub.pipeline import Pipeline
-    from axisbridge.hub.status import StatusLine
 
     line = StatusLine(enabled=None if (status_line and opts.get("status_line", True)) else False)
     hub = Hub(

@@ -97,7 +97,7 @@ def register(targets: Any) -> argparse.ArgumentParser:
 def run_sensors(args: argparse.Namespace) -> int:
     from axisbridge.cli.outputs import new_output
     from axisbridge.cli.simulate import _load_take
-    from axisbridge.presets import SENSORED_BONES
+    from axisbridge.model.presets import SENSORED_BONES
     from axisbridge_simulator.sensors import POSES, RATE_HZ, SensorSimulation, resample_take
 
     for key in ("tpose_seconds", "transition_seconds", "pose_seconds"):
@@ -119,7 +119,7 @@ def run_sensors(args: argparse.Namespace) -> int:
     if args.truth:
         new_output(args.truth, args.overwrite, reads=(args.file,))  # after the options and the take are checked, before anything is sent
     if any(bone not in take.skeleton.joints for bone in SENSORED_BONES):
-        from axisbridge.kinematics.retarget import retarget_to_axis
+        from axisbridge.retarget import retarget_to_axis
 
         if args.keep_contacts is not None:  # at the packet rate first, so the planted point is still in every packet's frame
             take = resample_take(take, 1.0 / RATE_HZ)

@@ -24,9 +24,14 @@ import os
 from pathlib import Path
 from typing import Any
 
-from axisbridge.errors import UnsupportedFormatError
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import CalcData, Take
+from axisbridge.errors import RecordingError, UnsupportedFormatError
+from axisbridge.formats.bvh import read_bvh, write_bvh
+from axisbridge.formats.calc import read_calc, write_calc
+from axisbridge.formats.csv import read_csv, write_calc_csv, write_csv
+from axisbridge.formats.mcap import load_mcap, load_mcap_calc, save_mcap
+from axisbridge.model.calc import CalcData
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.take import Take, calc_to_take
 
 __all__ = ["load", "save", "load_calc", "resolve_skeleton", "READ_SUFFIXES", "WRITE_SUFFIXES"]
 
@@ -51,7 +56,6 @@ def resolve_skeleton(skeleton: SkeletonLike) -> Skeleton | None:
         return skeleton
     if isinstance(skeleton, Take):
         return skeleton.skeleton
-    from axisbridge.formats.bvh import read_bvh
 
     return read_bvh(skeleton).skeleton
 
@@ -73,27 +77,21 @@ def load(
     """
     suffix = _suffix(path, READ_SUFFIXES, "read")
     if suffix == ".bvh":
-        from axisbridge.formats.bvh import read_bvh
-
         take = read_bvh(path, name=name)
         if frame_time is not None:
             take = Take(take.skeleton, take.motion, frame_time, take.name)
         return take
     if suffix == ".calc":
         calc = load_calc(path, frame_time=frame_time, name=name)
-        from axisbridge.kinematics.calc_convert import calc_to_take
 
         take = calc_to_take(calc, resolve_skeleton(skeleton))
         take.name = calc.name
         return take
     if suffix == ".csv":
-        from axisbridge.formats.csv import read_csv
-
         sk = resolve_skeleton(skeleton)
         if sk is None:
             raise UnsupportedFormatError(f"{path}: reading a CSV needs skeleton= (a Skeleton or a BVH file with its layout)")
         return read_csv(path, sk, frame_time=frame_time, name=name)
-    from axisbridge.formats.mcap import load_mcap
 
     take = load_mcap(path, actor=actor)
     if frame_time is not None:
@@ -116,13 +114,8 @@ def load_calc(
     """
     suffix = _suffix(path, READ_SUFFIXES, "read")
     if suffix == ".calc":
-        from axisbridge.formats.calc import read_calc
-
         return read_calc(path, frame_time, name=name)  # None: the file's frame-time: line, else the default
     if suffix == ".mcap" and bones is None:
-        from axisbridge.errors import RecordingError
-        from axisbridge.formats.mcap import load_mcap_calc
-
         try:
             calc = load_mcap_calc(path, actor=actor)
         except RecordingError as err:
@@ -164,33 +157,22 @@ def save(
     if not isinstance(obj, (Take, CalcData)):
         raise TypeError(f"save() needs a Take or CalcData, got {type(obj).__name__}")
     if suffix == ".calc":
-        from axisbridge.formats.calc import write_calc
-
         calc = obj if isinstance(obj, CalcData) else obj.to_calc(bones=bones)
         write_calc(calc, path, precision=precision, progress=progress, overwrite=overwrite)
         return
     if suffix == ".csv" and isinstance(obj, CalcData) and not world:
-        from axisbridge.formats.csv import write_calc_csv
-
         write_calc_csv(obj, path, precision=precision, progress=progress, overwrite=overwrite)
         return
     take = obj if isinstance(obj, Take) else _calc_take(obj, skeleton)
     if suffix == ".bvh":
-        from axisbridge.formats.bvh import write_bvh
-
         write_bvh(take, path, precision=precision, progress=progress, overwrite=overwrite)
     elif suffix == ".csv":
-        from axisbridge.formats.csv import write_csv
-
         write_csv(take, path, world=world, precision=precision, progress=progress, overwrite=overwrite)
     else:
-        from axisbridge.formats.mcap import save_mcap
-
         save_mcap(take, path, overwrite=overwrite)
 
 
 def _calc_take(calc: CalcData, skeleton: SkeletonLike) -> Take:
-    from axisbridge.kinematics.calc_convert import calc_to_take
 
     take = calc_to_take(calc, resolve_skeleton(skeleton))
     take.name = calc.name or take.name

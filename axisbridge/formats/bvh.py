@@ -50,7 +50,7 @@ from axisbridge.errors import BvhFormatError, SkeletonMismatchError
 from axisbridge.formats._files import create
 from axisbridge.formats._text import Lines, bad_number, decimals_for, format_numbers, write_rows
 from axisbridge.limits import MAX_CHANNELS_PER_JOINT, MAX_JOINTS
-from axisbridge.skeleton import CHANNEL_NAMES, Skeleton
+from axisbridge.model.skeleton import CHANNEL_NAMES, Skeleton
 from axisbridge.take import Take
 
 __all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh"]

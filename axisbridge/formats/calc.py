@@ -10,9 +10,9 @@ axes), A (g, sensor axes), W (rad/s, sensor axes). Columns are matched by
 name, so any column order reads. Files store no frame rate: the reader takes
 ``frame_time`` (default 1/120 s).
 
-Bone names: 21 or 59 bones are :data:`~axisbridge.presets.CALC_BONES_21` /
+Bone names: 21 or 59 bones are :data:`~axisbridge.model.presets.CALC_BONES_21` /
 ``CALC_BONES_59``. Our extension for any other skeleton (every joint a bone,
-see :func:`~axisbridge.presets.calc_bones_for`): a ``bone-names:`` metadata
+see :func:`~axisbridge.model.presets.calc_bones_for`): a ``bone-names:`` metadata
 line listing the names tab-separated, columns numbered 01..N in that order
 (wider numbers past 99), contact columns after bone 21 (or after the last
 bone when there are fewer).
@@ -51,9 +51,10 @@ import numpy as np
 from axisbridge.errors import CalcFormatError
 from axisbridge.formats._files import create
 from axisbridge.formats._text import Lines, bad_number, format_numbers, write_rows
+from axisbridge.kinematics.rotations import quat_rotate
 from axisbridge.limits import MAX_JOINTS
-from axisbridge.presets import CALC_BONES_21, CALC_BONES_59
-from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
+from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME, CalcData
+from axisbridge.model.presets import CALC_BONES_21, CALC_BONES_59
 
 __all__ = ["read_calc", "write_calc", "calc_columns", "calc_matrix", "QUANTITIES", "COMPONENTS"]
 
@@ -313,7 +314,6 @@ def calc_matrix(calc: CalcData) -> np.ndarray:
 
 def _facing(calc: CalcData) -> str:
     """``Zd:`` line: the first bone's Z axis at frame 0, horizontal, N-E-D."""
-    from axisbridge.kinematics.rotations import quat_rotate
 
     z = quat_rotate(calc.Q[0, 0], np.array([0.0, 0.0, 1.0]))  # global BVH axes
     ned = np.array([z[0], z[2], 0.0])

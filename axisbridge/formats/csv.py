@@ -31,8 +31,9 @@ from axisbridge.errors import CsvFormatError
 from axisbridge.formats._files import create
 from axisbridge.formats._text import format_numbers, write_rows
 from axisbridge.formats.calc import calc_columns, calc_matrix
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import CalcData, Take
+from axisbridge.model.calc import CalcData
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.take import Take
 
 __all__ = ["write_csv", "write_calc_csv", "read_csv", "world_columns"]
 

@@ -31,13 +31,16 @@ import numpy as np
 from mcap.records import Channel
 from mcap.writer import CompressionType, Writer
 
-from axisbridge import __version__
+from axisbridge._version import __version__
 from axisbridge.errors import OutputExistsError, ProtocolError, RecordingError, RecordingWriteError, SkeletonMismatchError
 from axisbridge.formats import _mcap_scan as scan
 from axisbridge.formats._mcap_output import RecordFile, seal
-from axisbridge.hub.messages import Message
+from axisbridge.model.calc import CalcData
+from axisbridge.model.frame import Frame
+from axisbridge.model.messages import Message
+from axisbridge.model.presets import calc_bones_for
 from axisbridge.protocols import payload as pl
-from axisbridge.take import CalcData, Take
+from axisbridge.take import Take, calc_to_take
 
 __all__ = [
     "MESSAGE_ENCODING",
@@ -465,8 +468,6 @@ def load_mcap_numbered(
     assert a.info is not None
     skeleton = a.info.skeleton
     if not a.values:
-        from axisbridge.kinematics.calc_convert import calc_to_take
-
         take = calc_to_take(load_mcap_calc(p, name), skeleton)
         take.name = name
         return take, np.array([int(d.get("frame", i)) for i, d in enumerate(a.calc)], dtype=np.int64)
@@ -496,8 +497,6 @@ def save_mcap(
     own count, as :func:`load_mcap_numbered` reads it back); default 0, 1, ...
     ``overwrite`` False refuses a ``path`` that exists (:class:`~axisbridge.errors.OutputExistsError`).
     """
-    from axisbridge.hub.frame import Frame
-    from axisbridge.presets import calc_bones_for
 
     name = actor or take.name or take.skeleton.name or "take"
     t0 = time.time_ns() if start_ns is None else int(start_ns)

@@ -35,8 +35,9 @@ from typing import Any
 
 from axisbridge.data import DEMO_PATH_TOKEN, resolve_demo_token
 from axisbridge.errors import ConfigError
-from axisbridge.hub.plugin import Option, Sink, Source
-from axisbridge.hub.registry import from_table
+from axisbridge.plugin.base import Sink, Source
+from axisbridge.plugin.options import Option
+from axisbridge.plugin.registry import from_table
 
 __all__ = ["HubConfig", "HUB_OPTIONS", "DEMO_PATH_TOKEN", "read_config", "parse_config", "build_config", "load_config"]
 

@@ -7,7 +7,7 @@ values and calc), is encoded once (:mod:`axisbridge.protocols.payload`) into
 ``skeleton_interval`` seconds, of the source's timeline ``t`` and of the
 hub's clock alike, so that a replay sends it with the frames the recording
 did), ``bvh/<actor>`` and ``calc/<actor>``
-messages, and the resulting :class:`~axisbridge.hub.messages.Publication` is
+messages, and the resulting :class:`~axisbridge.model.messages.Publication` is
 put, without waiting, into every sink's bounded queue (or, for a sink that
 can never block, such as the ZeroMQ PUB sink, handed to its ``publish_now``
 right away: no queue, no task switch). A full queue drops its
@@ -38,10 +38,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from axisbridge.errors import AxisBridgeError, NonFiniteFrameError
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.messages import Message, Publication
 from axisbridge.hub.pipeline import Pipeline
-from axisbridge.hub.plugin import Plugin, Sink, Source, SourceState
+from axisbridge.model.frame import Frame
+from axisbridge.model.messages import Message, Publication
+from axisbridge.model.states import SourceState
+from axisbridge.plugin.base import Plugin, Sink, Source
 from axisbridge.protocols import payload
 
 __all__ = ["Hub", "HubStatus"]

@@ -48,12 +48,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from axisbridge.errors import AxisBridgeError, NonFiniteFrameError, SkeletonMismatchError
-from axisbridge.hub.frame import Frame
 from axisbridge.kinematics.axes import CM_PER_M
 from axisbridge.kinematics.streaming import LiveBvh, LiveCalc
-from axisbridge.presets import calc_bones_for
-from axisbridge.skeleton import POSITION_CHANNELS, Skeleton
-from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
+from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME, CalcData
+from axisbridge.model.frame import Frame
+from axisbridge.model.presets import calc_bones_for
+from axisbridge.model.skeleton import POSITION_CHANNELS, Skeleton
 
 __all__ = ["Pipeline", "MAX_GAP_S", "MAX_ROOT_SPEED_M_S", "MAX_ANGULAR_SPEED_RAD_S", "max_step"]
 
@@ -108,7 +108,7 @@ class Pipeline:
         frame_time: seconds per frame for frames whose source does not know
             its rate (``Frame.frame_time`` 0); default the calc default, 1/120 s.
         calc_bones: calc bone order to produce from BVH values; None picks
-            the skeleton's default (:func:`axisbridge.presets.calc_bones_for`).
+            the skeleton's default (:func:`axisbridge.model.presets.calc_bones_for`).
         body_only: with ``calc_bones`` None, an Axis-Neuron-like skeleton gets
             the 21 body segments only (SPEC section 4, no fingers): about half
             the conversion's work and a third of the calc payload; other

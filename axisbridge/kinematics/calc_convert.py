@@ -1,4 +1,6 @@
-"""Conversions between BVH takes and calc data (SPEC sections 1, 4, 5).
+"""Conversions between BVH motion and calc data (SPEC sections 1, 4, 5), on arrays.
+
+:class:`axisbridge.take.Take` wraps them (``Take.to_calc``, ``calc_to_take``).
 
 BVH -> calc, per calc bone (the Axis order of SPEC section 4, or every joint
 in BVH order for other skeletons):
@@ -30,13 +32,13 @@ from axisbridge.kinematics.derivatives import velocity
 from axisbridge.kinematics.fk import forward_kinematics, motion_from_pose
 from axisbridge.kinematics.rotations import quat_canonical, quat_continuous, quat_rotate
 from axisbridge.kinematics.sensor import SensorModel, virtual_imu
-from axisbridge.presets import axis_neuron_skeleton, calc_bones_for
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import CalcData, Take
+from axisbridge.model.calc import CalcData
+from axisbridge.model.presets import calc_bones_for
+from axisbridge.model.skeleton import Skeleton
 
 __all__ = [
-    "take_to_calc",
-    "calc_to_take",
+    "motion_to_calc",
+    "calc_to_motion",
     "foot_contact",
     "feet_contact",
     "contact_points",
@@ -169,24 +171,32 @@ def calc_arrays(
     return X, V, Q, A, W, contact
 
 
-def take_to_calc(take: Take, bones: Sequence[str] | None = None, sensor: SensorModel | None = None, causal: bool = False) -> CalcData:
-    """Calc data of a whole take (central differences unless ``causal``).
+def motion_to_calc(
+    skeleton: Skeleton,
+    motion: np.ndarray,
+    frame_time: float,
+    bones: Sequence[str] | None = None,
+    sensor: SensorModel | None = None,
+    causal: bool = False,
+    name: str = "",
+) -> CalcData:
+    """Calc data of BVH ``motion`` (frames, channels) on ``skeleton`` (central differences unless ``causal``).
 
-    ``bones`` defaults to :func:`axisbridge.presets.calc_bones_for`: the 59
+    ``bones`` defaults to :func:`axisbridge.model.presets.calc_bones_for`: the 59
     (or 21) Axis calc bones for an Axis-like skeleton, every joint in BVH
     order otherwise. The floor for foot contact is the lowest foot point of
-    the take.
+    the motion.
     """
-    sk = take.skeleton
+    sk = skeleton
     bones = tuple(bones) if bones is not None else calc_bones_for(sk)
     missing = [b for b in bones if b not in sk.joints]
     if missing:
         raise SkeletonMismatchError(f"calc bones not in skeleton {sk.name!r}: {', '.join(missing[:5])}")
-    pos, quat = forward_kinematics(sk, take.motion)
+    pos, quat = forward_kinematics(sk, motion)
     root = sk.parents.index(-1)
     origin = pos[0, root].copy()
-    X, V, Q, A, W, contact = calc_arrays(sk, pos, quat, bones, take.frame_time, origin, sensor, causal)
-    return CalcData(bones, X, V, Q, A, W, contact, take.frame_time, [], take.name, origin)
+    X, V, Q, A, W, contact = calc_arrays(sk, pos, quat, bones, frame_time, origin, sensor, causal)
+    return CalcData(bones, X, V, Q, A, W, contact, frame_time, [], name, origin)
 
 
 def global_rotations_from_calc(calc: CalcData, skeleton: Skeleton) -> np.ndarray:
@@ -203,13 +213,13 @@ def global_rotations_from_calc(calc: CalcData, skeleton: Skeleton) -> np.ndarray
     return g
 
 
-def calc_to_take(calc: CalcData, skeleton: Skeleton | None = None) -> Take:
-    """BVH take from calc data: local angles in each joint's order, hip position from X.
+def calc_to_motion(calc: CalcData, skeleton: Skeleton) -> np.ndarray:
+    """(frames, channels) BVH motion from calc data: local angles in each joint's order, hip position from X.
 
-    ``skeleton`` gives offsets and channel layout (default: the Axis Neuron
-    template of SPEC section 3, YXZ, hip displacement only).
+    ``skeleton`` gives offsets and channel layout (see
+    :func:`axisbridge.model.presets.axis_neuron_skeleton` for the template).
     """
-    sk = skeleton if skeleton is not None else axis_neuron_skeleton(name=calc.name)
+    sk = skeleton
     root = sk.parents.index(-1)
     root_name = sk.joints[root]
     if root_name not in calc.bones:
@@ -220,5 +230,4 @@ def calc_to_take(calc: CalcData, skeleton: Skeleton | None = None) -> Take:
     g = quat_canonical(global_rotations_from_calc(calc, sk))
     origin = calc.origin if calc.origin is not None else sk.offsets[root]
     root_pos = ned_to_bvh(calc.X[:, calc.bones.index(root_name)]) + origin
-    motion = motion_from_pose(sk, g, root_pos)
-    return Take(sk, motion, calc.frame_time, calc.name or sk.name)
+    return motion_from_pose(sk, g, root_pos)

@@ -30,7 +30,7 @@ from axisbridge.kinematics.rotations import (
     quat_to_euler,
     soa_matrix_to_quat,
 )
-from axisbridge.skeleton import Skeleton
+from axisbridge.model.skeleton import Skeleton
 
 __all__ = [
     "local_matrices",

@@ -29,13 +29,13 @@ import numpy as np
 
 from axisbridge.errors import SkeletonMismatchError
 from axisbridge.kinematics.axes import CM_PER_M, GRAVITY, UP_BVH, bvh_to_ned
-from axisbridge.kinematics.calc_convert import CONTACT_HEIGHT_CM, CONTACT_SPEED_M_S, calc_to_take, contact_points, foot_joints
+from axisbridge.kinematics.calc_convert import CONTACT_HEIGHT_CM, CONTACT_SPEED_M_S, calc_to_motion, contact_points, foot_joints
 from axisbridge.kinematics.fk import SmallBatchFk
 from axisbridge.kinematics.rotations import quat_conj, quat_mul, quat_to_matrix
 from axisbridge.kinematics.sensor import SensorModel
-from axisbridge.presets import calc_bones_for
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
+from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME, CalcData
+from axisbridge.model.presets import calc_bones_for
+from axisbridge.model.skeleton import Skeleton
 
 __all__ = ["LiveCalc", "LiveBvh"]
 
@@ -70,7 +70,7 @@ class LiveCalc:
 
     Args:
         skeleton: the actors' skeleton (one layout and offsets).
-        bones: calc bone order (default :func:`~axisbridge.presets.calc_bones_for`).
+        bones: calc bone order (default :func:`~axisbridge.model.presets.calc_bones_for`).
         frame_time: seconds between frames (the stream's nominal rate).
         sensor: virtual sensor mounting (default identity).
 
@@ -420,8 +420,8 @@ class LiveBvh:
 
     def push(self, calc: CalcData) -> np.ndarray:
         """(channels,) BVH values of the last frame of ``calc``."""
-        return calc_to_take(calc.slice(calc.n_frames - 1), self.skeleton).motion[0]
+        return calc_to_motion(calc.slice(calc.n_frames - 1), self.skeleton)[0]
 
     def push_many(self, calc: CalcData) -> np.ndarray:
         """(frames, channels) BVH values of every row of ``calc`` (e.g. one per actor)."""
-        return calc_to_take(calc, self.skeleton).motion
+        return calc_to_motion(calc, self.skeleton)

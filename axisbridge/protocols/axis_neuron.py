@@ -52,8 +52,8 @@ import numpy as np
 
 from axisbridge.errors import ProtocolError
 from axisbridge.limits import MAX_AVATAR_INDEX
-from axisbridge.presets import CALC_BONES_21, CALC_BONES_59
-from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
+from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME, CalcData
+from axisbridge.model.presets import CALC_BONES_21, CALC_BONES_59
 
 __all__ = [
     "HEADER_SIZE",

@@ -36,18 +36,16 @@ import math
 import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import msgpack
 import numpy as np
 
 from axisbridge.errors import ProtocolError, SkeletonMismatchError
 from axisbridge.limits import MAX_CHANNELS_PER_JOINT, MAX_JOINTS
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
-
-if TYPE_CHECKING:
-    from axisbridge.hub.frame import Frame
+from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME, CalcData
+from axisbridge.model.frame import Frame
+from axisbridge.model.skeleton import Skeleton
 
 __all__ = [
     "VERSION",
@@ -522,7 +520,6 @@ def frame_from_payloads(
     for a missing field, one of another type than the contract's, or a NaN or
     infinite value.
     """
-    from axisbridge.hub.frame import Frame
 
     head = bvh if bvh is not None else calc
     if head is None:

@@ -1,10 +1,10 @@
-"""Topic messages back into :class:`~axisbridge.hub.frame.Frame` objects.
+"""Topic messages back into :class:`~axisbridge.model.frame.Frame` objects.
 
 A hub publishes each source frame as ``bvh/<actor>`` then ``calc/<actor>``
 (after a ``skeleton/<actor>`` when one is due). :class:`FrameAssembler`
 reverses that for the replay of a recording and for a hub that subscribes to
 another hub: it keeps the latest skeleton per actor (the same
-:class:`~axisbridge.skeleton.Skeleton` object while it does not change, so the
+:class:`~axisbridge.model.skeleton.Skeleton` object while it does not change, so the
 hub downstream sees no spurious change), pairs the bvh and calc messages of
 one source frame (same actor, ``frame`` and ``stamp_ns``) and hands out
 frames that carry the recorded ``frame``, ``t`` and ``stamp_ns``.
@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from axisbridge.errors import ProtocolError
-from axisbridge.hub.frame import Frame
 from axisbridge.limits import MAX_ACTORS
+from axisbridge.model.frame import Frame
 from axisbridge.protocols import payload as pl
 
 __all__ = ["FrameAssembler", "MAX_SEQ_GAP"]

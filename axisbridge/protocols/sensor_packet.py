@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from axisbridge.errors import SensorPacketError
-from axisbridge.presets import SENSORED_BONES
+from axisbridge.model.presets import SENSORED_BONES
 from axisbridge.protocols.cobs import cobs_decode, cobs_encode, max_encoded_size
 from axisbridge.protocols.crc import crc32c
 

@@ -54,8 +54,8 @@ import numpy as np
 from axisbridge.errors import SkeletonMismatchError
 from axisbridge.kinematics.fk import joint_offsets, local_matrices
 from axisbridge.kinematics.rotations import matrix_to_quat
+from axisbridge.model.skeleton import Skeleton
 from axisbridge.protocols.osc import RowEncoder, element, encode_message, message_prefix
-from axisbridge.skeleton import Skeleton
 
 __all__ = [
     "VMC_PORT",

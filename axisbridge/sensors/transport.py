@@ -35,7 +35,7 @@ from collections.abc import AsyncIterator
 from typing import Any
 
 from axisbridge.errors import AxisBridgeError, ConfigError, MissingDependencyError
-from axisbridge.hub.plugin import SourceState
+from axisbridge.model.states import SourceState
 from axisbridge.net.allow import SenderAllowList
 from axisbridge.protocols.sensor_packet import PacketDecoder, SensorPacket, sequence_delta
 

@@ -17,8 +17,8 @@ import numpy as np
 from axisbridge.errors import ComparisonError, SkeletonMismatchError
 from axisbridge.kinematics.fk import forward_kinematics
 from axisbridge.kinematics.rotations import quat_angle, quat_rotate
-from axisbridge.presets import CALC_BONES_21
-from axisbridge.skeleton import Skeleton
+from axisbridge.model.presets import CALC_BONES_21
+from axisbridge.model.skeleton import Skeleton
 from axisbridge.take import Take
 
 __all__ = ["END_EFFECTORS", "TARGETS", "pose_errors", "hip_drift", "score_take"]

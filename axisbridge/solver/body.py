@@ -40,18 +40,18 @@ from typing import Any
 import numpy as np
 
 from axisbridge.errors import SkeletonMismatchError
-from axisbridge.hub.frame import Frame
 from axisbridge.kinematics.axes import CM_PER_M, GRAVITY, bvh_to_ned
 from axisbridge.kinematics.calc_convert import feet_contact, foot_joints
 from axisbridge.kinematics.fk import chain_matrix, motion_from_pose, positions_from_globals  # the last two re-exported
 from axisbridge.kinematics.rotations import quat_conj, quat_mul, quat_rotate, slerp
-from axisbridge.presets import LEG_BONES, SENSORED_BONES, axis_neuron_skeleton, calc_bones_for
+from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME, CalcData
+from axisbridge.model.frame import Frame
+from axisbridge.model.presets import LEG_BONES, SENSORED_BONES, axis_neuron_skeleton, calc_bones_for
+from axisbridge.model.skeleton import Skeleton
 from axisbridge.protocols.sensor_packet import FLAG_CLOCK_RESET, SEGMENT_MODULES, SensorPacket, sequence_delta
-from axisbridge.skeleton import Skeleton
 from axisbridge.solver.calibration import Calibration, PoseSequence
 from axisbridge.solver.fusion import ModuleFusion
 from axisbridge.solver.stance import StanceTracker
-from axisbridge.take import DEFAULT_CALC_FRAME_TIME, CalcData
 
 __all__ = ["BodySolver", "SolvedPose", "SegmentPlan", "positions_from_globals", "chain_matrix", "segment_quats_from_globals"]
 

@@ -55,7 +55,7 @@ from __future__ import annotations
 import numpy as np
 
 from axisbridge.kinematics.calc_convert import contact_points, place_points
-from axisbridge.skeleton import Skeleton
+from axisbridge.model.skeleton import Skeleton
 
 __all__ = ["StanceTracker"]
 

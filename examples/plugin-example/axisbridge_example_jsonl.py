@@ -18,8 +18,9 @@ import json
 from typing import IO, Any
 
 from axisbridge.errors import ConfigError
-from axisbridge.hub.messages import Publication
-from axisbridge.hub.plugin import Option, Sink
+from axisbridge.model.messages import Publication
+from axisbridge.plugin.base import Sink
+from axisbridge.plugin.options import Option
 
 __all__ = ["JsonlSink"]
 

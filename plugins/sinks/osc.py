@@ -31,13 +31,15 @@ from typing import Any, ClassVar
 import numpy as np
 
 from axisbridge.errors import AxisBridgeError, ConfigError
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.messages import Publication
-from axisbridge.hub.plugin import Option, Sink, host_port, split_uri
 from axisbridge.kinematics.fk import forward_kinematics
+from axisbridge.model.frame import Frame
+from axisbridge.model.messages import Publication
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.plugin.base import Sink
+from axisbridge.plugin.options import Option
+from axisbridge.plugin.uri import host_port, split_uri
 from axisbridge.protocols.osc import DEFAULT_MAX_DATAGRAM, RowEncoder, address_part, pack_elements
 from axisbridge.protocols.vmc import VMC_PORT, VmcEncoder, VmcMapping
-from axisbridge.skeleton import Skeleton
 
 __all__ = ["OscSink", "NativeEncoder", "parse_target"]
 

@@ -10,7 +10,7 @@ An existing file is not replaced unless ``overwrite`` is set (the CLI checks
 before the run starts; the file is created exclusively in any case). When a
 write fails (a full disk) the recording is closed with every message written
 so far and a summary, the sink says so in one line and sets
-:attr:`~axisbridge.hub.plugin.Plugin.failed`: the hub feeds it no more.
+:attr:`~axisbridge.plugin.base.Plugin.failed`: the hub feeds it no more.
 """
 
 from __future__ import annotations
@@ -25,8 +25,10 @@ from typing import Any, ClassVar
 
 from axisbridge.errors import ConfigError, RecordingError, RecordingWriteError
 from axisbridge.formats.mcap import RecordingWriter
-from axisbridge.hub.messages import Publication
-from axisbridge.hub.plugin import Option, Sink, split_uri
+from axisbridge.model.messages import Publication
+from axisbridge.plugin.base import Sink
+from axisbridge.plugin.options import Option
+from axisbridge.plugin.uri import split_uri
 from axisbridge.protocols.payload import finish
 
 __all__ = ["RecordSink"]

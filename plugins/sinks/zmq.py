@@ -41,10 +41,12 @@ import zmq.asyncio
 from zmq.utils.monitor import parse_monitor_message
 
 from axisbridge.errors import ConfigError
-from axisbridge.hub.messages import Publication
-from axisbridge.hub.plugin import Option, Sink, host_port, split_uri
+from axisbridge.model.messages import Publication
 from axisbridge.net.curve import ClientKeys, read_client_keys, read_key_pair, start_authenticator
 from axisbridge.net.listen import bound_uri
+from axisbridge.plugin.base import Sink
+from axisbridge.plugin.options import Option
+from axisbridge.plugin.uri import host_port, split_uri
 from axisbridge.protocols.payload import finish
 
 __all__ = ["ZmqSink", "DEFAULT_PORT"]

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from axisbridge.hub.plugin import Option
+from axisbridge.plugin.options import Option
 
 __all__ = ["ALLOW_OPTION"]
 

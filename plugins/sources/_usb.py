@@ -5,7 +5,8 @@ from __future__ import annotations
 from typing import Any
 
 from axisbridge.errors import ConfigError
-from axisbridge.hub.plugin import Option, split_uri
+from axisbridge.plugin.options import Option
+from axisbridge.plugin.uri import split_uri
 from axisbridge.sensors.transport import UsbTransport
 
 __all__ = ["USB_OPTIONS", "UsbAddressed", "int_option", "usb_id", "usb_uri_options"]

@@ -61,12 +61,17 @@ from typing import Any, ClassVar
 import numpy as np
 
 from axisbridge.errors import ConfigError
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.plugin import Option, Source, SourceState, host_port, split_uri
+from axisbridge.formats.bvh import read_bvh
+from axisbridge.model.frame import Frame
+from axisbridge.model.presets import axis_neuron_skeleton, calc_bones_for
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.model.states import SourceState
 from axisbridge.net.allow import SenderAllowList
 from axisbridge.net.keepalive import enable_keepalive
 from axisbridge.net.listen import bound_uri
-from axisbridge.presets import axis_neuron_skeleton, calc_bones_for
+from axisbridge.plugin.base import Source
+from axisbridge.plugin.options import Option
+from axisbridge.plugin.uri import host_port, split_uri
 from axisbridge.protocols.axis_neuron import (
     DEFAULT_PORTS,
     AxisPacket,
@@ -76,7 +81,6 @@ from axisbridge.protocols.axis_neuron import (
     calc_layout,
     values_to_calc,
 )
-from axisbridge.skeleton import Skeleton
 from axisbridge_plugins.sources._rate import RateMeter, snap_rate
 from axisbridge_plugins.sources._udp import ALLOW_OPTION
 
@@ -373,7 +377,6 @@ class _AxisSource(Source):
 
 
 def _read_skeleton(path: str) -> Skeleton:
-    from axisbridge.formats.bvh import read_bvh
 
     if not Path(path).is_file():
         raise ConfigError(f"no such BVH file {path!r} (the avatar's skeleton)", key="skeleton")

@@ -34,10 +34,13 @@ import msgpack
 
 from axisbridge.errors import AxisBridgeError, ConfigError, RecordingError, RecordingWriteError
 from axisbridge.formats.mcap import RecordingWriter
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.plugin import Option, Source, SourceState, host_port, split_uri
+from axisbridge.model.frame import Frame
+from axisbridge.model.states import SourceState
 from axisbridge.net.allow import SenderAllowList
 from axisbridge.net.listen import bound_uri
+from axisbridge.plugin.base import Source
+from axisbridge.plugin.options import Option
+from axisbridge.plugin.uri import host_port, split_uri
 from axisbridge.protocols.crc import make_crc8
 from axisbridge.protocols.hub_frame import HubFrame, HubFrameDecoder
 from axisbridge.sensors.transport import PacketTransport, UdpTransport

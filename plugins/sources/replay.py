@@ -1,9 +1,9 @@
 """Replay source ``replay:PATH?speed=1&loop=1&start=SECONDS`` for .bvh, .calc and .mcap files.
 
-Pacing is by absolute deadlines (:class:`axisbridge.hub.pacing.Pacer`):
+Pacing is by absolute deadlines (:class:`axisbridge.plugin.pacing.Pacer`):
 frame ``k`` after the start is due at ``t0 + k * frame_time / speed``, with
 ``t0`` on a process-wide grid of ``frame_time / speed``
-(:func:`~axisbridge.hub.pacing.aligned_start`), at most one frame after the
+(:func:`~axisbridge.plugin.pacing.aligned_start`), at most one frame after the
 source starts, so replays of the same rate wake the hub together.
 
 * ``.bvh``: frames carry ``values`` (the MOTION rows); the hub's pipeline
@@ -41,10 +41,18 @@ from typing import Any, ClassVar
 
 from axisbridge.data import resolve_demo_token
 from axisbridge.errors import ConfigError, RecordingError
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.pacing import Pacer, aligned_start
-from axisbridge.hub.plugin import Option, Source, SourceState, split_uri
-from axisbridge.take import DEFAULT_CALC_FRAME_TIME
+from axisbridge.formats.bvh import read_bvh
+from axisbridge.formats.calc import read_calc
+from axisbridge.formats.mcap import RecordingReader
+from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME
+from axisbridge.model.frame import Frame
+from axisbridge.model.presets import axis_neuron_skeleton
+from axisbridge.model.states import SourceState
+from axisbridge.plugin.base import Source
+from axisbridge.plugin.options import Option
+from axisbridge.plugin.pacing import Pacer, aligned_start
+from axisbridge.plugin.uri import split_uri
+from axisbridge.protocols.regroup import FrameAssembler
 
 __all__ = ["ReplaySource"]
 
@@ -129,18 +137,11 @@ class ReplaySource(Source):
         actor = self.actor or Path(self.path).stem
         values = calc = None
         if self.suffix == ".bvh":
-            from axisbridge.formats.bvh import read_bvh
-
             take = await asyncio.to_thread(read_bvh, self.path, actor)
             skeleton, n, ft, values = take.skeleton, take.n_frames, take.frame_time, take.motion
         else:
-            from axisbridge.formats.calc import read_calc
-            from axisbridge.presets import axis_neuron_skeleton
-
             calc = await asyncio.to_thread(read_calc, self.path, self.frame_time or DEFAULT_CALC_FRAME_TIME, actor)
             if self.skeleton_path is not None:
-                from axisbridge.formats.bvh import read_bvh
-
                 skeleton = (await asyncio.to_thread(read_bvh, self.skeleton_path)).skeleton
             else:
                 skeleton = axis_neuron_skeleton(name=actor)
@@ -180,8 +181,6 @@ class ReplaySource(Source):
 
     # ------------------------------------------------------------ mcap
     async def _mcap_frames(self) -> AsyncIterator[Frame]:
-        from axisbridge.formats.mcap import RecordingReader
-        from axisbridge.protocols.regroup import FrameAssembler
 
         reader = RecordingReader(self.path)
         assembler = FrameAssembler(actors=[self.actor] if self.actor else None)

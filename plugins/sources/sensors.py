@@ -28,13 +28,17 @@ from collections.abc import AsyncIterator
 from typing import Any
 
 from axisbridge.errors import ConfigError
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.plugin import Option, Source, SourceState, host_port, split_uri
+from axisbridge.formats.bvh import read_bvh
+from axisbridge.model.frame import Frame
+from axisbridge.model.skeleton import Skeleton
+from axisbridge.model.states import SourceState
 from axisbridge.net.allow import SenderAllowList
 from axisbridge.net.listen import bound_uri
+from axisbridge.plugin.base import Source
+from axisbridge.plugin.options import Option
+from axisbridge.plugin.uri import host_port, split_uri
 from axisbridge.protocols.sensor_packet import RATE_HZ, SensorPacket, sequence_delta
 from axisbridge.sensors.transport import PacketTransport, SerialTransport, UdpTransport
-from axisbridge.skeleton import Skeleton
 from axisbridge.solver.body import BodySolver
 from axisbridge_plugins.sources._udp import ALLOW_OPTION
 from axisbridge_plugins.sources._usb import USB_OPTIONS, UsbAddressed
@@ -63,7 +67,6 @@ _COMMON: dict[str, Option] = {
 def _load_skeleton(path: str) -> Skeleton | None:
     if not path:
         return None
-    from axisbridge.formats.bvh import read_bvh
 
     try:
         return read_bvh(path).skeleton

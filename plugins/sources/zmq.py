@@ -3,7 +3,7 @@
 The SUB socket connects to the upstream hub's PUB endpoint, subscribes to
 ``skeleton/``, ``bvh/`` and ``calc/`` (optionally of some actors only) and
 rebuilds each upstream frame, values and calc, as a
-:class:`~axisbridge.hub.frame.Frame` (see
+:class:`~axisbridge.model.frame.Frame` (see
 :class:`~axisbridge.protocols.regroup.FrameAssembler`), so hubs chain. The
 frames keep the upstream ``frame`` and ``t``; ``stamp_ns`` is the time this
 hub received them. Frames of an actor arrive only after its first skeleton
@@ -41,9 +41,12 @@ import zmq.asyncio
 from zmq.utils.monitor import parse_monitor_message
 
 from axisbridge.errors import ConfigError
-from axisbridge.hub.frame import Frame
-from axisbridge.hub.plugin import Option, Source, SourceState, host_port, split_uri
+from axisbridge.model.frame import Frame
+from axisbridge.model.states import SourceState
 from axisbridge.net.curve import read_key_pair, read_public_key
+from axisbridge.plugin.base import Source
+from axisbridge.plugin.options import Option
+from axisbridge.plugin.uri import host_port, split_uri
 from axisbridge.protocols.regroup import FrameAssembler
 
 __all__ = ["ZmqSource", "MAX_MESSAGE_BYTES"]

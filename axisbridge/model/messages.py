@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from axisbridge.hub.frame import Frame
+from axisbridge.model.frame import Frame
 
 __all__ = ["Message", "Publication", "TOPIC_KINDS"]
 

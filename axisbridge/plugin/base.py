@@ -1,10 +1,10 @@
 """The plugin API: abstract sources and sinks, and their typed options.
 
-A source yields :class:`~axisbridge.hub.frame.Frame` objects from an async
-iterator; a sink receives :class:`~axisbridge.hub.messages.Publication`
+A source yields :class:`~axisbridge.model.frame.Frame` objects from an async
+iterator; a sink receives :class:`~axisbridge.model.messages.Publication`
 objects from its own bounded queue. Both are found by name through the
 entry-point groups ``axisbridge.sources`` and ``axisbridge.sinks`` (see
-:mod:`axisbridge.hub.registry`) and are built either from a URI
+:mod:`axisbridge.plugin.registry`) and are built either from a URI
 (``--source axis+tcp://127.0.0.1:7001?format=string``) or from a TOML table
 (``[[sources]] type = "axis+tcp"``); both paths end in :meth:`Plugin.from_options`,
 which validates every key against the plugin's :attr:`Plugin.OPTIONS`.
@@ -15,132 +15,17 @@ See docs/plugins.md for a worked example.
 from __future__ import annotations
 
 import abc
-import math
 from collections.abc import AsyncIterator, Callable, Mapping
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
-from urllib.parse import parse_qsl, urlsplit
+from typing import Any, ClassVar
 
 from axisbridge.errors import ConfigError
+from axisbridge.model.frame import Frame
+from axisbridge.model.messages import Publication
+from axisbridge.model.states import SourceState
+from axisbridge.plugin.options import Option
+from axisbridge.plugin.uri import split_uri
 
-if TYPE_CHECKING:
-    from axisbridge.hub.frame import Frame
-    from axisbridge.hub.messages import Publication
-
-__all__ = ["Option", "Plugin", "Source", "Sink", "SourceState", "split_uri"]
-
-
-def _to_bool(value: Any) -> bool:
-    if isinstance(value, bool):
-        return value
-    if isinstance(value, int) and value in (0, 1):
-        return bool(value)
-    if isinstance(value, str) and value.strip().lower() in ("1", "true", "yes", "on"):
-        return True
-    if isinstance(value, str) and value.strip().lower() in ("0", "false", "no", "off"):
-        return False
-    raise ValueError(f"expected a boolean (true/false/1/0), got {value!r}")
-
-
-def _to_float(value: Any) -> float:
-    """A number from TOML or a URI; a URI may give a fraction, ``1/120``."""
-    if isinstance(value, str) and "/" in value:
-        num, den = value.split("/", 1)
-        return float(num) / float(den)
-    return float(value)
-
-
-@dataclass(frozen=True)
-class Option:
-    """One plugin option: its type, default and meaning.
-
-    ``kind`` is one of ``str``, ``int``, ``float``, ``bool`` or ``list``
-    (a list of strings; a URI gives it comma separated); ``choices`` limits
-    the values; ``minimum`` / ``maximum`` bound numbers; ``required`` options
-    have no default.
-    """
-
-    kind: type
-    default: Any = None
-    help: str = ""
-    choices: tuple[Any, ...] | None = None
-    required: bool = False
-    minimum: float | None = None
-    maximum: float | None = None
-
-    def convert(self, value: Any) -> Any:
-        """Convert a URI string or TOML value; raises ValueError with the reason."""
-        if self.kind is bool:
-            out: Any = _to_bool(value)
-        elif self.kind is int:
-            if isinstance(value, bool):
-                raise ValueError(f"expected an integer, got {value!r}")
-            if isinstance(value, float) and not value.is_integer():
-                raise ValueError(f"expected an integer, got {value!r}")
-            try:
-                out = int(value)
-            except (TypeError, ValueError, OverflowError):
-                raise ValueError(f"expected an integer, got {value!r}") from None
-        elif self.kind is float:
-            if isinstance(value, bool):
-                raise ValueError(f"expected a number, got {value!r}")
-            try:
-                out = _to_float(value)
-            except (TypeError, ValueError, ZeroDivisionError):
-                raise ValueError(f"expected a number, got {value!r}") from None
-            if not math.isfinite(out):
-                raise ValueError(f"expected a finite number, got {value!r}")
-        elif self.kind is list:
-            if isinstance(value, str):
-                out = [v for v in (p.strip() for p in value.split(",")) if v]
-            elif isinstance(value, (list, tuple)):
-                out = [str(v) for v in value]
-            else:
-                raise ValueError(f"expected a list of strings, got {value!r}")
-        else:
-            if not isinstance(value, str):
-                raise ValueError(f"expected a string, got {value!r}")
-            out = value
-        if self.choices is not None and out not in self.choices:
-            raise ValueError(f"must be one of {', '.join(map(str, self.choices))}, got {out!r}")
-        if self.minimum is not None and out < self.minimum:
-            raise ValueError(f"must be at least {self.minimum}, got {out!r}")
-        if self.maximum is not None and out > self.maximum:
-            raise ValueError(f"must be at most {self.maximum}, got {out!r}")
-        return out
-
-
-def split_uri(uri: str) -> tuple[str, str, dict[str, str]]:
-    """Split ``scheme:rest?query`` into (scheme, rest without query, query dict).
-
-    ``rest`` keeps a leading ``//`` when the URI has one. Repeated query keys
-    keep the last value.
-    """
-    if ":" not in uri:
-        raise ConfigError(f"{uri!r} is not a URI: expected SCHEME:... (e.g. replay:walk.bvh, zmq+tcp://127.0.0.1:7100)")
-    scheme, rest = uri.split(":", 1)
-    query: dict[str, str] = {}
-    if "?" in rest:
-        rest, qs = rest.split("?", 1)
-        query = dict(parse_qsl(qs, keep_blank_values=True))
-    return scheme.lower(), rest, query
-
-
-def host_port(rest: str, uri: str, default_host: str = "127.0.0.1", default_port: int | None = None) -> tuple[str, int]:
-    """Parse ``//HOST:PORT`` (the part after the scheme) into (host, port)."""
-    parts = urlsplit("x:" + rest if rest.startswith("//") else "x://" + rest)
-    try:
-        port = parts.port
-    except ValueError:
-        raise ConfigError(f"{uri!r}: the port must be a number from 0 to 65535") from None
-    host = parts.hostname or default_host
-    if port is None:
-        if default_port is None:
-            raise ConfigError(f"{uri!r}: expected HOST:PORT")
-        port = default_port
-    if host == "*":
-        host = "0.0.0.0"
-    return host, port
+__all__ = ["Plugin", "Source", "Sink", "SourceFactory"]
 
 
 class Plugin(abc.ABC):  # noqa: B024 (no abstract method of its own: Source and Sink add theirs)
@@ -241,25 +126,11 @@ class Plugin(abc.ABC):  # noqa: B024 (no abstract method of its own: Source and 
         return []
 
 
-class SourceState:
-    """Names of source states reported on the status topic."""
-
-    STARTING = "starting"
-    CONNECTING = "connecting"
-    WAITING = "waiting"  # bound / connected, no data yet
-    STREAMING = "streaming"
-    STALLED = "stalled"  # connected, but no frames for the source's idle limit
-    RECONNECTING = "reconnecting"
-    RESTARTING = "restarting"  # failed unexpectedly; the hub starts it again after a back-off
-    FINISHED = "finished"
-    FAILED = "failed"  # stopped by an error the user must fix (AxisBridgeError); not restarted
-
-
 class Source(Plugin):
     """A producer of frames.
 
     Implement :meth:`frames`: an async generator yielding
-    :class:`~axisbridge.hub.frame.Frame` objects until the source ends
+    :class:`~axisbridge.model.frame.Frame` objects until the source ends
     (a file played once) or the hub cancels it. Keep ``state`` current and
     count faults in ``counters`` (e.g. ``bad_packets``, ``skipped_bytes``);
     never raise for a bad packet: skip it, count it, go on. Raise

@@ -4,7 +4,7 @@ A :class:`Skeleton` lists joints in BVH (depth-first) order with their parent
 index (-1 for the root), their OFFSET (cm, in the parent's frame, BVH axes:
 X north, Y up, Z east), their CHANNELS, and End Sites. Nothing about a
 particular rig is hard-coded here: the Axis Neuron template of SPEC section 3
-is just one instance (:mod:`axisbridge.presets`).
+is just one instance (:mod:`axisbridge.model.presets`).
 
 Rotation channels are read left to right: ``Yrotation Xrotation Zrotation``
 means ``R = Ry(y) @ Rx(x) @ Rz(z)`` acting on column vectors. Position

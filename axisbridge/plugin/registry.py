@@ -19,7 +19,8 @@ from importlib.metadata import EntryPoint, entry_points
 from typing import Any, Literal, cast, overload
 
 from axisbridge.errors import ConfigError, PluginError, UnknownPluginError
-from axisbridge.hub.plugin import Plugin, Sink, Source, split_uri
+from axisbridge.plugin.base import Plugin, Sink, Source
+from axisbridge.plugin.uri import split_uri
 
 __all__ = [
     "GROUPS",
@@ -112,7 +113,7 @@ def load_plugin(kind: str, name: str) -> type[Plugin]:
         raise PluginError(f"{kind} plugin {name!r} ({ep.value}) does not exist: {err}") from err
     base = _BASES[kind]
     if not (isinstance(obj, type) and issubclass(obj, base)):
-        raise PluginError(f"{kind} plugin {name!r} ({ep.value}) is not a subclass of axisbridge.hub.plugin.{base.__name__}")
+        raise PluginError(f"{kind} plugin {name!r} ({ep.value}) is not a subclass of axisbridge.plugin.base.{base.__name__}")
     # Set on the class itself so the name never leaks to a subclass or base registered under another name.
     obj.plugin_name = name
     _loaded[key] = obj

@@ -2,7 +2,7 @@
 
 Sources produce :class:`Frame` objects; the pipeline makes sure each has both
 its BVH values and its calc data; sinks consume them (wrapped in a
-:class:`~axisbridge.hub.messages.Publication`). No sink knows which source
+:class:`~axisbridge.model.messages.Publication`). No sink knows which source
 made a frame.
 """
 
@@ -13,8 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from axisbridge.skeleton import Skeleton
-from axisbridge.take import CalcData
+from axisbridge.model.calc import CalcData
+from axisbridge.model.skeleton import Skeleton
 
 __all__ = ["Frame"]
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from axisbridge.skeleton import Skeleton
+from axisbridge.model.skeleton import Skeleton
 
 __all__ = [
     "AXIS_JOINTS",

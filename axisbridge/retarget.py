@@ -41,8 +41,8 @@ from axisbridge.errors import SkeletonMismatchError
 from axisbridge.kinematics.calc_convert import contact_point_positions
 from axisbridge.kinematics.fk import end_site_positions, forward_kinematics, motion_from_pose, positions_from_globals
 from axisbridge.kinematics.rotations import quat_angle, quat_between, quat_mul, quat_rotate, slerp
-from axisbridge.presets import axis_neuron_skeleton
-from axisbridge.skeleton import Skeleton
+from axisbridge.model.presets import axis_neuron_skeleton
+from axisbridge.model.skeleton import Skeleton
 from axisbridge.take import Take
 
 log = logging.getLogger(__name__)
