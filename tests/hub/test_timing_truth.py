@@ -22,6 +22,7 @@ import msgpack
 import numpy as np
 import pytest
 import zmq
+from _paths import TESTS
 from _sockets import free_port
 from _waiting import wait_until
 
@@ -35,7 +36,6 @@ from axisbridge_plugins.sources.zmq import ZmqSource
 
 PY = sys.executable
 GRAVITY = 9.80665
-TESTS = Path(__file__).parent
 
 
 def root_positions(path: Path) -> tuple[np.ndarray, float]:

@@ -25,6 +25,7 @@ import pytest
 import zmq
 import zmq.asyncio
 import zmq.auth
+from _paths import ROOT
 from _sockets import free_port
 from _waiting import wait_until
 from hypothesis import given, settings
@@ -452,7 +453,7 @@ def test_serve_start_line_names_what_listens_on_every_interface(capsys: pytest.C
 
 
 def test_docs_security_lists_every_builtin_and_is_linked() -> None:
-    root = Path(__file__).resolve().parent.parent
+    root = ROOT
     text = (root / "docs" / "security.md").read_text()
     project = tomllib.loads((root / "pyproject.toml").read_text())["project"]["entry-points"]
     builtins = [*project["axisbridge.sources"], *project["axisbridge.sinks"]]

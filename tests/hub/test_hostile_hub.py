@@ -22,8 +22,8 @@ import msgpack
 import numpy as np
 import zmq
 import zmq.asyncio
+from _hostile import calc_frame_payloads, empty_record_datagram, with_field
 from _waiting import DEFAULT_TIMEOUT, wait_until
-from test_hostile_inputs import _calc_frame_payloads, _with, empty_record_datagram
 
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
@@ -113,7 +113,7 @@ async def test_type_confused_upstream_messages_then_good_frames_are_published() 
     src = source_from_uri(f"zmq+tcp://127.0.0.1:{port}")
     try:
         async with publishing_hub(src) as sub:
-            good = _calc_frame_payloads(3)
+            good = calc_frame_payloads(3)
             hostile = [
                 ("bvh", "t", "x"),
                 ("bvh", "frame", 1.5),
@@ -136,8 +136,8 @@ async def test_type_confused_upstream_messages_then_good_frames_are_published() 
                 while True:  # the hostile messages, then a good frame, over and over (the SUB joins late)
                     await pub.send_multipart([b"skeleton/alice", good["skeleton"]])
                     for kind, key, value in hostile:
-                        await pub.send_multipart([f"{kind}/alice".encode(), _with(good[kind], key, value)])
-                    later = _calc_frame_payloads(frame)
+                        await pub.send_multipart([f"{kind}/alice".encode(), with_field(good[kind], key, value)])
+                    later = calc_frame_payloads(frame)
                     await pub.send_multipart([b"bvh/alice", later["bvh"]])
                     await pub.send_multipart([b"calc/alice", later["calc"]])
                     frame += 1

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _paths import ROOT
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
@@ -33,7 +33,7 @@ from axisbridge.protocols.sensor_packet import (
     sequence_delta,
 )
 
-DOC = Path(__file__).resolve().parents[1] / "docs" / "sensor-protocol.md"
+DOC = ROOT / "docs" / "sensor-protocol.md"
 
 
 def f32(values: list[float]) -> np.ndarray:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import zmq
 import zmq.asyncio
+from _paths import ROOT
 from _waiting import wait_until
 
 from axisbridge.errors import ConfigError
@@ -330,9 +331,8 @@ async def test_protocol_doc_example_subscriber_runs(sink: ZmqSink) -> None:
     """The Python subscriber in docs/protocol.md decodes real payloads (run for a bounded number of messages)."""
     import re
     import sys
-    from pathlib import Path
 
-    doc = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    doc = (ROOT / "docs" / "protocol.md").read_text()
     code = re.search(r"```python\n(.*?)```", doc, re.S)
     assert code is not None
     src = code.group(1).replace("tcp://127.0.0.1:7100", sink.endpoint).replace("while True:", "for _ in range(60):")

@@ -19,6 +19,8 @@ from pathlib import Path
 import msgpack
 import numpy as np
 import pytest
+from _hostile import calc_frame_payloads, empty_record_datagram, with_field
+from _paths import ROOT
 
 from axisbridge.errors import BvhFormatError, CalcFormatError, ProtocolError, SensorPacketError
 from axisbridge.formats.bvh import parse_bvh, read_bvh
@@ -27,17 +29,15 @@ from axisbridge.limits import MAX_AVATAR_INDEX, MAX_JOINTS
 from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
 from axisbridge.protocols import axis_neuron as an
 from axisbridge.protocols import payload as pl
-from axisbridge.protocols.cobs import cobs_encode
-from axisbridge.protocols.crc import crc32c, make_crc8
+from axisbridge.protocols.crc import make_crc8
 from axisbridge.protocols.hub_frame import HubFrameDecoder, encode_hub_frame
 from axisbridge.protocols.regroup import FrameAssembler
-from axisbridge.protocols.sensor_packet import HEADER, MAGIC, PacketDecoder, SensorPacket, SensorRecord, decode_datagram, encode_packet
+from axisbridge.protocols.sensor_packet import PacketDecoder, SensorPacket, SensorRecord, decode_datagram, encode_packet
 from axisbridge.take import Take
 from axisbridge_simulator import AxisNeuronSimulator
 
 SKEL = axis_neuron_skeleton(name="alice")
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")  # a decoder must not warn about hostile input either
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def run_capped(code: str, mem_mib: int = 1024) -> subprocess.CompletedProcess[str]:
@@ -50,11 +50,6 @@ def run_capped(code: str, mem_mib: int = 1024) -> subprocess.CompletedProcess[st
 
 
 # ---------------------------------------------------------------- 1: sensor packet
-def empty_record_datagram() -> bytes:
-    """27 bytes: a header announcing 1 record, no record bytes, a valid CRC-32C, COBS framed."""
-    header = HEADER.pack(MAGIC, 1, 0, 7, 1, 0, 5, 1000)
-    raw = header + crc32c(header).to_bytes(4, "little")
-    return b"\x00" + cobs_encode(raw) + b"\x00"
 
 
 def good_sensor_packet(seq: int) -> bytes:
@@ -76,34 +71,6 @@ def test_sensor_datagram_announcing_a_record_without_its_bytes_is_a_bad_packet()
 
 
 # ---------------------------------------------------------------- 2: payloads
-def _calc_frame_payloads(frame: int = 3) -> dict[str, bytes]:
-    """Finished skeleton, bvh and calc payloads of one frame of actor alice (21-bone calc)."""
-    from axisbridge.model.calc import CalcData
-    from axisbridge.model.frame import Frame
-
-    rng = np.random.default_rng(frame)
-    calc = CalcData(
-        CALC_BONES_21,
-        rng.normal(size=(1, 21, 3)),
-        rng.normal(size=(1, 21, 3)),
-        rng.normal(size=(1, 21, 4)),
-        rng.normal(size=(1, 21, 3)),
-        rng.normal(size=(1, 21, 3)),
-        np.array([[1.0, 0.0]]),
-        1 / 120,
-    )
-    f = Frame("alice", SKEL, frame, frame / 120, 1_700_000_000_000_000_000 + frame, rng.uniform(-90, 90, SKEL.n_channels), calc)
-    return {
-        "skeleton": pl.finish(pl.encode_skeleton("alice", SKEL, CALC_BONES_21, frame, frame, f.t, f.stamp_ns, 1 / 120), 1),
-        "bvh": pl.finish(pl.encode_bvh(f, frame), 2),
-        "calc": pl.finish(pl.encode_calc(f, frame), 3),
-    }
-
-
-def _with(payload: bytes, key: str, value: object) -> bytes:
-    d = msgpack.unpackb(payload, raw=False)
-    d[key] = value
-    return msgpack.packb(d, use_bin_type=True)
 
 
 def _frames(assembler: FrameAssembler, messages: list[tuple[str, bytes]]) -> list[int]:
@@ -114,8 +81,8 @@ def _frames(assembler: FrameAssembler, messages: list[tuple[str, bytes]]) -> lis
 
 
 def test_bvh_payload_with_a_string_t_is_a_bad_message() -> None:
-    good, nxt = _calc_frame_payloads(3), _calc_frame_payloads(4)
-    hostile = _with(good["bvh"], "t", "x")
+    good, nxt = calc_frame_payloads(3), calc_frame_payloads(4)
+    hostile = with_field(good["bvh"], "t", "x")
     with pytest.raises(ProtocolError, match="field 't'"):
         pl.decode(hostile)
     asm = FrameAssembler()
@@ -158,14 +125,14 @@ HOSTILE_VALUES: list[object] = [
 
 @pytest.mark.parametrize("kind", ["skeleton", "bvh", "calc"])
 def test_any_type_in_any_field_is_a_protocol_error_or_a_value(kind: str) -> None:
-    good = _calc_frame_payloads(3)
+    good = calc_frame_payloads(3)
     info = pl.skeleton_from_payload(pl.decode(good["skeleton"]))
     keys = list(msgpack.unpackb(good[kind], raw=False))
     assert len(keys) > 6
     checked = 0
     for key in keys:
         for value in HOSTILE_VALUES:
-            payload = _with(good[kind], key, value)
+            payload = with_field(good[kind], key, value)
             try:
                 d = pl.decode(payload)
                 if kind == "skeleton":
@@ -183,7 +150,7 @@ def test_any_type_in_any_field_is_a_protocol_error_or_a_value(kind: str) -> None
                 assert np.isfinite(result.t)  # type: ignore[attr-defined]
             # and the assembler takes it in stride: the next good frame still comes out
             asm = FrameAssembler()
-            later = _calc_frame_payloads(9)
+            later = calc_frame_payloads(9)
             msgs = [
                 ("skeleton/alice", good["skeleton"] if kind != "skeleton" else payload),
                 (f"{kind}/alice", payload),
@@ -196,15 +163,15 @@ def test_any_type_in_any_field_is_a_protocol_error_or_a_value(kind: str) -> None
 
 
 def test_assembler_survives_every_hostile_field() -> None:
-    good = _calc_frame_payloads(3)
-    later = _calc_frame_payloads(9)
+    good = calc_frame_payloads(3)
+    later = calc_frame_payloads(9)
     for kind in ("skeleton", "bvh", "calc"):
         for key in msgpack.unpackb(good[kind], raw=False):
             for value in HOSTILE_VALUES:
                 asm = FrameAssembler(eager=True)
                 msgs = [
                     ("skeleton/alice", good["skeleton"]),
-                    (f"{kind}/alice", _with(good[kind], key, value)),
+                    (f"{kind}/alice", with_field(good[kind], key, value)),
                     ("bvh/alice", good["bvh"]),
                     ("calc/alice", good["calc"]),
                     ("skeleton/alice", later["skeleton"]),
@@ -215,7 +182,7 @@ def test_assembler_survives_every_hostile_field() -> None:
 
 
 def test_assembler_keeps_state_for_a_bounded_number_of_actors() -> None:
-    good = _calc_frame_payloads(3)
+    good = calc_frame_payloads(3)
     asm = FrameAssembler(max_actors=4)
     for k in range(10):
         sk = pl.finish(pl.encode_skeleton(f"a{k}", SKEL, CALC_BONES_21, 0, 0, 0.0, 1, 1 / 120), 1)
@@ -225,11 +192,11 @@ def test_assembler_keeps_state_for_a_bounded_number_of_actors() -> None:
 
 
 def test_a_huge_seq_jump_is_a_reset_not_a_count_that_overflows_the_status() -> None:
-    good = _calc_frame_payloads(3)
+    good = calc_frame_payloads(3)
     asm = FrameAssembler()
     asm.feed("skeleton/alice", good["skeleton"])
     for seq in (0, 2**64 - 1, 5, 2**63, 7, 9):
-        asm.feed("bvh/alice", _with(good["bvh"], "seq", seq))
+        asm.feed("bvh/alice", with_field(good["bvh"], "seq", seq))
     assert asm.counters["seq_resets"] == 2 and asm.counters["seq_gaps"] == 1  # 0 -> 2**64-1 and 5 -> 2**63 jump; 7 -> 9 loses 1
     pl.encode_status(0, 1, {}, {}, {}, {"source_stats": {"zmq": asm.counters}})  # what the hub publishes must encode
 
@@ -262,10 +229,10 @@ def test_non_finite_values_are_bad_packets_in_every_axis_format() -> None:
         got += dec.flush()
         assert len(got) == 1 and dec.bad_packets == 1 and "value 7" in dec.last_error
         np.testing.assert_array_equal(got[0].values, values)
-    d = pl.decode(_calc_frame_payloads(3)["bvh"])
+    d = pl.decode(calc_frame_payloads(3)["bvh"])
     d["values"] = np.full(SKEL.n_channels, np.inf, dtype=np.float32)
     with pytest.raises(ProtocolError, match="not a finite number"):
-        pl.frame_from_payloads(pl.skeleton_from_payload(pl.decode(_calc_frame_payloads(3)["skeleton"])), bvh=d)
+        pl.frame_from_payloads(pl.skeleton_from_payload(pl.decode(calc_frame_payloads(3)["skeleton"])), bvh=d)
 
 
 # ---------------------------------------------------------------- 4: counts allocated before they are checked
@@ -295,14 +262,14 @@ def test_calc_payload_with_2_40_bones_allocates_nothing() -> None:
 
 
 def test_calc_payload_bones_must_fit_the_skeleton() -> None:
-    good = _calc_frame_payloads(3)
+    good = calc_frame_payloads(3)
     info = pl.skeleton_from_payload(pl.decode(good["skeleton"]))
     d = pl.decode(good["calc"])
     d["bones"] = SKEL.n_joints + 1  # neither the 21 calc bones nor at most the 59 joints
     with pytest.raises(ProtocolError, match="bones"):
         pl.frame_from_payloads(info, calc=d)
     with pytest.raises(ProtocolError, match="bones"):
-        pl.decode(_with(good["calc"], "bones", MAX_JOINTS + 1))
+        pl.decode(with_field(good["calc"], "bones", MAX_JOINTS + 1))
 
 
 def test_calc_file_whose_columns_say_bone_99999999_allocates_nothing(tmp_path: Path) -> None:
