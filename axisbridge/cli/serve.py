@@ -23,7 +23,7 @@ from typing import Any
 from axisbridge.cli import positive_seconds
 from axisbridge.errors import ConfigError, UnknownPluginError, UsageError
 from axisbridge.hub.config import HUB_OPTIONS, HubConfig, load_config
-from axisbridge.plugin.base import Plugin, Sink, Source
+from axisbridge.plugin.base import Plugin, Recalibrating, Sink, Source
 
 __all__ = ["register", "with_cli_options", "add_duration", "add_sink_uris", "add_source_uris", "recalibrate_sources", "resolve", "run_hub"]
 
@@ -139,9 +139,8 @@ def recalibrate_sources(sources: Sequence[Source]) -> int:
     """Call ``recalibrate()`` on every source that has one (SIGUSR1); returns how many."""
     count = 0
     for src in sources:
-        fn = getattr(src, "recalibrate", None)
-        if callable(fn):
-            fn()
+        if isinstance(src, Recalibrating):
+            src.recalibrate()
             count += 1
     what = f"{count} source(s) will calibrate again at the next still T-pose" if count else "no source can be recalibrated"
     print(f"axisbridge serve: recalibrate requested: {what}", file=sys.stderr, flush=True)

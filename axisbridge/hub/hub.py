@@ -33,7 +33,7 @@ import contextlib
 import gc
 import logging
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncGenerator, AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -258,9 +258,7 @@ class Hub:
         status_task: asyncio.Task[None] | None = None
         try:
             for name, sink in zip(names, self._sink_list):
-                slot = _SinkSlot(
-                    name, sink, asyncio.Queue(maxsize=max(1, int(sink.queue_size))), inline=bool(getattr(sink, "inline", False))
-                )
+                slot = _SinkSlot(name, sink, asyncio.Queue(maxsize=max(1, int(sink.queue_size))), inline=bool(sink.inline))
                 await sink.start()
                 started.append(slot)
             self._sinks = started
@@ -419,10 +417,9 @@ class Hub:
         except Exception as err:
             return err
         finally:
-            aclose = getattr(frames, "aclose", None)
-            if aclose is not None:
+            if isinstance(frames, AsyncGenerator):  # an async generator's finally blocks run now, not at garbage collection
                 with contextlib.suppress(Exception):
-                    await aclose()
+                    await frames.aclose()
 
     async def _process_loop(self) -> None:
         """Take every frame the sources have queued, run them through the pipeline as one batch, publish."""

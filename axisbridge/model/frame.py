@@ -10,13 +10,32 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import TypedDict
 
 import numpy as np
 
 from axisbridge.model.calc import CalcData
 from axisbridge.model.skeleton import Skeleton
 
-__all__ = ["Frame"]
+__all__ = ["Frame", "FrameExtras", "SensorReadings"]
+
+
+class SensorReadings(TypedDict):
+    """The raw readings behind a frame the sensor solver made, in module axes."""
+
+    modules: list[int]  # module ids, the order of the rows below
+    accel: np.ndarray  # (modules, 3) specific force, g
+    gyro: np.ndarray  # (modules, 3) angular velocity, rad/s
+    stance: str  # the stance tracker's planted foot ("left", "right" or "none")
+    hub_id: int  # the sensor hub the packet came from
+
+
+class FrameExtras(TypedDict, total=False):
+    """What a source may attach to a frame besides its pose (``Frame.raw``); sinks may ignore it."""
+
+    avatar_index: int  # Axis Neuron: the avatar's index in the stream
+    reference: np.ndarray  # Axis Neuron WithReference: the 6 values (cm, degrees) of the virtual parent of Hips
+    sensors: SensorReadings  # the sensor solver: its input readings
 
 
 @dataclass(slots=True, eq=False)
@@ -33,8 +52,8 @@ class Frame:
         values: (channels,) float64 BVH MOTION line (cm, degrees), or None
             until the pipeline fills it.
         calc: one-frame :class:`CalcData`, or None until the pipeline fills it.
-        raw: optional source-specific extras (e.g. raw sensor readings) that
-            sinks may ignore.
+        raw: optional source-specific extras (:class:`FrameExtras`) that sinks
+            may ignore.
         frame_time: the stream's nominal seconds per frame (0.0 when unknown);
             it travels with every frame, so no component reads a stale rate.
             The derivatives use the actual step between frames' ``t``.
@@ -52,7 +71,7 @@ class Frame:
     stamp_ns: int
     values: np.ndarray | None = None
     calc: CalcData | None = None
-    raw: dict[str, object] | None = None
+    raw: FrameExtras | None = None
     frame_time: float = 0.0
     epoch: int = 0
 

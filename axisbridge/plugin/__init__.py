@@ -10,8 +10,8 @@
 """
 
 from axisbridge.model.states import SourceState
-from axisbridge.plugin.base import Plugin, Sink, Source, SourceFactory
+from axisbridge.plugin.base import Plugin, Recalibrating, Sink, Source, SourceFactory
 from axisbridge.plugin.options import Option
 from axisbridge.plugin.uri import host_port, split_uri
 
-__all__ = ["Option", "Plugin", "Sink", "Source", "SourceFactory", "SourceState", "host_port", "split_uri"]
+__all__ = ["Option", "Plugin", "Recalibrating", "Sink", "Source", "SourceFactory", "SourceState", "host_port", "split_uri"]

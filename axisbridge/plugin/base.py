@@ -16,7 +16,8 @@ from __future__ import annotations
 
 import abc
 from collections.abc import AsyncIterator, Callable, Mapping
-from typing import Any, ClassVar
+from types import TracebackType
+from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 
 from axisbridge.errors import ConfigError
 from axisbridge.model.frame import Frame
@@ -25,7 +26,7 @@ from axisbridge.model.states import SourceState
 from axisbridge.plugin.options import Option
 from axisbridge.plugin.uri import split_uri
 
-__all__ = ["Plugin", "Source", "Sink", "SourceFactory"]
+__all__ = ["Plugin", "Source", "Sink", "SourceFactory", "Recalibrating"]
 
 
 class Plugin(abc.ABC):  # noqa: B024 (no abstract method of its own: Source and Sink add theirs)
@@ -145,7 +146,7 @@ class Source(Plugin):
     over (so a source that only sets it on itself keeps working).
     """
 
-    state: str = SourceState.STARTING
+    state: SourceState = SourceState.STARTING
     #: seconds per frame of this source's stream, when known (for frames that carry none)
     frame_time: float | None = None
 
@@ -181,6 +182,20 @@ class Source(Plugin):
     def stats(self) -> dict[str, Any]:
         return {"state": self.state, **self.counters}
 
+    async def __aenter__(self) -> Self:
+        return self
+
+    async def __aexit__(self, kind: type[BaseException] | None, err: BaseException | None, tb: TracebackType | None) -> None:
+        await self.close()
+
+
+@runtime_checkable
+class Recalibrating(Protocol):
+    """A source that can take a new calibration on request (``axisbridge serve`` on SIGUSR1: the sensor sources)."""
+
+    def recalibrate(self) -> None:
+        """Calibrate again at the next still T-pose; frames keep flowing meanwhile (call from the event loop's thread)."""
+
 
 class Sink(Plugin):
     """A consumer of publications.
@@ -211,6 +226,13 @@ class Sink(Plugin):
     def publish_now(self, publication: Publication) -> None:
         """Deliver one publication synchronously, never blocking (only used when :attr:`inline`)."""
         raise NotImplementedError(f"{type(self).__name__} sets inline but has no publish_now()")
+
+    async def __aenter__(self) -> Self:
+        await self.start()
+        return self
+
+    async def __aexit__(self, kind: type[BaseException] | None, err: BaseException | None, tb: TracebackType | None) -> None:
+        await self.stop()
 
     async def stop(self) -> None:  # noqa: B027 - optional hook
         """Flush and close. Called once at shutdown."""

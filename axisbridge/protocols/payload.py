@@ -44,7 +44,7 @@ import numpy as np
 from axisbridge.errors import ProtocolError, SkeletonMismatchError
 from axisbridge.limits import MAX_CHANNELS_PER_JOINT, MAX_JOINTS
 from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME, CalcData
-from axisbridge.model.frame import Frame
+from axisbridge.model.frame import Frame, FrameExtras
 from axisbridge.model.skeleton import Skeleton
 
 __all__ = [
@@ -510,7 +510,7 @@ def frame_from_payloads(
     bvh: Mapping[str, Any] | None = None,
     calc: Mapping[str, Any] | None = None,
     stamp_ns: int | None = None,
-    raw: dict[str, object] | None = None,
+    raw: FrameExtras | None = None,
 ) -> Frame:
     """A :class:`Frame` from decoded ``bvh/`` and/or ``calc/`` payloads of one source frame.
 

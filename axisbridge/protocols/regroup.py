@@ -83,7 +83,6 @@ class FrameAssembler:
         self.infos: dict[str, pl.SkeletonInfo] = {}
         self.counters: dict[str, int] = {}
         self._kinds: dict[str, set[str]] = {}
-        self._raw: dict[str, dict[str, object]] = {}
         self._breaks: dict[str, int] = {}  # per actor: frames dropped so far, added to the frames' epoch (each drop is a break)
         self._last_seq: dict[str, int] = {}
         self._last_key: dict[str, tuple[str, int, int]] = {}
@@ -132,7 +131,6 @@ class FrameAssembler:
                 return out
             if not info.same_as(self.infos.get(actor)):
                 self.infos[actor] = info
-                self._raw[actor] = {"frame_time": info.frame_time}
             return out
         if actor not in self.infos:
             self.count("waiting_skeleton")
@@ -178,7 +176,7 @@ class FrameAssembler:
             return []
         self._last_key[p.actor] = p.key
         try:
-            frame = pl.frame_from_payloads(self.infos[p.actor], p.parts.get("bvh"), p.parts.get("calc"), p.restamp, self._raw[p.actor])
+            frame = pl.frame_from_payloads(self.infos[p.actor], p.parts.get("bvh"), p.parts.get("calc"), p.restamp)
         except ProtocolError as err:
             self.count("bad_frames")
             self._break(p.actor)

@@ -66,7 +66,7 @@ class PacketTransport(abc.ABC):
 
     def __init__(self, name: str) -> None:
         self.name = name
-        self.state: str = SourceState.STARTING
+        self.state: SourceState = SourceState.STARTING
         self.decoder = PacketDecoder(name=name)
         self._counters: dict[str, int] = {"bytes": 0, "chunks": 0, "reconnects": 0, "lost_packets": 0}
         self._last_sequence: dict[int, int] = {}

@@ -45,7 +45,7 @@ from axisbridge.kinematics.calc_convert import feet_contact, foot_joints
 from axisbridge.kinematics.fk import chain_matrix, motion_from_pose, positions_from_globals  # the last two re-exported
 from axisbridge.kinematics.rotations import quat_conj, quat_mul, quat_rotate, slerp
 from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME, CalcData
-from axisbridge.model.frame import Frame
+from axisbridge.model.frame import Frame, FrameExtras
 from axisbridge.model.presets import LEG_BONES, SENSORED_BONES, axis_neuron_skeleton, calc_bones_for
 from axisbridge.model.skeleton import Skeleton
 from axisbridge.protocols.sensor_packet import FLAG_CLOCK_RESET, SEGMENT_MODULES, SensorPacket, sequence_delta
@@ -577,7 +577,7 @@ class BodySolver:
         pose = self.solve(packet)
         if pose is None:
             return None
-        raw: dict[str, object] = {
+        raw: FrameExtras = {
             "sensors": {
                 "modules": self.module_ids.tolist(),
                 "accel": self._accel.copy(),

@@ -18,9 +18,8 @@ import json
 from typing import IO, Any
 
 from axisbridge.errors import ConfigError
-from axisbridge.model.messages import Publication
-from axisbridge.plugin.base import Sink
-from axisbridge.plugin.options import Option
+from axisbridge.model import Publication
+from axisbridge.plugin import Option, Sink
 
 __all__ = ["JsonlSink"]
 

@@ -62,7 +62,7 @@ import numpy as np
 
 from axisbridge.errors import ConfigError
 from axisbridge.formats.bvh import read_bvh
-from axisbridge.model.frame import Frame
+from axisbridge.model.frame import Frame, FrameExtras
 from axisbridge.model.presets import axis_neuron_skeleton, calc_bones_for
 from axisbridge.model.skeleton import Skeleton
 from axisbridge.model.states import SourceState
@@ -238,7 +238,7 @@ class _AxisSource(Source):
             index = packet.frame_index
         ft = self.frame_time or 0.0  # 0 while the rate is measured: t and the frame time are set when it is known
         t = index * ft
-        raw: dict[str, object] = {"avatar_index": packet.avatar_index}
+        raw: FrameExtras = {"avatar_index": packet.avatar_index}
         if packet.kind == "bvh":
             skeleton = self.skeleton_for(actor, packet.with_disp)
             ref = packet.reference

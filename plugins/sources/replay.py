@@ -153,7 +153,6 @@ class ReplaySource(Source):
             raise ConfigError(f"{self.start:g} s is past the end of {self.path} ({n} frames, {n * ft:g} s)", key="start")
         i0 = round(self.start / ft)
         span = (n - i0) * ft
-        raw: dict[str, object] = {"frame_time": ft}
         self.state = SourceState.STREAMING
         self.pacer.start(aligned_start(ft / self.speed))
         k = 0
@@ -169,7 +168,7 @@ class ReplaySource(Source):
                     time.time_ns(),
                     values[i] if values is not None else None,
                     calc.frame(i) if calc is not None else None,
-                    raw,
+                    None,
                     ft,
                     self.passes,
                 )
