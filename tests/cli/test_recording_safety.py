@@ -89,6 +89,28 @@ def recorded_bvh_frames(path: Path) -> list[int]:
     return [pl.decode(m.payload)["frame"] for m in RecordingReader(path) if m.topic.startswith("bvh/")]
 
 
+def assert_sealed_as_said(path: Path, line: str, kept: int) -> None:
+    """``path`` ends as the sink's error ``line`` says and holds its ``kept`` messages, by both readers.
+
+    How much room the cut back to the last whole chunk freed decides whether a
+    summary fits, so each ending the line can name is checked for what it means.
+    """
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        if "closed with its summary" in line or "closed with a summary of its channels" in line:
+            assert summary is not None and summary.statistics is not None
+            assert summary.statistics.message_count == kept
+            assert {c.topic for c in summary.channels.values()} >= {"skeleton/long", "bvh/long", "calc/long"}
+        else:
+            assert "closed with a footer but no summary" in line or "left ending at its last whole chunk" in line, line
+            assert summary is None
+        assert sum(1 for _ in reader.iter_messages()) == kept
+    ours = RecordingReader(path)
+    assert len(list(ours)) == kept and ours.damaged == 0
+    assert ours.truncated == ("left ending at its last whole chunk" in line)
+
+
 # ------------------------------------------------------------------ overwriting
 def test_record_refuses_an_existing_file_unless_overwrite(tmp_path: Path, take_bvh: Path, old: Path) -> None:
     line = refused(cli(["record", str(old), "--source", f"replay:{take_bvh}?speed=20"], tmp_path), str(old), "--overwrite")
@@ -294,21 +316,14 @@ def test_full_disk_closes_the_recording_and_the_other_sinks_go_on(tmp_path: Path
     last = stderr.splitlines()[-1]
     assert last.startswith("axisbridge replay: error: record:") and "not recorded" in last and "publications after the failure" in last
     assert error_lines(stderr) == [last]
-    # a complete MCAP: its summary (the mcap package's own reader) and our reader agree with the line
-    with out.open("rb") as f:
-        reader = make_reader(f)
-        summary = reader.get_summary()
-        assert summary is not None and summary.statistics is not None
-        assert summary.statistics.message_count == kept == sum(1 for _ in reader.iter_messages())
-        assert {c.topic for c in summary.channels.values()} >= {"skeleton/long", "bvh/long", "calc/long"}
-    ours = RecordingReader(out)
-    assert len(list(ours)) == kept and not ours.truncated and ours.damaged == 0
+    assert_sealed_as_said(out, said[0], kept)
     recorded = recorded_bvh_frames(out)
     assert recorded == list(range(len(recorded))) and 0 < len(recorded) < 1200  # everything up to the fault, in order
     # the ZeroMQ sink went on to the end of the take, long after the recording stopped
     assert max(frames) > 1100 and len([f for f in frames if f > recorded[-1]]) > 500
     r = cli(["inspect", str(out)], tmp_path)
-    assert r.returncode == 0 and "damage:     none" in r.stdout and f"frames:     {len(recorded)}" in r.stdout, r.stderr
+    damage = "damage:     cut short at byte" if "left ending at its last whole chunk" in said[0] else "damage:     none"
+    assert r.returncode == 0 and damage in r.stdout and f"frames:     {len(recorded)}" in r.stdout, r.stderr
     copy = tmp_path / "copy.mcap"
     r = cli(["replay", str(out), "--speed", "20", "--sink", f"record:{copy}"], tmp_path)
     assert r.returncode == 0, r.stderr
@@ -323,12 +338,12 @@ def test_record_on_a_full_disk_exits_1_saying_what_was_kept(tmp_path: Path) -> N
     assert r.returncode == 1, r.stderr
     assert "Traceback" not in r.stderr
     assert len(error_lines(r.stderr)) == 1 and error_lines(r.stderr)[0].startswith("axisbridge record: error: record:")
-    assert "rec.mcap: writing failed (File too large)" in r.stderr
-    with out.open("rb") as f:
-        summary = make_reader(f).get_summary()
+    said = [line for line in r.stderr.splitlines() if "ERROR" in line and "rec.mcap: writing failed (File too large)" in line]
+    assert len(said) == 1, r.stderr
+    kept = int(said[0].split("holding the ")[1].split()[0])
+    assert_sealed_as_said(out, said[0], kept)
     recorded = recorded_bvh_frames(out)
-    assert summary is not None and summary.statistics is not None and summary.statistics.message_count > len(recorded) > 0
-    assert recorded == list(range(len(recorded)))
+    assert kept > len(recorded) > 0 and recorded == list(range(len(recorded)))
 
 
 def _capture_frames(count: int) -> Iterator[bytes]:
