@@ -188,7 +188,8 @@ def plot(
         with create(out, "wb", overwrite) as fh:
             fig.savefig(fh, dpi=dpi, format=Path(out).suffix.lstrip(".").lower() or None)
         plt.close(fig)
-    return fig
+    figure: Figure = fig
+    return figure
 
 
 def plot_file(

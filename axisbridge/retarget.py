@@ -104,7 +104,8 @@ def _rest_positions(sk: Skeleton) -> np.ndarray:
     for j in range(sk.n_joints):
         cols = sk.position_columns[j]
         rest[0, cols[cols >= 0]] = sk.offsets[j][cols >= 0]
-    return forward_kinematics(sk, rest)[0][0]
+    rest_pos: np.ndarray = forward_kinematics(sk, rest)[0][0]
+    return rest_pos
 
 
 def retarget_to_axis(
@@ -226,7 +227,8 @@ def level_ground(axis: Skeleton, g: np.ndarray, hip: np.ndarray, iterations: int
 
     def lowest_points(turn: np.ndarray) -> np.ndarray:
         points = quat_rotate(turn, relative + hip[:, None])  # world, cm
-        return points[frames, points[..., 1].argmin(axis=1)]  # (frames, 3)
+        lowest: np.ndarray = points[frames, points[..., 1].argmin(axis=1)]  # (frames, 3)
+        return lowest
 
     tilt = np.array([1.0, 0.0, 0.0, 0.0])
     for _ in range(iterations):

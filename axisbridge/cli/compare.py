@@ -36,7 +36,7 @@ MISALIGNED_DEG = 30.0
 """A mean orientation error above this for a file without frame numbers is most likely rows that do not line up."""
 
 
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "compare",
         help="score a solved take (.mcap, .bvh, .calc) against its truth",

@@ -39,7 +39,7 @@ def rotation_order(text: str) -> str:
     return order
 
 
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "convert",
         help="convert between .bvh, .calc, .mcap and .bvh, .calc, .csv",

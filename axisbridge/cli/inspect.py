@@ -28,7 +28,7 @@ from axisbridge.take import Take
 __all__ = ["register", "run", "describe"]
 
 
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("inspect", help="summarise a .bvh, .calc or .mcap file", description=description(__doc__))
     parser.add_argument("file", metavar="FILE", help=".bvh, .calc or .mcap file")
     parser.add_argument("--json", action="store_true", help="machine-readable output")

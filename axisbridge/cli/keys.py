@@ -10,7 +10,6 @@ them (docs/security.md).
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from axisbridge.cli import description
 from axisbridge.errors import ConfigError, UsageError
@@ -18,7 +17,7 @@ from axisbridge.errors import ConfigError, UsageError
 __all__ = ["register"]
 
 
-def register(subparsers: Any) -> argparse.ArgumentParser:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     p = subparsers.add_parser("keys", help="make a CURVE key pair for the ZeroMQ sink and source", description=description(__doc__))
     p.add_argument("name", metavar="NAME", help="the key pair's name, e.g. the machine's: NAME.key and NAME.key_secret")
     p.add_argument("--dir", default="keys", metavar="DIR", help="folder to write them to (made, mode 0700, if missing; default: keys)")

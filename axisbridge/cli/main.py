@@ -44,7 +44,7 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {' '.join(message.split())} (see {self.prog} --help)\n")
 
 
-class _StrictSubparsers(argparse._SubParsersAction):
+class _StrictSubparsers(argparse._SubParsersAction):  # type: ignore[type-arg]  # generic in the stubs only
     def __call__(
         self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any, option_string: str | None = None
     ) -> None:

@@ -38,7 +38,7 @@ def _quantities(text: str) -> list[str]:
     return names
 
 
-def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     parser = subparsers.add_parser(
         "plot",
         help="plot BVH or calc quantities of bones over time (PNG)",

@@ -9,7 +9,6 @@ holds and exits 1.
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from axisbridge.cli import as_usage_error
 from axisbridge.cli.outputs import add_overwrite
@@ -20,7 +19,7 @@ from axisbridge.plugin.registry import load_sink
 __all__ = ["register"]
 
 
-def register(subparsers: Any) -> argparse.ArgumentParser:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "record",
         help="record sources to an MCAP file",

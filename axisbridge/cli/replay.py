@@ -7,7 +7,6 @@
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from axisbridge.cli import as_usage_error
 from axisbridge.cli.serve import add_duration, add_sink_uris, resolve, run_hub, with_cli_options
@@ -27,7 +26,7 @@ def _speed(text: str) -> float:
     return value
 
 
-def register(subparsers: Any) -> argparse.ArgumentParser:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "replay",
         help="replay a .bvh, .calc or .mcap file through the hub",

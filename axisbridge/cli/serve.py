@@ -63,7 +63,7 @@ def add_sink_uris(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def register(subparsers: Any) -> argparse.ArgumentParser:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "serve",
         help="run the hub (default: the demo take to ZeroMQ :7100 and VMC :39539)",

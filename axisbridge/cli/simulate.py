@@ -28,7 +28,7 @@ __all__ = ["register", "TARGETS", "run_axis"]
 TARGETS = ("sensors", "walk")
 
 
-def register(subparsers: Any) -> argparse.ArgumentParser:
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     """Add ``simulate`` with its targets to the top-level subcommands."""
     parser = subparsers.add_parser(
         "simulate",
@@ -74,7 +74,7 @@ def _host_port(text: str) -> tuple[str, int]:
     return host or "127.0.0.1", int(port)
 
 
-def register_axis(targets: Any) -> argparse.ArgumentParser:
+def register_axis(targets: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     p = targets.add_parser(
         "axis",
         help="broadcast a take as Axis Neuron does (BVH / calc, TCP server or UDP sender)",

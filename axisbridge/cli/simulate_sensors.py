@@ -25,7 +25,7 @@ NOISE_CHOICES = ("realistic", "none", "realistic-sway", "realistic-sloppy", "rea
 """``--noise`` choices: the simulator's ``NOISE_PROFILES``, listed here so that parsing does not import numpy."""
 
 
-def register(targets: Any) -> argparse.ArgumentParser:
+def register(targets: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     from axisbridge.cli import positive_seconds
     from axisbridge.cli.outputs import add_overwrite
     from axisbridge.cli.simulate import _host_port
@@ -178,6 +178,7 @@ async def _send(sim: Any, args: argparse.Namespace) -> int:
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, task.cancel)
     try:
-        return await task
+        code: int = await task
+        return code
     except asyncio.CancelledError:
         return -1

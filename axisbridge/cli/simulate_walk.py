@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any
 
 from axisbridge.cli import as_usage_error
 from axisbridge.cli.outputs import add_overwrite, new_output
@@ -25,7 +24,7 @@ __all__ = ["register", "run_walk"]
 _OPTIONS = {"seconds": "--seconds", "seed": "--seed", "speed": "--speed", "cycle_s": "--cycle", "radius_cm": "--radius"}
 
 
-def register(targets: Any) -> argparse.ArgumentParser:
+def register(targets: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     """Add ``simulate walk`` to the ``simulate`` targets."""
     from axisbridge.cli import positive_float, positive_seconds
 

@@ -228,7 +228,13 @@ def _count_chunk(f: IO[bytes], at: int, head: scan.ChunkHead, stats: Statistics)
 def _record_bytes(record: DataEnd | Footer | Header) -> bytes:
     builder = RecordBuilder()
     record.write(builder)
-    return builder.end()
+    return _built(builder)
+
+
+def _built(builder: RecordBuilder) -> bytes:
+    """The bytes a record builder holds (the mcap package's builder is untyped)."""
+    out: bytes = builder.end()  # type: ignore[no-untyped-call]
+    return out
 
 
 def _tail(data_end: int, channels: Sequence[Channel], stats: Statistics | None, indexes: Sequence[ChunkIndex]) -> bytes:
@@ -251,8 +257,9 @@ def _tail(data_end: int, channels: Sequence[Channel], stats: Statistics | None, 
     offset_start = summary_start + summary.count if offsets else 0
     for offset in offsets:
         offset.write(summary)
-    body = summary.end()
+    body = _built(summary)
     footer_start = summary_start if body else 0
     crc = scan.summary_crc(body, footer_start, offset_start)
     footer = _record_bytes(Footer(summary_start=footer_start, summary_offset_start=offset_start, summary_crc=crc))
-    return data_end_record + body + footer + scan.MAGIC
+    tail: bytes = data_end_record + body + footer + scan.MAGIC
+    return tail

@@ -209,7 +209,8 @@ def _skip_bytes(body: bytes | memoryview, at: int, width: struct.Struct) -> int:
     at += width.size
     if n > len(body) - at:
         raise Bad("a field runs past its record")
-    return at + n
+    end: int = at + n
+    return end
 
 
 def parse_channel(body: bytes | memoryview, offset: int) -> Channel:
@@ -250,7 +251,8 @@ def _message_index_ok(body: bytes | memoryview, length: int) -> bool:
     if length < 6 or len(body) < 6:
         return False
     (n,) = _U32.unpack_from(body, 2)
-    return length == 6 + n and n % 16 == 0
+    ok: bool = length == 6 + n and n % 16 == 0
+    return ok
 
 
 def _summary_record_ok(opcode: int, body: bytes, length: int) -> bool:
@@ -418,7 +420,8 @@ def _sync_at(f: IO[bytes], buf: bytes, i: int, at: int, limit: int) -> bool:
         return chunk_head(head[HEAD.size :], length) is not None
     if opcode == Opcode.MESSAGE_INDEX:
         return _message_index_ok(head[HEAD.size :], length)
-    return length == 4  # data end
+    ok: bool = length == 4  # data end
+    return ok
 
 
 def resync(f: IO[bytes], start: int, limit: int) -> int | None:

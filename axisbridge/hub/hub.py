@@ -1,5 +1,8 @@
 """The asyncio hub: several sources and actors in, one fan-out to every sink.
 
+docs/architecture.md walks one frame through the files, step by step; this
+module is its steps 6 to 9.
+
 Each source runs as a task iterating ``source.frames()``; each frame goes
 through the :class:`~axisbridge.hub.pipeline.Pipeline` (so it has both BVH
 values and calc), is encoded once (:mod:`axisbridge.protocols.payload`) into

@@ -34,9 +34,11 @@ def ned_vector_to_bvh(v: np.ndarray) -> np.ndarray:
 
 def bvh_to_ned(p_cm: np.ndarray) -> np.ndarray:
     """Positions in cm, BVH axes -> metres, N-E-D."""
-    return bvh_vector_to_ned(p_cm) / CM_PER_M
+    out: np.ndarray = bvh_vector_to_ned(p_cm) / CM_PER_M
+    return out
 
 
 def ned_to_bvh(p_m: np.ndarray) -> np.ndarray:
     """Positions in metres, N-E-D -> cm, BVH axes."""
-    return ned_vector_to_bvh(p_m) * CM_PER_M
+    out: np.ndarray = ned_vector_to_bvh(p_m) * CM_PER_M
+    return out

@@ -108,7 +108,8 @@ def foot_contact(heights_cm: np.ndarray, speeds_m_s: np.ndarray, floor_cm: float
     for c in (c_h, c_v):
         np.maximum(c, 0.0, out=c)
         np.minimum(c, 1.0, out=c)
-    return c_h * c_v
+    out: np.ndarray = c_h * c_v
+    return out
 
 
 def contact_point_positions(skeleton: Skeleton, pos: np.ndarray, quat: np.ndarray, feet: tuple[int, int]) -> np.ndarray:
@@ -119,7 +120,8 @@ def contact_point_positions(skeleton: Skeleton, pos: np.ndarray, quat: np.ndarra
 
 def place_points(pos: np.ndarray, quat: np.ndarray, joints: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """(..., points, 3) positions (cm) of points at ``offsets`` (points, 3) cm in the axes of ``joints`` (points,)."""
-    return pos[..., joints, :] + quat_rotate(quat[..., joints, :], offsets)
+    out: np.ndarray = pos[..., joints, :] + quat_rotate(quat[..., joints, :], offsets)
+    return out
 
 
 def feet_contact(heights_cm: np.ndarray, speeds_m_s: np.ndarray, floor_cm: float | np.ndarray) -> np.ndarray:
@@ -129,7 +131,8 @@ def feet_contact(heights_cm: np.ndarray, speeds_m_s: np.ndarray, floor_cm: float
     right toe); ``floor_cm`` as in :func:`foot_contact`.
     """
     c = foot_contact(heights_cm, speeds_m_s, floor_cm)
-    return np.maximum(c[..., 0::2], c[..., 1::2])
+    out: np.ndarray = np.maximum(c[..., 0::2], c[..., 1::2])
+    return out
 
 
 def calc_arrays(

@@ -34,7 +34,8 @@ def velocity(x: np.ndarray, dt: float, causal: bool = False) -> np.ndarray:
         np.subtract(x[1:], x[:-1], out=v[1:])
         v[1:] /= dt
         return v
-    return np.gradient(x, dt, axis=0)
+    out: np.ndarray = np.gradient(x, dt, axis=0)
+    return out
 
 
 def acceleration(x: np.ndarray, dt: float, causal: bool = False) -> np.ndarray:

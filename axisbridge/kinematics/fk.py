@@ -584,4 +584,5 @@ def positions_from_globals(
     pos = (chain if chain is not None else chain_matrix(skeleton)) @ rotated
     if root is not None:
         pos += np.asarray(root)[..., None, :]
-    return pos
+    out: np.ndarray = pos
+    return out

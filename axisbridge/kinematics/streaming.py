@@ -65,6 +65,10 @@ _GRAVITY_UP = GRAVITY * UP_BVH
 _NED_CM = bvh_to_ned(np.eye(3)) + 0.0  # BVH cm -> N-E-D m as a right factor (+ 0.0: no -0 entries)
 
 
+_Plan = tuple[list[int], list[int], "np.ndarray | None", "slice | np.ndarray", list[int]]
+"""What :meth:`LiveCalc.push_many` derives from an actor tuple: slots, sort order, inverse order, window selection, sorted slots."""
+
+
 class LiveCalc:
     """Causal BVH -> calc for the actors of one skeleton.
 
@@ -157,7 +161,7 @@ class LiveCalc:
         self._fresh: set[int] = set()  # slots whose next frame starts a new history (a new origin and floor)
         self._restart: set[int] = set()  # slots whose next frame starts new derivatives (origin and floor kept)
         self._rows: dict[int, tuple[np.ndarray, ...]] = {}  # per batch size: record row buffer, gather rows, ramp buffer
-        self._batches: dict[tuple[str, ...], tuple] = {}  # per actor tuple: what push_many derives from it (slots never move)
+        self._batches: dict[tuple[str, ...], _Plan] = {}  # per actor tuple: what push_many derives from it (slots never move)
 
     def slot(self, actor: str) -> int:
         """The state slot of ``actor`` (created on first use)."""
@@ -226,7 +230,7 @@ class LiveCalc:
         X, V, Q, A, W, contact = out
         return CalcData.trusted(self.bones, X, V, Q, A, W, contact, self.frame_time, [], self.skeleton.name, origin)
 
-    def _batch_plan(self, actors: tuple[str, ...]) -> tuple:
+    def _batch_plan(self, actors: tuple[str, ...]) -> _Plan:
         """Slots, sort order, inverse order (None: already sorted) and window selection of a batch (cached)."""
         slot_list = [self.slot(a) for a in actors]
         if len(set(slot_list)) != len(slot_list):
@@ -400,7 +404,7 @@ def _rotvec(q: np.ndarray, sign: np.ndarray, gain: float | np.ndarray = 1.0) -> 
     scale = np.arctan2(s, np.abs(w))
     scale /= np.maximum(s, 1e-300)
     scale *= sign
-    out = v * scale[..., None]
+    out: np.ndarray = v * scale[..., None]
     out *= 2.0 * gain
     return out
 
@@ -420,7 +424,8 @@ class LiveBvh:
 
     def push(self, calc: CalcData) -> np.ndarray:
         """(channels,) BVH values of the last frame of ``calc``."""
-        return calc_to_motion(calc.slice(calc.n_frames - 1), self.skeleton)[0]
+        out: np.ndarray = calc_to_motion(calc.slice(calc.n_frames - 1), self.skeleton)[0]
+        return out
 
     def push_many(self, calc: CalcData) -> np.ndarray:
         """(frames, channels) BVH values of every row of ``calc`` (e.g. one per actor)."""

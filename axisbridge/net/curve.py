@@ -21,6 +21,7 @@ import stat
 import tempfile
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 import zmq
 import zmq.auth
@@ -147,7 +148,7 @@ class ClientKeys:
         return False
 
 
-def start_authenticator(context: zmq.Context, clients: ClientKeys) -> AsyncioAuthenticator:
+def start_authenticator(context: zmq.Context[Any], clients: ClientKeys) -> AsyncioAuthenticator:
     """Start pyzmq's ZAP handler on ``context`` (in the running event loop), admitting ``clients``' keys only."""
     auth = AsyncioAuthenticator(context)
     auth.start()

@@ -125,7 +125,8 @@ def _body(actor: str, seq: int, frame: int, t: float, stamp_ns: int, fields: Seq
         flat.append(value)
     packed = _PACKER.pack(flat)
     skip = 1 if len(flat) <= 15 else (3 if len(flat) <= 0xFFFF else 5)
-    return head + packed[skip:]
+    body: bytes = head + packed[skip:]
+    return body
 
 
 _HEAD_CACHE: dict[tuple[str, int], bytes] = {}

@@ -415,7 +415,7 @@ class UsbTransport(_ThreadedTransport):
             raise ConfigError(f"USB device {self.vid:04x}:{self.pid:04x} has no interface {self.interface}", key="interface")
 
         def is_bulk_in(ep: Any) -> bool:
-            return (
+            return bool(
                 util.endpoint_direction(ep.bEndpointAddress) == util.ENDPOINT_IN
                 and util.endpoint_type(ep.bmAttributes) == util.ENDPOINT_TYPE_BULK
             )
@@ -441,7 +441,8 @@ class UsbTransport(_ThreadedTransport):
             if err.errno == errno.ETIMEDOUT:  # libusb0 reports timeouts this way
                 return b""
             raise
-        return data.tobytes()
+        out: bytes = data.tobytes()
+        return out
 
     def _close_device(self) -> None:
         dev, self._dev = self._dev, None

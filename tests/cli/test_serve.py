@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import re
+import shutil
 import signal
 import socket
 import subprocess
@@ -325,10 +326,13 @@ def test_status_line_is_drawn_in_place_on_a_tty_only(env: dict[str, str]) -> Non
 
 
 def test_example_plugin_installed_with_pip_runs_in_serve(tmp_path: Path) -> None:
-    """`pip install ./examples/plugin-example` (as docs/plugins.md says), here into a target folder."""
-    site = tmp_path / "site"
+    """`pip install ./examples/plugin-example` (as docs/plugins.md says), here into a target folder, with no package index:
+    the build uses this environment's setuptools (no build isolation)."""
+    site, source = tmp_path / "site", tmp_path / "plugin-example"
+    shutil.copytree(EXAMPLE, source, ignore=shutil.ignore_patterns("build", "*.egg-info"))  # the build's files stay out of the tree
     proc = subprocess.run(
-        [PY, "-m", "pip", "install", "--quiet", "--no-deps", "--no-input", "--target", str(site), str(EXAMPLE)],
+        [PY, "-m", "pip", "install", "--quiet", "--no-deps", "--no-input", "--no-index", "--no-build-isolation", "--target", str(site),
+         str(source)],
         capture_output=True,
         text=True,
         timeout=300,
