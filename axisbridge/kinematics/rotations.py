@@ -44,6 +44,9 @@ __all__ = [
     "quat_canonical",
     "quat_continuous",
     "slerp",
+    "yaw_quat",
+    "twist_about_y",
+    "twist_angle",
 ]
 
 ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
@@ -389,3 +392,30 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     w0 = np.where(small, 1.0 - tt, np.sin((1.0 - tt) * theta) / np.where(small, 1.0, sin_t))
     w1 = np.where(small, tt, np.sin(tt * theta) / np.where(small, 1.0, sin_t))
     return quat_normalize(w0 * q0 + w1 * q1)
+
+
+def yaw_quat(angle_rad: np.ndarray | float) -> np.ndarray:
+    """Rotation(s) by ``angle_rad`` (rad, right-handed) about the Y axis (BVH up), shape ``angle.shape + (4,)``."""
+    a = np.asarray(angle_rad, dtype=np.float64)
+    q = np.zeros(a.shape + (4,))
+    q[..., 0] = np.cos(0.5 * a)
+    q[..., 2] = np.sin(0.5 * a)
+    return q
+
+
+def twist_about_y(q: np.ndarray) -> np.ndarray:
+    """The twist about Y of the swing-twist split ``q = twist * swing`` (the swing's axis perpendicular to Y).
+
+    A rotation with no Y component at all (a half turn about a horizontal axis) has no defined twist: the identity.
+    """
+    q = np.asarray(q, dtype=np.float64)
+    t = np.zeros_like(q)
+    t[..., 0] = q[..., 0]
+    t[..., 2] = q[..., 2]
+    return quat_normalize(t)
+
+
+def twist_angle(q: np.ndarray) -> np.ndarray:
+    """The angle (rad, in [-pi, pi)) of the twist about Y of ``q`` (:func:`twist_about_y`): a heading about the vertical."""
+    q = np.asarray(q, dtype=np.float64)
+    return wrap_angle(2.0 * np.arctan2(q[..., 2], q[..., 0]))

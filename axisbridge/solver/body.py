@@ -49,8 +49,9 @@ from axisbridge.model.frame import Frame
 from axisbridge.model.presets import LEG_BONES, SENSORED_BONES, axis_neuron_skeleton, calc_bones_for
 from axisbridge.model.skeleton import Skeleton
 from axisbridge.protocols.sensor_packet import FLAG_CLOCK_RESET, SEGMENT_MODULES, SensorPacket, sequence_delta
-from axisbridge.solver.calibration import Calibration, PoseSequence
+from axisbridge.solver.calibration import Calibration
 from axisbridge.solver.fusion import ModuleFusion
+from axisbridge.solver.poses import PoseSequence
 from axisbridge.solver.stance import StanceTracker
 
 __all__ = ["BodySolver", "SolvedPose", "SegmentPlan", "positions_from_globals", "chain_matrix", "segment_quats_from_globals"]

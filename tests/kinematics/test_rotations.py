@@ -28,7 +28,10 @@ from axisbridge.kinematics.rotations import (
     quat_to_matrix,
     quat_to_rotvec,
     slerp,
+    twist_about_y,
+    twist_angle,
     wrap_angle,
+    yaw_quat,
 )
 
 HIP_Q = [
@@ -229,9 +232,27 @@ def test_wrap_angle_folds_into_minus_pi_to_pi() -> None:
     assert wrapped[1] == 0.5 and wrapped[3] == pytest.approx(-np.pi) and wrapped[5] == pytest.approx(-np.pi + 0.25)
 
 
-def test_twist_angle_is_the_yaw_of_a_heading_turn() -> None:
-    from axisbridge.solver.calibration import twist_angle, yaw_quat
+def test_yaw_quat_turns_about_the_vertical() -> None:
+    angles = np.radians([-120.0, 0.0, 15.0, 90.0])
+    assert np.allclose(yaw_quat(angles), quat_from_axis_angle(np.array([0.0, 1.0, 0.0]), angles))
+    assert yaw_quat(np.zeros((2, 3))).shape == (2, 3, 4)
+    np.testing.assert_allclose(quat_rotate(yaw_quat(np.pi / 2), np.array([0.0, 0.0, 1.0])), [1.0, 0.0, 0.0], atol=1e-12)  # +Z onto +X
 
+
+def test_twist_about_y_splits_a_rotation_into_a_heading_and_a_swing() -> None:
+    rng = np.random.default_rng(5)
+    q = quat_from_rotvec(rng.normal(size=(100, 3)))
+    twist = twist_about_y(q)
+    swing = quat_mul(quat_conj(twist), q)
+    assert np.allclose(twist[:, [1, 3]], 0.0)  # about Y only
+    assert np.allclose(swing[:, 2], 0.0, atol=1e-12)  # the swing's axis is horizontal
+    assert np.allclose(quat_mul(twist, swing), q)
+    assert np.allclose(np.linalg.norm(twist, axis=-1), 1.0)
+    half_turn = quat_from_axis_angle(np.array([1.0, 0.0, 0.0]), np.pi)  # no twist at all: the identity
+    assert np.allclose(twist_about_y(half_turn), [1.0, 0.0, 0.0, 0.0])
+
+
+def test_twist_angle_is_the_yaw_of_a_heading_turn() -> None:
     yaw = np.radians([-170.0, -20.0, 0.0, 35.0, 179.0])
     tilt = quat_from_rotvec(np.array([[0.3, 0.0, -0.2]] * 5))  # a swing about a horizontal axis, applied first
     assert np.allclose(twist_angle(quat_mul(yaw_quat(yaw), tilt)), yaw)

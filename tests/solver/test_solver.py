@@ -16,19 +16,22 @@ import pytest
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.fk import forward_kinematics, positions_from_globals
-from axisbridge.kinematics.rotations import quat_angle, quat_conj, quat_from_axis_angle, quat_mul, quat_rotate
-from axisbridge.model.presets import SENSORED_BONES, axis_neuron_skeleton
-from axisbridge.protocols.sensor_packet import SEGMENT_MODULES, SensorPacket, SensorRecord
-from axisbridge.solver.accuracy import hip_drift, pose_errors
-from axisbridge.solver.body import BodySolver, SegmentPlan
-from axisbridge.solver.calibration import (
-    GRAVITY_REF_SECONDS,
-    PoseSequence,
-    facing_from_pose_rotations,
+from axisbridge.kinematics.rotations import (
+    quat_angle,
+    quat_conj,
+    quat_from_axis_angle,
+    quat_mul,
+    quat_rotate,
     twist_about_y,
     twist_angle,
     yaw_quat,
 )
+from axisbridge.model.presets import SENSORED_BONES, axis_neuron_skeleton
+from axisbridge.protocols.sensor_packet import SEGMENT_MODULES, SensorPacket, SensorRecord
+from axisbridge.solver.accuracy import hip_drift, pose_errors
+from axisbridge.solver.body import BodySolver, SegmentPlan
+from axisbridge.solver.pose_axes import facing_from_pose_rotations
+from axisbridge.solver.poses import GRAVITY_REF_SECONDS, PoseSequence
 from axisbridge.take import Take
 from axisbridge_simulator.gait import WalkParameters, walk_take
 from axisbridge_simulator.sensors import NoiseModel, SensorSimulation
