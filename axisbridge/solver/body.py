@@ -385,26 +385,54 @@ class BodySolver:
         self._silent = silent
 
     def solve(self, packet: SensorPacket) -> SolvedPose | None:
-        """Fuse one packet; the solved pose once calibrated, else None."""
+        """Fuse one packet; the solved pose once calibrated, else None.
+
+        The steps, each a method: read the packet's records (:meth:`_read`), wait until every module has
+        reported (:meth:`_wait_for_modules`), bridge lost packets (:meth:`_bridge`), fuse the sample and record
+        the calibration sequence (:meth:`_fuse`), act on the sequence's events (:meth:`_sequence_event`),
+        calibrate at a still T-pose (:meth:`_calibrate_when_still`), then solve the pose and its calc frame
+        (:meth:`_track`).
+        """
         self.counters["packets"] += 1
         present = self._read(packet)
         if not np.all(self._seen):
-            self._last_seq = packet.sequence
-            self._waiting += 1
-            if self._waiting % self._warn_every == 0:  # every MISSING_MODULE_WARN_S, the first after as long
-                missing = ", ".join(f"{self.module_ids[k]} ({self.bones[k]})" for k in np.flatnonzero(~self._seen))
-                log.warning(
-                    "%s: no frames yet: waiting for %d of the %d modules, which no packet has carried in %.0f s: %s "
-                    "(unplugged, a flat battery, or another module id?)",
-                    self.actor,
-                    int((~self._seen).sum()),
-                    len(self.bones),
-                    self._waiting * self.frame_time,
-                    missing,
-                )
+            self._wait_for_modules(packet.sequence)
             return None
+        repeats, periods = self._bridge(packet)
+        q_fused, event = self._fuse(present, repeats)
+        q_fused = self._sequence_event(event, q_fused)
+        self._calibrate_when_still(q_fused)
+        if not self.calibration.calibrated:
+            return None
+        return self._track(packet, q_fused, periods)
+
+    def _wait_for_modules(self, sequence: int) -> None:
+        """A packet before every module has reported: nothing is solved; every :data:`MISSING_MODULE_WARN_S` the
+        modules still missing are named."""
+        self._last_seq = sequence
+        self._waiting += 1
+        if self._waiting % self._warn_every == 0:
+            missing = ", ".join(f"{self.module_ids[k]} ({self.bones[k]})" for k in np.flatnonzero(~self._seen))
+            log.warning(
+                "%s: no frames yet: waiting for %d of the %d modules, which no packet has carried in %.0f s: %s "
+                "(unplugged, a flat battery, or another module id?)",
+                self.actor,
+                int((~self._seen).sum()),
+                len(self.bones),
+                self._waiting * self.frame_time,
+                missing,
+            )
+
+    def _bridge(self, packet: SensorPacket) -> tuple[int, int]:
+        """The packet's place in the stream: ``(repeats, periods)``.
+
+        ``repeats``: how many times its sample is fused, 1 plus the periods lost since the previous packet when
+        there are at most ``max_gap`` (zero-order hold, counted in ``bridged_periods``). ``periods``: the sample
+        periods since the previous packet (the stance tracker's time step). A clock reset, a longer gap or a
+        sequence number that went back breaks the solved stream (:meth:`_break`) instead.
+        """
         repeats = 1
-        periods = 1  # sample periods since the last packet (the stance tracker's dt)
+        periods = 1
         if packet.flags & FLAG_CLOCK_RESET:
             self.counters["clock_resets"] += 1
             self._break()
@@ -413,10 +441,20 @@ class BodySolver:
             if 0 < gap <= self.max_gap:
                 repeats += gap
                 self.counters["bridged_periods"] += gap
-            elif gap != 0:  # lost for longer than is bridged, or the sequence went back
+            elif gap != 0:
                 self._break()
             periods += max(0, gap)
         self._last_seq = packet.sequence
+        return repeats, periods
+
+    def _fuse(self, present: np.ndarray, repeats: int) -> tuple[np.ndarray, str | None]:
+        """Fuse the current sample ``repeats`` times and record it in the calibration sequence while that is active.
+
+        The accelerometer is fused less its bias estimate and the solved pose's linear acceleration
+        (:meth:`_compensation`), the magnetometer (9D) less its residual offset; the sequence records the raw
+        readings. Returns the (modules, 4) fused orientations (global BVH axes, heading per module) and the
+        sequence's last event (:meth:`~axisbridge.solver.poses.PoseSequence.append`), or None.
+        """
         gyro, accel = self._gyro, self._accel
         fuse_accel = accel - self.accel_bias
         if self._comp is not None:
@@ -428,31 +466,54 @@ class BodySolver:
             q_fused = self.fusion.update(gyro, fuse_accel, fuse_mag, present=present)
             if seq.active:
                 event = seq.append(gyro, accel, self._mag) or event
+        return q_fused, event
+
+    def _sequence_event(self, event: str | None, q_fused: np.ndarray) -> np.ndarray:
+        """Act on the calibration sequence's event; returns the fused orientations, re-estimated after a pose.
+
+        ``'tpose_end'``: the gyroscope bias from the T-pose goes to the fusion, and the sequence goes on recording
+        the further poses (``multi_pose``) or stops. ``'pose'``: a further pose was held: the calibration is refined
+        (:meth:`_refine`) and the solved stream breaks, since the refined calibration may turn the pose.
+        """
+        seq = self.sequence
         if event == "tpose_end":
             bias = seq.gyro_bias()
             self.fusion.set_bias(bias)
             if self.multi_pose:
                 seq.start_poses(bias)
             else:
-                seq.finish()  # the T-pose bias was all it was kept for
+                seq.finish()
         elif event == "pose":
             q_fused = self._refine()
             self.stance.settle()
-            self._break()  # the refined calibration may turn the pose
+            self._break()
+        return q_fused
+
+    def _calibrate_when_still(self, q_fused: np.ndarray) -> None:
+        """Take the T-pose calibration from ``q_fused`` while the subject holds still for it (:meth:`.Calibration.observe`).
+
+        The first still sample of a pending calibration also breaks the solved stream, gives the fusion the room's
+        field as its reference (:meth:`~axisbridge.solver.fusion.ModuleFusion.accept_field`) and is counted; the
+        still samples after it retake the calibration, so that the one in force is from the last still instant.
+        """
         cal = self.calibration
         first = cal.pending
-        if cal.observe(gyro, accel):
-            cal.calibrate(q_fused, self.fusion.nine_d)
-            self.stance.settle()
-            self.fusion.set_attitude(q_fused)
-            self.fusion.settle(False)
-            if first:  # the hold's field once (about 0.13 ms), not on every still sample after it
-                self._break()
-                self.fusion.accept_field()
-                self.counters["calibrations"] += 1
-                log.info("%s: calibrated from a still T-pose (calibration %d)", self.actor, self.counters["calibrations"])
-        if not cal.calibrated:
-            return None
+        if not cal.observe(self._gyro, self._accel):
+            return
+        cal.calibrate(q_fused, self.fusion.nine_d)
+        self.stance.settle()
+        self.fusion.set_attitude(q_fused)
+        self.fusion.settle(False)
+        if first:
+            self._break()
+            self.fusion.accept_field()
+            self.counters["calibrations"] += 1
+            log.info("%s: calibrated from a still T-pose (calibration %d)", self.actor, self.counters["calibrations"])
+
+    def _track(self, packet: SensorPacket, q_fused: np.ndarray, periods: int) -> SolvedPose:
+        """The solved pose of the calibrated fused orientations ``q_fused``, ``periods`` sample periods after the
+        previous packet; updates the acceleration compensation from it (``compensate``)."""
+        cal = self.calibration
         modules = quat_mul(cal.left, q_fused)  # the modules' orientations in global BVH axes
         segments = quat_mul(modules, cal.right)  # = cal.segment_quats(q_fused), sharing the left product
         pose = self._pose(packet, segments, modules[self._hip_module], periods * self.frame_time)
