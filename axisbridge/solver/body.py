@@ -1,13 +1,16 @@
-"""The body solver: sensor packets -> BVH values and calc frames of an avatar.
+"""The body solver: sensor packets -> BVH values and calc frames of an avatar (docs/solver.md).
 
 Per packet (one sample period of every module):
 
-1. **fusion** (:mod:`.fusion`): one VQF filter per module, 6D by default;
-   module orientations in global BVH axes, heading arbitrary per module;
+1. **fusion** (:mod:`.fusion`): one VQF filter per module, 9D where the
+   records carry a magnetometer (unless ``use_mag`` is False), else 6D;
+   module orientations in global BVH axes (Y up), heading arbitrary per
+   module in 6D;
 2. **calibration** (:mod:`.calibration`): a still T-pose gives, per module,
    the heading of its filter and its mounting on the segment
    (``q_segment = left * q_fused * right``); until the first calibration no
-   frames come out;
+   frames come out. The still poses held after it (:mod:`.poses`) give each
+   module's gyroscope and accelerometer bias and refine the calibration;
 3. **segments**: the 17 sensored segments (``presets.SENSORED_BONES``) take
    their module's orientation; a joint between two sensored ones on a
    single chain is slerped between them by its place on the chain (Spine,
@@ -20,7 +23,7 @@ Per packet (one sample period of every module):
 5. **calc**: X (N-E-D m, origin = the hip at the first solved frame), V
    (causal difference), Q (global BVH axes), contact (height and speed
    ramps of :func:`axisbridge.kinematics.calc_convert.feet_contact`), and A,
-   W the RAW readings of each sensored bone's module in module axes (g,
+   W the raw readings of each sensored bone's module in module axes (g,
    rad/s), as the vendor writes them; bones without a module (Spine,
    Spine1, Spine2, Neck, fingers) get A = W = 0: there is no reading.
 
@@ -62,55 +65,34 @@ _GRAVITY_UP_CM_S2 = np.array([0.0, GRAVITY * CM_PER_M, 0.0])
 """What an accelerometer at rest reads, in global BVH axes (Y up), cm/s^2: the specific force less it is the acceleration."""
 
 TAU_MAG_BODY = 18.0
-"""Magnetometer time constant (s) of the modules above the legs (pelvis, trunk, head, arms): twice VQF's default 9 s.
-
-Until the calibration gave VQF its magnetic reference (:meth:`~axisbridge.solver.fusion.ModuleFusion.accept_field`),
-VQF flagged every field as disturbed and fused it at half its gain, so that the default 9 s acted as 18 s, and the
-solver's other constants were chosen with that. At the full gain 9 s turned the modules after the field's errors (soft
-iron, the floor) twice as fast: 9D, seeds 0-4, mocapbank_zxy (bending, crouching) 0.95 -> 1.05 deg mean, p95 2.25 ->
-2.71; 18 s keeps the old numbers (docs/benchmarks.md).
-"""
+"""Magnetometer time constant (s) of the modules above the legs (pelvis, trunk, head, arms): how slowly their heading
+follows the magnetometer (:class:`~axisbridge.solver.fusion.ModuleFusion`, ``tau_mag``; VQF's default is 9 s)."""
 
 TAU_MAG_LEGS = 20.0
-"""Magnetometer time constant (s) of the thigh, shank and foot modules (:data:`TAU_MAG_BODY` elsewhere).
+"""Magnetometer time constant (s) of the thigh, shank and foot modules.
 
-Indoor field disturbances are strongest near the floor (reinforcement steel), and a walking
-subject carries the leg modules through them at a wavelength every second or two; every
-heading error of a stance leg turns that step's stride vector. A longer time constant averages
-the disturbance over more of the path (demo walk, 9D: sensor-induced hip drift 28.6 -> 22.0
-cm/min over 5 seeds, docs/benchmarks.md) at the cost of about (residual vertical gyro bias x
-20 s) of heading: 0.4 deg at VQF's 0.02 deg/s after a still T-pose. Caveat: the simulated
-sessions last about 22 s, and VQF's first ``tau`` seconds after a reset average every heading
-seen (a 1/n gain), so that figure is mostly the start-up average. Once the calibration poses
-give a leg module its yaw on the segment (when they can be trusted: docs/solver.md, step 3), its
-heading is turned by the poses' share of its magnetic error at the calibration spot and that
-average ends (:meth:`~axisbridge.solver.fusion.ModuleFusion.turn_heading`): from there the
-20 s constant alone carries it.
+The field is most disturbed near the floor (reinforcement steel), and a walking subject carries the leg modules
+through it; a longer constant averages a disturbance over more of the path, at the cost of about (residual vertical
+gyro bias x 20 s) of heading.
 """
 
 MAG_GATE_DEG_LEGS = 10.0
 """How far (deg) a thigh, shank or foot module's vertical may be from its calibration attitude for its magnetometer to
-be fused (:class:`~axisbridge.solver.fusion.ModuleFusion`, ``mag_gate_deg``): the stance leg passes near the T-pose's
-attitude every step, where the residual hard and soft iron turn the magnetic heading as they did when the mounting was
-calibrated. Simulated minute-long walks, 9D (docs/benchmarks.md, "Hip drift over 20 seeds"): chosen on seeds 0-9
-(round a room 8.7 -> 4.1 cm/min, on a straight line 47.9 -> 38.8; 15 deg: 4.2 and 39.3; 25 deg: 4.8 and 40.9); on
-seeds 10-19, held out, 7.6 -> 6.6 round a room but 80.1 -> 89.6 on the straight line, where the gyroscope's vertical
-bias, which a gated leg follows for longer, weighs as much. Orientation error unchanged. The other modules fuse every
-sample (gating them too changed nothing measurable).
+be fused (:class:`~axisbridge.solver.fusion.ModuleFusion`, ``mag_gate_deg``). The residual hard and soft iron turn the
+magnetic heading by an amount that depends on the attitude; the calibration absorbs the T-pose's, and the stance leg
+passes near that attitude every step. The other modules fuse every sample.
 """
 
 MISSING_MODULE_WARN_S = 5.0
 """While some of the 17 modules has never reported, the solver publishes nothing; it says which every this many seconds."""
-
 
 SILENT_MODULE_WARN_S = 1.0
 """A module that has reported and then sends nothing for this long (s) is warned about (counter ``silent_modules``)."""
 
 
 RIDES_ON: dict[str, str] = {"LeftShoulder": "Spine3", "RightShoulder": "Spine3"}
-"""Sensored segments whose module's yaw on the segment is read against another's in the side lean (6D):
-the shoulders ride on the back there, but reach with the arms in the squat
-(:meth:`~axisbridge.solver.calibration.Calibration._yaw_on_segments`)."""
+"""Sensored segments whose module's yaw on the segment is read against another's in the side lean: the shoulders ride
+on the back there, but reach with the arms in the squat (:meth:`~axisbridge.solver.calibration.Calibration.calibrate`)."""
 
 
 @dataclass(frozen=True)
@@ -126,6 +108,11 @@ class SegmentPlan:
 
     @classmethod
     def build(cls, skeleton: Skeleton, bones: Sequence[str]) -> SegmentPlan:
+        """The plan for ``skeleton`` with a module on each of ``bones`` (see the module docstring, step 3).
+
+        Raises:
+            SkeletonMismatchError: the skeleton has no joint for one of ``bones``.
+        """
         missing = [b for b in bones if b not in skeleton.joints]
         if missing:
             raise SkeletonMismatchError(
@@ -225,8 +212,8 @@ class BodySolver:
         compensate: remove the solved pose's low-frequency linear acceleration from
             the accelerometer before fusion (keeps the vertical true while walking a curve).
         use_mag: fuse the magnetometer of modules whose records carry one (9D); False: 6D only.
-        multi_pose: use the still poses held after the T-pose (the vendor's A / S poses) to
-            estimate each module's accelerometer bias (:class:`.calibration.PoseSequence`).
+        multi_pose: use the still poses held after the T-pose (A, S, side lean, quarter turn) to estimate
+            each module's sensor biases and refine the calibration (:class:`.poses.PoseSequence`).
     """
 
     def __init__(
@@ -321,6 +308,7 @@ class BodySolver:
     # ------------------------------------------------------------------ state
     @property
     def calibrated(self) -> bool:
+        """True once a T-pose calibration has been taken (frames are published from then on)."""
         return self.calibration.calibrated
 
     @property
@@ -336,6 +324,8 @@ class BodySolver:
         self.sequence.reset()
 
     def stats(self) -> dict[str, Any]:
+        """The solver's state, its counters, the modules seen, the leg modules whose heading came from the calibration
+        poses and the modules whose field the fusion currently takes for a disturbance."""
         out: dict[str, Any] = {
             "solver": self.state,
             **self.counters,
@@ -555,14 +545,14 @@ class BodySolver:
         return self.fusion.quats()
 
     def _compensation(self, module_pos_cm: np.ndarray, module_quats: np.ndarray) -> None:
-        """Low-frequency linear acceleration of each module (from the solved pose) in module axes, in g.
+        """Update the low-frequency linear acceleration of each module (g, module axes) removed from its
+        accelerometer before fusion, from the solved module positions ``module_pos_cm`` (cm, global BVH axes) and
+        orientations ``module_quats``.
 
-        The second difference over ``k`` frames, ``a[t-k] = (p[t] - 2 p[t-k] + p[t-2k]) / (k dt)^2``,
-        is the acceleration around ``t - k`` (0.125 s late); it is carried forward over that lag
-        by a straight line through the one ``k`` frames before it, ``2 a[t-k] - a[t-2k]``. It
-        removes the sustained centripetal and start / stop accelerations, and most of the gait's,
-        that would otherwise tilt the fused vertical. The lagged value alone left noise-free walks
-        0.14 % long (a straight minute 10.1 cm/min off; carried forward 3.8; docs/benchmarks.md).
+        The second difference over ``k`` frames (0.125 s), ``a[t-k] = (p[t] - 2 p[t-k] + p[t-2k]) / (k dt)^2``,
+        is the acceleration ``k`` frames ago; it is carried forward over that lag by a straight line through the
+        one ``k`` frames before it, ``2 a[t-k] - a[t-2k]``. It removes the sustained centripetal and start / stop
+        accelerations, and most of the gait's, that would otherwise tilt the fused vertical.
         """
         k = self._comp_k
         buf = self._pos_buf
@@ -578,10 +568,12 @@ class BodySolver:
         self._comp = quat_rotate(quat_conj(module_quats), diff / (CM_PER_M * (k * self.frame_time) ** 2) / GRAVITY)
 
     def _pose(self, packet: SensorPacket, segments: np.ndarray, hip_module: np.ndarray, dt: float) -> SolvedPose:
-        """The pose of ``segments`` (17, 4) global BVH rotations; ``hip_module`` (4,) the pelvis module's orientation
-        (global BVH axes), which turns its accelerometer into the hip's acceleration for the stance tracker (the
-        module's, taken as the hip joint's: no lever arm); ``dt`` the seconds since the last packet (its sequence
-        number's step; one period after a clock reset)."""
+        """The solved pose of the (17, 4) sensored segment orientations ``segments`` (global BVH axes).
+
+        ``hip_module`` (4,) is the pelvis module's orientation (global BVH axes): it turns that module's
+        accelerometer into the hip's acceleration for the stance tracker (the module's acceleration taken as the
+        hip joint's: no lever arm). ``dt`` is the time (s) since the previous packet.
+        """
         sk = self.skeleton
         g = self.plan.globals_from_segments(segments, sk.n_joints)
         rel = positions_from_globals(sk, g, self._chain)

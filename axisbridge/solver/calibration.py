@@ -3,19 +3,19 @@
 The subject stands still in the avatar's T-pose (every local rotation the
 identity, so every segment's global orientation is ``Y(facing)``, a rotation
 by ``facing_deg`` about the vertical) for ``calibrate_seconds``. Stillness is
-detected automatically (:class:`StillnessDetector`): at start-up, and again
-after :meth:`Calibration.recalibrate`.
+detected automatically (:class:`~axisbridge.solver.stillness.StillnessDetector`):
+at start-up, and again after :meth:`Calibration.recalibrate`.
 
-Per module ``m`` the fused orientation (BVH axes, heading arbitrary in 6D,
-see :mod:`axisbridge.solver.fusion`) is modelled as::
+Per module ``m`` the fused orientation (global BVH axes, heading arbitrary in
+6D, see :mod:`axisbridge.solver.fusion`) is modelled as::
 
     q_fused = H_m * q_segment * q_mount         (H_m: a heading about BVH Y)
 
 At the calibration instant ``q_segment = Y(facing)``. The fused orientation
 fixes three degrees of freedom, the model has four (``H_m``: 1,
 ``q_mount``: 3), so without a magnetometer the module's rotation about the
-segment's T-pose vertical axis cannot be told apart from its heading. We
-resolve it the documented way: the mounting has **no twist about the
+segment's T-pose vertical axis cannot be told apart from its heading. The
+T-pose alone resolves it by taking the mounting to have **no twist about the
 segment's Y axis** (the module's tilt on the segment, 2 DOF, comes from
 gravity exactly; its yaw about the vertical is attributed to ``H_m``). With
 the swing-twist split ``q_fused = T_Y * S`` (``T_Y`` about Y, ``S`` with an
@@ -24,28 +24,26 @@ axis perpendicular to Y)::
     q_mount = S,   H_m = T_Y * Y(facing)^-1,
     q_segment = H_m^-1 * q_fused * q_mount^-1 = left * q_fused * right
 
-A yaw misalignment ``d`` about the vertical thus shows up, later, as the
-segment's movement turned by ``d`` about its T-pose vertical axis
+A yaw ``d`` of the module on its segment then shows up as the segment's
+movement turned by ``d`` about its T-pose vertical axis
 (``q_est = Y(d) q_true Y(-d)``): nothing at the T-pose, about ``d`` for an
-arm hanging down. docs/solver.md quantifies it. The further calibration
-poses observe it (functional calibration, :func:`facing_from_pose_rotations`):
-a segment turned about the body's lateral or forward axis shows, in its
-module's gyroscope, an axis that the no-yaw mounting places ``d`` off the
-body's axis.
+arm hanging down. The further calibration poses observe it (functional
+calibration, :mod:`axisbridge.solver.pose_axes`): a segment turned about the
+body's lateral or forward axis shows, in its module's gyroscope, an axis that
+the no-yaw mounting places ``d`` off the body's axis.
 
 With a magnetometer (9D) every module's heading ``H_m`` is the one magnetic
 frame, so the T-pose observes the whole mounting, yaw included, but only as
 well as the field at the calibration spot is uniform. Near the floor it is
-not (reinforcement steel, pipes): the leg modules (``floor_modules``) can read
-their heading several degrees off there (the simulated suit's feet up to 9
-degrees, up to 10 on some seeds) and the field they later walk through averages it out. So in 9D a
+not (reinforcement steel, pipes), and the field the leg modules
+(``floor_modules``) later walk through averages that error out. So in 9D a
 leg module whose yaw on the segment the poses show is calibrated like a 6D
 one (mounting ``Y(psi) * S``), and the difference between its magnetic
 heading and the one the body's geometry gives it is handed back to the
 fusion as :attr:`Calibration.heading_turn`, to be removed from its fused
 heading (:meth:`axisbridge.solver.fusion.ModuleFusion.turn_heading`) rather
-than kept in the calibration; the common facing is read from the modules off
-the floor.
+than kept in the calibration; the common facing is then read from the
+modules off the floor.
 """
 
 from __future__ import annotations
@@ -66,21 +64,20 @@ MOUNT_YAW_SD_DEG = 5.0
 weighed against the pose axes: their twists may agree because the straps sit turned alike, not because they are right."""
 
 FLOOR_MAG_YAW_SD_DEG = 3.0
-"""The standard deviation (deg) assumed for a floor module's yaw on its segment read off its magnetometer in the T-pose:
-the field at the calibration spot near the floor (the simulated suit's leg modules: 2.4 deg rms, the feet up to 6 deg,
-realistic noise, seeds 0-4). Weighed against the yaw from the poses (:meth:`Calibration.calibrate`)."""
+"""The standard deviation (deg) assumed for a floor module's yaw on its segment read off its magnetometer in the T-pose
+(the field at the calibration spot near the floor); weighed against the yaw from the poses (:meth:`Calibration._floor_weights`)."""
 
 AXIS_SD_MIN_DEG = 0.5
 """The least standard deviation (deg) assumed for one pose rotation axis: the gyroscope's and the poses' own noise."""
 
 AXIS_SD_TRUST_DEG = 1.5
 """The most (deg) one pose rotation axis of the legs may stray (pooled over their modules' own pairs of axes) for the
-poses' yaw to be weighed against the magnetometer's at all: exact poses give 0.3-0.9, a swaying subject 0.3-1.7, one
-who takes each joint up to 5 deg off 2.7-10 (realistic noise, seeds 0-4). Looser poses keep the magnetometer's yaw."""
+poses' yaw to be weighed against the magnetometer's at all; poses taken more loosely keep the magnetometer's yaw."""
 
 MOUNT_YAW_WINDOW_DEG = 25.0
-"""How far (deg) a 6D module's rotation axis may point from the body's lateral or forward axis to be read as one: a
-mounting misaligned up to 15 deg about any axis turns it by less; 45 deg would confuse the two."""
+"""How far (deg) a module's rotation axis, read with the no-yaw mounting, may point from the body's lateral or forward
+axis to be read as that axis: more than a strap's misalignment (up to about 15 deg), well under the 45 deg where the
+two axes could be confused."""
 
 
 class SegmentYaws(NamedTuple):
@@ -187,25 +184,25 @@ class Calibration:
     def calibrate(self, q_fused: np.ndarray, nine_d: np.ndarray | None = None, pose_rotations: Sequence[np.ndarray] | None = None) -> None:
         """Compute every module's heading and mounting from the fused orientations (modules, 4) in the T-pose.
 
-        ``nine_d`` marks the modules fused with their magnetometer: their headings share one
-        earth frame, so one common heading ``H`` serves them all and each one's full mounting,
-        yaw included, is observed. ``H`` is the direction the subject faced in that frame: by
-        default the mean of the modules' twists (every segment faces the same way in the T-pose,
-        but each module's own yaw on its segment, up to 15 degrees, enters the mean: 1-3 degrees
-        off with 17 modules); with ``pose_rotations`` (per further still pose, (modules, 4): the
-        rotation from the module axes in the T-pose to those in the pose, from the gyroscope),
-        it is weighed with the facing :func:`facing_from_pose_rotations` reads from the segments'
-        rotation axes, which no mounting enters (:meth:`_common_facing`). The others (6D) get
-        the no-yaw mounting of the module docstring, unless ``pose_rotations`` show their yaw on the segment: a module whose own
-        rotation axis (with the no-yaw mounting) points ``psi`` off the body's lateral or forward
-        axis (within :data:`MOUNT_YAW_WINDOW_DEG`) sits turned by ``psi`` about the segment's
-        vertical: ``q_mount = Y(psi) * S``, ``H_m = T_Y * Y(psi)^-1 * Y(facing)^-1``.
-        In 9D a floor module whose ``psi`` the poses show weighs it against the yaw its
-        magnetometer gives (``T_Y`` less ``H``), each by the inverse of its variance
-        (:meth:`_floor_weights`): the share of the difference given to the poses' yaw is its
-        magnetic heading's error at the calibration spot, and goes to :attr:`heading_turn` rather
-        than into the mounting (module docstring); ``H`` is then read from the modules off the
-        floor (if 3 or more; with no floor module turned, from every 9D module as before).
+        Args:
+            q_fused: (modules, 4) fused orientations at the calibration instant, global BVH axes.
+            nine_d: per module, fused with its magnetometer. Three or more such modules share one earth frame:
+                one common heading serves them all, the direction the subject faced in that frame
+                (:meth:`_common_facing`), and each one's full mounting, yaw included, is observed. Fewer are
+                calibrated as 6D ones.
+            pose_rotations: per further still pose, (modules, 4) the rotation from the module axes in the T-pose to
+                those in the pose (:meth:`~axisbridge.solver.poses.PoseSequence.pose_rotations`), or None (the
+                T-pose alone).
+
+        A 6D module gets the no-yaw mounting of the module docstring, unless ``pose_rotations`` show its yaw on
+        the segment (:meth:`_yaw_on_segments`): a module whose own rotation axis, read with the no-yaw mounting,
+        points ``psi`` off the body's lateral or forward axis (within :data:`MOUNT_YAW_WINDOW_DEG`) sits turned
+        by ``psi`` about the segment's vertical: ``q_mount = Y(psi) * S``, ``H_m = T_Y * Y(psi)^-1 * Y(facing)^-1``.
+        In 9D a floor module whose ``psi`` the poses show weighs it against the yaw its magnetometer gives
+        (``T_Y`` less the common heading), each by the inverse of its variance (:meth:`_floor_weights`); the
+        share of the difference given to the poses is its magnetic heading's error at the calibration spot and
+        goes to :attr:`heading_turn` rather than into the mounting, and the common heading is then read from the
+        modules off the floor (when there are 3 or more; otherwise from every 9D module).
         """
         q = quat_normalize(q_fused)
         twist = twist_about_y(q)
@@ -230,8 +227,7 @@ class Calibration:
             w, self.floor_axis_sd = self._floor_weights(floor)
             turned = w > 0.0
             upper = m9 & ~self.floor_modules
-            # the facing from the modules off the floor, once the legs' yaw comes from the poses (else every module's
-            # twist and axes, which their number makes worth the floor's error: docs/benchmarks.md)
+            # the facing from the modules off the floor once the legs' yaw comes from the poses, else from every module
             ref = upper if turned.any() and np.count_nonzero(upper) >= 3 else m9
             poses_ref = [r[ref] for r in pose_rotations] if pose_rotations else None
             common_rad = self._common_facing(q[ref], twist[ref], poses_ref)  # H * Y(facing)
@@ -261,16 +257,14 @@ class Calibration:
         """Each selected module's yaw on its segment from its own rotation axes into the poses.
 
         The yaw ``psi`` is unobserved in the T-pose (6D: attributed to the heading), but the module's own rotation
-        axes, read with the no-yaw mounting (``no_yaw_world``: the modules in the T-pose as it has them), point
-        ``psi`` off the body's axes: the median over its axes.
+        axes, read with the no-yaw mounting (``no_yaw_world``: the modules in the T-pose as it has them, global BVH
+        axes), point ``psi`` off the body's axes: ``psi`` is minus the median offset over its axes
+        (:func:`~axisbridge.solver.pose_axes.pose_axis_offsets`).
 
         A module that ``rides_on`` another selected one (index, -1 none) takes that one's yaw plus the median
-        difference of their forward axes in the same poses (the side lean), when they have one. The shoulders ride on
-        the back in the lean, but reach with the arms in the squat (S: arms forward), so their squat axis is not the
-        body's lateral one: the simulated S pose's 5 deg shrug turns it 8 deg, and their yaw came out 4 deg off from
-        exact poses (6D, mocapbank_zxy: shoulders 3.2 -> 0.4 deg mean error). In the difference the trunk's own error
-        in the lean cancels (a subject who takes it loosely: 4.5 / 6.6 -> 4.4 / 4.4 deg; the shoulder's own axis
-        alone, 6.3 / 5.5; docs/benchmarks.md).
+        difference of their forward axes in the same poses (the side lean), when they have one: the shoulders ride
+        on the back in the lean, but reach forward with the arms in the squat, where their own axis is not the
+        body's lateral one. In the difference the trunk's own error in the lean cancels.
         """
         n = len(no_yaw_world)
         out = SegmentYaws(np.zeros(n), np.zeros(n, dtype=bool), np.zeros(n, dtype=bool), np.zeros(n))
@@ -312,12 +306,11 @@ class Calibration:
 
         Inverse variances: the magnetometer's yaw :data:`FLOOR_MAG_YAW_SD_DEG`; the poses' ``sd_axis / sqrt(2)``
         (``sd_axis`` alone for a module with one axis, the feet), ``sd_axis`` being how far one axis strays, pooled
-        over the floor modules that turned about the body's lateral axis (the S squat) and its forward one (the L
+        over the floor modules that turned about the body's lateral axis (the squat) and its forward one (the side
         lean): the difference of a module's own axes, which neither its mounting nor its magnetic heading enters;
-        at least :data:`AXIS_SD_MIN_DEG`. Exact poses give the poses' yaw 0.96-0.98 of the weight. No module turned
-        about both axes (the vendor's T, A, S alone, or one pose taken twice), or ``sd_axis`` over
-        :data:`AXIS_SD_TRUST_DEG` (a subject who takes the poses a few degrees off, whose axes give the legs' yaw
-        worse than the magnetometer does: docs/benchmarks.md): weight 0, the magnetometer's yaw kept.
+        at least :data:`AXIS_SD_MIN_DEG`. No module turned about both axes (T, A, S alone, or one pose taken
+        twice), or ``sd_axis`` over :data:`AXIS_SD_TRUST_DEG` (poses taken loosely): weight 0, the magnetometer's
+        yaw kept.
         """
         both = floor.found & floor.both_axes
         none = np.zeros(len(floor.found))

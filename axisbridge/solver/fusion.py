@@ -21,49 +21,42 @@ Frames and conventions:
   the T-pose calibration (:mod:`axisbridge.solver.calibration`).
 * The gyroscope bias: VQF's own estimate at rest is switched off. It takes
   the low-passed rate of a sensor lying still as the bias, but a person
-  standing still sways (0.1-0.3 Hz, a few tenths of a degree): on a
-  simulated sway of 0.5 deg that estimate was 0.25 deg/s off and the hip
-  drifted 27 cm/min round a room with perfect sensors (3 cm/min with it
-  off). The body solver instead estimates each module's bias from the still
-  calibration holds (:meth:`axisbridge.solver.calibration.PoseSequence.gyro_bias`:
-  the mean rate less the tilt the accelerometer saw over each hold) and sets
-  it (:meth:`ModuleFusion.set_bias`); VQF's estimate in motion (the axes that
+  standing still sways (0.1-0.3 Hz, a few tenths of a degree), and that
+  rate is not bias. The body solver instead estimates each module's bias
+  from the still calibration holds
+  (:meth:`axisbridge.solver.poses.PoseSequence.gyro_bias`: the mean rate
+  less the tilt the accelerometer saw over each hold) and sets it
+  (:meth:`ModuleFusion.set_bias`); VQF's estimate in motion (the axes that
   are horizontal at the time) refines it from there.
 
 * The magnetometer near the calibration attitude only (``mag_gate_deg``, the
   body solver's leg modules): a module's residual hard and soft iron turn its
-  magnetic heading by an amount that depends on its attitude (1-3 deg per
-  module in the simulated suit). The calibration absorbs the amount of the
-  T-pose attitude; a walking leg swings through others, and a filter fusing
-  every sample settles on their mean, so its stance heading errs by the
-  difference. So a gated module fuses the magnetometer only while its
-  vertical (the earth's up in module axes) is within ``mag_gate_deg`` of the
-  one it had at the calibration (:meth:`ModuleFusion.set_attitude`) and
-  follows the gyroscope between (the stance leg passes near it every step).
-  A module kept away from it for ``MAG_GATE_GAP_S`` (a subject who sits or
-  crouches) fuses every sample again until it comes back. VQF accepts a
-  field as its reference only from fused samples turning faster than
-  20 deg/s, so a gated leg's field is accepted later (10-25 s into a walk
-  instead of a few seconds) and its disturbance rejection holds longer
-  (docs/benchmarks.md: that is not where the gate's gain comes from).
+  magnetic heading by an amount that depends on its attitude. The
+  calibration absorbs the amount of the T-pose attitude; a walking leg swings
+  through others, and a filter fusing every sample settles on their mean, so
+  its stance heading errs by the difference. So a gated module fuses the
+  magnetometer only while its vertical (the earth's up in module axes) is
+  within ``mag_gate_deg`` of the one it had at the calibration
+  (:meth:`ModuleFusion.set_attitude`) and follows the gyroscope between (the
+  stance leg passes near it every step). A module kept away from it for
+  :data:`MAG_GATE_GAP_S` (a subject who sits or crouches) fuses every sample
+  again until it comes back.
 
 * The field at the calibration is VQF's undisturbed reference (:meth:`ModuleFusion.accept_field`).
   VQF flags every field as a disturbance until it has a reference (its norm and dip), and it
-  takes the first one only from 5 s of samples turning faster than 20 deg/s. A subject holding
-  still poses never does, and a pelvis or head seldom does while walking in a line, so VQF
-  alone fuses every field at half gain, disturbed or not, and never rejects one (measured: no
-  module of the simulated suit had a reference 60 s into a straight walk). The field the
-  modules read while the subject holds the T-pose is the room's, so the calibration gives it
-  to VQF as the reference. From then on a field whose norm is 10 % off it or whose dip is
-  10 deg off (a steel cabinet, a magnet) is not fused for up to 60 s (VQF's defaults), and
-  an undisturbed field is fused at full gain.
+  takes the first one only from 5 s of samples turning faster than 20 deg/s, which a subject
+  holding still poses never does and a pelvis or head walking in a line seldom does; until then
+  it fuses every field at half gain, disturbed or not, and rejects none. The field the modules
+  read while the subject holds the T-pose is the room's, so the calibration gives it to VQF as
+  the reference. From then on a field whose norm is 10 % off it or whose dip is 10 deg off (a
+  steel cabinet, a magnet) is not fused for up to 60 s (VQF's defaults), and an undisturbed
+  field is fused at full gain.
 
 * A module's heading set from the calibration (:meth:`ModuleFusion.turn_heading`): in 9D the
-  floor's field at the calibration spot turns a leg module's magnetic heading by several degrees
-  (the simulated suit's feet up to 10 deg on some seeds),
-  and the field along the path averages it out; the calibration gives such a module its heading
-  from the body's geometry instead (:mod:`axisbridge.solver.calibration`), and the fusion turns
-  VQF's heading correction to it and ends VQF's start-up average, so that the magnetometer
+  floor's field at the calibration spot turns a leg module's magnetic heading by several
+  degrees, and the field along the path averages it out; the calibration gives such a module its
+  heading from the body's geometry instead (:mod:`axisbridge.solver.calibration`), and the fusion
+  turns VQF's heading correction to it and ends VQF's start-up average, so that the magnetometer
   corrects it only through ``tau_mag`` from there.
 
 Until :meth:`ModuleFusion.settle` is switched off the accelerometer time

@@ -16,8 +16,8 @@ __all__ = ["PoseSequence", "accel_bias_from_pairs", "GRAVITY_REF_SECONDS"]
 
 GRAVITY_REF_SECONDS = 0.25
 """The end of the T-pose (s) whose mean specific force is gravity's direction in module axes at the instant the gyroscope
-integration of the poses starts from (:meth:`PoseSequence.pose_rotations`): short, so that a subject's sway (0.1-0.3 Hz)
-has not moved the modules meanwhile, and long enough to average the accelerometer's noise (0.4 mg: 0.02 deg)."""
+integration of the poses starts from (:meth:`PoseSequence.pose_rotations`): short enough that a subject's sway
+(0.1-0.3 Hz) has not moved the modules meanwhile, long enough to average the accelerometer's noise."""
 
 
 def accel_bias_from_pairs(pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]], ridge: float = 0.02) -> np.ndarray:
@@ -47,13 +47,15 @@ def accel_bias_from_pairs(pairs: list[tuple[np.ndarray, np.ndarray, np.ndarray, 
 
 
 class PoseSequence:
-    """Records the calibration sequence (T-pose, then further still poses) for the accelerometer bias.
+    """Records the calibration sequence (T-pose, then further still poses) for the sensor biases and the pose rotations.
 
     Fed every fused sample (raw gyro rad/s, accel g, mag or NaN) while active. The T-pose is
     the first still run of ``tpose_samples``; after it, every still run of ``pose_samples``
     within ``window_seconds`` of the previous one is a calibration pose (the vendor's A / S
-    poses, or any other still posture: only stillness and a change of attitude matter), up to
-    ``max_poses`` poses and ``max_seconds`` of buffered samples (then recording stops). The
+    poses, or any other still posture: only stillness and a change of attitude matter). Recording
+    stops when no pose follows within ``window_seconds``, once more than ``max_poses`` poses were
+    held, or ``max_seconds`` after the T-pose; while it waits for the T-pose it keeps the last
+    ``max_seconds`` of samples. The
     gyro is integrated from the end of the T-pose (minus the bias estimate given by
     :meth:`start_poses`), so each pose's rotation relative to the T-pose is known without
     the accelerometer. :meth:`append` returns ``'tpose_end'`` when the T-pose run
@@ -100,6 +102,7 @@ class PoseSequence:
 
     @property
     def active(self) -> bool:
+        """True until the recording stops (:meth:`finish`)."""
         return self.state != "done"
 
     def start_poses(self, gyro_bias: np.ndarray) -> None:
@@ -115,6 +118,14 @@ class PoseSequence:
         if self.state == "done":
             return None
         i = self.count
+        self._record(gyro, accel, mag)
+        run = self.detector.update(self.gyro[-1], self.accel[-1])
+        if self.state == "tpose":
+            return self._tpose_step(i, run)
+        return self._pose_step(i, run)
+
+    def _record(self, gyro: np.ndarray, accel: np.ndarray, mag: np.ndarray) -> None:
+        """Buffer one sample and its integrated rotation; while waiting for the T-pose, keep at most ``max_seconds``."""
         self.count += 1
         self.gyro.append(np.array(gyro, dtype=np.float64))
         self.accel.append(np.array(accel, dtype=np.float64))
@@ -128,14 +139,19 @@ class PoseSequence:
             self.offset += drop
             if self.t_run is not None and self.t_run[0] < self.offset:  # a T-pose held longer than the buffer
                 self.t_run = (self.offset, self.t_run[1])
-        run = self.detector.update(self.gyro[-1], self.accel[-1])
-        if self.state == "tpose":
-            if run >= self.tpose_samples:
-                self.t_run = (i - run + 1, i)
-            elif self.t_run is not None:
-                return "tpose_end"
-            return None
-        # poses
+
+    def _tpose_step(self, i: int, run: int) -> str | None:
+        """Sample ``i`` while waiting for the T-pose, ``run`` samples into a still run: 'tpose_end' when a still run
+        of ``tpose_samples`` or more has just ended."""
+        if run >= self.tpose_samples:
+            self.t_run = (i - run + 1, i)
+        elif self.t_run is not None:
+            return "tpose_end"
+        return None
+
+    def _pose_step(self, i: int, run: int) -> str | None:
+        """Sample ``i`` after the T-pose, ``run`` samples into a still run: 'pose' when a still run reaches
+        ``pose_samples`` and again when it ends; stops the recording when no pose follows in time."""
         event = None
         if run >= self.pose_samples:
             self._pose_run = (i - run + 1, i)
@@ -214,11 +230,9 @@ class PoseSequence:
         The gyroscope's integrated rotation (:meth:`_mean_rot`), turned by the smallest rotation that brings the
         pose's mean specific force onto the one of the T-pose's last ``gravity_seconds`` (each less ``accel_bias``,
         default :meth:`accel_bias`): gravity is the same vector in both, and averaged over a hold the accelerometer
-        gives its direction to about 0.01 deg, whereas the gyroscope's residual bias turns the integrated rotation
-        by up to 0.2 deg over a sequence (the bias from the holds is 0.01-0.02 deg/s off: the accelerometer noise in
-        their sway correction, :meth:`gyro_bias`), which tilts the axis of a 12 deg side lean by up to 1 deg: a
-        leg module's yaw on its segment 0.6 deg off on some seeds, against 0.1 deg with the correction. What turns
-        about the vertical is left to the gyroscope. ``gravity_seconds`` None: the gyroscope's rotation alone.
+        gives its direction more closely than the gyroscope's integration, whose residual bias tilts the rotation
+        more the longer the sequence. The turn about the vertical is left to the gyroscope. ``gravity_seconds``
+        None: the gyroscope's rotation alone.
         """
         rotations = [self._mean_rot(run) for run in self.poses]
         if gravity_seconds is None or not rotations:
@@ -238,10 +252,9 @@ class PoseSequence:
     def _pairs(self, data: list[np.ndarray]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
         """Every pair of still windows (T-pose, pose 1, pose 2, ...): mean readings, the gyro rotation between them, a weight.
 
-        The weight falls with the square of the time between the two windows (1 up to 3 s apart,
-        as consecutive poses are; the ridge keeps its meaning): a residual gyro
-        bias (:meth:`gyro_bias` from a swaying subject is 0.03-0.09 deg/s off) turns the
-        integrated rotation by an angle growing with that time, so close pairs count most.
+        The weight falls with the square of the time between the two windows (1 up to 3 s apart, as consecutive
+        poses are): a residual gyro bias turns the integrated rotation by an angle growing with that time, so
+        close pairs count most.
         """
         windows = [self._t_window()] + list(self.poses)
         means = [self._mean(data, windows[0], skip=0)] + [self._mean(data, run) for run in self.poses]
