@@ -1,4 +1,4 @@
-"""Retarget a take from another rig onto the Axis Neuron skeleton (generalises scripts/make_demo_take.py).
+"""Retarget a take from another rig onto the Axis Neuron skeleton (scripts/make_demo_take.py builds the bundled demo with it).
 
 Method (global rotations, vectorised over frames):
 
@@ -13,21 +13,15 @@ Method (global rotations, vectorised over frames):
 * the hip path is scaled by the ratio of hip heights above the feet and
   starts above the origin; the lowest foot point of the take is put on the
   floor (y = 0);
-* ``keep_contacts``: instead, the hip's horizontal path follows the feet.
-  Segments of other lengths on the same rotations make the scaled path's
-  planted feet slide (the demo walk's lowest points moved 3.7 times as
-  fast as the source's). Per frame step the source's contact point (heel
-  or toe of a foot, :func:`~axisbridge.kinematics.calc_convert.contact_points`)
-  that moved least is pinned: the hip moves so that the same Axis point
-  keeps its place; and the lowest of the four points stands on the floor
-  (walking and standing: no flight phase);
-* ``pin_vertical`` (with ``keep_contacts``): the pinned point keeps its
-  height too, so it stands still in 3D, as a foot on the ground does; the
-  heights of the points a retarget plants then differ a little from step
-  to step, so the take is turned and moved as a rigid whole onto the floor
-  (:func:`level_ground`; the demo walk: a 0.40 deg turn, its ground then
-  within about 2 cm of y = 0 over the 16 m). This is how the bundled demo
-  is built.
+* ``keep_contacts``: instead, the hip follows the feet. Segments of other
+  lengths on the same rotations make the scaled path's planted feet slide.
+  Per frame step the source's contact point (heel or toe of a foot,
+  :func:`~axisbridge.kinematics.calc_convert.contact_points`) that moved
+  least is pinned: the hip moves so that the same Axis point keeps its
+  place in 3D, as a foot on the ground does (walking and standing: no
+  flight phase). The heights of the points a retarget plants differ a
+  little from step to step, so the take is then turned and moved as a
+  rigid whole onto the floor (:func:`level_ground`).
 """
 
 from __future__ import annotations
@@ -113,16 +107,18 @@ def retarget_to_axis(
     target: Skeleton | None = None,
     name: str = "",
     keep_contacts: bool = False,
-    pin_vertical: bool = False,
 ) -> Take:
     """``source`` on the Axis Neuron skeleton (``target``, default the template); see the module docstring.
 
     ``mapping`` (Axis joint -> source joint) defaults to :func:`guess_mapping`; it must name
-    Hips, both legs and feet, both arms and hands, and Head. ``keep_contacts``: the hip's horizontal
-    path from the source's planted heel or toe, so the retargeted feet do not slide where the source's
-    did not; with ``pin_vertical`` its height too (:func:`hip_on_planted_points`), and the take is then levelled
-    as a rigid whole (:func:`level_ground`: the lowest heel or toe points' mean height at y = 0, so some frames'
-    feet are a little below the floor, some above: within about 2 cm on the demo walk).
+    Hips, both legs and feet, both arms and hands, and Head. ``keep_contacts``: the hip's path from the
+    source's planted heel or toe (:func:`hip_on_planted_points`), so the retargeted feet do not slide where the
+    source's did not, and the take levelled as a rigid whole (:func:`level_ground`: the lowest heel or toe
+    points' mean height at y = 0, so some frames' feet are a little below the floor, some above); else the hip
+    path scaled by the ratio of leg lengths and the take's lowest foot point put on the floor.
+
+    Raises:
+        SkeletonMismatchError: the mapping lacks one of the joints named above.
     """
     src = source.skeleton
     axis = target if target is not None else axis_neuron_skeleton(name=name or source.name)
@@ -160,15 +156,14 @@ def retarget_to_axis(
         if parent >= 0 and axis.joints[j] not in m and np.all(g[:, j] == (1.0, 0.0, 0.0, 0.0)):
             g[:, j] = g[:, parent]
     feet = [si(m["LeftFoot"]), si(m["RightFoot"])]
+    if keep_contacts:
+        hip = hip_on_planted_points(src, s_pos, s_quat, (feet[0], feet[1]), axis, g)
+        g, hip = level_ground(axis, g, hip)
+        return Take(axis, motion_from_pose(axis, g, hip), source.frame_time, name or source.name)
     leg_src = rs[si(m["Hips"]), 1] - rs[feet, 1].min()
     leg_axis = rt[0, 1] - rt[[axis.index("LeftFoot"), axis.index("RightFoot")], 1].min()
     hip = s_pos[:, si(m["Hips"])] * (leg_axis / leg_src)
     hip[:, [0, 2]] -= hip[0, [0, 2]]
-    if keep_contacts:
-        hip = hip_on_planted_points(src, s_pos, s_quat, (feet[0], feet[1]), axis, g, vertical=pin_vertical)
-    if keep_contacts and pin_vertical:
-        g, hip = level_ground(axis, g, hip)
-        return Take(axis, motion_from_pose(axis, g, hip), source.frame_time, name or source.name)
     motion = motion_from_pose(axis, g, hip)
     take = Take(axis, motion, source.frame_time, name or source.name)
     pos, quat = take.world()
@@ -250,26 +245,19 @@ def level_ground(axis: Skeleton, g: np.ndarray, hip: np.ndarray, iterations: int
 
 
 def hip_on_planted_points(
-    src: Skeleton, s_pos: np.ndarray, s_quat: np.ndarray, src_feet: tuple[int, int], axis: Skeleton, g: np.ndarray, vertical: bool = False
+    src: Skeleton, s_pos: np.ndarray, s_quat: np.ndarray, src_feet: tuple[int, int], axis: Skeleton, g: np.ndarray
 ) -> np.ndarray:
-    """(frames, 3) hip position (cm) for the Axis pose ``g`` (frames, joints, 4 global rotations) that keeps the
-    source's contacts: X, Z from 0 so that each frame step the Axis contact point matching the source's least moving
-    one (of its two feet's heels and toes, from the source's FK ``s_pos``, ``s_quat``) keeps its place; Y so that the
-    lowest Axis contact point stands on the floor (y = 0) in every frame.
-
-    ``vertical``: Y too from the planted point, which then keeps its place in 3D, as a foot on the ground does; the
-    lowest point of the whole take stands on the floor, and the ground under the walk is as even as the retargeted
-    heights make it (the demo walk: within 7 cm over its 16 m; :func:`level_ground` then levels it)."""
+    """(frames, 3) hip position (cm, BVH axes) for the Axis pose ``g`` (frames, joints, 4 global rotations) that keeps
+    the source's contacts: from 0, each frame step, the Axis contact point matching the source's least moving one (of
+    its two feet's heels and toes, horizontally, from the source's FK ``s_pos``, ``s_quat``) keeps its place in 3D,
+    as a foot on the ground does; the lowest point of the whole take stands on the floor (y = 0). The ground under
+    the walk is then as even as the retargeted heights make it (:func:`level_ground` levels it)."""
     src_points = contact_point_positions(src, s_pos, s_quat, src_feet)[..., [0, 2]]  # (frames, 4, 2) cm
     pinned = np.linalg.norm(np.diff(src_points, axis=0), axis=-1).argmin(axis=1)
     feet = (axis.index("LeftFoot"), axis.index("RightFoot"))
     points = contact_point_positions(axis, positions_from_globals(axis, g), g, feet)  # relative to the hip
     steps = np.diff(points, axis=0)[np.arange(pinned.size), pinned]  # the pinned point's move relative to the hip
     hip = np.zeros((g.shape[0], 3))
-    if vertical:
-        hip[1:] = -np.cumsum(steps, axis=0)
-        hip[:, 1] -= (points[..., 1] + hip[:, 1:2]).min()
-    else:
-        hip[1:, [0, 2]] = -np.cumsum(steps[:, [0, 2]], axis=0)
-        hip[:, 1] = -points[..., 1].min(axis=1)
+    hip[1:] = -np.cumsum(steps, axis=0)
+    hip[:, 1] -= (points[..., 1] + hip[:, 1:2]).min()
     return hip

@@ -1,26 +1,19 @@
 """Build axisbridge/data/demo_walk.bvh: a real walk retargeted onto the Axis Neuron skeleton.
 
 Source: ../shared/data/meredith_walk.bvh (omimo/PyMO demos, MIT (c) 2016-2017
-Omid Alemi), 1064 frames at 120 Hz. Retargeting is
-``retarget_to_axis(keep_contacts=True, pin_vertical=True)``
-(axisbridge/retarget.py): every Axis joint with a counterpart takes
-the counterpart's global rotation times a fixed rest alignment, the spine and
-neck joints are spread between their neighbours by slerp, and the hip follows
-the feet: each frame step the heel or toe the capture moved least keeps its
-place in 3D, as a foot on the ground does; the take is then levelled as a rigid
-whole onto the floor (the ground under the walk even to within about 4.4 cm).
-The fingers rest slightly curled. Options, for the builds before:
-
-* ``--flat-floor``: the planted point kept still only horizontally and the lowest
-  point stood on the floor every frame (the demo from 2026-12-16 23:00 to
-  2026-12-23 UTC; its planted points then move up and down, 16 cm/min of the
-  sensor solver's hip drift on it);
-* ``--scaled-hip``: the hip path only scaled by the ratio of leg lengths (the
-  demo before that; its planted heels and toes slide 84 cm over the walk).
+Omid Alemi), 1064 frames at 120 Hz, or the copy in tests/data. Retargeting is
+``retarget_to_axis(keep_contacts=True)`` (axisbridge/retarget.py): every Axis
+joint with a counterpart takes the counterpart's global rotation times a fixed
+rest alignment, the spine and neck joints are spread between their neighbours
+by slerp, and the hip follows the feet: each frame step the heel or toe the
+capture moved least keeps its place in 3D, as a foot on the ground does; the
+take is then levelled as a rigid whole onto the floor. The fingers rest
+slightly curled (:data:`FINGER_CURL_DEG`). Motion values are written to 4
+decimals, so a rebuild is byte for byte the bundled file.
 
 Run from the project root:
 
-    python scripts/make_demo_take.py [--flat-floor | --scaled-hip]
+    python scripts/make_demo_take.py
 """
 
 from __future__ import annotations
@@ -62,12 +55,12 @@ def curl_fingers(take: Take) -> Take:
 
 
 def main() -> None:
+    if sys.argv[1:]:
+        print(f"make_demo_take: takes no options, got {' '.join(sys.argv[1:])}", file=sys.stderr)
+        sys.exit(2)
     if not SOURCE.is_file():
         sys.exit(f"make_demo_take: no {SOURCE.name} in ../shared/data or tests/data")
-    flat, scaled = "--flat-floor" in sys.argv, "--scaled-hip" in sys.argv
-    walk = retarget_to_axis(
-        read_bvh(SOURCE), target=axis_neuron_skeleton(name="demo"), name="demo", keep_contacts=not scaled, pin_vertical=not (flat or scaled)
-    )
+    walk = retarget_to_axis(read_bvh(SOURCE), target=axis_neuron_skeleton(name="demo"), name="demo", keep_contacts=True)
     take = curl_fingers(walk)
     write_bvh(Take(take.skeleton, np.round(take.motion, 4), take.frame_time, "demo"), OUT)
     print(f"wrote {OUT} ({take.n_frames} frames, {take.skeleton.n_joints} joints)")

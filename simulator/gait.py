@@ -1,9 +1,8 @@
 """A walk whose feet do not slide: a physically consistent truth for the hip drift.
 
-Captured walks slide their planted feet (the demo walk's least-sliding heel or
-toe point moves 84 cm over its 16 m, docs/benchmarks.md), so no solver that
-walks on its feet can follow their hip to better than that slide. This module
-builds a walk in which every contact is a pure roll, on the Axis Neuron
+A captured walk retargeted onto another skeleton slides its planted feet, so no
+solver that walks on its feet can follow its hip to better than that slide. This
+module builds a walk in which every contact is a pure roll, on the Axis Neuron
 skeleton (or any avatar with its body joint names and an End Site on each
 foot), along a straight line or round a circle (``radius_cm``: laps of a
 capture room, turning left):

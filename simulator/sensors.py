@@ -147,8 +147,7 @@ class NoiseModel:
     @classmethod
     def realistic_trimmed(cls) -> NoiseModel:
         """``realistic`` with accelerometers trimmed at the factory: a bias sigma of 10 mg per axis, not the 40 mg zero-g
-        tolerance of an untrimmed part. A T-pose alone then calibrates within 1.8-2.5 deg in 9D (docs/benchmarks.md,
-        "9d-tpose-trimmed"): its gravity, read with the bias, tilts each module's mounting by the bias's angle."""
+        tolerance of an untrimmed part."""
         return dataclasses.replace(cls.realistic(), accel_bias_mg=10.0)
 
     @classmethod
@@ -301,14 +300,18 @@ class SensorSimulation:
 
     Args:
         take: the motion, on an avatar with the Axis Neuron body joint names.
-        noise: "realistic", "none" or a :class:`NoiseModel`.
+        noise: a profile of :data:`NOISE_PROFILES` or a :class:`NoiseModel`.
         seed: seed of the random generator.
-        tpose_seconds: still T-pose before the take.
-        transition_seconds: blend from the T-pose into the take (and back when looping).
+        tpose_seconds: still T-pose at the start (s).
+        transition_seconds: blend into each further calibration pose and into the take, and back to the T-pose
+            when looping (s).
         loop: close the cycle with a transition back to the T-pose.
         rate_hz: packet rate (the take is resampled to it).
         hub_id: header hub id.
         mounting: (17, 4) module-in-bone quaternions overriding the random misalignment.
+        magnetometer: the records carry a magnetometer reading (9D modules).
+        calibration_poses: the sequence before the take, starting with T (:data:`POSES`).
+        pose_seconds: still hold of each pose after the T-pose (s).
     """
 
     def __init__(

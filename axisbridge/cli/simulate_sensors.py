@@ -76,15 +76,12 @@ def register(targets: Any) -> argparse.ArgumentParser:
     p.add_argument("--no-mag", action="store_true", help="6-axis modules: no magnetometer in the records")
     p.add_argument(
         "--keep-contacts",
-        nargs="?",
-        const="horizontal",
-        choices=("horizontal", "3d"),
-        default=None,
+        action="store_true",
         help="a take retargeted from another skeleton keeps its contacts: the hip follows the heel or toe the "
-        "take planted and the lowest stands on the floor (walking, standing; not for jumps); '3d': the "
-        "planted point keeps its height too, as a foot on the ground does, and the take is levelled onto the "
-        "floor as a whole (as the bundled demo is built); either way at the packet rate (a take at another rate "
-        "is resampled first); by default its hip path is scaled by the leg lengths, and its planted feet may slide",
+        "take planted, which stays still in 3D as a foot on the ground does, and the take is levelled onto the "
+        "floor as a whole (as the bundled demo is built; walking, standing; not for jumps), at the packet rate "
+        "(a take at another rate is resampled first); by default its hip path is scaled by the leg lengths, and "
+        "its planted feet may slide",
     )
     p.add_argument("--loop", action="store_true", help="repeat (back to the T-pose after each pass) until stopped")
     p.add_argument("--duration", type=positive_seconds, metavar="SECONDS", help="stop after this many seconds")
@@ -121,14 +118,10 @@ def run_sensors(args: argparse.Namespace) -> int:
     if any(bone not in take.skeleton.joints for bone in SENSORED_BONES):
         from axisbridge.retarget import retarget_to_axis
 
-        if args.keep_contacts is not None:  # at the packet rate first, so the planted point is still in every packet's frame
+        if args.keep_contacts:  # at the packet rate first, so the planted point is still in every packet's frame
             take = resample_take(take, 1.0 / RATE_HZ)
-        take = retarget_to_axis(
-            take,
-            keep_contacts=args.keep_contacts is not None,  # SkeletonMismatchError names the joints it could not match
-            pin_vertical=args.keep_contacts == "3d",
-        )
-        kept = {None: "", "horizontal": ", its contacts kept", "3d": ", its contacts kept in 3D"}[args.keep_contacts]
+        take = retarget_to_axis(take, keep_contacts=args.keep_contacts)  # SkeletonMismatchError names the joints it could not match
+        kept = ", its contacts kept" if args.keep_contacts else ""
         print(
             f"axisbridge simulate sensors: {args.file}: not an Axis Neuron skeleton, retargeted onto the Axis template "
             f"by joint names{kept} (--truth writes the retargeted take)",

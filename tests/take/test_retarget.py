@@ -34,34 +34,30 @@ def test_keeping_contacts_pins_the_point_the_source_planted(walk: Take) -> None:
     pinned = source_steps.argmin(axis=1)
     scaled, kept = retarget_to_axis(walk), retarget_to_axis(walk, keep_contacts=True)
     for take, most in ((scaled, None), (kept, 1e-9)):
-        moved = np.linalg.norm(np.diff(_points(take)[..., [0, 2]], axis=0), axis=-1)[np.arange(pinned.size), pinned]
+        moved = np.linalg.norm(np.diff(_points(take), axis=0), axis=-1)[np.arange(pinned.size), pinned]
         if most is None:
-            assert moved.sum() > 50.0  # the scaled hip path: the planted points slide (84 cm over the walk)
+            assert moved.sum() > 50.0  # the scaled hip path: the planted points slide
         else:
-            assert moved.max() < most  # kept: the point the source planted does not move
-    heights = _points(kept)[..., 1]
-    np.testing.assert_allclose(heights.min(axis=1), 0.0, atol=1e-9)  # the lowest point stands on the floor
-    # the same rotations, the hip path of about the same length (the walk is 16 m)
-    np.testing.assert_allclose(kept.motion[:, 3:], scaled.motion[:, 3:])
+            assert moved.max() < most  # kept: the point the source planted does not move, in 3D
+    # the same rotations below the hip (the hip's own turned by the levelling), a hip path of about the same length
+    sk = kept.skeleton
+    below_hip = [c for j in range(1, sk.n_joints) for c in sk.rotation_columns[j] if c >= 0]
+    np.testing.assert_allclose(kept.motion[:, below_hip], scaled.motion[:, below_hip], atol=1e-9)
+    assert np.abs(kept.motion[:, 3:6] - scaled.motion[:, 3:6]).max() < 1.0  # deg
     path = [np.linalg.norm(np.diff(t.motion[:, [0, 2]], axis=0), axis=1).sum() for t in (scaled, kept)]
     assert abs(path[1] - path[0]) < 0.05 * path[0], path
 
 
-def test_pinning_vertically_keeps_the_planted_point_still_in_3d(walk: Take) -> None:
-    pinned = np.linalg.norm(np.diff(_points(walk)[..., [0, 2]], axis=0), axis=-1).argmin(axis=1)
-    flat, pinned_3d = retarget_to_axis(walk, keep_contacts=True), retarget_to_axis(walk, keep_contacts=True, pin_vertical=True)
-    rise = [np.abs(np.diff(_points(t)[..., 1], axis=0)[np.arange(pinned.size), pinned]).sum() for t in (flat, pinned_3d)]
-    assert rise[0] > 5.0 and rise[1] < 1e-6, rise  # the floor rule moves the planted point up and down; 3D pinning does not
-    points = _points(pinned_3d)
+def test_kept_contacts_stand_the_walk_on_a_level_floor(walk: Take) -> None:
+    points = _points(retarget_to_axis(walk, keep_contacts=True))
     lowest = points[np.arange(points.shape[0]), points[..., 1].argmin(axis=1)]  # (frames, 3) per frame
-    # the ground under the walk: level, even to within 5 cm (7 cm before levelling)
+    # the ground under the walk: level, its mean at y = 0, even to within 5 cm over the 16 m
     assert np.abs(ground_gradient(lowest)).max() < 1e-6 and np.ptp(lowest[:, 1]) < 5.0, np.ptp(lowest[:, 1])
-    # the same horizontal path but for the levelling's turn of 0.4 deg (measured 0.065 cm apart)
-    assert np.abs(pinned_3d.motion[:, [0, 2]] - flat.motion[:, [0, 2]]).max() < 0.2
+    assert abs(lowest[:, 1].mean()) < 1e-9
 
 
 def test_levelling_turns_a_walk_on_a_slope_back_onto_the_floor(walk: Take) -> None:
-    level = retarget_to_axis(walk, keep_contacts=True, pin_vertical=True)
+    level = retarget_to_axis(walk, keep_contacts=True)
     sk = level.skeleton
     pos, g = forward_kinematics(sk, level.motion)
     slope = quat_from_axis_angle(np.array([1.0, 0.0, 0.3]) / np.hypot(1.0, 0.3), np.radians(3.0))  # a 3 deg slope
@@ -77,25 +73,24 @@ def test_levelling_turns_a_walk_on_a_slope_back_onto_the_floor(walk: Take) -> No
 def test_kept_contacts_give_a_walk_a_foot_on_the_floor(walk: Take) -> None:
     scaled, kept = retarget_to_axis(walk), retarget_to_axis(walk, keep_contacts=True)
     off = [np.mean((t.to_calc().contact < 0.5).all(axis=1)) for t in (scaled, kept)]
-    assert off[0] > 0.3 and off[1] < 0.05, off  # both feet "off": 60 % of the scaled retarget's frames, 2 % kept
+    assert off[0] > 0.3 and off[1] < 0.05, off  # the share of frames with both feet "off"
 
 
 @pytest.mark.parametrize("name", ["mocapbank_zxy.bvh", "mixamo_zyx.bvh"])
 def test_a_take_in_place_is_not_turned(shared_data: Path, name: str) -> None:
     # on the spot (mocapbank_zxy crouching and bending, mixamo_zyx stepping): the lowest points spread over a few cm,
-    # which say nothing of a slope (a plane fitted through them in 3D tipped mocapbank_zxy 72 deg onto its side; a fit
-    # without the spread rule turns mixamo_zyx 1.1 deg)
+    # which say nothing of a slope, so the levelling leaves the rotations as the plain retarget has them
     take = read_bvh(shared_data / name)
-    pinned_3d, flat = retarget_to_axis(take, keep_contacts=True, pin_vertical=True), retarget_to_axis(take, keep_contacts=True)
-    sk = flat.skeleton
+    kept, scaled = retarget_to_axis(take, keep_contacts=True), retarget_to_axis(take)
+    sk = scaled.skeleton
     rotations = [c for j in range(sk.n_joints) for c in sk.rotation_columns[j] if c >= 0]
-    np.testing.assert_allclose(pinned_3d.motion[:, rotations], flat.motion[:, rotations], atol=1e-9)
-    hip_height = forward_kinematics(sk, pinned_3d.motion)[0][:, 0, 1]
+    np.testing.assert_allclose(kept.motion[:, rotations], scaled.motion[:, rotations], atol=1e-9)
+    hip_height = forward_kinematics(sk, kept.motion)[0][:, 0, 1]
     assert 40.0 < hip_height.min() and hip_height.max() < 100.0  # standing and crouching, on the floor
 
 
 def test_a_ramp_steeper_than_the_limit_is_not_turned(walk: Take, caplog: pytest.LogCaptureFixture) -> None:
-    level = retarget_to_axis(walk, keep_contacts=True, pin_vertical=True)
+    level = retarget_to_axis(walk, keep_contacts=True)
     sk = level.skeleton
     pos, g = forward_kinematics(sk, level.motion)
     for deg, turned in ((4.0, True), (8.0, False)):  # the limit: 5 deg
@@ -136,7 +131,7 @@ def test_ground_gradient_is_observed_only_along_the_directions_the_points_spread
 
 def test_the_bundled_demo_is_the_walk_with_its_planted_points_still_in_3d(walk: Take) -> None:
     demo = read_bvh(demo_path())
-    built = retarget_to_axis(walk, keep_contacts=True, pin_vertical=True)
+    built = retarget_to_axis(walk, keep_contacts=True)
     sk = demo.skeleton
     curled = [j for j, name in enumerate(sk.joints) if "Hand" in name and name[-1] in "123"]  # the demo's fingers
     body = [c for j in range(sk.n_joints) if j not in curled for c in (*sk.position_columns[j], *sk.rotation_columns[j]) if c >= 0]

@@ -288,7 +288,7 @@ def test_simulate_sensors_can_keep_a_retargeted_take_s_contacts(tmp_path: Path, 
     truths = {}
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
         rx.bind(("127.0.0.1", 0))
-        for flag in ([], ["--keep-contacts"], ["--keep-contacts", "3d"]):
+        for flag in ([], ["--keep-contacts"]):
             truth = tmp_path / f"truth{len(flag)}.bvh"
             proc = subprocess.run(
                 [
@@ -318,15 +318,13 @@ def test_simulate_sensors_can_keep_a_retargeted_take_s_contacts(tmp_path: Path, 
                 timeout=120,
             )
             assert proc.returncode == 0, proc.stderr
-            assert ("its contacts kept" in proc.stderr) == bool(flag) and ("in 3D" in proc.stderr) == ("3d" in flag)
+            assert ("its contacts kept" in proc.stderr) == bool(flag)
             truths[" ".join(flag)] = read_bvh(truth)
     for flag, take in truths.items():
         pos, quat = forward_kinematics(take.skeleton, take.motion)
         points = contact_point_positions(take.skeleton, pos, quat, foot_joints(take.skeleton))[100:]  # the walk
-        slowest = np.linalg.norm(np.diff(points[..., [0, 2]], axis=0), axis=-1).min(axis=1).sum()  # cm over the walk
-        assert (slowest < 10.0) == bool(flag), (flag, slowest)  # scaled: the slowest point slides about 80 cm
-        slowest_3d = np.linalg.norm(np.diff(points, axis=0), axis=-1).min(axis=1).sum()  # the same, counting height
-        assert (slowest_3d < 10.0) == flag.endswith("3d"), (flag, slowest_3d)  # horizontal pinning: the point rises and falls
+        slowest = np.linalg.norm(np.diff(points, axis=0), axis=-1).min(axis=1).sum()  # cm over the walk, in 3D
+        assert (slowest < 10.0) == bool(flag), (flag, slowest)  # scaled: the slowest point slides
 
 
 def test_kept_contacts_of_a_slower_take_hold_at_the_packet_rate(tmp_path: Path, shared_data: Path) -> None:
@@ -360,7 +358,6 @@ def test_kept_contacts_of_a_slower_take_hold_at_the_packet_rate(tmp_path: Path, 
                 "--duration",
                 "0.2",
                 "--keep-contacts",
-                "3d",
             ],
             capture_output=True,
             text=True,
