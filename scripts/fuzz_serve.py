@@ -60,13 +60,13 @@ from axisbridge.protocols import axis_neuron as an  # noqa: E402
 from axisbridge.protocols import payload as pl  # noqa: E402
 from axisbridge.protocols.cobs import cobs_encode  # noqa: E402
 from axisbridge.protocols.crc import crc32c, make_crc8  # noqa: E402
-from axisbridge.protocols.hub_frame import encode_hub_frame  # noqa: E402
 from axisbridge.protocols.sensor_packet import HEADER, MAGIC, encode_packet, encode_payload  # noqa: E402
+from axisbridge.protocols.suit_frame import encode_suit_frame  # noqa: E402
 from axisbridge_simulator import AxisNeuronSimulator  # noqa: E402
 from axisbridge_simulator.sensors import SensorSimulation  # noqa: E402
 
-HUB_ID = 3
-"""Hub id of the simulated sensor packets; the sensors+udp source takes only this hub's."""
+SUIT_ID = 3
+"""Suit id of the simulated sensor packets; the sensors+udp source takes only this suit's."""
 CRC8 = 0x07
 GOOD_TIMEOUT_S = 40.0
 """Seconds the good input of every source has to show up on the sink after the fuzzing."""
@@ -88,7 +88,7 @@ class Inputs:
         self.rng = random.Random(seed)
         take = read_bvh(demo_path()).slice(0, 240)
         self.sensor_sim = SensorSimulation(
-            take, noise="realistic", seed=seed, tpose_seconds=2.5, transition_seconds=0.5, hub_id=HUB_ID, loop=True
+            take, noise="realistic", seed=seed, tpose_seconds=2.5, transition_seconds=0.5, hub_id=SUIT_ID, loop=True
         )
         self.sensor_packets = [encode_packet(p) for p in self.sensor_sim.packets(count=240)]
         self.sensor_payloads = [encode_payload(p) for p in self.sensor_sim.packets(count=60)]
@@ -124,11 +124,11 @@ class Inputs:
             (b"calc/upstream", pl.finish(pl.encode_calc(f, i), 1)),
         ]
 
-    def hub_frame(self, i: int) -> bytes:
+    def suit_frame(self, i: int) -> bytes:
         if i % 3:
             payload = bytes((i + j) & 0xFF for j in range(31))
-            return encode_hub_frame(0x09, i & 0xFF, 0x5A, 0xC0, payload, crc_check=make_crc8(CRC8))
-        return encode_hub_frame(0x01, i & 0xFF, 0xA0, 0xC0, bytes([0x10, 0xFE, 0xFD, i & 0xFF]), crc_check=make_crc8(CRC8))
+            return encode_suit_frame(0x09, i & 0xFF, 0x5A, 0xC0, payload, crc_check=make_crc8(CRC8))
+        return encode_suit_frame(0x01, i & 0xFF, 0xA0, 0xC0, bytes([0x10, 0xFE, 0xFD, i & 0xFF]), crc_check=make_crc8(CRC8))
 
     # -- hostile input
     def _mutated(self, data: bytes) -> bytes:
@@ -143,13 +143,13 @@ class Inputs:
             return "random", self._random()
         if r < 0.5:
             return "mutated", self._mutated(self.rng.choice(self.sensor_packets))
-        if r < 0.8:  # a damaged payload with its CRC made right, from the simulated hub: reaches the record parser and the solver
+        if r < 0.8:  # a damaged payload with its CRC made right, from the simulated suit: reaches the record parser and the solver
             raw = bytearray(self._mutated(self.rng.choice(self.sensor_payloads))[:-4])
             if len(raw) >= 6:
-                raw[4:6] = HUB_ID.to_bytes(2, "little")
+                raw[4:6] = SUIT_ID.to_bytes(2, "little")
             return "refit-crc", b"\x00" + cobs_encode(bytes(raw) + crc32c(bytes(raw)).to_bytes(4, "little")) + b"\x00"
         if r < 0.9:
-            header = HEADER.pack(MAGIC, 1, 0, HUB_ID, self.rng.randrange(256), 0, self.rng.getrandbits(32), self.rng.getrandbits(63))
+            header = HEADER.pack(MAGIC, 1, 0, SUIT_ID, self.rng.randrange(256), 0, self.rng.getrandbits(32), self.rng.getrandbits(63))
             body = header + self.rng.randbytes(self.rng.randrange(60))
             return "header+records", b"\x00" + cobs_encode(body + crc32c(body).to_bytes(4, "little")) + b"\x00"
         return "concatenated", b"".join(self._mutated(self.rng.choice(self.sensor_packets)) for _ in range(5))
@@ -221,7 +221,7 @@ class Inputs:
             return "topic", [self.rng.choice([b"bvh/", b"\xff\xfe", b"calc/" + self.rng.randbytes(8), b"skeleton/x/y"]), body]
         return "frames", [topic] * self.rng.choice([1, 3])
 
-    def hub_hostile(self) -> tuple[str, bytes]:
+    def suit_hostile(self) -> tuple[str, bytes]:
         r = self.rng.random()
         if r < 0.05:
             return "fd fe flood", b"\xfd\xfe" * 32753
@@ -229,7 +229,7 @@ class Inputs:
             return "random", self._random()
         if r < 0.6:
             return "fd fe soup", bytes(self.rng.choice(b"\xfd\xfe\xfd\xfe\x00\x09") for _ in range(self.rng.randrange(1, 8000)))
-        return "mutated", self._mutated(b"".join(self.hub_frame(self.rng.randrange(1000)) for _ in range(self.rng.randrange(1, 5))))
+        return "mutated", self._mutated(b"".join(self.suit_frame(self.rng.randrange(1000)) for _ in range(self.rng.randrange(1, 5))))
 
 
 # ---------------------------------------------------------------- the run
@@ -309,7 +309,7 @@ async def fuzz(args: argparse.Namespace) -> int:
     tcp_bin, tcp_str = Tcp(), Tcp()
     await tcp_bin.start()
     await tcp_str.start()
-    udp = {k: free_port(socket.SOCK_DGRAM) for k in ("sensors", "axis_bin", "axis_str", "hub")}
+    udp = {k: free_port(socket.SOCK_DGRAM) for k in ("sensors", "axis_bin", "axis_str", "suit")}
     zctx = zmq.asyncio.Context()
     pub = zctx.socket(zmq.PUB)
     pub.setsockopt(zmq.LINGER, 0)
@@ -318,13 +318,13 @@ async def fuzz(args: argparse.Namespace) -> int:
     zsink = free_port(socket.SOCK_STREAM)
     ft = 1 / 120
     sources = {
-        "sensors+udp": f"sensors+udp://127.0.0.1:{udp['sensors']}?calibrate_seconds=1.5&actor=suit&hub_id={HUB_ID}",
+        "sensors+udp": f"sensors+udp://127.0.0.1:{udp['sensors']}?calibrate_seconds=1.5&actor=suit&suit_id={SUIT_ID}",
         "axis+tcp binary": f"axis+tcp://127.0.0.1:{tcp_bin.port}?format=binary&actor=tcpbin&frame_time={ft}&reconnect_max=0.5",
         "axis+tcp string": f"axis+tcp://127.0.0.1:{tcp_str.port}?format=string&actor=tcpstr&frame_time={ft}&reconnect_max=0.5",
         "axis+udp binary": f"axis+udp://127.0.0.1:{udp['axis_bin']}?format=binary&actor=udpbin&frame_time={ft}",
         "axis+udp string": f"axis+udp://127.0.0.1:{udp['axis_str']}?format=string&actor=udpstr&frame_time={ft}",
         "zmq+tcp": f"zmq+tcp://127.0.0.1:{zpub}",
-        "hub+udp": f"hub+udp://127.0.0.1:{udp['hub']}?crc8=0x{CRC8:02x}&out={tmp / 'hub.mcap'}",
+        "hub+udp": f"hub+udp://127.0.0.1:{udp['suit']}?crc8=0x{CRC8:02x}&out={tmp / 'suit.mcap'}",
     }
     log_path = tmp / "serve.log"
     cmd = [sys.executable, "-m", "axisbridge", "serve", "--no-status", "--sink", f"zmq+tcp://127.0.0.1:{zsink}"]
@@ -381,8 +381,8 @@ async def fuzz(args: argparse.Namespace) -> int:
             case, parts = rng_inputs.zmq_hostile()
             await pub.send_multipart(parts)
             note("zmq+tcp", case, sum(map(len, parts)))
-            case, data = rng_inputs.hub_hostile()
-            dgram(udp["hub"], data)
+            case, data = rng_inputs.suit_hostile()
+            dgram(udp["suit"], data)
             note("hub+udp", case, len(data))
             await asyncio.sleep(period)
         alive = proc.poll() is None
@@ -392,7 +392,7 @@ async def fuzz(args: argparse.Namespace) -> int:
             return 1
         # ---- good input afterwards
         since = time.monotonic()
-        hub_frames_before = _hub_frames(watch.status)
+        suit_frames_before = _suit_frames(watch.status)
         expect: dict[str, Callable[[], bool]] = {
             "sensors+udp": lambda: watch.published_since("bvh/suit", since),
             "axis+tcp binary": lambda: watch.published_since("bvh/tcpbin", since),
@@ -400,7 +400,7 @@ async def fuzz(args: argparse.Namespace) -> int:
             "axis+udp binary": lambda: watch.published_since("bvh/udpbin", since),
             "axis+udp string": lambda: watch.published_since("bvh/udpstr", since),
             "zmq+tcp": lambda: watch.published_since("bvh/upstream", since),
-            "hub+udp": lambda: _hub_frames(watch.status) > hub_frames_before,
+            "hub+udp": lambda: _suit_frames(watch.status) > suit_frames_before,
         }
         sensor_packets = iter(encode_packet(p) for p in rng_inputs.sensor_sim.packets())
         i = 0
@@ -414,7 +414,7 @@ async def fuzz(args: argparse.Namespace) -> int:
             dgram(udp["axis_str"], rng_inputs.axis_string(i))
             for topic, body in rng_inputs.zmq_messages():
                 await pub.send_multipart([topic, body])
-            dgram(udp["hub"], rng_inputs.hub_frame(i))
+            dgram(udp["suit"], rng_inputs.suit_frame(i))
             i += 1
             await asyncio.sleep(1 / 60)
         await asyncio.sleep(1.5)  # one more status with the final counters
@@ -452,7 +452,7 @@ async def fuzz(args: argparse.Namespace) -> int:
             print("last lines of the serve log:\n" + "\n".join(log_path.read_text(errors="replace").splitlines()[-25:]))
 
 
-def _hub_frames(status: dict[str, Any]) -> int:
+def _suit_frames(status: dict[str, Any]) -> int:
     return sum(int(s.get("frames", 0)) for name, s in status.get("source_stats", {}).items() if name.startswith("hub+udp"))
 
 

@@ -88,7 +88,9 @@ def register(targets: Any) -> argparse.ArgumentParser:
     )
     p.add_argument("--loop", action="store_true", help="repeat (back to the T-pose after each pass) until stopped")
     p.add_argument("--duration", type=positive_seconds, metavar="SECONDS", help="stop after this many seconds")
-    p.add_argument("--hub-id", type=int, default=1, help="hub id in the packet headers (default 1)")
+    p.add_argument(
+        "--suit-id", "--hub-id", dest="suit_id", type=int, default=1, help="suit id in the packet headers (default 1; --hub-id is the same)"
+    )
     add_overwrite(p, "the --truth file")
     p.set_defaults(func=run_sensors)
     return p
@@ -113,8 +115,8 @@ def run_sensors(args: argparse.Namespace) -> int:
         raise UsageError(
             f"expected T followed by any of A, S, L, Q (e.g. T,A,S,L,Q), got {args.calibration_poses!r}", key="--calibration-poses"
         )
-    if not 0 <= args.hub_id <= 0xFFFF:
-        raise UsageError(f"must be 0..65535, got {args.hub_id}", key="--hub-id")
+    if not 0 <= args.suit_id <= 0xFFFF:
+        raise UsageError(f"must be 0..65535, got {args.suit_id}", key="--suit-id/--hub-id")
     take = _load_take(args.file)
     if args.truth:
         new_output(args.truth, args.overwrite, reads=(args.file,))  # after the options and the take are checked, before anything is sent
@@ -142,7 +144,7 @@ def run_sensors(args: argparse.Namespace) -> int:
         tpose_seconds=args.tpose_seconds,
         transition_seconds=args.transition_seconds,
         loop=args.loop,
-        hub_id=args.hub_id,
+        hub_id=args.suit_id,
         magnetometer=not args.no_mag,
         calibration_poses=poses,
         pose_seconds=args.pose_seconds,

@@ -14,11 +14,11 @@
   numpy gather and XOR reduction; other lengths run slicing-by-8 (eight
   256-entry tables, 8 bytes per Python step).
 * :func:`crc8` - a generic, non-reflected CRC-8 (default polynomial 0x07,
-  CRC-8/SMBUS). The vendor hub's CRC8 polynomial is unknown (SPEC section 7),
+  CRC-8/SMBUS). The suit's own CRC8 polynomial is unknown (SPEC section 7),
   so this is only a pluggable guess used by our own simulator and tests.
   :class:`Crc8` (what :func:`make_crc8` returns) is that CRC as a callable
   that also answers, for a whole buffer at once, which spans end in their own
-  CRC byte (:meth:`Crc8.span_keys`): what lets the vendor-frame decoder test
+  CRC byte (:meth:`Crc8.span_keys`): what lets the suit-frame decoder test
   every candidate frame in linear time.
 """
 
@@ -208,5 +208,5 @@ class Crc8:
 
 
 def make_crc8(poly: int = 0x07, init: int = 0x00, xorout: int = 0x00) -> Crc8:
-    """A one-argument CRC-8 function, e.g. for :class:`~axisbridge.protocols.hub_frame.HubFrameDecoder`."""
+    """A one-argument CRC-8 function, e.g. for :class:`~axisbridge.protocols.suit_frame.SuitFrameDecoder`."""
     return Crc8(poly, init, xorout)

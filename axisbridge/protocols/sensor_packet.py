@@ -1,7 +1,7 @@
 """The open axisbridge sensor packet, version 1 (docs/sensor-protocol.md).
 
-A hub sends one :class:`SensorPacket` per sample period (120 Hz): a header
-(hub id, sequence number, hub clock in microseconds) and one
+A suit sends one :class:`SensorPacket` per sample period (120 Hz): a header
+(suit id, sequence number, suit clock in microseconds) and one
 :class:`SensorRecord` per sensor module (accelerometer in g, gyroscope in
 rad/s, optionally magnetometer in microtesla and the module's own
 orientation quaternion), all in the module's own axes (SPEC section 1:
@@ -67,16 +67,16 @@ log = logging.getLogger(__name__)
 VERSION = 1
 MAGIC = b"AB"
 HEADER = struct.Struct("<2sBBHBBIQ")
-"""magic, version, flags, hub_id, record_count, reserved, sequence, timestamp_us."""
+"""magic, version, flags, suit_id, record_count, reserved, sequence, timestamp_us."""
 HEADER_SIZE = HEADER.size  # 20
 CRC_SIZE = 4
 MAX_RECORDS = 32
 """At most 32 modules per packet (a full Perception Neuron v1 suit with both hands)."""
 RATE_HZ = 120.0
-"""Nominal packet rate of a hub."""
+"""Nominal packet rate of a suit."""
 
 FLAG_CLOCK_RESET = 0x01
-"""Header flag: the hub clock restarted; ``timestamp_us`` is not continuous with the previous packet."""
+"""Header flag: the suit clock restarted; ``timestamp_us`` is not continuous with the previous packet."""
 RECORD_HAS_MAG = 0x01
 RECORD_HAS_QUAT = 0x02
 
@@ -166,23 +166,32 @@ def _opt_equal(a: np.ndarray | None, b: np.ndarray | None) -> bool:
 
 @dataclass(eq=True)
 class SensorPacket:
-    """One hub sample period.
+    """One sample period of a suit.
 
     Attributes:
         version: wire format version (1).
-        hub_id: which hub sent it (u16).
+        suit_id: which suit sent it (u16); also readable and settable as ``hub_id``.
         sequence: packet counter (u32, wraps to 0); a gap means lost packets.
-        timestamp_us: hub clock in microseconds (u64) at the sample instant.
+        timestamp_us: suit clock in microseconds (u64) at the sample instant.
         records: one record per module.
         flags: header flags (:data:`FLAG_CLOCK_RESET`).
     """
 
     version: int
-    hub_id: int
+    suit_id: int
     sequence: int
     timestamp_us: int
     records: list[SensorRecord] = field(default_factory=list)
     flags: int = 0
+
+    @property
+    def hub_id(self) -> int:
+        """The former name of :attr:`suit_id`."""
+        return self.suit_id
+
+    @hub_id.setter
+    def hub_id(self, value: int) -> None:
+        self.suit_id = value
 
     def by_module(self) -> dict[int, SensorRecord]:
         """Records keyed by module id."""
@@ -220,7 +229,7 @@ def encode_payload(packet: SensorPacket) -> bytes:
     if packet.version != VERSION:
         raise SensorPacketError(f"this encoder writes version {VERSION}, packet says {packet.version}")
     checks = (
-        ("hub_id", packet.hub_id, 0xFFFF),
+        ("suit_id", packet.suit_id, 0xFFFF),
         ("sequence", packet.sequence, 0xFFFFFFFF),
         ("timestamp_us", packet.timestamp_us, 0xFFFFFFFFFFFFFFFF),
         ("flags", packet.flags, 0xFF),
@@ -232,7 +241,7 @@ def encode_payload(packet: SensorPacket) -> bytes:
     n = len(records)
     if n > MAX_RECORDS:
         raise SensorPacketError(f"a packet holds at most {MAX_RECORDS} records, got {n}")
-    header = HEADER.pack(MAGIC, VERSION, packet.flags, packet.hub_id, n, 0, packet.sequence, packet.timestamp_us)
+    header = HEADER.pack(MAGIC, VERSION, packet.flags, packet.suit_id, n, 0, packet.sequence, packet.timestamp_us)
     ids = [int(r.module_id) for r in records]
     for k, mid in enumerate(ids):
         if not 0 <= mid <= 0xFF:
@@ -302,7 +311,7 @@ def decode_payload(raw: bytes, offset: int = 0) -> SensorPacket:
     got = crc32c(body)
     if got != want:
         raise SensorCrcError(f"CRC-32C mismatch over {len(body)} bytes: packet says 0x{want:08X}, data gives 0x{got:08X}", offset)
-    magic, version, flags, hub_id, count, _reserved, sequence, stamp = HEADER.unpack_from(body)
+    magic, version, flags, suit_id, count, _reserved, sequence, stamp = HEADER.unpack_from(body)
     if magic != MAGIC:
         raise SensorPacketError(f"bad magic {magic!r} (expected {MAGIC!r})", offset)
     if version != VERSION:
@@ -310,7 +319,7 @@ def decode_payload(raw: bytes, offset: int = 0) -> SensorPacket:
     if count > MAX_RECORDS:
         raise SensorPacketError(f"record count {count} exceeds the maximum of {MAX_RECORDS}", offset)
     records = _decode_records(body, count, offset)
-    return SensorPacket(version, hub_id, sequence, stamp, records, flags)
+    return SensorPacket(version, suit_id, sequence, stamp, records, flags)
 
 
 def _decode_records(body: bytes, count: int, offset: int) -> list[SensorRecord]:

@@ -1,4 +1,4 @@
-"""Byte transports that carry sensor packets from a hub to the event loop.
+"""Byte transports that carry sensor packets from a suit to the event loop.
 
 Every transport is used the same way::
 
@@ -10,7 +10,7 @@ Every transport is used the same way::
     await transport.close()
 
 :meth:`PacketTransport.chunks` gives the raw bytes instead (one item per
-read or per datagram), for other framings such as the vendor hub frames.
+read or per datagram), for other framings such as the suit frames (:mod:`axisbridge.protocols.suit_frame`).
 
 Serial and USB block, so each runs a reader *thread* that hands chunks to
 the loop with ``loop.call_soon_threadsafe``; when the device goes away
@@ -103,14 +103,14 @@ class PacketTransport(abc.ABC):
                 yield packet
 
     def _track(self, packet: SensorPacket) -> None:
-        prev = self._last_sequence.get(packet.hub_id)
+        prev = self._last_sequence.get(packet.suit_id)
         if prev is not None:
             gap = sequence_delta(prev, packet.sequence)
             if 0 < gap < 1 << 20:
                 self._count("lost_packets", gap)
-            elif gap >= 1 << 20:  # a backwards jump: the hub restarted or packets were reordered
+            elif gap >= 1 << 20:  # a backwards jump: the suit restarted or packets were reordered
                 self._count("sequence_resets")
-        self._last_sequence[packet.hub_id] = packet.sequence
+        self._last_sequence[packet.suit_id] = packet.sequence
 
     @abc.abstractmethod
     async def close(self) -> None:
@@ -284,7 +284,7 @@ class _ThreadedTransport(PacketTransport):
 
 
 class SerialTransport(_ThreadedTransport):
-    """Sensor packets over a serial port (pyserial; a USB CDC hub, a UART, a pty).
+    """Sensor packets over a serial port (pyserial; a USB CDC device, a UART, a pty).
 
     ``device`` is the port path (``/dev/ttyACM0``, ``COM3``); ``baudrate`` in
     bit/s (ignored by USB CDC devices). The path may vanish and come back

@@ -3,15 +3,16 @@
 * ``serial:DEVICE?baudrate=921600&skeleton=AVATAR.bvh`` (:class:`SerialSensorSource`)
 * ``usb:VID:PID?endpoint=0x81&skeleton=...`` (:class:`UsbSensorSource`)
 * ``sensors+udp://BIND:PORT?skeleton=...&allow=...`` (:class:`UdpSensorSource`, default port 7010,
-  every interface, as a suit's Wi-Fi hub needs; ``allow`` admits only those senders, docs/security.md)
+  every interface, as a suit sending over Wi-Fi needs; ``allow`` admits only those senders, docs/security.md)
 
 Each wraps a transport of :mod:`axisbridge.sensors.transport` and a
 :class:`axisbridge.solver.body.BodySolver`. Common options: ``skeleton``
 (the avatar's BVH: offsets and channel layout; default the Axis Neuron
 template), ``actor`` (default "sensors"), ``calibrate_seconds`` (how long
 the subject holds the still T-pose that calibrates, default 2),
-``facing_deg`` (the T-pose facing), ``hub_id`` (only this hub's packets;
--1 takes the first hub that sends :data:`HUB_LOCK_PACKETS` packets in sequence), ``magnetometer`` (default true: 9D for
+``facing_deg`` (the T-pose facing), ``suit_id`` (only this suit's packets;
+-1 takes the first suit that sends :data:`SUIT_LOCK_PACKETS` packets in sequence; ``hub_id`` is
+the same option under its former name), ``magnetometer`` (default true: 9D for
 modules that send one), ``calibration_poses`` (default true: the poses
 after the T-pose refine the calibration, docs/solver.md). No frames come out until the first
 calibration; ``stats()`` reports the transport's state and counters and the
@@ -47,16 +48,17 @@ __all__ = ["SerialSensorSource", "UsbSensorSource", "UdpSensorSource", "SensorSo
 
 log = logging.getLogger(__name__)
 
-HUB_LOCK_PACKETS = 12
-"""With ``hub_id`` -1, the packets in sequence (0.1 s at 120 Hz) a hub sends before the source takes it."""
+SUIT_LOCK_PACKETS = 12
+"""With ``suit_id`` -1, the packets in sequence (0.1 s at 120 Hz) a suit sends before the source takes it."""
 
 _COMMON: dict[str, Option] = {
     "skeleton": Option(str, "", "avatar BVH file giving offsets and channel layout (default: the Axis Neuron template)"),
     "actor": Option(str, "sensors", "actor name of the frames"),
     "calibrate_seconds": Option(float, 2.0, "seconds of still T-pose that trigger a calibration", minimum=0.1),
     "facing_deg": Option(float, 0.0, "facing in the T-pose, degrees about the vertical from the avatar's rest facing (+Z)"),
-    "hub_id": Option(int, -1, "take packets of this hub id only (-1: the first hub that sends 12 packets in sequence)", minimum=-1),
-    "rate_hz": Option(float, RATE_HZ, "the hub's sample rate (Hz)", minimum=1.0),
+    "suit_id": Option(int, -1, "take packets of this suit id only (-1: the first suit that sends 12 packets in sequence)", minimum=-1),
+    "hub_id": Option(int, None, "the former name of suit_id (the same option)", minimum=-1),
+    "rate_hz": Option(float, RATE_HZ, "the suit's sample rate (Hz)", minimum=1.0),
     "magnetometer": Option(bool, True, "fuse the modules' magnetometer when the records carry one (9D); false: 6D"),
     "calibration_poses": Option(
         bool, True, "refine the calibration from the still poses held after the T-pose (accelerometer bias, magnetometer offset)"
@@ -83,12 +85,19 @@ class SensorSource(Source):
         actor: str = "sensors",
         calibrate_seconds: float = 2.0,
         facing_deg: float = 0.0,
-        hub_id: int = -1,
+        suit_id: int = -1,
         rate_hz: float = RATE_HZ,
         magnetometer: bool = True,
         calibration_poses: bool = True,
+        hub_id: int | None = None,
     ) -> None:
         super().__init__()
+        if hub_id is not None:
+            if suit_id not in (-1, hub_id):
+                raise ConfigError(
+                    f"hub_id is the former name of suit_id: give one, got suit_id {suit_id} and hub_id {hub_id}", key="hub_id"
+                )
+            suit_id = hub_id
         self.solver = BodySolver(
             _load_skeleton(skeleton),
             frame_time=1.0 / rate_hz,
@@ -98,11 +107,11 @@ class SensorSource(Source):
             use_mag=magnetometer,
             multi_pose=calibration_poses,
         )
-        self.hub_id = hub_id
+        self.suit_id = suit_id
         self._transport: PacketTransport | None = None
         self._transport_closed = False
         self._link_before: dict[str, int] = {}  # counters of transports closed before a restart
-        self._candidates: dict[int, tuple[int, int]] = {}  # hub_id -1: per hub heard, (last sequence, packets in sequence)
+        self._candidates: dict[int, tuple[int, int]] = {}  # suit_id -1: per suit heard, (last sequence, packets in sequence)
         self.name = self.describe()
 
     def describe(self) -> str:
@@ -142,9 +151,9 @@ class SensorSource(Source):
         self.state = SourceState.WAITING
         solver = self.solver
         async for packet in transport.packets():
-            if self.hub_id < 0 and not self._lock(packet):
+            if self.suit_id < 0 and not self._lock(packet):
                 continue
-            if packet.hub_id != self.hub_id:
+            if packet.suit_id != self.suit_id:
                 self.count("other_hub_packets")
                 continue
             frame = solver.push(packet, time.time_ns())
@@ -156,22 +165,22 @@ class SensorSource(Source):
         self.state = SourceState.FINISHED if transport.state != SourceState.FAILED else SourceState.FAILED
 
     def _lock(self, packet: SensorPacket) -> bool:
-        """With ``hub_id`` -1: True once a hub has sent :data:`HUB_LOCK_PACKETS` packets in sequence, which it then takes.
+        """With ``suit_id`` -1: True once a suit has sent :data:`SUIT_LOCK_PACKETS` packets in sequence, which it then takes.
 
-        One stray packet (a stranger's, a forged one) cannot lock the real hub out.
+        One stray packet (a stranger's, a forged one) cannot lock the real suit out.
         """
         runs = self._candidates
-        last, run = runs.get(packet.hub_id, (None, 0))
+        last, run = runs.get(packet.suit_id, (None, 0))
         run = run + 1 if last is not None and sequence_delta(last, packet.sequence) == 0 else 1
-        if len(runs) >= 16 and packet.hub_id not in runs:
+        if len(runs) >= 16 and packet.suit_id not in runs:
             runs.clear()
-        runs[packet.hub_id] = (packet.sequence, run)
-        if run < HUB_LOCK_PACKETS:
+        runs[packet.suit_id] = (packet.sequence, run)
+        if run < SUIT_LOCK_PACKETS:
             self.count("unlocked_packets")
             return False
-        self.hub_id = packet.hub_id
+        self.suit_id = packet.suit_id
         runs.clear()
-        log.info("%s: taking the packets of hub %d", self.name, self.hub_id)
+        log.info("%s: taking the packets of suit %d", self.name, self.suit_id)
         return True
 
     async def close(self) -> None:

@@ -148,6 +148,8 @@ def test_a_wrong_command_line_is_said_by_the_command_it_was_given_to(run_cli, ar
             "--transition-seconds: must be a number of seconds",
         ),
         (("simulate", "walk", "--out", "w.txt"), "--out: w.txt: unsupported suffix '.txt'"),
+        (("simulate", "sensors", "--udp", "127.0.0.1:9", "--suit-id", "70000"), "--suit-id/--hub-id: must be 0..65535, got 70000"),
+        (("simulate", "sensors", "--udp", "127.0.0.1:9", "--hub-id", "-1"), "--suit-id/--hub-id: must be 0..65535, got -1"),
     ],
 )
 def test_bad_simulate_options_exit_2(run_cli, args: tuple[str, ...], message: str) -> None:  # type: ignore[no-untyped-def]

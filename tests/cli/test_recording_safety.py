@@ -29,7 +29,7 @@ from mcap.reader import make_reader
 import axisbridge as ab
 from axisbridge.formats.mcap import RecordingReader
 from axisbridge.protocols import payload as pl
-from axisbridge.protocols.hub_frame import encode_hub_frame
+from axisbridge.protocols.suit_frame import encode_suit_frame
 
 PY = sys.executable
 OLD = b"an earlier take, not to be lost\n"
@@ -124,7 +124,7 @@ def test_record_sinks_refuse_an_existing_file_unless_their_overwrite_option(tmp_
     assert recorded_bvh_frames(old) == list(range(60))
 
 
-def test_hub_capture_refuses_an_existing_out_file_before_it_binds(tmp_path: Path, old: Path) -> None:
+def test_suit_capture_refuses_an_existing_out_file_before_it_binds(tmp_path: Path, old: Path) -> None:
     port = free_port(socket.SOCK_DGRAM)
     config = tmp_path / "cap.toml"
     config.write_text(f'sinks = []\n\n[[sources]]\ntype = "hub+udp"\nhost = "127.0.0.1"\nport = {port}\nout = "{old}"\n', encoding="utf-8")
@@ -188,7 +188,7 @@ async def test_writers_create_their_file_exclusively(tmp_path: Path) -> None:
     """A file that appears between the check and the open is not replaced either (the open is exclusive)."""
     from axisbridge.errors import OutputExistsError
     from axisbridge.plugin.registry import sink_from_uri
-    from axisbridge_plugins.sources.hubcapture import HubRawWriter
+    from axisbridge_plugins.sources.suit_capture import SuitRawWriter
 
     path = tmp_path / "late.mcap"
     sink = sink_from_uri(f"record:{path}")  # validated while the file did not exist
@@ -196,7 +196,7 @@ async def test_writers_create_their_file_exclusively(tmp_path: Path) -> None:
     with pytest.raises(OutputExistsError, match="late.mcap exists"):
         await sink.start()
     with pytest.raises(OutputExistsError):
-        HubRawWriter(path, overwrite=False)
+        SuitRawWriter(path, overwrite=False)
     take = make_axis_take(n_frames=5)
     for suffix in (".mcap", ".bvh", ".calc", ".csv"):
         other = path.with_suffix(suffix)
@@ -334,11 +334,11 @@ def test_record_on_a_full_disk_exits_1_saying_what_was_kept(tmp_path: Path) -> N
 def _capture_frames(count: int) -> Iterator[bytes]:
     rng = np.random.default_rng(7)
     for k in range(count):
-        yield encode_hub_frame(0x09, k & 0xFF, 0x01 + k % 17, 0xC0, rng.integers(0, 0xFD, 31, dtype=np.uint8).tobytes())
+        yield encode_suit_frame(0x09, k & 0xFF, 0x01 + k % 17, 0xC0, rng.integers(0, 0xFD, 31, dtype=np.uint8).tobytes())
 
 
 @pytest.mark.parametrize("alone", [True, False])
-def test_full_disk_closes_the_hub_capture(tmp_path: Path, alone: bool) -> None:
+def test_full_disk_closes_the_suit_capture(tmp_path: Path, alone: bool) -> None:
     """Alone, the capture's failure ends the run; beside a replay the run goes on and ends with exit 1 all the same."""
     port = free_port(socket.SOCK_DGRAM)
     out = tmp_path / "cap.mcap"

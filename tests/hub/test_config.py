@@ -17,7 +17,19 @@ from axisbridge.plugin.base import Sink, Source
 from axisbridge.plugin.options import Option
 
 CONFIGS = sorted((ROOT / "configs").glob("*.toml"))
-BUILTIN_SOURCES = {"replay", "axis+tcp", "axis+udp", "zmq+tcp", "serial", "usb", "sensors+udp", "hub+udp", "hub+usb"}
+BUILTIN_SOURCES = {
+    "replay",
+    "axis+tcp",
+    "axis+udp",
+    "zmq+tcp",
+    "serial",
+    "usb",
+    "sensors+udp",
+    "hub+udp",
+    "hub+usb",
+}
+SCHEME_ALIASES = {"suit+udp": "hub+udp", "suit+usb": "hub+usb"}
+"""Built-in sources under a second scheme: the example configs show the first."""
 BUILTIN_SINKS = {"zmq+tcp", "osc", "record"}
 
 
@@ -57,6 +69,9 @@ def test_configs_cover_every_builtin_plugin() -> None:
         sinks |= {t["type"] for t in data.get("sinks", [])}
     assert BUILTIN_SOURCES <= sources, BUILTIN_SOURCES - sources
     assert BUILTIN_SINKS <= sinks, BUILTIN_SINKS - sinks
+    assert set(registry.available("source")) >= BUILTIN_SOURCES | set(SCHEME_ALIASES)
+    for alias, shown in SCHEME_ALIASES.items():
+        assert set(registry.load_source(alias).OPTIONS) == set(registry.load_source(shown).OPTIONS), alias
 
 
 def test_configs_default_is_the_embedded_default() -> None:

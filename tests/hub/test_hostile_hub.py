@@ -5,7 +5,7 @@ Everything is real: a :class:`~axisbridge.hub.hub.Hub` with the real source
 on loopback, real UDP datagrams, a real upstream ZeroMQ PUB socket, a real
 TCP server, and a real ZeroMQ sink whose output a plain SUB socket reads.
 Each test sends the hostile input first, then good input, and waits for the
-good input's frames (or, for the hub capture that publishes none, for the
+good input's frames (or, for the suit capture that publishes none, for the
 status topic's counters) on the sink.
 """
 
@@ -34,7 +34,7 @@ from axisbridge.plugin.registry import source_from_uri
 from axisbridge.protocols import axis_neuron as an
 from axisbridge.protocols import payload as pl
 from axisbridge.protocols.crc import make_crc8
-from axisbridge.protocols.hub_frame import encode_hub_frame
+from axisbridge.protocols.suit_frame import encode_suit_frame
 from axisbridge_plugins.sinks.zmq import ZmqSink
 from axisbridge_simulator.sensors import SensorSimulation
 from axisbridge_simulator.sensors_wire import send_udp, send_udp_bytes
@@ -200,7 +200,7 @@ async def test_64_kb_datagram_of_fd_fe_with_crc8_does_not_block_the_hub(tmp_path
 
         async with asyncio.timeout(DEFAULT_TIMEOUT):  # from before the datagram: a loop it blocks misses the deadline
             await send_datagram(b"\xfd\xfe" * 32753, port)  # 65506 bytes, the largest loopback datagram
-            good = encode_hub_frame(0x01, 1, 0xA0, 0xC0, b"\x10\xfe\x20", crc_check=make_crc8(0x07))
+            good = encode_suit_frame(0x01, 1, 0xA0, 0xC0, b"\x10\xfe\x20", crc_check=make_crc8(0x07))
             await send_udp_bytes([good], "127.0.0.1", port)
             d = await received(sub, counted)
         (stats,) = d["source_stats"].values()

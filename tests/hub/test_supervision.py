@@ -109,15 +109,15 @@ async def test_a_burst_of_20000_avatars_leaves_the_axis_source_and_the_hub_bound
     assert len(body) < 8192 and msgpack.unpackb(payload.finish(body, 0))["v"] == 1
 
 
-async def test_a_restarted_hub_capture_goes_on_writing_its_file(tmp_path: Path) -> None:
+async def test_a_restarted_suit_capture_goes_on_writing_its_file(tmp_path: Path) -> None:
     """hub+udp out=: an unexpected fault restarts the link, the capture file stays open and keeps every frame."""
     from mcap.reader import make_reader
 
-    from axisbridge.protocols.hub_frame import encode_hub_frame
-    from axisbridge_plugins.sources.hubcapture import HubUdpCaptureSource
+    from axisbridge.protocols.suit_frame import encode_suit_frame
+    from axisbridge_plugins.sources.suit_capture import SuitUdpCaptureSource
 
     out, port = tmp_path / "cap.mcap", free_port(socket.SOCK_DGRAM)
-    src = HubUdpCaptureSource("127.0.0.1", port, out=str(out))
+    src = SuitUdpCaptureSource("127.0.0.1", port, out=str(out))
     real = src.decoder.feed_datagram
     calls = {"n": 0}
 
@@ -134,7 +134,7 @@ async def test_a_restarted_hub_capture_goes_on_writing_its_file(tmp_path: Path) 
     try:
         sent = 0
         for _ in range(200):
-            tx.sendto(encode_hub_frame(0x03, sent % 256, 1, 2, b"x"), ("127.0.0.1", port))
+            tx.sendto(encode_suit_frame(0x03, sent % 256, 1, 2, b"x"), ("127.0.0.1", port))
             sent += 1
             await asyncio.sleep(0.005)
             (stats,) = hub.status()["source_stats"].values()

@@ -46,8 +46,8 @@ from axisbridge.plugin.base import Plugin
 from axisbridge.plugin.registry import sink_from_uri, source_from_uri
 from axisbridge.protocols import axis_neuron as an
 from axisbridge.protocols import payload as pl
-from axisbridge.protocols.hub_frame import encode_hub_frame
 from axisbridge.protocols.sensor_packet import encode_packet
+from axisbridge.protocols.suit_frame import encode_suit_frame
 from axisbridge_plugins.sinks.zmq import ZmqSink
 from axisbridge_plugins.sources.zmq import ZmqSource
 
@@ -300,19 +300,20 @@ def _sensor_datagram(tag: int) -> bytes:
     return encode_packet(next(iter(sim.packets())))
 
 
-def _hub_datagram(tag: int) -> bytes:
-    return encode_hub_frame(0x10, tag % 256, 1, 2, b"payload")
+def _suit_datagram(tag: int) -> bytes:
+    return encode_suit_frame(0x10, tag % 256, 1, 2, b"payload")
 
 
 def _accepted(uri: str, stats: dict[str, Any]) -> int:
-    """Datagrams the source decoded: frames (axis), packets (sensors) or vendor frames (hub)."""
+    """Datagrams the source decoded: frames (axis), packets (sensors) or suit frames (hub+udp, suit+udp)."""
     return int(stats.get("frames", 0) if not uri.startswith("sensors") else stats.get("packets", 0))
 
 
 UDP_CASES = [
     ("axis+udp://127.0.0.1:PORT?frame_time=1/120&", _axis_datagram),
-    ("sensors+udp://127.0.0.1:PORT?hub_id=1&", _sensor_datagram),
-    ("hub+udp://127.0.0.1:PORT?", _hub_datagram),
+    ("sensors+udp://127.0.0.1:PORT?suit_id=1&", _sensor_datagram),
+    ("hub+udp://127.0.0.1:PORT?", _suit_datagram),
+    ("suit+udp://127.0.0.1:PORT?", _suit_datagram),
 ]
 
 
@@ -424,6 +425,7 @@ def test_builtins_declare_what_they_bind() -> None:
     binds = {
         "sensors+udp://0.0.0.0:7010": "sensors+udp://0.0.0.0:7010",
         "hub+udp://:7009": "hub+udp://0.0.0.0:7009",
+        "suit+udp://:7009": "suit+udp://0.0.0.0:7009",
         "axis+udp://[::]:7002": "axis+udp://[::]:7002",
         "axis+udp://127.0.0.1:7002": "axis+udp://127.0.0.1:7002",
     }

@@ -13,7 +13,19 @@ from axisbridge.errors import ConfigError, PluginError
 from axisbridge.plugin import registry
 from axisbridge.plugin.base import Sink, Source
 
-BUILTIN_SOURCES = {"replay", "axis+tcp", "axis+udp", "zmq+tcp", "serial", "usb", "sensors+udp", "hub+udp", "hub+usb"}
+BUILTIN_SOURCES = {
+    "replay",
+    "axis+tcp",
+    "axis+udp",
+    "zmq+tcp",
+    "serial",
+    "usb",
+    "sensors+udp",
+    "hub+udp",
+    "hub+usb",
+    "suit+udp",
+    "suit+usb",
+}
 BUILTIN_SINKS = {"zmq+tcp", "osc", "record"}
 
 

@@ -37,7 +37,6 @@ from axisbridge.protocols import axis_neuron as an
 from axisbridge.protocols import payload as pl
 from axisbridge.protocols.cobs import cobs_decode, cobs_encode
 from axisbridge.protocols.crc import Crc8, crc32c, make_crc8
-from axisbridge.protocols.hub_frame import END, HEADER_BYTES, MIN_FRAME_BYTES, START, HubFrameDecoder, encode_hub_frame
 from axisbridge.protocols.regroup import FrameAssembler
 from axisbridge.protocols.sensor_packet import (
     HEADER,
@@ -53,6 +52,7 @@ from axisbridge.protocols.sensor_packet import (
     encode_packet,
     encode_payload,
 )
+from axisbridge.protocols.suit_frame import END, HEADER_BYTES, MIN_FRAME_BYTES, START, SuitFrameDecoder, encode_suit_frame
 from axisbridge.sensors.transport import UdpTransport
 from axisbridge.take import Take
 
@@ -174,8 +174,8 @@ def test_cobs_round_trip_and_any_bytes_decode_or_raise(data: bytes) -> None:
 @given(seqs=st.lists(st.tuples(st.integers(0, 3), st.integers(0, (1 << 32) - 1)), max_size=30))
 def test_sensor_transport_sequence_tracking_counts_only(seqs: list[tuple[int, int]]) -> None:
     transport = UdpTransport("127.0.0.1", 0)  # not started: only its packet bookkeeping is exercised
-    for hub, seq in seqs:
-        transport._track(SensorPacket(1, hub, seq, 0, []))
+    for suit, seq in seqs:
+        transport._track(SensorPacket(1, suit, seq, 0, []))
     assert all(isinstance(v, int) and v >= 0 for v in transport.counters.values())
 
 
@@ -205,13 +205,13 @@ def test_crc8_span_keys_say_exactly_which_spans_end_in_their_crc(
             assert (crc(bytes(buf[p:e])) == buf[e]) == (end[e] == start[p])
 
 
-# ------------------------------------------------------------------ vendor hub frames
+# ------------------------------------------------------------------ suit frames
 
 
-def reference_hub_decode(
+def reference_suit_decode(
     chunks: list[bytes], final: bool, crc_check: Callable[[bytes], int] | None, max_frame: int, lengths: Mapping[int, int]
 ) -> tuple[list[bytes], dict[str, int]]:
-    """The frame search as specified in hub_frame's docstring, one candidate start and end at a time (quadratic)."""
+    """The frame search as specified in suit_frame's docstring, one candidate start and end at a time (quadratic)."""
     buf = bytearray()
     frames: list[bytes] = []
     c = {"frames": 0, "framing_errors": 0, "crc_errors": 0, "skipped_bytes": 0}
@@ -283,37 +283,37 @@ def reference_hub_decode(
     return frames, c
 
 
-def _hub_piece(kind: int, a: int, payload: bytes, poly: int) -> bytes:
+def _suit_piece(kind: int, a: int, payload: bytes, poly: int) -> bytes:
     crc = make_crc8(poly)
     if kind == 0:
-        return encode_hub_frame(0x09, a & 0xFF, 0x01, 0xC0, (payload * 31)[:31].ljust(31, b"\x00"), crc_check=crc)
+        return encode_suit_frame(0x09, a & 0xFF, 0x01, 0xC0, (payload * 31)[:31].ljust(31, b"\x00"), crc_check=crc)
     if kind == 1:
-        return encode_hub_frame((a % 8) or 1, a & 0xFF, 0xA0, 0xC0, payload, crc_check=crc)
+        return encode_suit_frame((a % 8) or 1, a & 0xFF, 0xA0, 0xC0, payload, crc_check=crc)
     if kind == 2:
         return bytes(b & 0x03 | 0xFC for b in payload)  # only 0xFC..0xFF: starts and ends everywhere
     return payload
 
 
-hub_pieces = st.lists(st.builds(_hub_piece, st.integers(0, 3), st.integers(0, 255), st.binary(max_size=70), st.just(0x07)), max_size=10)
+suit_pieces = st.lists(st.builds(_suit_piece, st.integers(0, 3), st.integers(0, 255), st.binary(max_size=70), st.just(0x07)), max_size=10)
 
 
 @FAST
 @given(
-    pieces=hub_pieces,
+    pieces=suit_pieces,
     ops=mutation_ops,
     cuts=cut_lists,
     crc=st.sampled_from([None, 0x07, 0x1D, 0x06, 0x00]),
     max_frame=st.sampled_from([16, 64, 512]),
 )
-def test_hub_decoder_datagrams_match_the_specified_search(
+def test_suit_decoder_datagrams_match_the_specified_search(
     pieces: list[bytes], ops: list, cuts: list[int], crc: int | None, max_frame: int
 ) -> None:
     data = mutate(b"".join(pieces), ops)
     chunks = chunked(data, cuts)
     check = None if crc is None else make_crc8(crc)
-    dec = HubFrameDecoder(crc_check=check, max_frame_bytes=max_frame)
+    dec = SuitFrameDecoder(crc_check=check, max_frame_bytes=max_frame)
     got = [f.raw for chunk in chunks for f in dec.feed_datagram(chunk)]
-    want, counters = reference_hub_decode(chunks, True, check, max_frame, {0x09: 31})
+    want, counters = reference_suit_decode(chunks, True, check, max_frame, {0x09: 31})
     assert got == want and dec.counters == counters
     assert sum(map(len, got)) + dec.skipped_bytes == len(data)  # every byte is a frame's or skipped
     assert all(f[0] == START and f[-1] == END for f in got)
@@ -321,27 +321,27 @@ def test_hub_decoder_datagrams_match_the_specified_search(
 
 @FAST
 @given(
-    pieces=hub_pieces, ops=mutation_ops, cuts=cut_lists, crc=st.sampled_from([None, 0x07, 0x06]), max_frame=st.sampled_from([16, 64, 512])
+    pieces=suit_pieces, ops=mutation_ops, cuts=cut_lists, crc=st.sampled_from([None, 0x07, 0x06]), max_frame=st.sampled_from([16, 64, 512])
 )
-def test_hub_decoder_stream_matches_the_specified_search(
+def test_suit_decoder_stream_matches_the_specified_search(
     pieces: list[bytes], ops: list, cuts: list[int], crc: int | None, max_frame: int
 ) -> None:
     data = mutate(b"".join(pieces), ops)
     chunks = chunked(data, cuts)
     check = None if crc is None else make_crc8(crc)
-    dec = HubFrameDecoder(crc_check=check, max_frame_bytes=max_frame)
+    dec = SuitFrameDecoder(crc_check=check, max_frame_bytes=max_frame)
     got = [f.raw for chunk in chunks for f in dec.feed(chunk)]
-    want, counters = reference_hub_decode(chunks, False, check, max_frame, {0x09: 31})
+    want, counters = reference_suit_decode(chunks, False, check, max_frame, {0x09: 31})
     assert got == want and dec.counters == counters
     # a plain CRC function (not a Crc8) takes the candidate-by-candidate path: the same frames
     if check is not None:
-        plain = HubFrameDecoder(crc_check=lambda b: check(b), max_frame_bytes=max_frame)
+        plain = SuitFrameDecoder(crc_check=lambda b: check(b), max_frame_bytes=max_frame)
         assert [f.raw for chunk in chunks for f in plain.feed(chunk)] == got and plain.counters == counters
 
 
 @SLOW
 @given(pieces=st.lists(st.sampled_from([b"\xfd", b"\xfe", b"\xfd\xfe", b"\xfe\xfd", b"\x00"]), min_size=200, max_size=3000))
-def test_hub_decoder_crc_work_is_linear_in_the_input(pieces: list[bytes]) -> None:
+def test_suit_decoder_crc_work_is_linear_in_the_input(pieces: list[bytes]) -> None:
     data = b"".join(pieces)
 
     class Counting(Crc8):
@@ -355,7 +355,7 @@ def test_hub_decoder_crc_work_is_linear_in_the_input(pieces: list[bytes]) -> Non
             Counting.crc_bytes += len(b)
             return super().span_keys(b)
 
-    dec = HubFrameDecoder(crc_check=Counting(0x07))
+    dec = SuitFrameDecoder(crc_check=Counting(0x07))
     frames = dec.feed_datagram(data)
     # one pass for the keys, one CRC per frame kept (each at most max_frame_bytes, frames do not overlap)
     assert Counting.crc_bytes <= len(data) + sum(len(f.raw) for f in frames) + len(data)

@@ -30,9 +30,9 @@ from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
 from axisbridge.protocols import axis_neuron as an
 from axisbridge.protocols import payload as pl
 from axisbridge.protocols.crc import make_crc8
-from axisbridge.protocols.hub_frame import HubFrameDecoder, encode_hub_frame
 from axisbridge.protocols.regroup import FrameAssembler
 from axisbridge.protocols.sensor_packet import PacketDecoder, SensorPacket, SensorRecord, decode_datagram, encode_packet
+from axisbridge.protocols.suit_frame import SuitFrameDecoder, encode_suit_frame
 from axisbridge.take import Take
 from axisbridge_simulator import AxisNeuronSimulator
 
@@ -307,8 +307,8 @@ def test_calc_file_bone_numbers_are_bounded_by_the_columns(tmp_path: Path) -> No
     assert info.value.line == 2
 
 
-# ---------------------------------------------------------------- 5: hub frames, CRC per candidate start
-def test_hub_datagram_of_fd_fe_with_crc8_costs_linear_crc_work() -> None:
+# ---------------------------------------------------------------- 5: suit frames, CRC per candidate start
+def test_suit_datagram_of_fd_fe_with_crc8_costs_linear_crc_work() -> None:
     class Counting(type(make_crc8(0x07))):  # type: ignore[misc]
         """The decoder's CRC-8, counting the bytes it is computed over."""
 
@@ -323,11 +323,11 @@ def test_hub_datagram_of_fd_fe_with_crc8_costs_linear_crc_work() -> None:
             return super().span_keys(data)
 
     datagram = b"\xfd\xfe" * 32753  # 65506 bytes: the largest loopback UDP datagram, rounded to pairs
-    dec = HubFrameDecoder(crc_check=Counting(0x07))
+    dec = SuitFrameDecoder(crc_check=Counting(0x07))
     assert dec.feed_datagram(datagram) == []
     assert dec.skipped_bytes == len(datagram) and dec.framing_errors > 0 and dec.frames == 0
     assert Counting.crc_bytes <= 2 * len(datagram)  # one pass over the datagram, not one per candidate start
-    good = encode_hub_frame(0x01, 1, 0xA0, 0xC0, b"\x10\xfe\x20", crc_check=make_crc8(0x07))
+    good = encode_suit_frame(0x01, 1, 0xA0, 0xC0, b"\x10\xfe\x20", crc_check=make_crc8(0x07))
     assert [f.raw for f in dec.feed_datagram(good)] == [good]
 
 
@@ -441,12 +441,12 @@ def test_listen_names_a_type_confused_payload_instead_of_crashing() -> None:
         assert line.startswith(topic) and "malformed payload" in line
 
 
-async def test_one_stray_sensor_packet_does_not_lock_out_the_real_hub() -> None:
-    """hub_id -1 takes the first hub heard: a single valid packet of another hub id must not be it."""
-    from axisbridge_plugins.sources.sensors import HUB_LOCK_PACKETS, UdpSensorSource
+async def test_one_stray_sensor_packet_does_not_lock_out_the_real_suit() -> None:
+    """suit_id -1 takes the first suit heard: a single valid packet of another suit id must not be it."""
+    from axisbridge_plugins.sources.sensors import SUIT_LOCK_PACKETS, UdpSensorSource
 
     src = UdpSensorSource(host="127.0.0.1", port=0)
-    stray = SensorPacket(1, hub_id=66, sequence=5, timestamp_us=0, records=[SensorRecord(1, np.array([0.0, 0.0, 1.0]), np.zeros(3))])
+    stray = SensorPacket(1, suit_id=66, sequence=5, timestamp_us=0, records=[SensorRecord(1, np.array([0.0, 0.0, 1.0]), np.zeros(3))])
     assert not src._lock(stray)
-    real = [SensorPacket(1, hub_id=1, sequence=k, timestamp_us=k * 8333, records=stray.records) for k in range(HUB_LOCK_PACKETS)]
-    assert [src._lock(p) for p in real] == [False] * (HUB_LOCK_PACKETS - 1) + [True] and src.hub_id == 1
+    real = [SensorPacket(1, suit_id=1, sequence=k, timestamp_us=k * 8333, records=stray.records) for k in range(SUIT_LOCK_PACKETS)]
+    assert [src._lock(p) for p in real] == [False] * (SUIT_LOCK_PACKETS - 1) + [True] and src.suit_id == 1

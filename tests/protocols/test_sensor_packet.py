@@ -385,11 +385,18 @@ def test_strict_datagram_errors_say_where() -> None:
     assert isinstance(ferr.value, AxisBridgeError) and isinstance(ferr.value, ValueError)
 
 
+def test_hub_id_is_the_former_name_of_suit_id() -> None:
+    p = SensorPacket(1, 7, 0, 0, [])
+    assert p.hub_id == p.suit_id == 7
+    p.hub_id = 9
+    assert p.suit_id == 9 and decode_payload(encode_payload(p)).suit_id == 9
+
+
 def test_encoder_refuses_bad_packets_with_reasons() -> None:
     p = make_packet(1, n=2)
     with pytest.raises(SensorPacketError, match="sequence"):
         encode_packet(SensorPacket(1, 0, 2**32, 0, []))
-    with pytest.raises(SensorPacketError, match="hub_id"):
+    with pytest.raises(SensorPacketError, match="suit_id"):
         encode_packet(SensorPacket(1, -1, 0, 0, []))
     with pytest.raises(SensorPacketError, match="version"):
         encode_packet(SensorPacket(2, 0, 0, 0, []))

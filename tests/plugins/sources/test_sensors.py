@@ -117,6 +117,28 @@ def test_uri_options_are_validated() -> None:
     assert usb.describe() == "usb:0483:5740"
 
 
+def test_suit_id_and_its_former_name_hub_id_are_one_option() -> None:
+    from axisbridge.errors import ConfigError
+
+    assert UdpSensorSource.from_uri("sensors+udp://127.0.0.1:0").suit_id == -1
+    assert UdpSensorSource.from_uri("sensors+udp://127.0.0.1:0?suit_id=3").suit_id == 3
+    assert UdpSensorSource.from_uri("sensors+udp://127.0.0.1:0?hub_id=3").suit_id == 3
+    assert UdpSensorSource.from_options({"hub_id": 3, "suit_id": 3}).suit_id == 3
+    with pytest.raises(ConfigError, match="give one") as err:
+        UdpSensorSource.from_options({"hub_id": 3, "suit_id": 4}, where="sources[0]", path="cfg.toml")
+    assert err.value.key == "sources[0].hub_id"
+    with pytest.raises(ConfigError, match="hub_id: must be at least -1"):
+        UdpSensorSource.from_uri("sensors+udp://127.0.0.1:0?hub_id=-2")
+
+
+def test_the_cli_takes_suit_id_under_both_names() -> None:
+    from axisbridge.cli.main import build_parser
+
+    parser = build_parser()
+    for flag in ("--suit-id", "--hub-id"):
+        assert parser.parse_args(["simulate", "sensors", "--udp", "127.0.0.1:9", flag, "5"]).suit_id == 5
+
+
 def _serve_sensors(udp: int, zport: int, *extra: str) -> subprocess.Popen[str]:
     """``axisbridge serve`` with a sensors+udp source (1.5 s T-pose calibration) and a ZeroMQ sink."""
     return subprocess.Popen(

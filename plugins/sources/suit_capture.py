@@ -1,11 +1,11 @@
-"""Capture the vendor hub's own frames (SPEC section 7) and record them raw to MCAP.
+"""Capture the suit's own frames (the vendor framing, SPEC section 7) and record them raw to MCAP.
 
 ``hub+udp://BIND:PORT?out=cap.mcap&allow=ADDR,...`` (default port 7009 on
 every interface; ``allow`` admits only those senders, docs/security.md) and
 ``hub+usb:VID:PID?out=cap.mcap&endpoint=0x81&interface=0`` read frames in
-the Perception Neuron v1 framing (0xFD ... CRC8 0xFE), and write each one to
+the Perception Neuron v1 suit framing (0xFD ... CRC8 0xFE), and write each one to
 the MCAP channel ``hub/raw`` (message encoding ``msgpack``; log time =
-``stamp_ns``) as::
+``stamp_ns``; the topic keeps its name, so every capture reads alike) as::
 
     {v: 1, seq, type, transaction, source, destination, payload: bin,
      crc, crc_ok, stamp_ns}
@@ -19,6 +19,11 @@ type, framing errors, skipped bytes) on the status topic.
 An existing ``out`` file is not replaced unless ``overwrite=1``. When a write
 fails (a full disk) the capture is closed with every frame written so far
 and the source fails, saying so (:class:`~axisbridge.errors.RecordingWriteError`).
+
+The schemes ``suit+udp`` and ``suit+usb`` name the same sources
+(:class:`SuitUdpCaptureSource`, :class:`SuitUsbCaptureSource`); ``hub+udp``
+and ``hub+usb`` (:class:`HubUdpCaptureSource`, :class:`HubUsbCaptureSource`)
+differ only in the scheme they show on the status topic.
 """
 
 from __future__ import annotations
@@ -42,20 +47,28 @@ from axisbridge.plugin.base import Source
 from axisbridge.plugin.options import Option
 from axisbridge.plugin.uri import host_port, split_uri
 from axisbridge.protocols.crc import make_crc8
-from axisbridge.protocols.hub_frame import HubFrame, HubFrameDecoder
+from axisbridge.protocols.suit_frame import SuitFrame, SuitFrameDecoder
 from axisbridge.sensors.transport import PacketTransport, UdpTransport
 from axisbridge_plugins.sources._udp import ALLOW_OPTION
 from axisbridge_plugins.sources._usb import USB_OPTIONS, UsbAddressed, int_option
 
-__all__ = ["HubUdpCaptureSource", "HubUsbCaptureSource", "HubRawWriter", "RAW_TOPIC"]
+__all__ = [
+    "SuitUdpCaptureSource",
+    "SuitUsbCaptureSource",
+    "HubUdpCaptureSource",
+    "HubUsbCaptureSource",
+    "SuitRawWriter",
+    "RAW_TOPIC",
+]
 
 log = logging.getLogger(__name__)
 
 RAW_TOPIC = "hub/raw"
+"""The MCAP channel of a capture (its name is part of the recording format)."""
 
 
-class HubRawWriter:
-    """Writes :class:`HubFrame` records to the ``hub/raw`` channel of an MCAP file.
+class SuitRawWriter:
+    """Writes :class:`SuitFrame` records to the ``hub/raw`` channel of an MCAP file.
 
     Chunks of ``chunk_size`` bytes go to the OS whole as they close, so a
     capture cut short stays readable up to its last complete chunk. A write
@@ -78,7 +91,7 @@ class HubRawWriter:
     def messages(self) -> int:
         return self._writer.messages
 
-    def write(self, frame: HubFrame, stamp_ns: int) -> None:
+    def write(self, frame: SuitFrame, stamp_ns: int) -> None:
         body = msgpack.packb(
             {
                 "v": 1,
@@ -101,8 +114,8 @@ class HubRawWriter:
         self._writer.close()
 
 
-class _HubCaptureSource(Source):
-    """Common body: a byte transport, a :class:`HubFrameDecoder`, an optional MCAP writer."""
+class _SuitCaptureSource(Source):
+    """Common body: a byte transport, a :class:`SuitFrameDecoder`, an optional MCAP writer."""
 
     #: True when each chunk ends on a frame boundary and is a datagram
     _datagrams: ClassVar[bool] = True
@@ -112,10 +125,10 @@ class _HubCaptureSource(Source):
         poly = int_option(crc8, "crc8", 0xFF)
         self.out = out
         self.overwrite = bool(overwrite)
-        self.decoder = HubFrameDecoder(crc_check=None if poly is None else make_crc8(poly), name=self.describe())
+        self.decoder = SuitFrameDecoder(crc_check=None if poly is None else make_crc8(poly), name=self.describe())
         self._transport: PacketTransport | None = None
         self._link_before: dict[str, int] = {}  # counters of links closed before a restart
-        self._writer: HubRawWriter | None = None
+        self._writer: SuitRawWriter | None = None
 
     def describe(self) -> str:
         return type(self).__name__
@@ -129,7 +142,7 @@ class _HubCaptureSource(Source):
 
     async def frames(self) -> AsyncIterator[Frame]:
         if self.out and self._writer is None:
-            self._writer = HubRawWriter(self.out, overwrite=self.overwrite)
+            self._writer = SuitRawWriter(self.out, overwrite=self.overwrite)
         elif not self.out:
             log.info("%s: no out=PATH.mcap given; counting frames only", self.describe())
         self._transport = transport = self._make_transport()
@@ -154,7 +167,7 @@ class _HubCaptureSource(Source):
             raise
         self.state = SourceState.FINISHED
         return
-        yield  # an async generator that never yields: no pose is claimed from vendor frames
+        yield  # an async generator that never yields: no pose is claimed from suit frames
 
     @property
     def address(self) -> tuple[str, int] | None:
@@ -207,8 +220,10 @@ _CAPTURE_OPTIONS: dict[str, Option] = {
 }
 
 
-class HubUdpCaptureSource(_HubCaptureSource):
-    """``hub+udp://BIND:PORT?out=PATH.mcap``: vendor hub frames over UDP (default port 7009)."""
+class SuitUdpCaptureSource(_SuitCaptureSource):
+    """``suit+udp://BIND:PORT?out=PATH.mcap``: suit frames over UDP (default port 7009)."""
+
+    SCHEME: ClassVar[str] = "suit+udp"
 
     OPTIONS = {
         "host": Option(str, "0.0.0.0", "address to bind"),
@@ -233,10 +248,10 @@ class HubUdpCaptureSource(_HubCaptureSource):
 
     @property
     def listens(self) -> list[str]:
-        return [bound_uri("hub+udp", self.host, self.port)]
+        return [bound_uri(self.SCHEME, self.host, self.port)]
 
     def describe(self) -> str:
-        return f"hub+udp://{self.host}:{self.port}"
+        return f"{self.SCHEME}://{self.host}:{self.port}"
 
     @classmethod
     def options_from_uri(cls, uri: str) -> dict[str, Any]:
@@ -248,10 +263,10 @@ class HubUdpCaptureSource(_HubCaptureSource):
         return UdpTransport(self.host, self.port, name=self.describe(), allow=self.allow)
 
 
-class HubUsbCaptureSource(UsbAddressed, _HubCaptureSource):
-    """``hub+usb:VID:PID?out=PATH.mcap``: vendor hub frames from a USB bulk IN endpoint."""
+class SuitUsbCaptureSource(UsbAddressed, _SuitCaptureSource):
+    """``suit+usb:VID:PID?out=PATH.mcap``: suit frames from a USB bulk IN endpoint."""
 
-    USB_SCHEME = "hub+usb"
+    USB_SCHEME = "suit+usb"
     OPTIONS = {
         **USB_OPTIONS,
         **_CAPTURE_OPTIONS,
@@ -271,3 +286,15 @@ class HubUsbCaptureSource(UsbAddressed, _HubCaptureSource):
     ) -> None:
         self._set_usb(vid, pid, endpoint, interface, backend)
         super().__init__(out, crc8, overwrite)
+
+
+class HubUdpCaptureSource(SuitUdpCaptureSource):
+    """``hub+udp://BIND:PORT?out=PATH.mcap``: :class:`SuitUdpCaptureSource` under the ``hub+udp`` scheme."""
+
+    SCHEME = "hub+udp"
+
+
+class HubUsbCaptureSource(SuitUsbCaptureSource):
+    """``hub+usb:VID:PID?out=PATH.mcap``: :class:`SuitUsbCaptureSource` under the ``hub+usb`` scheme."""
+
+    USB_SCHEME = "hub+usb"
