@@ -88,165 +88,277 @@ class _Header:
 
 def _parse_header(lines: Lines) -> _Header:
     """Read lines up to and including ``Frame Time:``; the stream is left at the first motion row."""
-    h = _Header()
-    line = lines.next()
-    while line is not None and not line.strip():
-        line = lines.next()
-    if line is None:
-        raise BvhFormatError("empty file: expected HIERARCHY", lines.path)
-    tok = line.split()
-    if tok[0].upper() != "HIERARCHY":
-        raise lines.error(f"expected HIERARCHY, found {line.strip()[:40]!r}")
-    # stack entries: (joint index or -1 for an End Site, line where it opened)
-    stack: list[tuple[int, int]] = []
-    pending: tuple[int, int] | None = None  # a ROOT/JOINT/End Site awaiting its '{'
-    end_site_of: dict[int, int] = {}  # End Site owner -> line, to refuse a second one
-    end_offset: list[float] | None = None
-    current_end_owner = -1
-    seen: set[str] = set()  # h.joints as a set: one lookup per joint, not a scan
-    while True:
-        line = lines.next()
-        if line is None:
-            raise BvhFormatError("missing MOTION section: the file ends inside HIERARCHY", lines.path, lines.number)
-        tok = line.split()
-        if not tok:
-            continue
-        key = tok[0].upper()
-        if pending is not None and key != "{":
-            raise lines.error(f"expected '{{' after the joint declared on line {pending[1]}, found {tok[0]!r}")
-        if key in ("ROOT", "JOINT"):
-            if key == "ROOT" and stack:
-                raise lines.error("ROOT inside another joint (unbalanced braces?)")
-            if key == "JOINT" and (not stack or stack[-1][0] < 0):
-                raise lines.error("JOINT outside a joint's braces" if not stack else "JOINT inside an End Site")
-            opens = tok[-1] == "{"
-            name = " ".join(tok[1:-1] if opens else tok[1:])
-            if not name:
-                raise lines.error(f"{tok[0]} without a name")
-            if name in seen:
-                raise lines.error(f"duplicate joint name {name!r} (first on an earlier line)")
-            if len(h.joints) >= MAX_JOINTS:
-                raise lines.error(f"more than {MAX_JOINTS} joints")
-            seen.add(name)
-            h.joints.append(name)
-            h.parents.append(stack[-1][0] if stack else -1)
-            h.offsets.append(None)
-            h.channels.append(())
-            entry = (len(h.joints) - 1, lines.number)
-            if opens:
-                stack.append(entry)
-            else:
-                pending = entry
-        elif key == "END":
-            if len(tok) < 2 or tok[1].upper() != "SITE":
-                raise lines.error(f"expected 'End Site', found {line.strip()[:40]!r}")
-            if not stack or stack[-1][0] < 0:
-                raise lines.error("End Site outside a joint's braces")
-            owner = stack[-1][0]
-            if owner in end_site_of:
-                raise lines.error(
-                    f"joint {h.joints[owner]!r} has a second End Site (first on line {end_site_of[owner]}); one per joint is supported"
-                )
-            end_site_of[owner] = lines.number
-            current_end_owner = owner
-            end_offset = None
-            entry = (-1, lines.number)
-            if tok[-1] == "{":
-                stack.append(entry)
-            else:
-                pending = entry
-        elif key == "{":
-            if pending is None:
-                raise lines.error("'{' without a ROOT, JOINT or End Site before it")
-            stack.append(pending)
-            pending = None
-        elif key == "}":
-            if not stack:
-                raise lines.error("unbalanced braces: '}' without a matching '{'")
-            j, opened = stack.pop()
-            if j < 0:
-                if end_offset is None:
-                    raise lines.error(f"End Site opened on line {opened} has no OFFSET")
-                h.end_sites[h.joints[current_end_owner]] = end_offset
-            elif h.offsets[j] is None:
-                raise lines.error(f"joint {h.joints[j]!r} (line {opened}) has no OFFSET")
-        elif key == "OFFSET":
-            if not stack:
-                raise lines.error("OFFSET outside a joint's braces")
-            if len(tok) != 4:
-                raise lines.error(f"OFFSET needs 3 numbers (x y z in cm), found {len(tok) - 1}")
-            values = _floats(tok[1:], lines, "OFFSET")
-            j = stack[-1][0]
-            if j < 0:
-                end_offset = values
-            else:
-                if h.offsets[j] is not None:
-                    raise lines.error(f"joint {h.joints[j]!r} has a second OFFSET")
-                h.offsets[j] = values
-        elif key == "CHANNELS":
-            if not stack or stack[-1][0] < 0:
-                raise lines.error("CHANNELS outside a joint (End Sites have no channels)")
-            j = stack[-1][0]
-            if h.channels[j]:
-                raise lines.error(f"joint {h.joints[j]!r} has a second CHANNELS line")
-            if len(tok) < 2:
-                raise lines.error("CHANNELS needs a count, then that many channel names")
-            try:
-                n = int(tok[1])
-            except ValueError:
-                raise lines.error(f"CHANNELS count {tok[1]!r} is not an integer") from None
-            names = tok[2:]
-            if n < 0 or n > MAX_CHANNELS_PER_JOINT:
-                raise lines.error(f"CHANNELS count {n} must be 0 to {MAX_CHANNELS_PER_JOINT}")
-            if len(names) != n:
-                raise lines.error(f"CHANNELS {n} is followed by {len(names)} channel names")
-            chans = []
-            for c in names:
-                std = _CHANNEL_BY_KEY.get(c.lower())
-                if std is None:
-                    raise lines.error(f"unknown channel {c!r} (expected Xposition..Zposition or Xrotation..Zrotation)")
-                if std in chans:
-                    raise lines.error(f"channel {std} repeated")
-                chans.append(std)
-            h.channels[j] = tuple(chans)
-        elif key == "MOTION":
-            if stack or pending is not None:
-                j, opened = stack[-1] if stack else pending  # type: ignore[misc]
-                what = "End Site" if j < 0 else f"joint {h.joints[j]!r}"
-                raise lines.error(f"unbalanced braces: MOTION reached but the {what} opened on line {opened} is not closed")
-            if not h.joints:
-                raise lines.error("MOTION before any ROOT: the hierarchy is empty")
-            break
-        elif key == "HIERARCHY":
-            raise lines.error("second HIERARCHY line")
-        else:
-            raise lines.error(
-                f"unexpected {tok[0][:40]!r} in HIERARCHY (expected ROOT, JOINT, End Site, OFFSET, CHANNELS, braces or MOTION)"
-            )
-
-    frames_text, h.frames_line = _preamble_value(lines, "Frames")
-    frame_time_text, _ = _preamble_value(lines, "Frame Time")
-    try:
-        frames = int(frames_text)
-    except ValueError:
-        raise lines.error(f"Frames: {frames_text!r} is not a whole number", h.frames_line) from None
-    if frames < 0:
-        raise lines.error(f"Frames: {frames} is negative", h.frames_line)
-    h.frames = frames
-    try:
-        ft = float(frame_time_text)
-    except ValueError:
-        raise lines.error(f"Frame Time: {frame_time_text!r} is not a number of seconds") from None
-    if not (math.isfinite(ft) and ft > 0):
-        raise lines.error(f"Frame Time: {frame_time_text} must be a positive number of seconds")
-    h.frame_time = ft
+    _expect_hierarchy(lines)
+    h = _HierarchyReader(lines).read()
+    _read_motion_header(lines, h)
     return h
 
 
-def _preamble_value(lines: Lines, label: str) -> tuple[str, int]:
+def _next_nonblank(lines: Lines) -> str | None:
+    """The next line that holds more than white space, None at the end of the file."""
     line = lines.next()
     while line is not None and not line.strip():
         line = lines.next()
+    return line
+
+
+def _expect_hierarchy(lines: Lines) -> None:
+    """The first line that is not blank must be ``HIERARCHY`` (anything may follow on it)."""
+    line = _next_nonblank(lines)
+    if line is None:
+        raise BvhFormatError("empty file: expected HIERARCHY", lines.path)
+    if line.split()[0].upper() != "HIERARCHY":
+        raise lines.error(f"expected HIERARCHY, found {line.strip()[:40]!r}")
+
+
+_Block = tuple[int, int]
+"""An open ``{`` block: (joint index, or -1 for an End Site; the line that declared it)."""
+
+
+class _HierarchyReader:
+    """Reads the lines after ``HIERARCHY`` up to ``MOTION`` into a :class:`_Header`, one step per keyword.
+
+    Each line's first word (case-insensitive) picks its step; every step
+    checks the line against the blocks open so far and raises
+    :class:`~axisbridge.errors.BvhFormatError` at that line when it does not fit.
+    """
+
+    def __init__(self, lines: Lines) -> None:
+        self.lines = lines
+        self.h = _Header()
+        self.stack: list[_Block] = []  # the open blocks, innermost last
+        self.pending: _Block | None = None  # a ROOT / JOINT / End Site whose '{' is still to come
+        self.end_site_of: dict[int, int] = {}  # joint index -> line of its End Site, to refuse a second one
+        self.end_offset: list[float] | None = None  # the OFFSET of the End Site being read
+        self.end_owner = -1  # the joint whose End Site is being read
+        self.seen: set[str] = set()  # the joint names so far, for one lookup per joint
+        self.steps: dict[str, Callable[[list[str], str], None]] = {
+            "ROOT": self._root,
+            "JOINT": self._joint,
+            "END": self._end_site,
+            "{": self._open,
+            "}": self._close,
+            "OFFSET": self._offset,
+            "CHANNELS": self._channels,
+            "HIERARCHY": self._second_hierarchy,
+        }
+
+    def read(self) -> _Header:
+        """Hand every line up to ``MOTION`` to its step; check at ``MOTION`` that the hierarchy is whole."""
+        lines, steps = self.lines, self.steps
+        while True:
+            line = lines.next()
+            if line is None:
+                raise BvhFormatError("missing MOTION section: the file ends inside HIERARCHY", lines.path, lines.number)
+            tok = line.split()
+            if not tok:
+                continue
+            key = tok[0].upper()
+            if self.pending is not None and key != "{":
+                raise lines.error(f"expected '{{' after the joint declared on line {self.pending[1]}, found {tok[0]!r}")
+            if key == "MOTION":
+                self._motion()
+                return self.h
+            step = steps.get(key)
+            if step is None:
+                raise lines.error(
+                    f"unexpected {tok[0][:40]!r} in HIERARCHY (expected ROOT, JOINT, End Site, OFFSET, CHANNELS, braces or MOTION)"
+                )
+            step(tok, line)
+
+    def _begin(self, block: _Block, tok: list[str]) -> None:
+        """Open ``block`` now when its line ends in ``{``, else expect ``{`` on the next line."""
+        if tok[-1] == "{":
+            self.stack.append(block)
+        else:
+            self.pending = block
+
+    def _root(self, tok: list[str], line: str) -> None:
+        """``ROOT name``: a joint without a parent, outside every block."""
+        if self.stack:
+            raise self.lines.error("ROOT inside another joint (unbalanced braces?)")
+        self._declare(tok, -1)
+
+    def _joint(self, tok: list[str], line: str) -> None:
+        """``JOINT name``: a child of the joint whose block is open."""
+        parent = self.stack[-1][0] if self.stack else -1  # -1: outside every block, or in an End Site
+        if parent < 0:
+            raise self.lines.error("JOINT outside a joint's braces" if not self.stack else "JOINT inside an End Site")
+        self._declare(tok, parent)
+
+    def _declare(self, tok: list[str], parent: int) -> None:
+        """Add the joint named by the words after the keyword (a ``{`` at the end of the line opens its block)."""
+        h, lines = self.h, self.lines
+        name = " ".join(tok[1:-1] if tok[-1] == "{" else tok[1:])
+        if not name:
+            raise lines.error(f"{tok[0]} without a name")
+        if name in self.seen:
+            raise lines.error(f"duplicate joint name {name!r} (first on an earlier line)")
+        if len(h.joints) >= MAX_JOINTS:
+            raise lines.error(f"more than {MAX_JOINTS} joints")
+        self.seen.add(name)
+        h.joints.append(name)
+        h.parents.append(parent)
+        h.offsets.append(None)
+        h.channels.append(())
+        self._begin((len(h.joints) - 1, lines.number), tok)
+
+    def _end_site(self, tok: list[str], line: str) -> None:
+        """``End Site``: the end point of the joint whose block is open; one per joint."""
+        lines = self.lines
+        if len(tok) < 2 or tok[1].upper() != "SITE":
+            raise lines.error(f"expected 'End Site', found {line.strip()[:40]!r}")
+        owner = self.stack[-1][0] if self.stack else -1
+        if owner < 0:
+            raise lines.error("End Site outside a joint's braces")
+        if owner in self.end_site_of:
+            raise lines.error(
+                f"joint {self.h.joints[owner]!r} has a second End Site (first on line {self.end_site_of[owner]}); one per joint is supported"
+            )
+        self.end_site_of[owner] = lines.number
+        self.end_owner = owner
+        self.end_offset = None
+        self._begin((-1, lines.number), tok)
+
+    def _open(self, tok: list[str], line: str) -> None:
+        """``{``: opens the block of the ROOT, JOINT or End Site declared on the line before."""
+        if self.pending is None:
+            raise self.lines.error("'{' without a ROOT, JOINT or End Site before it")
+        self.stack.append(self.pending)
+        self.pending = None
+
+    def _close(self, tok: list[str], line: str) -> None:
+        """``}``: closes the innermost block, which must have had its OFFSET."""
+        lines, h = self.lines, self.h
+        if not self.stack:
+            raise lines.error("unbalanced braces: '}' without a matching '{'")
+        j, opened = self.stack.pop()
+        if j < 0:
+            if self.end_offset is None:
+                raise lines.error(f"End Site opened on line {opened} has no OFFSET")
+            h.end_sites[h.joints[self.end_owner]] = self.end_offset
+        elif h.offsets[j] is None:
+            raise lines.error(f"joint {h.joints[j]!r} (line {opened}) has no OFFSET")
+
+    def _offset(self, tok: list[str], line: str) -> None:
+        """``OFFSET x y z``: the open joint's offset from its parent, or the End Site's from its joint (cm)."""
+        lines, h = self.lines, self.h
+        if not self.stack:
+            raise lines.error("OFFSET outside a joint's braces")
+        if len(tok) != 4:
+            raise lines.error(f"OFFSET needs 3 numbers (x y z in cm), found {len(tok) - 1}")
+        values = _offset_values(tok, lines)
+        j = self.stack[-1][0]
+        if j < 0:
+            self.end_offset = values
+        elif h.offsets[j] is not None:
+            raise lines.error(f"joint {h.joints[j]!r} has a second OFFSET")
+        else:
+            h.offsets[j] = values
+
+    def _channels(self, tok: list[str], line: str) -> None:
+        """``CHANNELS n name...``: the open joint's motion columns, in file order."""
+        lines, h = self.lines, self.h
+        j = self.stack[-1][0] if self.stack else -1
+        if j < 0:
+            raise lines.error("CHANNELS outside a joint (End Sites have no channels)")
+        if h.channels[j]:
+            raise lines.error(f"joint {h.joints[j]!r} has a second CHANNELS line")
+        if len(tok) < 2:
+            raise lines.error("CHANNELS needs a count, then that many channel names")
+        try:
+            n = int(tok[1])
+        except ValueError:
+            raise lines.error(f"CHANNELS count {tok[1]!r} is not an integer") from None
+        names = tok[2:]
+        if n < 0 or n > MAX_CHANNELS_PER_JOINT:
+            raise lines.error(f"CHANNELS count {n} must be 0 to {MAX_CHANNELS_PER_JOINT}")
+        if len(names) != n:
+            raise lines.error(f"CHANNELS {n} is followed by {len(names)} channel names")
+        h.channels[j] = _channel_names(names, lines)
+
+    def _motion(self) -> None:
+        """``MOTION``: every block must be closed and at least one joint declared."""
+        lines = self.lines
+        if self.stack:
+            j, opened = self.stack[-1]
+            what = "End Site" if j < 0 else f"joint {self.h.joints[j]!r}"
+            raise lines.error(f"unbalanced braces: MOTION reached but the {what} opened on line {opened} is not closed")
+        if not self.h.joints:
+            raise lines.error("MOTION before any ROOT: the hierarchy is empty")
+
+    def _second_hierarchy(self, tok: list[str], line: str) -> None:
+        """A second ``HIERARCHY`` line is an error."""
+        raise self.lines.error("second HIERARCHY line")
+
+
+def _offset_values(tok: list[str], lines: Lines) -> list[float]:
+    """The three numbers of an ``OFFSET`` line (``tok`` holds the keyword and three words); :func:`_floats` names a bad one."""
+    try:
+        values = [float(tok[1]), float(tok[2]), float(tok[3])]
+    except ValueError:
+        values = []
+    if values and math.isfinite(values[0] + values[1] + values[2]):
+        return values
+    return _floats(tok[1:], lines, "OFFSET")  # raises, or returns the values when only their sum overflowed
+
+
+_KNOWN_CHANNEL_LISTS: dict[tuple[str, ...], tuple[str, ...]] = {}
+"""Channel lists already checked, as written -> as stored (a file repeats a few; at most 256 kept)."""
+
+
+def _channel_names(names: list[str], lines: Lines) -> tuple[str, ...]:
+    """Channel names, matched case-insensitively, as ``Xposition`` ... ``Zrotation``; each at most once."""
+    written = tuple(names)
+    known = _KNOWN_CHANNEL_LISTS.get(written)
+    if known is not None:
+        return known
+    chans: list[str] = []
+    for c in names:
+        std = _CHANNEL_BY_KEY.get(c.lower())
+        if std is None:
+            raise lines.error(f"unknown channel {c!r} (expected Xposition..Zposition or Xrotation..Zrotation)")
+        if std in chans:
+            raise lines.error(f"channel {std} repeated")
+        chans.append(std)
+    if len(_KNOWN_CHANNEL_LISTS) < 256:
+        _KNOWN_CHANNEL_LISTS[written] = tuple(chans)
+    return tuple(chans)
+
+
+def _read_motion_header(lines: Lines, h: _Header) -> None:
+    """``Frames: n`` and ``Frame Time: seconds`` after MOTION (both lines are read before either value is checked)."""
+    frames_text, h.frames_line = _preamble_value(lines, "Frames")
+    frame_time_text, _ = _preamble_value(lines, "Frame Time")
+    h.frames = _frame_count(frames_text, lines, h.frames_line)
+    h.frame_time = _frame_time(frame_time_text, lines)
+
+
+def _frame_count(text: str, lines: Lines, line: int) -> int:
+    """The ``Frames:`` value: a whole number of at least 0."""
+    try:
+        frames = int(text)
+    except ValueError:
+        raise lines.error(f"Frames: {text!r} is not a whole number", line) from None
+    if frames < 0:
+        raise lines.error(f"Frames: {frames} is negative", line)
+    return frames
+
+
+def _frame_time(text: str, lines: Lines) -> float:
+    """The ``Frame Time:`` value: a finite number of seconds above 0 (errors name the current line)."""
+    try:
+        ft = float(text)
+    except ValueError:
+        raise lines.error(f"Frame Time: {text!r} is not a number of seconds") from None
+    if not (math.isfinite(ft) and ft > 0):
+        raise lines.error(f"Frame Time: {text} must be a positive number of seconds")
+    return ft
+
+
+def _preamble_value(lines: Lines, label: str) -> tuple[str, int]:
+    """The value after ``label:`` on the next line that is not blank, and that line's number."""
+    line = _next_nonblank(lines)
     if line is None:
         raise BvhFormatError(f"file ends after MOTION: expected '{label}:'", lines.path, lines.number)
     text = line.strip()
