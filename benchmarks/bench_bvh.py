@@ -1,6 +1,6 @@
 """BVH load + forward kinematics: axisbridge vs pybvh 0.9 and bvhio, same files, same run.
 
-    python benchmarks/bench_bvh.py [--frames 10000] [--repeat 3] [--write-docs]
+    python benchmarks/bench_bvh.py [--frames 10000] [--repeat 3] [--json benchmarks/results/bench_bvh.json]
 
 Generates a smooth random take on the Axis Neuron 59-joint template (YXZ,
 root 6 channels, others 3; values written with 6 decimals as exporters do),
@@ -14,8 +14,8 @@ writes it to a temporary BVH file, then times, best of ``--repeat``:
 
 Also: peak memory of ``read_bvh`` (tracemalloc) against the float64 motion
 array, and how the cost grows with frames (1k, 10k, 50k) and joints (~20,
-59, 120; random trees for 20 and 120). ``--write-docs`` replaces the "BVH
-load and forward kinematics" section of docs/benchmarks.md.
+59, 120; random trees for 20 and 120). ``--json PATH`` also writes the
+numbers to PATH.
 """
 
 from __future__ import annotations
@@ -25,26 +25,23 @@ import datetime
 import gc
 import os
 import platform
-import re
 import sys
 import tempfile
 import time
 import tracemalloc
 import warnings
 from collections.abc import Callable
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
+from _results import TIMING_NOTE, add_json_option, write_results  # benchmarks/_results.py
 
 from axisbridge.formats.bvh import read_bvh, write_bvh
 from axisbridge.kinematics.fk import world_positions
 from axisbridge.presets import axis_neuron_skeleton
 from axisbridge.skeleton import Skeleton
 from axisbridge.take import Take
-
-ROOT = Path(__file__).resolve().parents[1]
-DOCS = ROOT / "docs" / "benchmarks.md"
-SECTION = "## BVH load and forward kinematics"
 
 
 def smooth_motion(skeleton: Skeleton, n_frames: int, frame_time: float = 1 / 120, seed: int = 0) -> np.ndarray:
@@ -153,7 +150,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=10000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--bvhio-frames", type=int, default=1000, help="frames of the (slow) bvhio run")
-    ap.add_argument("--write-docs", action="store_true")
+    add_json_option(ap)
     args = ap.parse_args()
 
     lines: list[str] = []
@@ -227,7 +224,9 @@ def main() -> int:
                 f"{args.repeat}; joints ~20 and 120 are random trees, 59 is the Axis template):", "",
                 "| joints (depth) | frames | axisbridge ms | axisbridge frames/s | pybvh ms | ratio | read_bvh peak / motion |",
                 "|---|---:|---:|---:|---:|---:|---:|"]
+        print("\n".join(grow))
         cases = [(axis, n) for n in (1000, 10000, 50000)] + [(random_tree(20), 10000), (random_tree(120), 10000)]
+        growth: list[dict[str, float]] = []
         for sk, n in cases:
             p, tk = write_take(sk, n, folder)
             t_a = best_of(args.repeat, lambda p=p: ours_positions(p))
@@ -239,27 +238,32 @@ def main() -> int:
             tracemalloc.stop()
             row = (f"| {sk.n_joints} ({depth(sk)}) | {n:,} | {t_a * 1e3:.0f} | {n / t_a:,.0f} | {t_b * 1e3:.0f} | "
                    f"{t_b / t_a:.1f}x | {pk / tk.motion.nbytes:.2f}x |")
-            grow.append(row)
             print(row)
+            growth.append({"joints": sk.n_joints, "depth": depth(sk), "frames": n, "axisbridge_ms": t_a * 1e3,
+                           "axisbridge_frames_per_s": n / t_a, "pybvh_ms": t_b * 1e3, "pybvh_over_axisbridge": t_b / t_a,
+                           "read_bvh_peak_over_motion": pk / tk.motion.nbytes})
             p.unlink()
-        lines += grow
 
-    if args.write_docs:
-        write_section("\n".join(lines))
-        print(f"updated {DOCS}")
+        results = {
+            "take": {"joints": axis.n_joints, "channels": axis.n_channels, "frames": args.frames, "file_mb": size_mb},
+            "load_and_world_positions_frames_per_s": {"axisbridge": fps(t_ours), "pybvh": fps(t_pybvh),
+                                                      "bvhio": fps(t_bvhio, args.bvhio_frames)},
+            "load_and_world_positions_and_rotations_frames_per_s": {"axisbridge": fps(t_ours_world)},
+            "bvhio_frames": args.bvhio_frames,
+            "pybvh_over_axisbridge": t_pybvh / t_ours,
+            "pybvh_positions_over_axisbridge_positions_and_rotations": t_pybvh / t_ours_world,
+            "bvhio_over_axisbridge": fps(t_ours) / fps(t_bvhio, args.bvhio_frames),
+            "load_only_frames_per_s": {"axisbridge": fps(t_load), "pybvh": fps(t_pybvh_load)},
+            "split_ms": {"axisbridge_load": t_load * 1e3, "axisbridge_fk": (t_ours - t_load) * 1e3,
+                         "pybvh_load": t_pybvh_load * 1e3, "pybvh_fk": (t_pybvh - t_pybvh_load) * 1e3},
+            "read_bvh_peak_mb": peak / 1e6, "motion_mb": take.motion.nbytes / 1e6, "read_bvh_peak_over_motion": ratio_mem,
+            "growth": growth,
+        }
+
+    if args.json is not None:
+        write_results(args.json, results, f"{TIMING_NOTE} Best of {args.repeat} runs per case; bvhio once.",
+                      pybvh=version("pybvh"), bvhio=version("bvhio"))
     return 0
-
-
-def write_section(body: str) -> None:
-    """Replace (or append) the section of docs/benchmarks.md, leaving the others untouched."""
-    text = DOCS.read_text() if DOCS.exists() else "# Benchmarks\n"
-    block = f"{SECTION}\n\n{body}\n"
-    pattern = re.compile(rf"^{re.escape(SECTION)}\n.*?(?=^## |\Z)", re.S | re.M)
-    if pattern.search(text):
-        text = pattern.sub(lambda _: block + "\n", text).rstrip() + "\n"
-    else:
-        text = text.rstrip() + "\n\n" + block
-    DOCS.write_text(text)
 
 
 if __name__ == "__main__":

@@ -12,8 +12,8 @@ bundled demo take (59 joints) paced on absolute deadlines. Two cases:
 CPU is this process's user + system time (``resource.getrusage``) over the
 run; one SUB subscriber runs in a child process (not counted).
 
-    python benchmarks/bench_hub.py            # print a markdown section
-    python benchmarks/bench_hub.py --append   # also append it to docs/benchmarks.md
+    python benchmarks/bench_hub.py                                          # print a markdown section
+    python benchmarks/bench_hub.py --json benchmarks/results/bench_hub.json  # also write the results as JSON
 """
 
 from __future__ import annotations
@@ -25,8 +25,8 @@ import platform
 import resource
 import time
 from collections.abc import AsyncIterator, Callable
-from pathlib import Path
 
+from _results import TIMING_NOTE, add_json_option, write_results  # benchmarks/_results.py
 from _timing import free_port
 
 from axisbridge.data import demo_path
@@ -38,8 +38,6 @@ from axisbridge.hub.pipeline import Pipeline
 from axisbridge.hub.plugin import Source, SourceState
 from axisbridge.hub.registry import sink_from_uri
 from axisbridge.take import CalcData, Take
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 class TakeSource(Source):
@@ -185,17 +183,19 @@ def main() -> None:
     ap.add_argument("--actors", type=int, default=8)
     ap.add_argument("--rate", type=float, default=120.0)
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--append", action="store_true", help="append the results to docs/benchmarks.md")
+    add_json_option(ap)
     args = ap.parse_args()
     take = read_bvh(demo_path())
     rows = []
-    r = asyncio.run(measure_floor(take, args.actors, args.rate, args.seconds))
+    r = floor = asyncio.run(measure_floor(take, args.actors, args.rate, args.seconds))
     rows.append(f"| floor: bare asyncio + pyzmq, no hub (pre-encoded payloads) | {r['fps']:.0f} | {r['cpu_pct']:.1f} % | {r['us_per_frame']:.0f} | {r['received']} | {r['dropped']} |")
+    numbers = [{"case": "floor", "frames_carry": "pre-encoded payloads, no hub", **_units(r)}]
     cases = (("values+calc (hub path: encode once, fan out, ZeroMQ)", True, False), ("values only (+ pipeline LiveCalc per frame)", False, False),
              ("values only, `calc_bones = \"body\"` (LiveCalc of the 21 body segments)", False, True))
     for label, with_calc, body_only in cases:
         r = asyncio.run(measure(take, args.actors, args.rate, with_calc, args.seconds, body_only))
         rows.append(f"| {label} | {r['fps']:.0f} | {r['cpu_pct']:.1f} % | {r['us_per_frame']:.0f} | {r['received']} | {r['dropped']} |")
+        numbers.append({"case": "hub", "frames_carry": label, **_units(r), "cpu_over_floor": r["cpu_pct"] / floor["cpu_pct"]})
     text = "\n".join([
         f"## Hub CPU, {args.actors} actors x {args.rate:.0f} Hz ({time.strftime('%Y-%m-%d')})",
         "",
@@ -211,9 +211,15 @@ def main() -> None:
         "",
     ])
     print(text)
-    if args.append:
-        with (ROOT / "docs" / "benchmarks.md").open("a", encoding="utf-8") as f:
-            f.write("\n" + text)
+    if args.json is not None:
+        write_results(args.json, {"actors": args.actors, "rate_hz": args.rate, "seconds": args.seconds, "cases": numbers},
+                      f"{TIMING_NOTE} CPU is the hub process's user + system time over {args.seconds:g} s after 1 s of warm-up.")
+
+
+def _units(r: dict[str, float]) -> dict[str, float]:
+    """One row of :func:`_result` with each number's unit in its key."""
+    return {"frames_per_s": r["fps"], "cpu_pct_of_a_core": r["cpu_pct"], "cpu_us_per_frame": r["us_per_frame"],
+            "messages_received": r["received"], "frames_dropped": r["dropped"]}
 
 
 if __name__ == "__main__":

@@ -11,8 +11,8 @@ message (the last message of a frame), records ``time.time_ns()`` after
 Hub CPU is the hub process's user + system time over the measured window
 divided by the frames it published (and as % of one core).
 
-    python benchmarks/bench_latency.py               # print a markdown section
-    python benchmarks/bench_latency.py --append      # also append it to docs/benchmarks.md
+    python benchmarks/bench_latency.py                                              # print a markdown section
+    python benchmarks/bench_latency.py --json benchmarks/results/bench_latency.json  # also write the results as JSON
 """
 
 from __future__ import annotations
@@ -26,9 +26,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _results import TIMING_NOTE, add_json_option, write_results  # benchmarks/_results.py
 from _timing import free_port
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _cpu() -> float:
@@ -203,7 +202,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=8.0, help="measured seconds per case")
     ap.add_argument("--warmup", type=float, default=1.0)
-    ap.add_argument("--append", action="store_true", help="append the section to docs/benchmarks.md")
+    add_json_option(ap)
     args = ap.parse_args()
     import tempfile
 
@@ -263,9 +262,27 @@ def main() -> None:
     )
     text = "\n".join(lines) + "\n"
     print(text)
-    if args.append:
-        with open(ROOT / "docs" / "benchmarks.md", "a", encoding="utf-8") as f:
-            f.write(text)
+    if args.json is not None:
+        write_results(args.json, {"duration_s": args.duration, "warmup_s": args.warmup,
+                                  "cases": [_units(r, floor.get((r["actors"], r["subs"]))) for r in rows]},
+                      f"{TIMING_NOTE} Latency is stamp_ns (the source's frame) to the decoded calc/ payload in a "
+                      "subscriber process on the same machine and clock; in_hub is pub_ns - stamp_ns.")
+
+
+_UNITS = {"source": "source", "actors": "actors", "subs": "subscribers", "samples": "samples", "p50": "p50_ms", "p99": "p99_ms",
+          "p999": "p99_9_ms", "max": "max_ms", "hub_p50": "in_hub_p50_ms", "hub_p99": "in_hub_p99_ms",
+          "cpu_pct": "hub_cpu_pct_of_a_core", "cpu_us_per_frame": "hub_cpu_us_per_frame", "fps": "frames_per_s",
+          "dropped": "frames_dropped"}
+"""The keys of a case's row in the JSON results, each number's unit in its name."""
+
+
+def _units(row: dict[str, float], floor: dict[str, float] | None) -> dict[str, object]:
+    """One case for the JSON results; a hub row also gets its p50 and p99 over the floor's of the same actors and subscribers."""
+    out: dict[str, object] = {_UNITS[k]: v for k, v in row.items()}
+    if "hub_p50" in row and floor is not None:
+        out["p50_over_floor"] = row["p50"] / floor["p50"]
+        out["p99_over_floor"] = row["p99"] / floor["p99"]
+    return out
 
 
 if __name__ == "__main__":

@@ -5,8 +5,8 @@ Frames: the 59-joint Axis Neuron skeleton, (a) as VMC (Root/Pos + 50 Bone/Pos
 Both encoders get the same precomputed numbers; the pose computation (BVH
 values -> VMC local poses / global FK) is timed on its own line.
 
-    python benchmarks/bench_osc.py            # print a markdown section
-    python benchmarks/bench_osc.py --append   # also append it to docs/benchmarks.md
+    python benchmarks/bench_osc.py                                          # print a markdown section
+    python benchmarks/bench_osc.py --json benchmarks/results/bench_osc.json  # also write the results as JSON
 """
 
 from __future__ import annotations
@@ -16,9 +16,10 @@ import platform
 import statistics
 import time
 from collections.abc import Callable
-from pathlib import Path
+from importlib.metadata import version
 
 import numpy as np
+from _results import TIMING_NOTE, add_json_option, write_results  # benchmarks/_results.py
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder
 
@@ -26,8 +27,6 @@ from axisbridge.presets import axis_neuron_skeleton
 from axisbridge.protocols.osc import pack_elements
 from axisbridge.protocols.vmc import VmcEncoder, VmcMapping
 from axisbridge_plugins.sinks.osc import NativeEncoder
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def per_call_us(fn: Callable[[], object], min_time: float = 0.3, repeats: int = 7) -> float:
@@ -61,7 +60,7 @@ def pythonosc_bundle(messages: list[tuple[str, list[tuple[object, str]]]]) -> by
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--append", action="store_true", help="append the results to docs/benchmarks.md")
+    add_json_option(parser)
     args = parser.parse_args()
 
     sk = axis_neuron_skeleton(name="demo")
@@ -114,11 +113,16 @@ def main() -> None:
     ]
     text = "\n".join(lines)
     print(text)
-    if args.append:
-        out = ROOT / "docs" / "benchmarks.md"
-        with out.open("a", encoding="utf-8") as fh:
-            fh.write(("\n" if out.exists() and out.stat().st_size else "") + text)
-        print(f"appended to {out}")
+    if args.json is not None:
+        results = {
+            "frames": [{"frame": name, "axisbridge_us": ours, "python_osc_us": theirs, "python_osc_over_axisbridge": theirs / ours}
+                       for name, ours, theirs in rows],
+            "vmc_datagram_bytes": sizes,
+            "pose_vmc_local_poses_us": pose_vmc,
+            "pose_native_global_fk_us": pose_native,
+        }
+        write_results(args.json, results, TIMING_NOTE + " Median of 7 runs per frame.",
+                      python_osc=version("python-osc"))
 
 
 if __name__ == "__main__":
