@@ -20,7 +20,7 @@ Reported per take: total horizontal path of the charged points (cm), end
 error |sum| (cm) and per minute of take (the issue's hip drift unit), and
 the hip's own horizontal path (cm).
 
-    python benchmarks/bench_drift_floor.py [--solver]
+    python benchmarks/bench_drift_floor.py [--solver] [--json benchmarks/results/bench_drift_floor.json]
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from _results import DETERMINISTIC_NOTE, add_json_option, write_results  # benchmarks/_results.py
 from bench_solver import takes
 
 from axisbridge.kinematics.calc_convert import foot_joints
@@ -88,7 +89,9 @@ def solver_pins(take: Take) -> tuple[np.ndarray, Take, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--solver", action="store_true", help="also the noise-free solver's pins (simulates and solves each take)")
+    add_json_option(ap)
     args = ap.parse_args()
+    numbers: list[dict[str, object]] = []
     print("| take | seconds | hip path (cm) | pins | charged points' path (cm) | end error (cm) | per minute (cm/min) |")
     print("|---|---:|---:|---|---:|---:|---:|")
     for name, take in takes().items():
@@ -107,6 +110,10 @@ def main() -> None:
                 rows[f"{label} ({100 * mask.mean():.0f} %)"] = charge(steps[mask], pins[mask], seconds)
         for label, r in rows.items():
             print(f"| {name} | {seconds:.1f} | {hip_path:.0f} | {label} | {r['slide']:.1f} | {r['end']:.1f} | {r['per_min']:.1f} |")
+            numbers.append({"take": name, "seconds": seconds, "hip_path_cm": hip_path, "pins": label,
+                            "charged_points_path_cm": r["slide"], "end_error_cm": r["end"], "end_error_cm_per_min": r["per_min"]})
+    if args.json is not None:
+        write_results(args.json, {"rules": numbers}, DETERMINISTIC_NOTE)
 
 
 if __name__ == "__main__":

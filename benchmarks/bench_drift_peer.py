@@ -23,6 +23,7 @@ minute of take (cm/min), as ``axisbridge.solver.accuracy.hip_drift``; for
 the feet the mean of the two ankles (the foot module's own point).
 
     python benchmarks/bench_drift_peer.py [--seeds 5] [--modes 6d,9d] [--takes straight,laps,demo]
+                                          [--json benchmarks/results/bench_drift_peer.json]
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ import platform
 
 import imufusion
 import numpy as np
+from _results import DETERMINISTIC_NOTE, add_json_option, write_results  # benchmarks/_results.py
 from bench_solver import takes
 
 from axisbridge.kinematics.fk import forward_kinematics
@@ -178,7 +180,9 @@ def main() -> None:
     ap.add_argument("--modes", default="6d,9d", help="comma separated: 6d (no magnetometer), 9d (magnetometer fused by both)")
     ap.add_argument("--takes", default="straight,laps,demo", help="comma separated words; the takes whose label contains one")
     ap.add_argument("--noise", default="realistic,none", help="comma separated noise profiles (simulator/sensors.py)")
+    add_json_option(ap)
     args = ap.parse_args()
+    numbers: list[dict[str, object]] = []
     chosen = {k: v for k, v in takes().items() if any(w in k for w in _words(args.takes))}
     print(f"`python benchmarks/bench_drift_peer.py --seeds {args.seeds} --modes {args.modes} --takes {args.takes} --noise {args.noise}` on "
           f"{platform.machine()} / Python {platform.python_version()}, imufusion {imufusion_version()}, {datetime.date.today()}. "
@@ -198,6 +202,25 @@ def main() -> None:
         print(f"| {label} | {mode} | {noise} | {rows[0]['path m']:.0f} | {cell('hip')} | {cell('hip aligned')} | {cell('feet')} | "
               f"{cell('feet aligned')} | {cell('peer ankle')} | {cell('peer ankle still %')} | {cell('peer instep')} | "
               f"{cell('peer instep still %')} | {ratio:.2f} |", flush=True)
+        numbers.append({"take": label, "mode": mode, "noise": noise, "path_m": rows[0]["path m"],
+                        "mean": _units({k: float(np.mean([r[k] for r in rows])) for k in rows[0]}),
+                        "worst": _units({k: max(r[k] for r in rows) for k in rows[0]}),
+                        "solver_feet_aligned_over_peer_instep": ratio,
+                        "by_seed": [{"seed": s, **_units(r)} for s, r in zip(seeds, rows, strict=True)]})
+    if args.json is not None:
+        write_results(args.json, {"align_seconds": ALIGN_SECONDS, "cases": numbers}, DETERMINISTIC_NOTE,
+                      imufusion=imufusion_version())
+
+
+_UNITS = {"hip": "solver_hip_cm_per_min", "hip aligned": "solver_hip_aligned_cm_per_min", "feet": "solver_feet_cm_per_min",
+          "feet aligned": "solver_feet_aligned_cm_per_min", "peer ankle": "peer_ankle_cm_per_min",
+          "peer instep": "peer_instep_cm_per_min", "peer ankle still %": "peer_ankle_still_frames_pct",
+          "peer instep still %": "peer_instep_still_frames_pct"}
+"""The JSON names of :func:`evaluate`'s numbers, each with its unit ("path m" is reported once per case)."""
+
+
+def _units(row: dict[str, float]) -> dict[str, float]:
+    return {_UNITS[k]: v for k, v in row.items() if k in _UNITS}
 
 
 def _words(text: str) -> list[str]:

@@ -1,7 +1,7 @@
 """Sensor solver accuracy and cost: simulated IMU packets of real takes -> BodySolver -> compare with the truth.
 
     python benchmarks/bench_solver.py [--seeds 5] [--modes 9d,6d,...] [--e2e SEEDS] [--latency] [--plot docs/img]
-                                      [--append docs/benchmarks.md]
+                                      [--json benchmarks/results/bench_solver.json]
 
 Takes: the bundled demo walk (meredith_walk retargeted with its contacts
 kept: the heel or toe the capture planted stays still in 3D, and the ground
@@ -50,9 +50,11 @@ import subprocess
 import sys
 import threading
 import time
+from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
+from _results import DETERMINISTIC_NOTE, add_json_option, write_results  # benchmarks/_results.py
 from _timing import free_port
 
 from axisbridge.data import demo_path
@@ -130,7 +132,7 @@ def evaluate(take: Take, seed: int, magnetometer: bool = True, noise: str = "rea
 
 
 def _doc_link(path: Path) -> str:
-    """A plot's link in docs/benchmarks.md: relative to docs/ when the plot is in there, else its absolute path."""
+    """A plot's link in the printed markdown: relative to docs/ when the plot is in there, else its absolute path."""
     path = path.resolve()
     try:
         return path.relative_to(ROOT / "docs").as_posix()
@@ -266,17 +268,42 @@ def e2e(take: Take, seed: int, transport: str = "udp", magnetometer: bool = True
     return out
 
 
+def _per_seed(r: dict[str, object]) -> dict[str, float]:
+    """One seed's scores, each with its unit in its name (the sensor-induced drift only when a reference was given)."""
+    out = {"orientation_mean_deg": float(r["orient"].mean()),  # type: ignore[union-attr]
+           "orientation_p95_deg": float(np.percentile(r["orient"], 95)),  # type: ignore[arg-type]
+           "end_effector_mean_cm": float(r["ee"].mean()),  # type: ignore[union-attr]
+           "end_effector_p95_cm": float(np.percentile(r["ee"], 95)),  # type: ignore[arg-type]
+           "hip_drift_cm_per_min": float(r["drift"])}  # type: ignore[arg-type]
+    if "sensor_drift" in r:
+        out["hip_drift_vs_noise_free_cm_per_min"] = float(r["sensor_drift"])  # type: ignore[arg-type]
+    if "cost" in r:
+        out["solver_us_per_packet"] = float(r["cost"])  # type: ignore[arg-type]
+    return out
+
+
+def _summary(rows: list[dict[str, object]]) -> dict[str, dict[str, float]]:
+    """Each score's mean and worst over the seeds (what a table row shows), the hip drift's median and seeds within target."""
+    seeds = [_per_seed(r) for r in rows]
+    out = {k: {"mean": float(np.mean([s[k] for s in seeds])), "worst": max(s[k] for s in seeds)} for k in seeds[0]}
+    drift = [s["hip_drift_cm_per_min"] for s in seeds]
+    out["hip_drift_cm_per_min"].update(median=float(np.median(drift)), seeds_within_target=sum(d <= HIP_DRIFT_TARGET for d in drift))
+    return out
+
+
 def _row(label: str, rows: list[dict[str, object]], extra: str = "") -> str:
-    om = [r["orient"].mean() for r in rows]  # type: ignore[union-attr]
-    op = [np.percentile(r["orient"], 95) for r in rows]  # type: ignore[arg-type]
-    em = [r["ee"].mean() for r in rows]  # type: ignore[union-attr]
-    ep = [np.percentile(r["ee"], 95) for r in rows]  # type: ignore[arg-type]
-    dr = [r["drift"] for r in rows]
-    sd = [r["sensor_drift"] for r in rows if "sensor_drift" in r]
-    sd_text = f"{np.mean(sd):.1f} ({max(sd):.1f})" if sd else "-"
-    return (f"| {label} | {rows[0]['seconds']:.1f} | {np.mean(om):.2f} ({max(om):.2f}) | {np.mean(op):.2f} ({max(op):.2f}) | "
-            f"{np.mean(em):.2f} ({max(em):.2f}) | {np.mean(ep):.2f} ({max(ep):.2f}) | {np.mean(dr):.1f} ({max(dr):.1f}) | "
-            f"{sd_text} |{extra}")
+    m = _summary(rows)
+    sd = m.get("hip_drift_vs_noise_free_cm_per_min")
+    sd_text = f"{sd['mean']:.1f} ({sd['worst']:.1f})" if sd else "-"
+    cells = [f"{m[k]['mean']:.2f} ({m[k]['worst']:.2f})"
+             for k in ("orientation_mean_deg", "orientation_p95_deg", "end_effector_mean_cm", "end_effector_p95_cm")]
+    dr = m["hip_drift_cm_per_min"]
+    return (f"| {label} | {rows[0]['seconds']:.1f} | {' | '.join(cells)} | {dr['mean']:.1f} ({dr['worst']:.1f}) | {sd_text} |{extra}")
+
+
+def _take_results(rows: list[dict[str, object]]) -> dict[str, object]:
+    """The JSON record of one take in one mode: its length, the summary over seeds and every seed's scores."""
+    return {"seconds": rows[0]["seconds"], "summary": _summary(rows), "by_seed": [{"seed": s, **_per_seed(r)} for s, r in enumerate(rows)]}
 
 
 def main() -> None:
@@ -284,7 +311,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--latency", action="store_true")
     ap.add_argument("--plot", type=Path, help="folder for the plots (axisbridge plot + matplotlib)")
-    ap.add_argument("--append", type=Path, help="append the markdown section to this file")
+    add_json_option(ap)
     ap.add_argument("--modes", default="9d,6d", help="comma separated: 9d (magnetometer, poses T,A,S,L,Q), 6d, 9d-tasl / 6d-tasl "
                     "(T,A,S,L: no quarter turn), 9d-tas / 6d-tas (the vendor's T,A,S only), 9d-tpose / 6d-tpose (T-pose only; 6d-tpose is the previous solver), "
                     "9d-sway / 6d-sway / 9d-tpose-sway / 6d-tpose-sway (noise realistic-sway: the subject sways in the poses), "
@@ -314,6 +341,7 @@ def main() -> None:
     per_bone: dict[str, np.ndarray] = {}
     first: dict[str, object] = {}
     costs: dict[str, float] = {}
+    numbers: dict[str, object] = {"seeds": args.seeds, "hip_drift_target_cm_per_min": HIP_DRIFT_TARGET, "modes": {}}
     all_takes = takes()
     if args.takes:
         words = [w.strip() for w in args.takes.split(",") if w.strip()]
@@ -333,6 +361,8 @@ def main() -> None:
         noise = variant if variant in NOISE_PROFILES else "realistic"
         lines += [f"**{mode}** ({'magnetometer fused' if mag else 'no magnetometer'}, calibration poses {','.join(poses)}, "
                   f"noise {noise}):", "", header, "|---|---:|---:|---:|---:|---:|---:|---:|"]
+        mode_numbers: dict[str, object] = {"magnetometer": mag, "calibration_poses": list(poses), "noise": noise, "takes": {}}
+        numbers["modes"][mode] = mode_numbers  # type: ignore[index]
         by_seed = []
         for label, take in all_takes.items():
             ref = evaluate(take, 0, magnetometer=mag, noise="none", poses=poses)["hip"]
@@ -341,6 +371,8 @@ def main() -> None:
             costs[mode] = float(np.median([r["cost"] for r in rows]))
             per_bone[f"{label}, {mode}"] = np.mean([r["per_bone"] for r in rows], axis=0)
             lines.append(_row(label, rows))
+            mode_numbers["takes"][label] = {**_take_results(rows), "solver_us_per_packet_median": costs[mode],  # type: ignore[index]
+                                            "orientation_mean_deg_by_segment": dict(zip(CALC_BONES_21, per_bone[f"{label}, {mode}"], strict=True))}
             print(lines[-1], flush=True)
             by_seed.append(_drift_by_seed(label, [float(r["drift"]) for r in rows]))  # type: ignore[arg-type]
         lines += ["", f"Hip drift vs truth by seed, {mode} (cm/min, seeds 0-{args.seeds - 1}):", ""] + by_seed + [""]
@@ -356,6 +388,9 @@ def main() -> None:
                     rows = [e2e(all_takes[label], s, transport, mag) for s in range(args.e2e)]
                     extra = f" {sum(r['published'] for r in rows)} / {sum(r['expected'] for r in rows)} |"  # type: ignore[misc]
                     lines.append(_row(f"{label}, {transport}, {'9d' if mag else '6d'}", rows, extra))
+                    numbers.setdefault("end_to_end", []).append(  # type: ignore[union-attr]
+                        {"take": label, "transport": transport, "mode": "9d" if mag else "6d", **_take_results(rows),
+                         "frames_published": sum(r["published"] for r in rows), "frames_expected": sum(r["expected"] for r in rows)})  # type: ignore[misc]
                     print(lines[-1], flush=True)
     lines += ["", "Mean orientation error per segment (deg, mean over seeds):", "",
               "| take | " + " | ".join(CALC_BONES_21) + " |", "|---|" + "---:|" * len(CALC_BONES_21)]
@@ -367,6 +402,8 @@ def main() -> None:
                   f"(`pub_ns - stamp_ns`, solver + pipeline + encoding) p50 {np.median(pub):.0f} us, p99 {np.percentile(pub, 99):.0f} us; "
                   f"-> received by a pyzmq subscriber p50 {np.median(recv):.0f} us, p99 {np.percentile(recv, 99):.0f} us."]
         print(lines[-1])
+        numbers["latency"] = {"calc_messages": pub.size, "published_p50_us": np.median(pub), "published_p99_us": np.percentile(pub, 99),
+                              "received_p50_us": np.median(recv), "received_p99_us": np.percentile(recv, 99)}
     if args.plot is not None:
         args.plot.mkdir(parents=True, exist_ok=True)
         demo = first[next(iter(first))]
@@ -398,9 +435,9 @@ def main() -> None:
                   f"![truth]({_doc_link(args.plot / 'solver_demo_truth.png')})"]
     text = "\n".join(lines) + "\n"
     print(text)
-    if args.append is not None:
-        with open(args.append, "a", encoding="utf-8") as fh:
-            fh.write("\n" + text)
+    if args.json is not None:
+        write_results(args.json, numbers, DETERMINISTIC_NOTE + " End to end: the real CLI processes; every frame published "
+                      "(frames_published = frames_expected) gives the in-process numbers.", vqf=version("vqf"))
 
 
 if __name__ == "__main__":
