@@ -310,7 +310,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--latency", action="store_true")
-    ap.add_argument("--plot", type=Path, help="folder for the plots (axisbridge plot + matplotlib)")
+    ap.add_argument("--plot", type=Path, help="folder for the plots (axisbridge plot + matplotlib); replaces the plots there")
     add_json_option(ap)
     ap.add_argument("--modes", default="9d,6d", help="comma separated: 9d (magnetometer, poses T,A,S,L,Q), 6d, 9d-tasl / 6d-tasl "
                     "(T,A,S,L: no quarter turn), 9d-tas / 6d-tas (the vendor's T,A,S only), 9d-tpose / 6d-tpose (T-pose only; 6d-tpose is the previous solver), "
@@ -404,6 +404,9 @@ def main() -> None:
         print(lines[-1])
         numbers["latency"] = {"calc_messages": pub.size, "published_p50_us": np.median(pub), "published_p99_us": np.percentile(pub, 99),
                               "received_p50_us": np.median(recv), "received_p99_us": np.percentile(recv, 99)}
+    if args.json is not None:  # before the plots, so that a failed plot loses no results
+        write_results(args.json, numbers, DETERMINISTIC_NOTE + " End to end: the real CLI processes, deterministic too when "
+                      "every frame is published (frames_published = frames_expected).", vqf=version("vqf"))
     if args.plot is not None:
         args.plot.mkdir(parents=True, exist_ok=True)
         demo = first[next(iter(first))]
@@ -412,7 +415,7 @@ def main() -> None:
             write_bvh(demo[kind], path)  # type: ignore[index]
             out = args.plot / f"solver_demo_{kind}.png"
             subprocess.run([sys.executable, "-m", "axisbridge", "plot", str(path), "--bones", "LeftLeg,LeftArm,Hips",
-                            "--quantity", "rotation", "--out", str(out)], check=True)
+                            "--quantity", "rotation", "--out", str(out), "--overwrite"], check=True)
         import matplotlib
 
         matplotlib.use("Agg")
@@ -435,9 +438,6 @@ def main() -> None:
                   f"![truth]({_doc_link(args.plot / 'solver_demo_truth.png')})"]
     text = "\n".join(lines) + "\n"
     print(text)
-    if args.json is not None:
-        write_results(args.json, numbers, DETERMINISTIC_NOTE + " End to end: the real CLI processes; every frame published "
-                      "(frames_published = frames_expected) gives the in-process numbers.", vqf=version("vqf"))
 
 
 if __name__ == "__main__":
