@@ -18,7 +18,7 @@ import numpy as np
 from _results import TIMING_NOTE, add_json_option, write_results  # benchmarks/_results.py
 from _timing import best_of  # benchmarks/_timing.py
 
-from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.model.presets import axis_neuron_skeleton
 from axisbridge.protocols import axis_neuron as an
 from axisbridge.take import Take
 from axisbridge_plugins.sources.axis import AxisTcpSource

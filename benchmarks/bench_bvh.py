@@ -39,8 +39,8 @@ from _results import TIMING_NOTE, add_json_option, write_results  # benchmarks/_
 
 from axisbridge.formats.bvh import read_bvh, write_bvh
 from axisbridge.kinematics.fk import world_positions
-from axisbridge.presets import axis_neuron_skeleton
-from axisbridge.skeleton import Skeleton
+from axisbridge.model.presets import axis_neuron_skeleton
+from axisbridge.model.skeleton import Skeleton
 from axisbridge.take import Take
 
 

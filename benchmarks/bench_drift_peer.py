@@ -41,7 +41,7 @@ from bench_solver import takes
 from axisbridge.kinematics.fk import forward_kinematics
 from axisbridge.kinematics.rotations import quat_rotate
 from axisbridge.kinematics.sensor import virtual_imu
-from axisbridge.presets import SENSORED_BONES
+from axisbridge.model.presets import SENSORED_BONES
 from axisbridge.protocols.sensor_packet import SEGMENT_MODULES, SensorPacket
 from axisbridge.solver.accuracy import hip_drift
 from axisbridge.solver.body import BodySolver

@@ -31,13 +31,15 @@ from _timing import free_port
 
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
-from axisbridge.hub.frame import Frame
+from axisbridge.model.frame import Frame
 from axisbridge.hub.hub import Hub
-from axisbridge.hub.pacing import aligned_start
+from axisbridge.plugin.pacing import aligned_start
 from axisbridge.hub.pipeline import Pipeline
-from axisbridge.hub.plugin import Source, SourceState
-from axisbridge.hub.registry import sink_from_uri
-from axisbridge.take import CalcData, Take
+from axisbridge.model.states import SourceState
+from axisbridge.plugin import Source
+from axisbridge.plugin.registry import sink_from_uri
+from axisbridge.model.calc import CalcData
+from axisbridge.take import Take
 
 
 class TakeSource(Source):

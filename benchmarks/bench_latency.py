@@ -37,7 +37,7 @@ def _cpu() -> float:
 
 def _restamped(source: object) -> object:
     """A recording replays its recorded ``stamp_ns``; re-stamp on emission, as a live source would."""
-    from axisbridge.hub.plugin import Source
+    from axisbridge.plugin import Source
 
     class Restamped(Source):
         def __init__(self) -> None:
@@ -158,7 +158,7 @@ def run_floor(n_actors: int, n_subs: int, warmup: float, duration: float) -> dic
 
     from axisbridge.data import demo_path
     from axisbridge.formats.bvh import read_bvh
-    from axisbridge.hub.frame import Frame
+    from axisbridge.model.frame import Frame
     from axisbridge.protocols.payload import encode_bvh, encode_calc, finish
 
     take = read_bvh(demo_path())

@@ -28,7 +28,7 @@ from _results import TIMING_NOTE, add_json_option, write_results  # benchmarks/_
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.streaming import LiveCalc
-from axisbridge.presets import calc_bones_for
+from axisbridge.model.presets import calc_bones_for
 
 
 def _count_calls(fn) -> tuple[int, int]:

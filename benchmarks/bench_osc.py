@@ -23,7 +23,7 @@ from _results import TIMING_NOTE, add_json_option, write_results  # benchmarks/_
 from pythonosc.osc_bundle_builder import IMMEDIATELY, OscBundleBuilder
 from pythonosc.osc_message_builder import OscMessageBuilder
 
-from axisbridge.presets import axis_neuron_skeleton
+from axisbridge.model.presets import axis_neuron_skeleton
 from axisbridge.protocols.osc import pack_elements
 from axisbridge.protocols.vmc import VmcEncoder, VmcMapping
 from axisbridge_plugins.sinks.osc import NativeEncoder

@@ -15,7 +15,7 @@ from _timing import best_of  # benchmarks/_timing.py
 
 from axisbridge.protocols.cobs import cobs_decode, cobs_encode
 from axisbridge.protocols.crc import crc32c, crc32c_bytewise
-from axisbridge.protocols.hub_frame import HubFrameDecoder, encode_hub_frame
+from axisbridge.protocols.suit_frame import SuitFrameDecoder, encode_suit_frame
 from axisbridge.protocols.sensor_packet import MODULE_SEGMENTS, PacketDecoder, SensorPacket, SensorRecord, encode_packet, encode_payload
 
 
@@ -68,9 +68,9 @@ def main() -> None:
         rows.append((f"PacketDecoder.feed, {label}, 4 kB chunks", f"{t * 1e6:.1f} us/packet ({1 / t:,.0f} packets/s; 120 Hz = {120 * t * 100:.2f} % of a core)"))
         numbers.append({"operation": rows[-1][0], "us_per_packet": t * 1e6, "packets_per_s": 1 / t, "pct_of_a_core_at_120_hz": 120 * t * 100})
 
-    hub = b"".join(encode_hub_frame(0x09, k & 0xFF, 0x01, 0xC0, bytes(31)) for k in range(2000))
-    t = best_of(lambda: HubFrameDecoder().feed(hub, final=True), 1, repeat=5) / 2000
-    rows.append(("HubFrameDecoder, 0x09 IMU frames", f"{t * 1e6:.1f} us/frame ({1 / t:,.0f} frames/s)"))
+    hub = b"".join(encode_suit_frame(0x09, k & 0xFF, 0x01, 0xC0, bytes(31)) for k in range(2000))
+    t = best_of(lambda: SuitFrameDecoder().feed(hub, final=True), 1, repeat=5) / 2000
+    rows.append(("SuitFrameDecoder, 0x09 IMU frames", f"{t * 1e6:.1f} us/frame ({1 / t:,.0f} frames/s)"))
     numbers.append({"operation": rows[-1][0], "us_per_frame": t * 1e6, "frames_per_s": 1 / t})
 
     width = max(len(r[0]) for r in rows)

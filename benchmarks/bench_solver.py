@@ -11,7 +11,7 @@ horizontally, the lowest point on the floor every frame) and with the hip
 path only scaled (``retarget_to_axis``, as the bundled demo was built until
 2026-12-16: its planted points slide), and the
 other two real takes of ../shared/data retargeted onto the Axis skeleton with
-axisbridge.kinematics.retarget (neither is a walk: mixamo_zyx is a short
+axisbridge.retarget (neither is a walk: mixamo_zyx is a short
 in-place motion at 30 Hz, mocapbank_zxy a bending / crouching motion at 30 Hz;
 both are resampled to 120 Hz by the simulator), and mixamo_zyx once more,
 resampled to 120 Hz first and retargeted with its planted point still in 3D
@@ -60,8 +60,8 @@ from _timing import free_port
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh, write_bvh
 from axisbridge.kinematics.fk import forward_kinematics, motion_from_pose
-from axisbridge.kinematics.retarget import retarget_to_axis
-from axisbridge.presets import CALC_BONES_21
+from axisbridge.retarget import retarget_to_axis
+from axisbridge.model.presets import CALC_BONES_21
 from axisbridge.solver.accuracy import hip_drift, pose_errors
 from axisbridge.solver.body import BodySolver
 from axisbridge.take import Take

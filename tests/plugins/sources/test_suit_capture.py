@@ -210,14 +210,6 @@ def test_usb_uri_errors_name_the_scheme_given() -> None:
         source_from_uri("suit+usb:1234")
 
 
-def test_former_import_path_names_the_same_objects() -> None:
-    from axisbridge.protocols import hub_frame, suit_frame
-
-    assert hub_frame.HubFrame is suit_frame.SuitFrame
-    assert hub_frame.HubFrameDecoder is suit_frame.SuitFrameDecoder
-    assert hub_frame.encode_hub_frame is suit_frame.encode_suit_frame
-
-
 async def test_unwritable_capture_file_is_a_config_error(tmp_path: Path) -> None:
     src = SuitUdpCaptureSource("127.0.0.1", 0, out=str(tmp_path / "no" / "such" / "dir" / "x.mcap"))
     with pytest.raises(ConfigError, match="cannot write"):
