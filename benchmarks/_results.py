@@ -23,18 +23,23 @@ import numpy as np
 LOAD_AT_START = os.getloadavg()[0]
 """The machine's 1-minute load average when the benchmark imported this module (at its start)."""
 
-TIMING_NOTE = ("Wall-clock timings on a 2-core machine shared with other jobs: absolute numbers vary with load, by up to "
-               "about 40 % between runs; ratios against a peer or floor measured in the same run vary less.")
-DETERMINISTIC_NOTE = ("Accuracy numbers (deg, cm, cm/min) are deterministic for the given seeds, modes and takes: a rerun "
-                      "with the same code and packages gives the same digits. Costs and latencies are wall-clock timings "
-                      "on a 2-core machine shared with other jobs and vary with load.")
+TIMING_NOTE = (
+    "Wall-clock timings on a 2-core machine shared with other jobs: absolute numbers vary with load, by up to "
+    "about 40 % between runs; ratios against a peer or floor measured in the same run vary less."
+)
+DETERMINISTIC_NOTE = (
+    "Accuracy numbers (deg, cm, cm/min) are deterministic for the given seeds, modes and takes: a rerun "
+    "with the same code and packages gives the same digits. Costs and latencies are wall-clock timings "
+    "on a 2-core machine shared with other jobs and vary with load."
+)
 
 
 def add_json_option(parser: argparse.ArgumentParser) -> None:
     """The ``--json PATH`` option every benchmark takes (default off)."""
     default = f"benchmarks/results/{Path(sys.argv[0]).stem}.json"
-    parser.add_argument("--json", type=Path, metavar="PATH",
-                        help=f"also write the results as JSON to PATH, replacing it (the committed results: {default})")
+    parser.add_argument(
+        "--json", type=Path, metavar="PATH", help=f"also write the results as JSON to PATH, replacing it (the committed results: {default})"
+    )
 
 
 def command() -> str:

@@ -88,7 +88,7 @@ def main() -> None:
 
     n = 2000
     stream = b"".join(an.encode_bvh_binary(bvh, i % 4, f"A{i % 4}", i) for i in range(n))
-    chunks = [stream[j:j + 65536] for j in range(0, len(stream), 65536)]
+    chunks = [stream[j : j + 65536] for j in range(0, len(stream), 65536)]
 
     def feed_all() -> None:
         dec = an.StreamDecoder()
@@ -98,7 +98,7 @@ def main() -> None:
     t = best_of(feed_all, 1, 5)
     rows.append((f"StreamDecoder, {n} BVH packets in 64 KiB reads", f"{t / n * 1e6:.1f} us/packet ({len(stream) / t / 1e6:.0f} MB/s)"))
     numbers.append({"operation": rows[-1][0], "us_per_packet": t / n * 1e6, "mb_per_s": len(stream) / t / 1e6})
-    one = [pk_bvh[j:j + 1] for j in range(len(pk_bvh))]
+    one = [pk_bvh[j : j + 1] for j in range(len(pk_bvh))]
 
     def feed_bytes() -> None:
         dec = an.StreamDecoder()

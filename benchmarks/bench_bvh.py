@@ -220,10 +220,14 @@ def main() -> int:
         print("\n".join(lines))
 
         # growth with frames and joints
-        grow = ["", "Growth (axisbridge `read_bvh` + `world_positions`, and pybvh, best of "
-                f"{args.repeat}; joints ~20 and 120 are random trees, 59 is the Axis template):", "",
-                "| joints (depth) | frames | axisbridge ms | axisbridge frames/s | pybvh ms | ratio | read_bvh peak / motion |",
-                "|---|---:|---:|---:|---:|---:|---:|"]
+        grow = [
+            "",
+            "Growth (axisbridge `read_bvh` + `world_positions`, and pybvh, best of "
+            f"{args.repeat}; joints ~20 and 120 are random trees, 59 is the Axis template):",
+            "",
+            "| joints (depth) | frames | axisbridge ms | axisbridge frames/s | pybvh ms | ratio | read_bvh peak / motion |",
+            "|---|---:|---:|---:|---:|---:|---:|",
+        ]
         print("\n".join(grow))
         cases = [(axis, n) for n in (1000, 10000, 50000)] + [(random_tree(20), 10000), (random_tree(120), 10000)]
         growth: list[dict[str, float]] = []
@@ -236,33 +240,58 @@ def main() -> int:
             read_bvh(p)
             pk = tracemalloc.get_traced_memory()[1]
             tracemalloc.stop()
-            row = (f"| {sk.n_joints} ({depth(sk)}) | {n:,} | {t_a * 1e3:.0f} | {n / t_a:,.0f} | {t_b * 1e3:.0f} | "
-                   f"{t_b / t_a:.1f}x | {pk / tk.motion.nbytes:.2f}x |")
+            row = (
+                f"| {sk.n_joints} ({depth(sk)}) | {n:,} | {t_a * 1e3:.0f} | {n / t_a:,.0f} | {t_b * 1e3:.0f} | "
+                f"{t_b / t_a:.1f}x | {pk / tk.motion.nbytes:.2f}x |"
+            )
             print(row)
-            growth.append({"joints": sk.n_joints, "depth": depth(sk), "frames": n, "axisbridge_ms": t_a * 1e3,
-                           "axisbridge_frames_per_s": n / t_a, "pybvh_ms": t_b * 1e3, "pybvh_over_axisbridge": t_b / t_a,
-                           "read_bvh_peak_over_motion": pk / tk.motion.nbytes})
+            growth.append(
+                {
+                    "joints": sk.n_joints,
+                    "depth": depth(sk),
+                    "frames": n,
+                    "axisbridge_ms": t_a * 1e3,
+                    "axisbridge_frames_per_s": n / t_a,
+                    "pybvh_ms": t_b * 1e3,
+                    "pybvh_over_axisbridge": t_b / t_a,
+                    "read_bvh_peak_over_motion": pk / tk.motion.nbytes,
+                }
+            )
             p.unlink()
 
         results = {
             "take": {"joints": axis.n_joints, "channels": axis.n_channels, "frames": args.frames, "file_mb": size_mb},
-            "load_and_world_positions_frames_per_s": {"axisbridge": fps(t_ours), "pybvh": fps(t_pybvh),
-                                                      "bvhio": fps(t_bvhio, args.bvhio_frames)},
+            "load_and_world_positions_frames_per_s": {
+                "axisbridge": fps(t_ours),
+                "pybvh": fps(t_pybvh),
+                "bvhio": fps(t_bvhio, args.bvhio_frames),
+            },
             "load_and_world_positions_and_rotations_frames_per_s": {"axisbridge": fps(t_ours_world)},
             "bvhio_frames": args.bvhio_frames,
             "pybvh_over_axisbridge": t_pybvh / t_ours,
             "pybvh_positions_over_axisbridge_positions_and_rotations": t_pybvh / t_ours_world,
             "bvhio_over_axisbridge": fps(t_ours) / fps(t_bvhio, args.bvhio_frames),
             "load_only_frames_per_s": {"axisbridge": fps(t_load), "pybvh": fps(t_pybvh_load)},
-            "split_ms": {"axisbridge_load": t_load * 1e3, "axisbridge_fk": (t_ours - t_load) * 1e3,
-                         "pybvh_load": t_pybvh_load * 1e3, "pybvh_fk": (t_pybvh - t_pybvh_load) * 1e3},
-            "read_bvh_peak_mb": peak / 1e6, "motion_mb": take.motion.nbytes / 1e6, "read_bvh_peak_over_motion": ratio_mem,
+            "split_ms": {
+                "axisbridge_load": t_load * 1e3,
+                "axisbridge_fk": (t_ours - t_load) * 1e3,
+                "pybvh_load": t_pybvh_load * 1e3,
+                "pybvh_fk": (t_pybvh - t_pybvh_load) * 1e3,
+            },
+            "read_bvh_peak_mb": peak / 1e6,
+            "motion_mb": take.motion.nbytes / 1e6,
+            "read_bvh_peak_over_motion": ratio_mem,
             "growth": growth,
         }
 
     if args.json is not None:
-        write_results(args.json, results, f"{TIMING_NOTE} Best of {args.repeat} runs per case; bvhio once.",
-                      pybvh=version("pybvh"), bvhio=version("bvhio"))
+        write_results(
+            args.json,
+            results,
+            f"{TIMING_NOTE} Best of {args.repeat} runs per case; bvhio once.",
+            pybvh=version("pybvh"),
+            bvhio=version("bvhio"),
+        )
     return 0
 
 

@@ -110,8 +110,17 @@ def main() -> None:
                 rows[f"{label} ({100 * mask.mean():.0f} %)"] = charge(steps[mask], pins[mask], seconds)
         for label, r in rows.items():
             print(f"| {name} | {seconds:.1f} | {hip_path:.0f} | {label} | {r['slide']:.1f} | {r['end']:.1f} | {r['per_min']:.1f} |")
-            numbers.append({"take": name, "seconds": seconds, "hip_path_cm": hip_path, "pins": label,
-                            "charged_points_path_cm": r["slide"], "end_error_cm": r["end"], "end_error_cm_per_min": r["per_min"]})
+            numbers.append(
+                {
+                    "take": name,
+                    "seconds": seconds,
+                    "hip_path_cm": hip_path,
+                    "pins": label,
+                    "charged_points_path_cm": r["slide"],
+                    "end_error_cm": r["end"],
+                    "end_error_cm_per_min": r["per_min"],
+                }
+            )
     if args.json is not None:
         write_results(args.json, {"rules": numbers}, DETERMINISTIC_NOTE)
 

@@ -61,9 +61,17 @@ def peer_foot_path(gyro_rad_s: np.ndarray, accel_g: np.ndarray, mag_ut: np.ndarr
     """
     n = gyro_rad_s.shape[0]
     ahrs = imufusion.Ahrs()
-    ahrs.set_settings(imufusion.AhrsSettings(sample_rate=rate_hz, convention=imufusion.CONVENTION_NWU, gain=0.5,
-                                             gyroscope_range=2000.0, acceleration_rejection=10.0,
-                                             magnetic_rejection=0.0 if mag_ut is None else 10.0, rejection_timeout=5.0))
+    ahrs.set_settings(
+        imufusion.AhrsSettings(
+            sample_rate=rate_hz,
+            convention=imufusion.CONVENTION_NWU,
+            gain=0.5,
+            gyroscope_range=2000.0,
+            acceleration_rejection=10.0,
+            magnetic_rejection=0.0 if mag_ut is None else 10.0,
+            rejection_timeout=5.0,
+        )
+    )
     bias = imufusion.Bias()
     bias.set_settings(imufusion.BiasSettings(sample_rate=rate_hz))
     gyro_deg_s = np.degrees(gyro_rad_s)
@@ -89,7 +97,7 @@ def peer_foot_path(gyro_rad_s: np.ndarray, accel_g: np.ndarray, mag_ut: np.ndarr
     edges = np.diff(moving.astype(np.int8), prepend=0, append=0)
     for start, stop in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1, strict=True):
         ramp = np.linspace(0.0, 1.0, stop - start + 1)[:, None]
-        velocity[start:stop + 1] -= velocity[start] + ramp * (velocity[stop] - velocity[start])
+        velocity[start : stop + 1] -= velocity[start] + ramp * (velocity[stop] - velocity[start])
     return np.cumsum(velocity, axis=0) * dt * 100.0, moving
 
 
@@ -128,9 +136,9 @@ def instep_accel(sim: SensorSimulation, accel_g: np.ndarray, foot: str, pos: np.
     toe_tip = sk.end_sites[foot]  # the Axis skeleton's foot ends in an End Site at the toes
     point = pos[:, j] + quat_rotate(quat[:, j], 0.5 * toe_tip)
     k = SENSORED_BONES.index(foot)
-    mounting = sim.mounting[k:k + 1]
-    at_instep, _ = virtual_imu(point[:, None], quat[:, j:j + 1], sim.frame_time, mounting)
-    at_ankle, _ = virtual_imu(pos[:, j:j + 1], quat[:, j:j + 1], sim.frame_time, mounting)
+    mounting = sim.mounting[k : k + 1]
+    at_instep, _ = virtual_imu(point[:, None], quat[:, j : j + 1], sim.frame_time, mounting)
+    at_ankle, _ = virtual_imu(pos[:, j : j + 1], quat[:, j : j + 1], sim.frame_time, mounting)
     return accel_g + (at_instep - at_ankle)[:, 0]
 
 
@@ -152,8 +160,10 @@ def evaluate(take: Take, seed: int, magnetometer: bool, noise: str = "realistic"
     solved = np.stack([positions[i] for i in frames])
     truth_pos, truth_quat = forward_kinematics(sk, sim.truth.motion)
     truth = truth_pos[frames]
-    out = {"hip": hip_drift(solved[:, 0], truth[:, 0], seconds),
-           "hip aligned": hip_drift(align_heading(solved[:, 0], truth[:, 0], window), truth[:, 0], seconds)}
+    out = {
+        "hip": hip_drift(solved[:, 0], truth[:, 0], seconds),
+        "hip aligned": hip_drift(align_heading(solved[:, 0], truth[:, 0], window), truth[:, 0], seconds),
+    }
     ours, ours_aligned = [], []
     peer: dict[str, list[float]] = {"ankle": [], "instep": []}
     still: dict[str, list[float]] = {"ankle": [], "instep": []}
@@ -168,9 +178,15 @@ def evaluate(take: Take, seed: int, magnetometer: bool, noise: str = "realistic"
             peer[place].append(hip_drift(align_heading(path, truth[:, j], window), truth[:, j], seconds))
         ours.append(hip_drift(solved[:, j], truth[:, j], seconds))
         ours_aligned.append(hip_drift(align_heading(solved[:, j], truth[:, j], window), truth[:, j], seconds))
-    out.update({"feet": float(np.mean(ours)), "feet aligned": float(np.mean(ours_aligned)),
-                **{f"peer {place}": float(np.mean(v)) for place, v in peer.items()},
-                **{f"peer {place} still %": float(np.mean(v)) for place, v in still.items()}, "path m": float(np.linalg.norm(np.diff(truth[:, 0, [0, 2]], axis=0), axis=1).sum() / 100)})
+    out.update(
+        {
+            "feet": float(np.mean(ours)),
+            "feet aligned": float(np.mean(ours_aligned)),
+            **{f"peer {place}": float(np.mean(v)) for place, v in peer.items()},
+            **{f"peer {place} still %": float(np.mean(v)) for place, v in still.items()},
+            "path m": float(np.linalg.norm(np.diff(truth[:, 0, [0, 2]], axis=0), axis=1).sum() / 100),
+        }
+    )
     return out
 
 
@@ -184,11 +200,15 @@ def main() -> None:
     args = ap.parse_args()
     numbers: list[dict[str, object]] = []
     chosen = {k: v for k, v in takes().items() if any(w in k for w in _words(args.takes))}
-    print(f"`python benchmarks/bench_drift_peer.py --seeds {args.seeds} --modes {args.modes} --takes {args.takes} --noise {args.noise}` on "
-          f"{platform.machine()} / Python {platform.python_version()}, imufusion {imufusion_version()}, {datetime.date.today()}. "
-          "Drift in cm/min, mean over seeds (worst seed; noise none: seed 0 only); ratio = solver's feet aligned / the peer's on the instep.\n")
-    print("| take | mode | noise | path (m) | solver hip | solver hip aligned | solver feet | solver feet aligned | "
-          "peer, module at the ankle | its still frames (%) | peer, module on the instep | its still frames (%) | ratio |")
+    print(
+        f"`python benchmarks/bench_drift_peer.py --seeds {args.seeds} --modes {args.modes} --takes {args.takes} --noise {args.noise}` on "
+        f"{platform.machine()} / Python {platform.python_version()}, imufusion {imufusion_version()}, {datetime.date.today()}. "
+        "Drift in cm/min, mean over seeds (worst seed; noise none: seed 0 only); ratio = solver's feet aligned / the peer's on the instep.\n"
+    )
+    print(
+        "| take | mode | noise | path (m) | solver hip | solver hip aligned | solver feet | solver feet aligned | "
+        "peer, module at the ankle | its still frames (%) | peer, module on the instep | its still frames (%) | ratio |"
+    )
     print("|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for mode, noise, (label, take) in itertools.product(_words(args.modes), _words(args.noise), chosen.items()):
         seeds = range(args.seeds) if noise != "none" else range(1)
@@ -199,23 +219,38 @@ def main() -> None:
             return f"{np.mean(v):.1f} ({max(v):.1f})"
 
         ratio = np.mean([r["feet aligned"] for r in rows]) / np.mean([r["peer instep"] for r in rows])
-        print(f"| {label} | {mode} | {noise} | {rows[0]['path m']:.0f} | {cell('hip')} | {cell('hip aligned')} | {cell('feet')} | "
-              f"{cell('feet aligned')} | {cell('peer ankle')} | {cell('peer ankle still %')} | {cell('peer instep')} | "
-              f"{cell('peer instep still %')} | {ratio:.2f} |", flush=True)
-        numbers.append({"take": label, "mode": mode, "noise": noise, "path_m": rows[0]["path m"],
-                        "mean": _units({k: float(np.mean([r[k] for r in rows])) for k in rows[0]}),
-                        "worst": _units({k: max(r[k] for r in rows) for k in rows[0]}),
-                        "solver_feet_aligned_over_peer_instep": ratio,
-                        "by_seed": [{"seed": s, **_units(r)} for s, r in zip(seeds, rows, strict=True)]})
+        print(
+            f"| {label} | {mode} | {noise} | {rows[0]['path m']:.0f} | {cell('hip')} | {cell('hip aligned')} | {cell('feet')} | "
+            f"{cell('feet aligned')} | {cell('peer ankle')} | {cell('peer ankle still %')} | {cell('peer instep')} | "
+            f"{cell('peer instep still %')} | {ratio:.2f} |",
+            flush=True,
+        )
+        numbers.append(
+            {
+                "take": label,
+                "mode": mode,
+                "noise": noise,
+                "path_m": rows[0]["path m"],
+                "mean": _units({k: float(np.mean([r[k] for r in rows])) for k in rows[0]}),
+                "worst": _units({k: max(r[k] for r in rows) for k in rows[0]}),
+                "solver_feet_aligned_over_peer_instep": ratio,
+                "by_seed": [{"seed": s, **_units(r)} for s, r in zip(seeds, rows, strict=True)],
+            }
+        )
     if args.json is not None:
-        write_results(args.json, {"align_seconds": ALIGN_SECONDS, "cases": numbers}, DETERMINISTIC_NOTE,
-                      imufusion=imufusion_version())
+        write_results(args.json, {"align_seconds": ALIGN_SECONDS, "cases": numbers}, DETERMINISTIC_NOTE, imufusion=imufusion_version())
 
 
-_UNITS = {"hip": "solver_hip_cm_per_min", "hip aligned": "solver_hip_aligned_cm_per_min", "feet": "solver_feet_cm_per_min",
-          "feet aligned": "solver_feet_aligned_cm_per_min", "peer ankle": "peer_ankle_cm_per_min",
-          "peer instep": "peer_instep_cm_per_min", "peer ankle still %": "peer_ankle_still_frames_pct",
-          "peer instep still %": "peer_instep_still_frames_pct"}
+_UNITS = {
+    "hip": "solver_hip_cm_per_min",
+    "hip aligned": "solver_hip_aligned_cm_per_min",
+    "feet": "solver_feet_cm_per_min",
+    "feet aligned": "solver_feet_aligned_cm_per_min",
+    "peer ankle": "peer_ankle_cm_per_min",
+    "peer instep": "peer_instep_cm_per_min",
+    "peer ankle still %": "peer_ankle_still_frames_pct",
+    "peer instep still %": "peer_instep_still_frames_pct",
+}
 """The JSON names of :func:`evaluate`'s numbers, each with its unit ("path m" is reported once per case)."""
 
 

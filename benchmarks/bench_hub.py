@@ -31,14 +31,14 @@ from _timing import free_port
 
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
-from axisbridge.model.frame import Frame
 from axisbridge.hub.hub import Hub
-from axisbridge.plugin.pacing import aligned_start
 from axisbridge.hub.pipeline import Pipeline
+from axisbridge.model.calc import CalcData
+from axisbridge.model.frame import Frame
 from axisbridge.model.states import SourceState
 from axisbridge.plugin import Source
+from axisbridge.plugin.pacing import aligned_start
 from axisbridge.plugin.registry import sink_from_uri
-from axisbridge.model.calc import CalcData
 from axisbridge.take import Take
 
 
@@ -61,8 +61,15 @@ class TakeSource(Source):
             if delay > 0:
                 await asyncio.sleep(delay)
             k = i % n
-            yield Frame(self.actor, self.take.skeleton, k, i * self.frame_time, time.time_ns(),
-                        self.take.motion[k], None if self.calc is None else self.calc.frame(k))
+            yield Frame(
+                self.actor,
+                self.take.skeleton,
+                k,
+                i * self.frame_time,
+                time.time_ns(),
+                self.take.motion[k],
+                None if self.calc is None else self.calc.frame(k),
+            )
             i += 1
 
 
@@ -102,8 +109,13 @@ async def _measured_window(seconds: float, frames_sent: Callable[[], int]) -> tu
 
 def _result(cpu: float, wall: float, frames: int, received: int, dropped: int) -> dict[str, float]:
     """One table row: CPU % of one core, frames/s, CPU us per frame, messages the subscriber got, frames dropped."""
-    return {"cpu_pct": 100 * cpu / wall, "fps": frames / wall, "us_per_frame": 1e6 * cpu / max(frames, 1), "received": received,
-            "dropped": dropped}
+    return {
+        "cpu_pct": 100 * cpu / wall,
+        "fps": frames / wall,
+        "us_per_frame": 1e6 * cpu / max(frames, 1),
+        "received": received,
+        "dropped": dropped,
+    }
 
 
 async def measure(take: Take, actors: int, rate: float, with_calc: bool, seconds: float, body_only: bool = False) -> dict[str, float]:
@@ -134,8 +146,10 @@ async def measure_floor(take: Take, actors: int, rate: float, seconds: float) ->
 
     port = free_port()
     frame = Frame("actor0", take.skeleton, 0, 0.0, time.time_ns(), take.motion[0], take.to_calc().frame(0))
-    payloads = [(b"bvh/actor0", payload.finish(payload.encode_bvh(frame, 0), 0)),
-                (b"calc/actor0", payload.finish(payload.encode_calc(frame, 0), 0))]
+    payloads = [
+        (b"bvh/actor0", payload.finish(payload.encode_bvh(frame, 0), 0)),
+        (b"calc/actor0", payload.finish(payload.encode_calc(frame, 0), 0)),
+    ]
     ctx = zmq.Context()
     pub = ctx.socket(zmq.PUB)
     pub.setsockopt(zmq.LINGER, 0)
@@ -190,38 +204,53 @@ def main() -> None:
     take = read_bvh(demo_path())
     rows = []
     r = floor = asyncio.run(measure_floor(take, args.actors, args.rate, args.seconds))
-    rows.append(f"| floor: bare asyncio + pyzmq, no hub (pre-encoded payloads) | {r['fps']:.0f} | {r['cpu_pct']:.1f} % | {r['us_per_frame']:.0f} | {r['received']} | {r['dropped']} |")
+    rows.append(
+        f"| floor: bare asyncio + pyzmq, no hub (pre-encoded payloads) | {r['fps']:.0f} | {r['cpu_pct']:.1f} % | {r['us_per_frame']:.0f} | {r['received']} | {r['dropped']} |"
+    )
     numbers = [{"case": "floor", "frames_carry": "pre-encoded payloads, no hub", **_units(r)}]
-    cases = (("values+calc (hub path: encode once, fan out, ZeroMQ)", True, False), ("values only (+ pipeline LiveCalc per frame)", False, False),
-             ("values only, `calc_bones = \"body\"` (LiveCalc of the 21 body segments)", False, True))
+    cases = (
+        ("values+calc (hub path: encode once, fan out, ZeroMQ)", True, False),
+        ("values only (+ pipeline LiveCalc per frame)", False, False),
+        ('values only, `calc_bones = "body"` (LiveCalc of the 21 body segments)', False, True),
+    )
     for label, with_calc, body_only in cases:
         r = asyncio.run(measure(take, args.actors, args.rate, with_calc, args.seconds, body_only))
         rows.append(f"| {label} | {r['fps']:.0f} | {r['cpu_pct']:.1f} % | {r['us_per_frame']:.0f} | {r['received']} | {r['dropped']} |")
         numbers.append({"case": "hub", "frames_carry": label, **_units(r), "cpu_over_floor": r["cpu_pct"] / floor["cpu_pct"]})
-    text = "\n".join([
-        f"## Hub CPU, {args.actors} actors x {args.rate:.0f} Hz ({time.strftime('%Y-%m-%d')})",
-        "",
-        f"`python benchmarks/bench_hub.py` on {platform.machine()} {platform.python_implementation()} {platform.python_version()}, "
-        f"{mp.cpu_count()} cores; {args.seconds:.0f} s measured after 1 s warm-up; demo take (59 joints); one ZeroMQ PUB sink with one SUB "
-        "subscriber in another process (not counted). CPU = hub process user+sys time / wall time (one core = 100 %). Budget: < 10 %. "
-        "The floor row is the skeleton of any asyncio publisher of this rate (wake-ups on one grid, a queue, two ZeroMQ sends a "
-        "frame of payloads encoded once ahead), measured in the same run.",
-        "",
-        "| frames carry | frames/s | CPU (one core) | us CPU / frame | messages received | dropped |",
-        "|---|---|---|---|---|---|",
-        *rows,
-        "",
-    ])
+    text = "\n".join(
+        [
+            f"## Hub CPU, {args.actors} actors x {args.rate:.0f} Hz ({time.strftime('%Y-%m-%d')})",
+            "",
+            f"`python benchmarks/bench_hub.py` on {platform.machine()} {platform.python_implementation()} {platform.python_version()}, "
+            f"{mp.cpu_count()} cores; {args.seconds:.0f} s measured after 1 s warm-up; demo take (59 joints); one ZeroMQ PUB sink with one SUB "
+            "subscriber in another process (not counted). CPU = hub process user+sys time / wall time (one core = 100 %). Budget: < 10 %. "
+            "The floor row is the skeleton of any asyncio publisher of this rate (wake-ups on one grid, a queue, two ZeroMQ sends a "
+            "frame of payloads encoded once ahead), measured in the same run.",
+            "",
+            "| frames carry | frames/s | CPU (one core) | us CPU / frame | messages received | dropped |",
+            "|---|---|---|---|---|---|",
+            *rows,
+            "",
+        ]
+    )
     print(text)
     if args.json is not None:
-        write_results(args.json, {"actors": args.actors, "rate_hz": args.rate, "seconds": args.seconds, "cases": numbers},
-                      f"{TIMING_NOTE} CPU is the hub process's user + system time over {args.seconds:g} s after 1 s of warm-up.")
+        write_results(
+            args.json,
+            {"actors": args.actors, "rate_hz": args.rate, "seconds": args.seconds, "cases": numbers},
+            f"{TIMING_NOTE} CPU is the hub process's user + system time over {args.seconds:g} s after 1 s of warm-up.",
+        )
 
 
 def _units(r: dict[str, float]) -> dict[str, float]:
     """One row of :func:`_result` with each number's unit in its key."""
-    return {"frames_per_s": r["fps"], "cpu_pct_of_a_core": r["cpu_pct"], "cpu_us_per_frame": r["us_per_frame"],
-            "messages_received": r["received"], "frames_dropped": r["dropped"]}
+    return {
+        "frames_per_s": r["fps"],
+        "cpu_pct_of_a_core": r["cpu_pct"],
+        "cpu_us_per_frame": r["us_per_frame"],
+        "messages_received": r["received"],
+        "frames_dropped": r["dropped"],
+    }
 
 
 if __name__ == "__main__":

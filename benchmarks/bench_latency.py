@@ -193,9 +193,17 @@ def run_floor(n_actors: int, n_subs: int, warmup: float, duration: float) -> dic
     pub.close(0)
     ctx.term()
     ms = lat / 1e6
-    return {"source": "plain pyzmq, no hub", "actors": n_actors, "subs": n_subs, "samples": int(lat.size),
-            "p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)), "p999": float(np.percentile(ms, 99.9)),
-            "max": float(ms.max()), "fps": n_actors / take.frame_time}
+    return {
+        "source": "plain pyzmq, no hub",
+        "actors": n_actors,
+        "subs": n_subs,
+        "samples": int(lat.size),
+        "p50": float(np.percentile(ms, 50)),
+        "p99": float(np.percentile(ms, 99)),
+        "p999": float(np.percentile(ms, 99.9)),
+        "max": float(ms.max()),
+        "fps": n_actors / take.frame_time,
+    }
 
 
 def main() -> None:
@@ -231,7 +239,7 @@ def main() -> None:
         f"`python benchmarks/bench_latency.py` on {platform.machine()} / Python {platform.python_version()}, {time.strftime('%Y-%m-%d')}, "
         f"{args.duration:g} s per case after {args.warmup:g} s warm-up. Source frame produced (`stamp_ns`) -> decoded `calc/` payload "
         "in a subscriber process (every message decoded); hub = replay of the 59-joint demo take per actor at 120 Hz + causal calc + "
-        "encode once + ZeroMQ PUB on loopback, run as `axisbridge serve` runs it (`freeze_gc`). \"In hub\" = `pub_ns - stamp_ns` "
+        'encode once + ZeroMQ PUB on loopback, run as `axisbridge serve` runs it (`freeze_gc`). "In hub" = `pub_ns - stamp_ns` '
         "of the same messages (without transport and subscriber). Hub CPU = the hub process's user+system time.",
         "",
         "Source `mcap`: each actor replays a recording of the demo take whose frames already carry calc, so the hub's own path is "
@@ -246,8 +254,10 @@ def main() -> None:
     floor = {(r["actors"], r["subs"]): r for r in rows if "hub_p50" not in r}
     for r in rows:
         if "hub_p50" not in r:
-            lines.append(f"| {r['source']} | {r['actors']} | {r['subs']} | {r['fps']:.0f} | {r['p50']:.2f} | {r['p99']:.2f} | "
-                         f"{r['p999']:.2f} | {r['max']:.2f} | | | | | |")
+            lines.append(
+                f"| {r['source']} | {r['actors']} | {r['subs']} | {r['fps']:.0f} | {r['p50']:.2f} | {r['p99']:.2f} | "
+                f"{r['p999']:.2f} | {r['max']:.2f} | | | | | |"
+            )
             continue
         base = floor.get((r["actors"], r["subs"]))
         ratio = f" ({r['p99'] / base['p99']:.1f}x)" if base else ""
@@ -263,16 +273,30 @@ def main() -> None:
     text = "\n".join(lines) + "\n"
     print(text)
     if args.json is not None:
-        write_results(args.json, {"duration_s": args.duration, "warmup_s": args.warmup,
-                                  "cases": [_units(r, floor.get((r["actors"], r["subs"]))) for r in rows]},
-                      f"{TIMING_NOTE} Latency is stamp_ns (the source's frame) to the decoded calc/ payload in a "
-                      "subscriber process on the same machine and clock; in_hub is pub_ns - stamp_ns.")
+        write_results(
+            args.json,
+            {"duration_s": args.duration, "warmup_s": args.warmup, "cases": [_units(r, floor.get((r["actors"], r["subs"]))) for r in rows]},
+            f"{TIMING_NOTE} Latency is stamp_ns (the source's frame) to the decoded calc/ payload in a "
+            "subscriber process on the same machine and clock; in_hub is pub_ns - stamp_ns.",
+        )
 
 
-_UNITS = {"source": "source", "actors": "actors", "subs": "subscribers", "samples": "samples", "p50": "p50_ms", "p99": "p99_ms",
-          "p999": "p99_9_ms", "max": "max_ms", "hub_p50": "in_hub_p50_ms", "hub_p99": "in_hub_p99_ms",
-          "cpu_pct": "hub_cpu_pct_of_a_core", "cpu_us_per_frame": "hub_cpu_us_per_frame", "fps": "frames_per_s",
-          "dropped": "frames_dropped"}
+_UNITS = {
+    "source": "source",
+    "actors": "actors",
+    "subs": "subscribers",
+    "samples": "samples",
+    "p50": "p50_ms",
+    "p99": "p99_ms",
+    "p999": "p99_9_ms",
+    "max": "max_ms",
+    "hub_p50": "in_hub_p50_ms",
+    "hub_p99": "in_hub_p99_ms",
+    "cpu_pct": "hub_cpu_pct_of_a_core",
+    "cpu_us_per_frame": "hub_cpu_us_per_frame",
+    "fps": "frames_per_s",
+    "dropped": "frames_dropped",
+}
 """The keys of a case's row in the JSON results, each number's unit in its name."""
 
 

@@ -84,18 +84,31 @@ def main() -> None:
     args = ap.parse_args()
     take = read_bvh(demo_path())
     bones = None if args.bones is None else calc_bones_for(take.skeleton, args.bones)
-    print(f"numpy {np.__version__}, Python {sys.version.split()[0]}, demo take ({take.skeleton.n_joints} joints, {len(bones or calc_bones_for(take.skeleton))} calc bones); best of {args.repeats} x {args.calls} calls")
+    print(
+        f"numpy {np.__version__}, Python {sys.version.split()[0]}, demo take ({take.skeleton.n_joints} joints, {len(bones or calc_bones_for(take.skeleton))} calc bones); best of {args.repeats} x {args.calls} calls"
+    )
     print("| actors | us / push_many (hot) | us / actor (hot) | us / push_many after an 8 ms sleep (median) | Python calls | C calls |")
     print("|---:|---:|---:|---:|---:|---:|")
     rows = []
     for a in args.actors:
         r = measure(take, a, args.calls, args.repeats, bones)
         print(f"| {a} | {r['us']:.0f} | {r['us'] / a:.0f} | {r['cold_us']:.0f} | {r['py_calls']} | {r['c_calls']} |")
-        rows.append({"actors": a, "hot_us_per_call": r["us"], "hot_us_per_actor": r["us"] / a,
-                     "after_8_ms_sleep_median_us_per_call": r["cold_us"], "python_calls": r["py_calls"], "c_calls": r["c_calls"]})
+        rows.append(
+            {
+                "actors": a,
+                "hot_us_per_call": r["us"],
+                "hot_us_per_actor": r["us"] / a,
+                "after_8_ms_sleep_median_us_per_call": r["cold_us"],
+                "python_calls": r["py_calls"],
+                "c_calls": r["c_calls"],
+            }
+        )
     if args.json is not None:
-        write_results(args.json, {"calc_bones": len(bones or calc_bones_for(take.skeleton)), "push_many": rows},
-                      f"{TIMING_NOTE} Hot: best of {args.repeats} means of {args.calls} calls; after a sleep: median of 240 calls.")
+        write_results(
+            args.json,
+            {"calc_bones": len(bones or calc_bones_for(take.skeleton)), "push_many": rows},
+            f"{TIMING_NOTE} Hot: best of {args.repeats} means of {args.calls} calls; after a sleep: median of 240 calls.",
+        )
 
 
 if __name__ == "__main__":

@@ -115,14 +115,15 @@ def main() -> None:
     print(text)
     if args.json is not None:
         results = {
-            "frames": [{"frame": name, "axisbridge_us": ours, "python_osc_us": theirs, "python_osc_over_axisbridge": theirs / ours}
-                       for name, ours, theirs in rows],
+            "frames": [
+                {"frame": name, "axisbridge_us": ours, "python_osc_us": theirs, "python_osc_over_axisbridge": theirs / ours}
+                for name, ours, theirs in rows
+            ],
             "vmc_datagram_bytes": sizes,
             "pose_vmc_local_poses_us": pose_vmc,
             "pose_native_global_fk_us": pose_native,
         }
-        write_results(args.json, results, TIMING_NOTE + " Median of 7 runs per frame.",
-                      python_osc=version("python-osc"))
+        write_results(args.json, results, TIMING_NOTE + " Median of 7 runs per frame.", python_osc=version("python-osc"))
 
 
 if __name__ == "__main__":

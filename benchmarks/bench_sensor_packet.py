@@ -15,14 +15,18 @@ from _timing import best_of  # benchmarks/_timing.py
 
 from axisbridge.protocols.cobs import cobs_decode, cobs_encode
 from axisbridge.protocols.crc import crc32c, crc32c_bytewise
-from axisbridge.protocols.suit_frame import SuitFrameDecoder, encode_suit_frame
 from axisbridge.protocols.sensor_packet import MODULE_SEGMENTS, PacketDecoder, SensorPacket, SensorRecord, encode_packet, encode_payload
+from axisbridge.protocols.suit_frame import SuitFrameDecoder, encode_suit_frame
 
 
 def make_packet(seq: int, full: bool) -> SensorPacket:
     rng = np.random.default_rng(seq)
-    recs = [SensorRecord(m, rng.normal(size=3), rng.normal(size=3), rng.normal(size=3) * 40 if full else None,
-                         rng.normal(size=4) if full else None) for m in MODULE_SEGMENTS]
+    recs = [
+        SensorRecord(
+            m, rng.normal(size=3), rng.normal(size=3), rng.normal(size=3) * 40 if full else None, rng.normal(size=4) if full else None
+        )
+        for m in MODULE_SEGMENTS
+    ]
     return SensorPacket(1, 1, seq, seq * 8333, recs)
 
 
@@ -65,8 +69,15 @@ def main() -> None:
                 dec.feed(c)
 
         t = best_of(decode_stream, 1, repeat=5) / 1000
-        rows.append((f"PacketDecoder.feed, {label}, 4 kB chunks", f"{t * 1e6:.1f} us/packet ({1 / t:,.0f} packets/s; 120 Hz = {120 * t * 100:.2f} % of a core)"))
-        numbers.append({"operation": rows[-1][0], "us_per_packet": t * 1e6, "packets_per_s": 1 / t, "pct_of_a_core_at_120_hz": 120 * t * 100})
+        rows.append(
+            (
+                f"PacketDecoder.feed, {label}, 4 kB chunks",
+                f"{t * 1e6:.1f} us/packet ({1 / t:,.0f} packets/s; 120 Hz = {120 * t * 100:.2f} % of a core)",
+            )
+        )
+        numbers.append(
+            {"operation": rows[-1][0], "us_per_packet": t * 1e6, "packets_per_s": 1 / t, "pct_of_a_core_at_120_hz": 120 * t * 100}
+        )
 
     hub = b"".join(encode_suit_frame(0x09, k & 0xFF, 0x01, 0xC0, bytes(31)) for k in range(2000))
     t = best_of(lambda: SuitFrameDecoder().feed(hub, final=True), 1, repeat=5) / 2000

@@ -60,8 +60,8 @@ from _timing import free_port
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh, write_bvh
 from axisbridge.kinematics.fk import forward_kinematics, motion_from_pose
-from axisbridge.retarget import retarget_to_axis
 from axisbridge.model.presets import CALC_BONES_21
+from axisbridge.retarget import retarget_to_axis
 from axisbridge.solver.accuracy import hip_drift, pose_errors
 from axisbridge.solver.body import BodySolver
 from axisbridge.take import Take
@@ -80,17 +80,18 @@ WALK_SEED = 100
 
 def takes() -> dict[str, Take]:
     meredith, mixamo, mocapbank = (read_bvh(DATA / f) for f in ("meredith_walk.bvh", "mixamo_zyx.bvh", "mocapbank_zxy.bvh"))
-    out = {"demo_walk (meredith, 120 Hz)": read_bvh(demo_path()),
-           # the same capture with the hip path only scaled: its planted points slide
-           "demo walk, scaled retarget (meredith, 120 Hz)": retarget_to_axis(meredith),
-           # the demo as it was built before 2026-12-23: the planted heel or toe still only horizontally, the lowest
-           # point on the floor every frame (so the planted point moves up and down)
-           "demo walk, flat floor (meredith, 120 Hz)": retarget_to_axis(meredith, keep_contacts=True),
-           "mixamo_zyx (30 Hz)": retarget_to_axis(mixamo),
-           "mocapbank_zxy (30 Hz)": retarget_to_axis(mocapbank),
-           # its feet slide in the capture; here the planted point still in 3D, at 120 Hz
-           "mixamo_zyx, planted in 3D (30 Hz)": retarget_to_axis(resample_take(mixamo, 1.0 / RATE_HZ), keep_contacts=True,
-                                                                 pin_vertical=True)}
+    out = {
+        "demo_walk (meredith, 120 Hz)": read_bvh(demo_path()),
+        # the same capture with the hip path only scaled: its planted points slide
+        "demo walk, scaled retarget (meredith, 120 Hz)": retarget_to_axis(meredith),
+        # the demo as it was built before 2026-12-23: the planted heel or toe still only horizontally, the lowest
+        # point on the floor every frame (so the planted point moves up and down)
+        "demo walk, flat floor (meredith, 120 Hz)": retarget_to_axis(meredith, keep_contacts=True),
+        "mixamo_zyx (30 Hz)": retarget_to_axis(mixamo),
+        "mocapbank_zxy (30 Hz)": retarget_to_axis(mocapbank),
+        # its feet slide in the capture; here the planted point still in 3D, at 120 Hz
+        "mixamo_zyx, planted in 3D (30 Hz)": retarget_to_axis(resample_take(mixamo, 1.0 / RATE_HZ), keep_contacts=True, pin_vertical=True),
+    }
     out["walk, straight (no foot slide, 1.15 m/s)"] = walk_take(60.0, seed=WALK_SEED)
     out["walk, laps of a 2.5 m circle (no foot slide)"] = walk_take(60.0, seed=WALK_SEED, params=WalkParameters(radius_cm=250.0))
     return out
@@ -101,12 +102,24 @@ def score(sk, truth_motion: np.ndarray, frames: np.ndarray, g: np.ndarray, pos: 
     truth_fk = forward_kinematics(sk, truth_motion)
     orient, ee = pose_errors(sk, truth_motion, frames, g, pos, truth_fk=truth_fk)
     drift = hip_drift(pos[:, 0], truth_fk[0][frames, 0], (frames[-1] - frames[0] + 1) * frame_time)
-    return {"orient": orient, "ee": ee, "drift": drift, "per_bone": orient.mean(axis=0), "hip": pos[:, 0],
-            "seconds": len(frames) * frame_time}
+    return {
+        "orient": orient,
+        "ee": ee,
+        "drift": drift,
+        "per_bone": orient.mean(axis=0),
+        "hip": pos[:, 0],
+        "seconds": len(frames) * frame_time,
+    }
 
 
-def evaluate(take: Take, seed: int, magnetometer: bool = True, noise: str = "realistic", poses: tuple[str, ...] = CALIBRATION_POSES,
-             reference: np.ndarray | None = None) -> dict[str, object]:
+def evaluate(
+    take: Take,
+    seed: int,
+    magnetometer: bool = True,
+    noise: str = "realistic",
+    poses: tuple[str, ...] = CALIBRATION_POSES,
+    reference: np.ndarray | None = None,
+) -> dict[str, object]:
     """Simulate, solve in-process, score. ``reference``: a hip path (noise-free solve) for the sensor-induced drift."""
     sim = SensorSimulation(take, noise=noise, seed=seed, magnetometer=magnetometer, calibration_poses=poses)
     sk = sim.truth.skeleton
@@ -126,8 +139,9 @@ def evaluate(take: Take, seed: int, magnetometer: bool = True, noise: str = "rea
     if reference is not None:
         d = out["hip"][:, [0, 2]] - reference[:, [0, 2]]  # type: ignore[index]
         out["sensor_drift"] = float(np.linalg.norm(d[-1] - d[0]) / (len(frames) * sim.frame_time / 60))
-    out.update(cost=cost_us, solved=Take(sk, motion_from_pose(sk, g, pos[:, 0]), sim.frame_time, "solved"),
-               truth=sim.truth.slice(sim.take_start))
+    out.update(
+        cost=cost_us, solved=Take(sk, motion_from_pose(sk, g, pos[:, 0]), sim.frame_time, "solved"), truth=sim.truth.slice(sim.take_start)
+    )
     return out
 
 
@@ -147,8 +161,9 @@ HIP_DRIFT_TARGET = 10.0
 def _drift_by_seed(label: str, drift: list[float]) -> str:
     """One markdown bullet: the median, how many seeds are within the target, every seed's value."""
     within = sum(d <= HIP_DRIFT_TARGET for d in drift)
-    return (f"* {label}: median {np.median(drift):.1f}, {within} of {len(drift)} within {HIP_DRIFT_TARGET:g}; "
-            + " ".join(f"{d:.1f}" for d in drift))
+    return f"* {label}: median {np.median(drift):.1f}, {within} of {len(drift)} within {HIP_DRIFT_TARGET:g}; " + " ".join(
+        f"{d:.1f}" for d in drift
+    )
 
 
 def latency(n: int = 1200) -> tuple[np.ndarray, np.ndarray]:
@@ -162,11 +177,26 @@ def latency(n: int = 1200) -> tuple[np.ndarray, np.ndarray]:
     sub.setsockopt(zmq.SUBSCRIBE, b"calc/")
     sub.connect(f"tcp://127.0.0.1:{zport}")
     py = sys.executable
-    serve = subprocess.Popen([py, "-m", "axisbridge", "serve", "--source", f"sensors+udp://127.0.0.1:{udp}",
-                              "--sink", f"zmq+tcp://127.0.0.1:{zport}", "--duration", "120"], stderr=subprocess.DEVNULL)
+    serve = subprocess.Popen(
+        [
+            py,
+            "-m",
+            "axisbridge",
+            "serve",
+            "--source",
+            f"sensors+udp://127.0.0.1:{udp}",
+            "--sink",
+            f"zmq+tcp://127.0.0.1:{zport}",
+            "--duration",
+            "120",
+        ],
+        stderr=subprocess.DEVNULL,
+    )
     time.sleep(1.5)
-    sim = subprocess.Popen([py, "-m", "axisbridge", "simulate", "sensors", "--udp", f"127.0.0.1:{udp}", "--loop",
-                            "--duration", "60"], stderr=subprocess.DEVNULL)
+    sim = subprocess.Popen(
+        [py, "-m", "axisbridge", "simulate", "sensors", "--udp", f"127.0.0.1:{udp}", "--loop", "--duration", "60"],
+        stderr=subprocess.DEVNULL,
+    )
     pub, recv = [], []
     try:
         end = time.monotonic() + 60
@@ -234,12 +264,27 @@ def e2e(take: Take, seed: int, transport: str = "udp", magnetometer: bool = True
         relay = threading.Thread(target=_relay, args=(m_sim, m_srv, stop), daemon=True)
         relay.start()
     src += f"{'&' if '?' in src else '?'}skeleton={take_path}"
-    serve = subprocess.Popen([py, "-m", "axisbridge", "serve", "--no-status", "--source", src, "--sink", f"record:{rec}",
-                              "--duration", "600"], stderr=subprocess.PIPE, text=True)
+    serve = subprocess.Popen(
+        [py, "-m", "axisbridge", "serve", "--no-status", "--source", src, "--sink", f"record:{rec}", "--duration", "600"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         time.sleep(1.5)
-        cmd = [py, "-m", "axisbridge", "simulate", "sensors", *dst, "--file", str(take_path), "--truth", str(truth_path),
-               "--seed", str(seed)] + ([] if magnetometer else ["--no-mag"])
+        cmd = [
+            py,
+            "-m",
+            "axisbridge",
+            "simulate",
+            "sensors",
+            *dst,
+            "--file",
+            str(take_path),
+            "--truth",
+            str(truth_path),
+            "--seed",
+            str(seed),
+        ] + ([] if magnetometer else ["--no-mag"])
         sim_proc = subprocess.run(cmd, stderr=subprocess.PIPE, text=True, timeout=600)
         if sim_proc.returncode != 0:
             raise RuntimeError(f"simulate sensors failed: {sim_proc.stderr}")
@@ -270,11 +315,13 @@ def e2e(take: Take, seed: int, transport: str = "udp", magnetometer: bool = True
 
 def _per_seed(r: dict[str, object]) -> dict[str, float]:
     """One seed's scores, each with its unit in its name (the sensor-induced drift only when a reference was given)."""
-    out = {"orientation_mean_deg": float(r["orient"].mean()),  # type: ignore[union-attr]
-           "orientation_p95_deg": float(np.percentile(r["orient"], 95)),  # type: ignore[arg-type]
-           "end_effector_mean_cm": float(r["ee"].mean()),  # type: ignore[union-attr]
-           "end_effector_p95_cm": float(np.percentile(r["ee"], 95)),  # type: ignore[arg-type]
-           "hip_drift_cm_per_min": float(r["drift"])}  # type: ignore[arg-type]
+    out = {
+        "orientation_mean_deg": float(r["orient"].mean()),  # type: ignore[union-attr]
+        "orientation_p95_deg": float(np.percentile(r["orient"], 95)),  # type: ignore[arg-type]
+        "end_effector_mean_cm": float(r["ee"].mean()),  # type: ignore[union-attr]
+        "end_effector_p95_cm": float(np.percentile(r["ee"], 95)),  # type: ignore[arg-type]
+        "hip_drift_cm_per_min": float(r["drift"]),
+    }  # type: ignore[arg-type]
     if "sensor_drift" in r:
         out["hip_drift_vs_noise_free_cm_per_min"] = float(r["sensor_drift"])  # type: ignore[arg-type]
     if "cost" in r:
@@ -295,10 +342,12 @@ def _row(label: str, rows: list[dict[str, object]], extra: str = "") -> str:
     m = _summary(rows)
     sd = m.get("hip_drift_vs_noise_free_cm_per_min")
     sd_text = f"{sd['mean']:.1f} ({sd['worst']:.1f})" if sd else "-"
-    cells = [f"{m[k]['mean']:.2f} ({m[k]['worst']:.2f})"
-             for k in ("orientation_mean_deg", "orientation_p95_deg", "end_effector_mean_cm", "end_effector_p95_cm")]
+    cells = [
+        f"{m[k]['mean']:.2f} ({m[k]['worst']:.2f})"
+        for k in ("orientation_mean_deg", "orientation_p95_deg", "end_effector_mean_cm", "end_effector_p95_cm")
+    ]
     dr = m["hip_drift_cm_per_min"]
-    return (f"| {label} | {rows[0]['seconds']:.1f} | {' | '.join(cells)} | {dr['mean']:.1f} ({dr['worst']:.1f}) | {sd_text} |{extra}")
+    return f"| {label} | {rows[0]['seconds']:.1f} | {' | '.join(cells)} | {dr['mean']:.1f} ({dr['worst']:.1f}) | {sd_text} |{extra}"
 
 
 def _take_results(rows: list[dict[str, object]]) -> dict[str, object]:
@@ -312,20 +361,27 @@ def main() -> None:
     ap.add_argument("--latency", action="store_true")
     ap.add_argument("--plot", type=Path, help="folder for the plots (axisbridge plot + matplotlib); replaces the plots there")
     add_json_option(ap)
-    ap.add_argument("--modes", default="9d,6d", help="comma separated: 9d (magnetometer, poses T,A,S,L,Q), 6d, 9d-tasl / 6d-tasl "
-                    "(T,A,S,L: no quarter turn), 9d-tas / 6d-tas (the vendor's T,A,S only), 9d-tpose / 6d-tpose (T-pose only; 6d-tpose is the previous solver), "
-                    "9d-sway / 6d-sway / 9d-tpose-sway / 6d-tpose-sway (noise realistic-sway: the subject sways in the poses), "
-                    "9d-sloppy / 6d-sloppy (noise realistic-sloppy: the A, S, L poses taken up to 5 deg off at every joint), "
-                    "9d-stable / 6d-stable (noise realistic-stable: a tenth of the gyro bias random walk), "
-                    "9d-trimmed / 6d-trimmed / 9d-tpose-trimmed / 6d-tpose-trimmed (noise realistic-trimmed: accelerometer bias 10 mg)")
+    ap.add_argument(
+        "--modes",
+        default="9d,6d",
+        help="comma separated: 9d (magnetometer, poses T,A,S,L,Q), 6d, 9d-tasl / 6d-tasl "
+        "(T,A,S,L: no quarter turn), 9d-tas / 6d-tas (the vendor's T,A,S only), 9d-tpose / 6d-tpose (T-pose only; 6d-tpose is the previous solver), "
+        "9d-sway / 6d-sway / 9d-tpose-sway / 6d-tpose-sway (noise realistic-sway: the subject sways in the poses), "
+        "9d-sloppy / 6d-sloppy (noise realistic-sloppy: the A, S, L poses taken up to 5 deg off at every joint), "
+        "9d-stable / 6d-stable (noise realistic-stable: a tenth of the gyro bias random walk), "
+        "9d-trimmed / 6d-trimmed / 9d-tpose-trimmed / 6d-tpose-trimmed (noise realistic-trimmed: accelerometer bias 10 mg)",
+    )
     ap.add_argument("--e2e", type=int, default=0, metavar="SEEDS", help="also run the CLI end to end (UDP and serial) for this many seeds")
     ap.add_argument("--takes", default="", help="comma separated words; only the takes whose label contains one (default all)")
     args = ap.parse_args()
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
-    header = ("| take | seconds | orientation mean (deg) | orientation p95 (deg) | end effector mean (cm) | end effector p95 (cm) | "
-              "hip drift vs truth (cm/min) | hip drift vs noise-free solve (cm/min) |")
+    header = (
+        "| take | seconds | orientation mean (deg) | orientation p95 (deg) | end effector mean (cm) | end effector p95 (cm) | "
+        "hip drift vs truth (cm/min) | hip drift vs noise-free solve (cm/min) |"
+    )
     lines = [
-        "## Sensor solver accuracy", "",
+        "## Sensor solver accuracy",
+        "",
         f"`python benchmarks/bench_solver.py --seeds {args.seeds} --modes {args.modes}{f' --e2e {args.e2e}' if args.e2e else ''}{f' --takes {args.takes}' if args.takes else ''}"
         f"{' --latency' if args.latency else ''}{f' --plot {args.plot}' if args.plot else ''}` on {platform.machine()} / "
         f"Python {platform.python_version()}, {datetime.date.today()}. Simulated 17-module suit "
@@ -336,7 +392,8 @@ def main() -> None:
         "residual hard iron sigma 1 uT, soft iron sigma 2 %, floor disturbance 2 uT), calibration sequence 3 s T-pose, "
         "then the other poses of the mode held 2 s each (1 s transitions), 1 s transition, then the take; errors over the take only. "
         "Mean over seeds; in brackets the worst seed. Hip drift vs noise-free solve: the same solver on noise-free "
-        "packets is the reference (what the sensor errors add; the truth's own foot sliding cancels).", "",
+        "packets is the reference (what the sensor errors add; the truth's own foot sliding cancels).",
+        "",
     ]
     per_bone: dict[str, np.ndarray] = {}
     first: dict[str, object] = {}
@@ -346,21 +403,38 @@ def main() -> None:
     if args.takes:
         words = [w.strip() for w in args.takes.split(",") if w.strip()]
         all_takes = {k: v for k, v in all_takes.items() if any(w in k for w in words)}
-    mode_args = {"9d": (True, CALIBRATION_POSES), "6d": (False, CALIBRATION_POSES), "6d-tpose": (False, ("T",)),
-                 "9d-tpose": (True, ("T",)), "9d-tas": (True, ("T", "A", "S")), "6d-tas": (False, ("T", "A", "S")),
-                 "9d-tasl": (True, ("T", "A", "S", "L")), "6d-tasl": (False, ("T", "A", "S", "L")),
-                 "9d-sway": (True, CALIBRATION_POSES), "6d-sway": (False, CALIBRATION_POSES),
-                 "9d-tpose-sway": (True, ("T",)), "6d-tpose-sway": (False, ("T",)),
-                 "9d-sloppy": (True, CALIBRATION_POSES), "6d-sloppy": (False, CALIBRATION_POSES),
-                 "9d-stable": (True, CALIBRATION_POSES), "6d-stable": (False, CALIBRATION_POSES),
-                 "9d-trimmed": (True, CALIBRATION_POSES), "6d-trimmed": (False, CALIBRATION_POSES),
-                 "9d-tpose-trimmed": (True, ("T",)), "6d-tpose-trimmed": (False, ("T",))}
+    mode_args = {
+        "9d": (True, CALIBRATION_POSES),
+        "6d": (False, CALIBRATION_POSES),
+        "6d-tpose": (False, ("T",)),
+        "9d-tpose": (True, ("T",)),
+        "9d-tas": (True, ("T", "A", "S")),
+        "6d-tas": (False, ("T", "A", "S")),
+        "9d-tasl": (True, ("T", "A", "S", "L")),
+        "6d-tasl": (False, ("T", "A", "S", "L")),
+        "9d-sway": (True, CALIBRATION_POSES),
+        "6d-sway": (False, CALIBRATION_POSES),
+        "9d-tpose-sway": (True, ("T",)),
+        "6d-tpose-sway": (False, ("T",)),
+        "9d-sloppy": (True, CALIBRATION_POSES),
+        "6d-sloppy": (False, CALIBRATION_POSES),
+        "9d-stable": (True, CALIBRATION_POSES),
+        "6d-stable": (False, CALIBRATION_POSES),
+        "9d-trimmed": (True, CALIBRATION_POSES),
+        "6d-trimmed": (False, CALIBRATION_POSES),
+        "9d-tpose-trimmed": (True, ("T",)),
+        "6d-tpose-trimmed": (False, ("T",)),
+    }
     for mode in modes:
         mag, poses = mode_args[mode]
         variant = f"realistic-{mode.rsplit('-', 1)[-1]}"  # the -sway, -sloppy, -stable modes' noise profiles
         noise = variant if variant in NOISE_PROFILES else "realistic"
-        lines += [f"**{mode}** ({'magnetometer fused' if mag else 'no magnetometer'}, calibration poses {','.join(poses)}, "
-                  f"noise {noise}):", "", header, "|---|---:|---:|---:|---:|---:|---:|---:|"]
+        lines += [
+            f"**{mode}** ({'magnetometer fused' if mag else 'no magnetometer'}, calibration poses {','.join(poses)}, noise {noise}):",
+            "",
+            header,
+            "|---|---:|---:|---:|---:|---:|---:|---:|",
+        ]
         mode_numbers: dict[str, object] = {"magnetometer": mag, "calibration_poses": list(poses), "noise": noise, "takes": {}}
         numbers["modes"][mode] = mode_numbers  # type: ignore[index]
         by_seed = []
@@ -371,17 +445,27 @@ def main() -> None:
             costs[mode] = float(np.median([r["cost"] for r in rows]))
             per_bone[f"{label}, {mode}"] = np.mean([r["per_bone"] for r in rows], axis=0)
             lines.append(_row(label, rows))
-            mode_numbers["takes"][label] = {**_take_results(rows), "solver_us_per_packet_median": costs[mode],  # type: ignore[index]
-                                            "orientation_mean_deg_by_segment": dict(zip(CALC_BONES_21, per_bone[f"{label}, {mode}"], strict=True))}
+            mode_numbers["takes"][label] = {
+                **_take_results(rows),
+                "solver_us_per_packet_median": costs[mode],  # type: ignore[index]
+                "orientation_mean_deg_by_segment": dict(zip(CALC_BONES_21, per_bone[f"{label}, {mode}"], strict=True)),
+            }
             print(lines[-1], flush=True)
             by_seed.append(_drift_by_seed(label, [float(r["drift"]) for r in rows]))  # type: ignore[arg-type]
         lines += ["", f"Hip drift vs truth by seed, {mode} (cm/min, seeds 0-{args.seeds - 1}):", ""] + by_seed + [""]
-    lines.append("Solver cost (in-process `BodySolver.solve`, median us/packet): " + ", ".join(f"{m} {c:.0f}" for m, c in costs.items()) + ".")
+    lines.append(
+        "Solver cost (in-process `BodySolver.solve`, median us/packet): " + ", ".join(f"{m} {c:.0f}" for m, c in costs.items()) + "."
+    )
     if args.e2e:
-        lines += ["", "**End to end** (`axisbridge simulate sensors --file TAKE --truth T.bvh --seed N` into `axisbridge serve --source "
-                  "sensors+udp://...` or `serial:` over a pseudo-terminal, `--sink record:OUT.mcap`; the published bvh frames, "
-                  "frame = packet sequence = truth frame, scored against the truth file; mocapbank_zxy is a take the tests never use):", "",
-                  header + " frames published / expected |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+        lines += [
+            "",
+            "**End to end** (`axisbridge simulate sensors --file TAKE --truth T.bvh --seed N` into `axisbridge serve --source "
+            "sensors+udp://...` or `serial:` over a pseudo-terminal, `--sink record:OUT.mcap`; the published bvh frames, "
+            "frame = packet sequence = truth frame, scored against the truth file; mocapbank_zxy is a take the tests never use):",
+            "",
+            header + " frames published / expected |",
+            "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        ]
         for label in [k for k in all_takes if not k.startswith("mixamo")]:
             for transport in ("udp", "serial"):
                 for mag in (True, False):
@@ -389,24 +473,49 @@ def main() -> None:
                     extra = f" {sum(r['published'] for r in rows)} / {sum(r['expected'] for r in rows)} |"  # type: ignore[misc]
                     lines.append(_row(f"{label}, {transport}, {'9d' if mag else '6d'}", rows, extra))
                     numbers.setdefault("end_to_end", []).append(  # type: ignore[union-attr]
-                        {"take": label, "transport": transport, "mode": "9d" if mag else "6d", **_take_results(rows),
-                         "frames_published": sum(r["published"] for r in rows), "frames_expected": sum(r["expected"] for r in rows)})  # type: ignore[misc]
+                        {
+                            "take": label,
+                            "transport": transport,
+                            "mode": "9d" if mag else "6d",
+                            **_take_results(rows),
+                            "frames_published": sum(r["published"] for r in rows),
+                            "frames_expected": sum(r["expected"] for r in rows),
+                        }
+                    )  # type: ignore[misc]
                     print(lines[-1], flush=True)
-    lines += ["", "Mean orientation error per segment (deg, mean over seeds):", "",
-              "| take | " + " | ".join(CALC_BONES_21) + " |", "|---|" + "---:|" * len(CALC_BONES_21)]
+    lines += [
+        "",
+        "Mean orientation error per segment (deg, mean over seeds):",
+        "",
+        "| take | " + " | ".join(CALC_BONES_21) + " |",
+        "|---|" + "---:|" * len(CALC_BONES_21),
+    ]
     for label, pb in per_bone.items():
         lines.append(f"| {label} | " + " | ".join(f"{v:.1f}" for v in pb) + " |")
     if args.latency:
         pub, recv = latency()
-        lines += ["", f"Live latency over UDP -> hub -> ZeroMQ ({pub.size} calc messages): packet decoded -> published "
-                  f"(`pub_ns - stamp_ns`, solver + pipeline + encoding) p50 {np.median(pub):.0f} us, p99 {np.percentile(pub, 99):.0f} us; "
-                  f"-> received by a pyzmq subscriber p50 {np.median(recv):.0f} us, p99 {np.percentile(recv, 99):.0f} us."]
+        lines += [
+            "",
+            f"Live latency over UDP -> hub -> ZeroMQ ({pub.size} calc messages): packet decoded -> published "
+            f"(`pub_ns - stamp_ns`, solver + pipeline + encoding) p50 {np.median(pub):.0f} us, p99 {np.percentile(pub, 99):.0f} us; "
+            f"-> received by a pyzmq subscriber p50 {np.median(recv):.0f} us, p99 {np.percentile(recv, 99):.0f} us.",
+        ]
         print(lines[-1])
-        numbers["latency"] = {"calc_messages": pub.size, "published_p50_us": np.median(pub), "published_p99_us": np.percentile(pub, 99),
-                              "received_p50_us": np.median(recv), "received_p99_us": np.percentile(recv, 99)}
+        numbers["latency"] = {
+            "calc_messages": pub.size,
+            "published_p50_us": np.median(pub),
+            "published_p99_us": np.percentile(pub, 99),
+            "received_p50_us": np.median(recv),
+            "received_p99_us": np.percentile(recv, 99),
+        }
     if args.json is not None:  # before the plots, so that a failed plot loses no results
-        write_results(args.json, numbers, DETERMINISTIC_NOTE + " End to end: the real CLI processes, deterministic too when "
-                      "every frame is published (frames_published = frames_expected).", vqf=version("vqf"))
+        write_results(
+            args.json,
+            numbers,
+            DETERMINISTIC_NOTE + " End to end: the real CLI processes, deterministic too when "
+            "every frame is published (frames_published = frames_expected).",
+            vqf=version("vqf"),
+        )
     if args.plot is not None:
         args.plot.mkdir(parents=True, exist_ok=True)
         demo = first[next(iter(first))]
@@ -414,8 +523,23 @@ def main() -> None:
             path = Path("/tmp") / f"bench_solver_{kind}.bvh"
             write_bvh(demo[kind], path)  # type: ignore[index]
             out = args.plot / f"solver_demo_{kind}.png"
-            subprocess.run([sys.executable, "-m", "axisbridge", "plot", str(path), "--bones", "LeftLeg,LeftArm,Hips",
-                            "--quantity", "rotation", "--out", str(out), "--overwrite"], check=True)
+            subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "axisbridge",
+                    "plot",
+                    str(path),
+                    "--bones",
+                    "LeftLeg,LeftArm,Hips",
+                    "--quantity",
+                    "rotation",
+                    "--out",
+                    str(out),
+                    "--overwrite",
+                ],
+                check=True,
+            )
         import matplotlib
 
         matplotlib.use("Agg")
@@ -432,10 +556,14 @@ def main() -> None:
         ax.legend()
         fig.tight_layout()
         fig.savefig(args.plot / "solver_error.png", dpi=100)
-        lines += ["", f"![solver error over time]({_doc_link(args.plot / 'solver_error.png')}) (matplotlib)", "",
-                  f"Solved vs true local rotations of LeftLeg, LeftArm, Hips (`axisbridge plot`): "
-                  f"![solved]({_doc_link(args.plot / 'solver_demo_solved.png')}) "
-                  f"![truth]({_doc_link(args.plot / 'solver_demo_truth.png')})"]
+        lines += [
+            "",
+            f"![solver error over time]({_doc_link(args.plot / 'solver_error.png')}) (matplotlib)",
+            "",
+            f"Solved vs true local rotations of LeftLeg, LeftArm, Hips (`axisbridge plot`): "
+            f"![solved]({_doc_link(args.plot / 'solver_demo_solved.png')}) "
+            f"![truth]({_doc_link(args.plot / 'solver_demo_truth.png')})",
+        ]
     text = "\n".join(lines) + "\n"
     print(text)
 

@@ -87,12 +87,12 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def quat_conj(q: np.ndarray) -> np.ndarray:
     """Conjugate; the inverse of a unit quaternion."""
     q = np.asarray(q, dtype=np.float64)
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
+    return np.asarray(q * np.array([1.0, -1.0, -1.0, -1.0]))
 
 
 def quat_inv(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
-    return quat_conj(q) / np.sum(q * q, axis=-1, keepdims=True)
+    return np.asarray(quat_conj(q) / np.sum(q * q, axis=-1, keepdims=True))
 
 
 def quat_normalize(q: np.ndarray) -> np.ndarray:
@@ -102,7 +102,7 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
     out = np.divide(q, n, out=np.zeros_like(q), where=n > 0)
     if np.any(n == 0):
         out[..., 0] = np.where(n[..., 0] == 0, 1.0, out[..., 0])
-    return out
+    return np.asarray(out)
 
 
 def quat_canonical(q: np.ndarray) -> np.ndarray:
@@ -129,7 +129,7 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     w = q[..., :1]
     u = q[..., 1:]
     t = 2.0 * _cross(u, v)
-    return v + w * t + _cross(u, t)
+    return np.asarray(v + w * t + _cross(u, t))
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -317,7 +317,7 @@ def matrix_to_euler(m: np.ndarray, order: str = "YXZ") -> np.ndarray:
         a_lock = np.arctan2(sign * m[..., k, j], m[..., j, j])
         a = np.where(lock, a_lock, a)
         c = np.where(lock, 0.0, c)
-    return np.degrees(np.stack((a, b, c), axis=-1))
+    return np.asarray(np.degrees(np.stack((a, b, c), axis=-1)))
 
 
 def quat_to_euler(q: np.ndarray, order: str = "YXZ") -> np.ndarray:
@@ -339,7 +339,7 @@ def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     s = np.linalg.norm(v, axis=-1)
     angle = 2.0 * np.arctan2(s, q[..., 0])
     scale = np.where(s > 1e-12, angle / np.where(s > 1e-12, s, 1.0), 2.0)
-    return v * scale[..., None]
+    return np.asarray(v * scale[..., None])
 
 
 def quat_from_rotvec(r: np.ndarray) -> np.ndarray:
@@ -374,7 +374,7 @@ def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angle in radians of the rotation taking ``a`` to ``b`` (0..pi)."""
     rel = quat_mul(quat_conj(quat_normalize(a)), quat_normalize(b))
     # atan2 keeps full precision for tiny angles, where arccos(dot) does not
-    return 2.0 * np.arctan2(np.linalg.norm(rel[..., 1:], axis=-1), np.abs(rel[..., 0]))
+    return np.asarray(2.0 * np.arctan2(np.linalg.norm(rel[..., 1:], axis=-1), np.abs(rel[..., 0])))
 
 
 def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndarray:

@@ -339,7 +339,7 @@ class Calibration:
         from_axes, self.facing_from_poses, se_axes = found
         d_yaw = wrap_angle(yaw - mean)
         se_mean = max(float(np.sqrt(np.mean(d_yaw**2))), np.radians(MOUNT_YAW_SD_DEG)) / np.sqrt(len(yaw))
-        return mean + se_mean**2 / max(se_mean**2 + se_axes**2, 1e-12) * (from_axes - mean)
+        return float(mean + se_mean**2 / max(se_mean**2 + se_axes**2, 1e-12) * (from_axes - mean))
 
     def segment_quats(self, q_fused: np.ndarray) -> np.ndarray:
         """(modules, 4) segment orientations in global BVH axes."""

@@ -278,7 +278,7 @@ class ModuleFusion:
         up = quat_rotate(quat_conj(q_vqf), _UP)  # the last orientation's vertical, module axes
         near = np.einsum("ij,ij->i", up, self._up_ref) > self._gate_cos  # type: ignore[arg-type]
         self._near_at[near] = self.samples
-        return ~near & (self.samples - self._near_at < self._gap_samples)
+        return np.asarray(~near & (self.samples - self._near_at < self._gap_samples))
 
     def replay(self, gyro: np.ndarray, accel_g: np.ndarray, mag: np.ndarray | None, settle_samples: int) -> np.ndarray:
         """Run every filter again from scratch over buffered samples; returns the orientations after ``settle_samples``.

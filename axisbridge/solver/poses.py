@@ -180,7 +180,7 @@ class PoseSequence:
     def _mean(self, data: list[np.ndarray], run: tuple[int, int], skip: int = 12) -> np.ndarray:
         a, b = run[0] - self.offset, run[1] - self.offset + 1
         a = min(a + skip, b - 1)
-        return np.mean(data[a:b], axis=0)
+        return np.asarray(np.mean(data[a:b], axis=0))
 
     def _t_window(self) -> tuple[int, int]:
         """The last second of the T-pose run: next to the instant the gyro integration starts from."""
@@ -194,7 +194,7 @@ class PoseSequence:
         a = min(a + skip, b - 1)
         q = np.array(self.rot[a:b])  # (samples, modules, 4), continuous: integrated step by step
         m = q.mean(axis=0)
-        return m / np.linalg.norm(m, axis=-1, keepdims=True)
+        return np.asarray(m / np.linalg.norm(m, axis=-1, keepdims=True))
 
     def gyro_bias(self, edge_seconds: float = 0.25) -> np.ndarray:
         """(modules, 3) gyroscope bias (rad/s, module axes) from the still runs so far (the T-pose, then each pose).

@@ -331,8 +331,20 @@ def test_example_plugin_installed_with_pip_runs_in_serve(tmp_path: Path) -> None
     site, source = tmp_path / "site", tmp_path / "plugin-example"
     shutil.copytree(EXAMPLE, source, ignore=shutil.ignore_patterns("build", "*.egg-info"))  # the build's files stay out of the tree
     proc = subprocess.run(
-        [PY, "-m", "pip", "install", "--quiet", "--no-deps", "--no-input", "--no-index", "--no-build-isolation", "--target", str(site),
-         str(source)],
+        [
+            PY,
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--no-deps",
+            "--no-input",
+            "--no-index",
+            "--no-build-isolation",
+            "--target",
+            str(site),
+            str(source),
+        ],
         capture_output=True,
         text=True,
         timeout=300,
