@@ -114,6 +114,7 @@ class ZmqSink(Sink):
         self._sock: zmq.asyncio.Socket | None = None
         self._sender: zmq.Socket[bytes] | None = None
         self._monitor_task: asyncio.Task[None] | None = None
+        self._monitor: zmq.asyncio.Socket | None = None
         self._topics: dict[str, bytes] = {}
 
     @classmethod
@@ -177,6 +178,7 @@ class ZmqSink(Sink):
         # instead of landing in a Future nobody awaits
         self._sender = zmq.Socket.shadow(sock.underlying)
         self.name = f"zmq+tcp://{self.host}:{self.port}"
+        self._monitor = monitor
         self._monitor_task = asyncio.create_task(self._watch(monitor), name=f"{self.name} monitor")
         log.info("publishing on %s%s", self.endpoint, " (CURVE)" if self.curve else "")
 
@@ -252,6 +254,11 @@ class ZmqSink(Sink):
             with contextlib.suppress(asyncio.CancelledError):
                 await self._monitor_task
             self._monitor_task = None
+        if self._monitor is not None:
+            # closed here too: a task cancelled before its first step never runs its finally,
+            # and an open socket would hold the context's term() forever
+            self._monitor.close(0)
+            self._monitor = None
         self._stop_auth()
         if self._ctx is not None:
             await asyncio.to_thread(self._ctx.term)

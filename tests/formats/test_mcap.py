@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import msgpack
@@ -10,6 +15,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+import axisbridge as ab
 from axisbridge.errors import RecordingError
 from axisbridge.formats.mcap import RecordingReader, RecordingWriter, load_mcap, load_mcap_calc, load_mcap_numbered, save_mcap
 from axisbridge.model.frame import Frame
@@ -255,22 +261,16 @@ async def test_record_sink_errors(tmp_path: Path) -> None:
 
 def test_killed_recorder_leaves_a_readable_file(tmp_path: Path) -> None:
     """A real `axisbridge record` process, SIGKILLed mid-recording."""
-    import os
-    import signal
-    import subprocess
-    import sys
-    import time
-
-    import axisbridge as ab
-
     bvh = tmp_path / "walk.bvh"
     ab.save(_take(240), str(bvh))
     out = tmp_path / "killed.mcap"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "axisbridge", "record", str(out), "--source", f"replay:{bvh}?loop=1", "--duration", "60"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    log = tmp_path / "stderr.txt"
+    with log.open("wb") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "axisbridge", "record", str(out), "--source", f"replay:{bvh}?loop=1", "--duration", "60"],
+            stdout=subprocess.DEVNULL,
+            stderr=err,
+        )
     try:
         deadline = time.monotonic() + 30
         n = 0
@@ -279,7 +279,7 @@ def test_killed_recorder_leaves_a_readable_file(tmp_path: Path) -> None:
                 n = sum(1 for _ in RecordingReader(out))
                 if n >= 240:
                     break
-            assert proc.poll() is None, proc.stderr.read().decode() if proc.stderr else ""
+            assert proc.poll() is None, log.read_text()
             time.sleep(0.1)
         assert n >= 240, f"only {n} messages flushed"
         os.kill(proc.pid, signal.SIGKILL)

@@ -198,25 +198,24 @@ def test_the_record_recipe_beside_simulate_axis_records_true_t_v_and_a(tmp_path:
     take = _short_take(tmp_path)
     x, dt = root_positions(take)
     n = len(x)
-    sim = subprocess.Popen(
+    with subprocess.Popen(
         [PY, "-m", "axisbridge", "simulate", "axis", "--file", str(take), "--bvh-port", "0", "--calc-port", "0", "--duration", "30"],
         stderr=subprocess.PIPE,
         text=True,
-    )
-    try:
-        assert sim.stderr is not None
-        line = sim.stderr.readline()
-        port = int(line.split("bvh on tcp://127.0.0.1:")[1].split(",")[0].split()[0])
-        rec = tmp_path / "session.mcap"
-        done = subprocess.run(
-            [PY, "-m", "axisbridge", "record", str(rec), "--source", f"axis+tcp://127.0.0.1:{port}", "--duration", "4"],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
-    finally:
-        sim.terminate()
-        sim.wait(10)
+    ) as sim:
+        try:
+            assert sim.stderr is not None
+            line = sim.stderr.readline()
+            port = int(line.split("bvh on tcp://127.0.0.1:")[1].split(",")[0].split()[0])
+            rec = tmp_path / "session.mcap"
+            done = subprocess.run(
+                [PY, "-m", "axisbridge", "record", str(rec), "--source", f"axis+tcp://127.0.0.1:{port}", "--duration", "4"],
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
+        finally:
+            sim.terminate()
     assert done.returncode == 0, done.stderr
     assert "frame_time 1/120 s (the nearest common rate" in done.stderr
     calc, skel = _read_recording(rec)

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import time
+import warnings
 from collections.abc import Awaitable, Callable
 
 import numpy as np
@@ -349,6 +351,19 @@ async def test_protocol_doc_example_subscriber_runs(sink: ZmqSink) -> None:
     assert proc.returncode == 0, err.decode()
     lines = out.decode().splitlines()
     assert lines and all(line.startswith("alice ") and "Hips.Xposition" in line and line.endswith(" ms") for line in lines)
+
+
+async def test_a_sink_stopped_right_after_start_closes_every_socket() -> None:
+    """The monitor task has not run a step yet: stop() still closes its socket, so the context's term() returns."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ResourceWarning)
+        for _ in range(3):
+            sink = ZmqSink(port=0)
+            await sink.start()
+            await sink.stop()  # in this task: the monitor task has not run a step yet
+        del sink
+        gc.collect()
+    assert not [w for w in caught if "Unclosed socket" in str(w.message)]
 
 
 def _zmq_io_threads() -> dict[str, int]:
