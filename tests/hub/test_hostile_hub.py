@@ -23,6 +23,7 @@ import numpy as np
 import zmq
 import zmq.asyncio
 from _hostile import calc_frame_payloads, empty_record_datagram, with_field
+from _sockets import tcp_server
 from _waiting import DEFAULT_TIMEOUT, wait_until
 
 from axisbridge.data import demo_path
@@ -172,18 +173,13 @@ async def test_string_frame_with_a_5000_digit_index_then_good_frames_are_publish
                 await asyncio.sleep(0.005)
         writer.close()
 
-    server = await asyncio.start_server(serve, "127.0.0.1", 0)
-    port = server.sockets[0].getsockname()[1]
-    src = source_from_uri(f"axis+tcp://127.0.0.1:{port}?format=string&frame_time={1 / 120}")
-    try:
+    async with tcp_server(serve) as (_server, port):
+        src = source_from_uri(f"axis+tcp://127.0.0.1:{port}?format=string&frame_time={1 / 120}")
         async with publishing_hub(src) as sub:
             d = await received(sub, lambda topic, d: topic == "bvh/walker" and d["frame"] >= 20)
             np.testing.assert_allclose(d["values"][3:], (values + d["frame"])[3:], atol=1e-4)  # good frame i is avatar 0's i-th
             stats = src.stats()
             assert stats["bad_packets"] == 0 and stats["skipped_bytes"] >= 5000 - 10 and src.state == SourceState.STREAMING
-    finally:
-        server.close()
-        await server.wait_closed()
 
 
 # ---------------------------------------------------------------- 5: hub+udp with a CRC-8

@@ -12,6 +12,7 @@ and A gravity alone on its first two, and no derivative spans the seam.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import subprocess
 import sys
 import time
@@ -23,7 +24,7 @@ import numpy as np
 import pytest
 import zmq
 from _paths import TESTS
-from _sockets import free_port
+from _sockets import free_port, tcp_server
 from _waiting import wait_until
 
 import axisbridge as ab
@@ -473,17 +474,17 @@ async def test_frame_numbers_that_do_not_advance_are_published_after_the_hold_wi
             await asyncio.sleep(1 / 120)
         writer.close()
 
-    server = await asyncio.start_server(handler, "127.0.0.1", server_port)
-    src = axis_source.AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{server_port}")
-    got: list[Frame] = []
-    try:
-        async for f in src.frames():
-            got.append(f)
-            if len(got) >= 20:
-                break
-    finally:
-        await src.close()
-        server.close()
+    async with tcp_server(handler, server_port):
+        src = axis_source.AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{server_port}")
+        got: list[Frame] = []
+        try:
+            async with contextlib.aclosing(src.frames()) as frames:
+                async for f in frames:
+                    got.append(f)
+                    if len(got) >= 20:
+                        break
+        finally:
+            await src.close()
     assert src.frame_time == 1 / 60 and src.counters["rate_unmeasured"] == 1 and all(f.frame_time == 1 / 60 for f in got)
     assert any("cannot be measured" in r.getMessage() for r in caplog.records)
 

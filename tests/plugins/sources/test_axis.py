@@ -12,12 +12,12 @@ import contextlib
 import logging
 import re
 import socket
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
-from _sockets import free_port
+from _sockets import Handler, free_port, tcp_server
 
 from axisbridge.errors import ConfigError
 from axisbridge.model.frame import Frame
@@ -50,19 +50,6 @@ async def _collect(source: AxisTcpSource | AxisUdpSource, n: int, until: Callabl
     finally:
         await source.close()
     return out
-
-
-Handler = Callable[[asyncio.StreamReader, asyncio.StreamWriter], Awaitable[None]]
-
-
-@contextlib.asynccontextmanager
-async def _server(handler: Handler, port: int = 0) -> AsyncIterator[tuple[asyncio.AbstractServer, int]]:
-    server = await asyncio.start_server(handler, "127.0.0.1", port)
-    try:
-        yield server, server.sockets[0].getsockname()[1]
-    finally:
-        server.close()
-        await server.wait_closed()
 
 
 def _writer_of(chunks: list[bytes], close: bool = False, pause: float = 0.0) -> Handler:
@@ -117,7 +104,7 @@ async def test_binary_bvh_frames_per_avatar_split_across_reads() -> None:
             packets.append(an.encode_bvh_binary(_values(180, 10 * i + k), k, name, 1000 + i))
     data = b"".join(packets)
     chunks = [data[j : j + 333] for j in range(0, len(data), 333)]  # every packet split across writes
-    async with _server(_writer_of(chunks, pause=0.001)) as (_srv, port):
+    async with tcp_server(_writer_of(chunks, pause=0.001)) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?frame_time=0.01")
         frames = await _collect(src, 12)
     assert [(f.actor, f.frame) for f in frames] == [(a, 1000 + i) for i in range(6) for a in ("Alice", "avatar1")]
@@ -134,7 +121,7 @@ async def test_binary_bvh_frames_per_avatar_split_across_reads() -> None:
 async def test_displacement_and_reference_give_the_6_channel_layout_without_reference() -> None:
     v = _values(360)
     pkt = an.encode_bvh_binary(v, 0, "Ref", 5, with_disp=True, with_reference=True)
-    async with _server(_writer_of([pkt])) as (_srv, port):
+    async with tcp_server(_writer_of([pkt])) as (_srv, port):
         (frame,) = await _collect(AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?actor=stage&frame_time=1/120"), 1)
     assert frame.actor == "stage" and frame.skeleton.n_channels == 354
     assert frame.skeleton.same_layout(axis_neuron_skeleton(with_displacement=True))
@@ -149,7 +136,7 @@ async def test_garbage_in_the_tcp_stream_is_skipped_and_counted() -> None:
     cut = good[2][:200]
     stream = garbage[0] + good[0] + garbage[1] + good[1] + cut + good[2] + wrong + garbage[2] + good[3] + good[4]
     chunks = [stream[j : j + 97] for j in range(0, len(stream), 97)]
-    async with _server(_writer_of(chunks, pause=0.001)) as (_srv, port):
+    async with tcp_server(_writer_of(chunks, pause=0.001)) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?frame_time=1/120")
         frames = await _collect(src, 5)
     assert [f.frame for f in frames] == [0, 1, 2, 3, 4]
@@ -163,7 +150,7 @@ async def test_garbage_in_the_tcp_stream_is_skipped_and_counted() -> None:
 async def test_string_bvh_over_tcp_counts_frames_per_avatar() -> None:
     frames_txt = [an.encode_string(_values(354, i), i % 2, f"S{i % 2}") for i in range(6)]
     data = b"".join(frames_txt)
-    async with _server(_writer_of([data[:1000], data[1000:5000], data[5000:]], pause=0.001)) as (_srv, port):
+    async with tcp_server(_writer_of([data[:1000], data[1000:5000], data[5000:]], pause=0.001)) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?format=string&frame_time=0.5")
         frames = await _collect(src, 6)
     assert [(f.actor, f.frame, f.t) for f in frames] == [(f"S{i % 2}", i // 2, 0.5 * (i // 2)) for i in range(6)]
@@ -186,7 +173,7 @@ async def test_calc_stream_gives_one_frame_calc_data(fmt: str, n_bones: int) -> 
         data = b"".join(an.encode_calc_binary(v, 0, "Calc", 50 + i) for i, v in enumerate(vals))
     else:
         data = b"".join(an.encode_string(v, 0, "Calc") for v in vals)
-    async with _server(_writer_of([data])) as (_srv, port):
+    async with tcp_server(_writer_of([data])) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?data=calc&format={fmt}&frame_time=0.008")
         frames = await _collect(src, 3)
     for i, f in enumerate(frames):
@@ -199,7 +186,7 @@ async def test_calc_stream_gives_one_frame_calc_data(fmt: str, n_bones: int) -> 
 
 async def test_bvh_packets_on_a_calc_source_are_ignored_and_counted() -> None:
     data = an.encode_bvh_binary(_values(180), 0, "A", 1) + an.encode_calc_binary(_calc_values(21, 0), 0, "A", 2)
-    async with _server(_writer_of([data])) as (_srv, port):
+    async with tcp_server(_writer_of([data])) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?data=calc&frame_time=1/120")
         (frame,) = await _collect(src, 1)
     assert frame.frame == 2 and src.stats()["wrong_kind_packets"] == 1
@@ -218,7 +205,7 @@ async def test_reconnects_after_the_server_drops_the_connection() -> None:
         await writer.drain()
         writer.close()
 
-    async with _server(handler) as (_srv, port):
+    async with tcp_server(handler) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.02&frame_time=1/120")
         frames = await _collect(src, 9)
     assert [f.frame for f in frames] == [0, 1, 2, 100, 101, 102, 200, 201, 202]
@@ -233,7 +220,7 @@ async def test_the_last_packet_before_the_server_closes_is_not_lost() -> None:
     values = _values(180)
     values[-1] = np.frombuffer(b"\x00\x00\xff\xdd", dtype="<f4")[0]
     last = an.encode_bvh_binary(values, 0, "A", 7)
-    async with _server(_writer_of([an.encode_bvh_binary(_values(180, 1), 0, "A", 6), last], close=True)) as (_srv, port):
+    async with tcp_server(_writer_of([an.encode_bvh_binary(_values(180, 1), 0, "A", 6), last], close=True)) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.5&frame_time=1/120")
         frames = await _collect(src, 2)
     assert [f.frame for f in frames] == [6, 7]
@@ -254,7 +241,7 @@ async def test_waits_with_backoff_for_a_server_that_is_not_there_yet() -> None:
     assert SourceState.CONNECTING in states and set(states) <= {SourceState.STARTING, SourceState.CONNECTING}
     assert src.retry_delay == pytest.approx(0.04) or src.retry_delay == pytest.approx(0.05)  # 0.01 doubled, capped
     packets = b"".join(an.encode_bvh_binary(_values(180, i), 0, "Late", i) for i in range(2))
-    async with _server(_writer_of([packets]), port=port):
+    async with tcp_server(_writer_of([packets]), port=port):
         frames = await task
     assert [f.actor for f in frames] == ["Late", "Late"]
 
@@ -266,7 +253,7 @@ async def test_server_restart_is_survived() -> None:
     src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?reconnect_min=0.02&reconnect_max=0.1&frame_time=1/120")
     got: list[Frame] = []
     task = asyncio.create_task(_collect(src, 4, until=lambda fr: got.extend(fr[len(got) :]) or False))
-    async with _server(_writer_of([first], close=True), port=port):
+    async with tcp_server(_writer_of([first], close=True), port=port):
         for _ in range(1000):
             if len(got) >= 2:
                 break
@@ -274,7 +261,7 @@ async def test_server_restart_is_survived() -> None:
     assert [f.frame for f in got] == [0, 1]
     await asyncio.sleep(0.1)  # the server is gone: the source keeps retrying
     assert src.state == SourceState.RECONNECTING
-    async with _server(_writer_of([second]), port=port):
+    async with tcp_server(_writer_of([second]), port=port):
         frames = await task
     assert [f.frame for f in frames] == [0, 1, 500, 501]
 
@@ -342,7 +329,7 @@ async def test_skeleton_file_gives_offsets_and_layout(tmp_path: Path, shared_dat
     n = take.skeleton.n_joints
     rows = take.motion[:3].astype(np.float32)
     data = b"".join(an.encode_bvh_binary(r, 0, "Meredith", i) for i, r in enumerate(rows))
-    async with _server(_writer_of([data])) as (_srv, port):
+    async with tcp_server(_writer_of([data])) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?skeleton={path}&frame_time=1/120")
         frames = await _collect(src, 3)
     sk = frames[0].skeleton
@@ -352,7 +339,7 @@ async def test_skeleton_file_gives_offsets_and_layout(tmp_path: Path, shared_dat
         np.testing.assert_array_equal(f.values, r)
     # displacement on: the same hierarchy with 6 channels per joint
     disp = an.encode_bvh_binary(_values(6 * n), 0, "Meredith", 9, with_disp=True)
-    async with _server(_writer_of([disp])) as (_srv, port):
+    async with tcp_server(_writer_of([disp])) as (_srv, port):
         (f,) = await _collect(AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}?skeleton={path}&frame_time=1/120"), 1)
     assert f.skeleton.n_channels == 6 * n and f.skeleton.joint_rotation_orders[3] == take.skeleton.rotation_order
 
@@ -381,7 +368,7 @@ async def test_frames_arriving_at_another_rate_than_frame_time_are_told(
 ) -> None:
     # an explicit frame_time wins; a 120 Hz stream said to be 1/60 s would have t run twice as fast, V and A off: told once
     monkeypatch.setattr("axisbridge_plugins.sources.axis.RATE_CHECK_S", 0.5)
-    async with _server(_paced_writer(120.0, 1.0)) as (_srv, port):
+    async with tcp_server(_paced_writer(120.0, 1.0)) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}{option}")
         frames = await _collect(src, 110)
     assert src.arrival_hz is not None and 100 < src.arrival_hz < 140, src.arrival_hz
@@ -402,7 +389,7 @@ async def test_without_frame_time_the_rate_is_measured_and_every_frame_has_it(
 ) -> None:
     """The first second is held and measured; the first published frame already has the true t (frame / rate)."""
     caplog.set_level(logging.INFO, logger="axisbridge_plugins.sources.axis")
-    async with _server(_paced_writer(rate_hz, 1.6)) as (_srv, port):
+    async with tcp_server(_paced_writer(rate_hz, 1.6)) as (_srv, port):
         src = AxisTcpSource.from_uri(f"axis+tcp://127.0.0.1:{port}")
         frames = await _collect(src, int(rate_hz * 1.2))
     ft = src.frame_time

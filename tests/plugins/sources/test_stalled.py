@@ -20,6 +20,7 @@ import time
 from collections.abc import AsyncIterator, Callable
 
 import numpy as np
+from _sockets import tcp_server
 from _waiting import wait_until
 
 from axisbridge.model.frame import Frame
@@ -49,14 +50,12 @@ class _Upstream:
         self.port = 0
 
     async def __aenter__(self) -> _Upstream:
-        self.server = await asyncio.start_server(self._handle, "127.0.0.1", 0)
-        self.port = self.server.sockets[0].getsockname()[1]
+        self._stack = contextlib.AsyncExitStack()
+        self.server, self.port = await self._stack.enter_async_context(tcp_server(self._handle))
         return self
 
     async def __aexit__(self, *exc: object) -> None:
-        assert self.server is not None
-        self.server.close()
-        await self.server.wait_closed()
+        await self._stack.aclose()
 
     async def script(self, number: int, writer: asyncio.StreamWriter) -> None:
         raise NotImplementedError
