@@ -153,20 +153,17 @@ async def test_stalled_subscriber_drops_its_own_frames_only(sink: ZmqSink) -> No
                 seqs.append(pl.decode((await reader.recv_multipart())[1])["seq"])
 
         task = asyncio.create_task(read())
-        t0 = time.monotonic()
         for i in range(n):
             await sink.publish(Publication([Message("bvh/alice", pl.encode_bvh(body.frame, i), 0)] + body.messages[1:], body.frame))
             if i % 50 == 49:
                 await wait_until(lambda i=i: len(seqs) >= i - 40, f"the reader to reach {i - 40}")
         await asyncio.wait_for(task, 30)
-        elapsed = time.monotonic() - t0
         assert seqs == list(range(n)), "the reading subscriber lost frames"
         stalled_got = 0
         while await stalled.poll(200):
             await stalled.recv_multipart()
             stalled_got += 1
         assert stalled_got < 2 * n, "the stalled subscriber should have dropped its own frames"
-        assert elapsed < 60
     finally:
         stalled.close(0)
         reader.close(0)

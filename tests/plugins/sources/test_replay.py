@@ -276,18 +276,18 @@ async def test_late_subscriber_gets_a_skeleton_within_a_second(bvh_file: Path) -
         sub.setsockopt(zmq.SUBSCRIBE, b"bvh/")
         sub.setsockopt(zmq.SUBSCRIBE, b"skeleton/")
         sub.connect(f"tcp://127.0.0.1:{port}")
-        first_bvh_t: float | None = None
+        bvh_t: list[float] = []  # the timeline (s) of the bvh frames that came before the first skeleton
         while True:
             assert await sub.poll(5000), "nothing received"
             topic, payload = await sub.recv_multipart()
             d = pl.decode(payload)
-            if topic.startswith(b"bvh/") and first_bvh_t is None:
-                first_bvh_t = time.monotonic()
+            if topic.startswith(b"bvh/"):
+                bvh_t.append(d["t"])
             if topic.startswith(b"skeleton/"):
                 info = pl.skeleton_from_payload(d)
                 assert info.skeleton.n_joints == 59
                 break
-        assert first_bvh_t is None or time.monotonic() - first_bvh_t <= 1.5
+        assert not bvh_t or d["t"] - bvh_t[0] <= 1.0 + 1.5 / 120  # within a second of the stream's own timeline
     finally:
         hub.stop()
         await asyncio.wait_for(run, 10)
