@@ -90,7 +90,7 @@ def takes() -> dict[str, Take]:
         "mixamo_zyx (30 Hz)": retarget_to_axis(mixamo),
         "mocapbank_zxy (30 Hz)": retarget_to_axis(mocapbank),
         # its feet slide in the capture; here the planted point still in 3D, at 120 Hz
-        "mixamo_zyx, planted in 3D (30 Hz)": retarget_to_axis(resample_take(mixamo, 1.0 / RATE_HZ), keep_contacts=True, pin_vertical=True),
+        "mixamo_zyx, planted in 3D (30 Hz)": retarget_to_axis(resample_take(mixamo, 1.0 / RATE_HZ), keep_contacts=True),
     }
     out["walk, straight (no foot slide, 1.15 m/s)"] = walk_take(60.0, seed=WALK_SEED)
     out["walk, laps of a 2.5 m circle (no foot slide)"] = walk_take(60.0, seed=WALK_SEED, params=WalkParameters(radius_cm=250.0))
