@@ -117,7 +117,8 @@ async def test_simulator_to_zmq_subscriber(transport: str, fmt: str) -> None:
     shift = 0 if fmt == "binary" else _row_of(take, bvh[0]["values"]) - bvh[0]["frame"]
     for m in bvh:
         assert m["actor"] == "walker"
-        np.testing.assert_allclose(m["values"], take.motion[(m["frame"] + shift) % take.n_frames], rtol=1e-6, atol=5e-6)
+        row = _row_of(take, m["values"]) if fmt == "string" and transport == "udp" else (m["frame"] + shift) % take.n_frames
+        np.testing.assert_allclose(m["values"], take.motion[row], rtol=1e-6, atol=5e-6)
         assert abs(m["t"] - m["frame"] * ft) < 1e-9
     for m in seen["calc/walker"]:  # computed by the hub from the BVH values
         assert m["bones"] == 59 and m["Q"].shape == (59, 4)
@@ -126,6 +127,8 @@ async def test_simulator_to_zmq_subscriber(transport: str, fmt: str) -> None:
     for m in solver:  # the simulator's calc, passed through
         assert m["bones"] == len(CALC_BONES_59)
         row = (m["frame"] + shift) % take.n_frames
+        if fmt == "string" and transport == "udp":  # no FrameIndex, and a datagram a loaded machine drops shifts the count
+            row = _row_of(calc.X.reshape(take.n_frames, -1), m["X"])
         np.testing.assert_allclose(m["Q"], calc.Q[row], atol=5e-6)
         np.testing.assert_allclose(m["X"], calc.X[row], atol=5e-6)
         np.testing.assert_allclose(m["contact"], calc.contact[row], atol=5e-6)
