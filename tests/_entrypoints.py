@@ -16,6 +16,12 @@ TESTS = Path(__file__).resolve().parent
 ROOT = TESTS.parent
 EXAMPLE = ROOT / "examples" / "plugin-example"
 
+BUILTIN_SOURCES = {"replay", "axis+tcp", "axis+udp", "zmq+tcp", "serial", "usb", "sensors+udp", "hub+udp", "hub+usb"}
+"""The built-in source schemes the docs and configs use; each has an example in configs/."""
+SCHEME_ALIASES = {"suit+udp": "hub+udp", "suit+usb": "hub+usb"}
+"""Further built-in schemes -> the scheme of the same plugin shown above (the suit's capture under its own name)."""
+BUILTIN_SINKS = {"zmq+tcp", "osc", "record"}
+
 TEST_SOURCES = {"gen": "_genplugin:GenSource"}
 TEST_SINKS = {"collect": "_genplugin:CollectSink"}
 

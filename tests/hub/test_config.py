@@ -6,7 +6,7 @@ import tomllib
 from pathlib import Path
 
 import pytest
-from _entrypoints import ROOT, TEST_SINKS, TEST_SOURCES, TESTS, make_dist
+from _entrypoints import BUILTIN_SINKS, BUILTIN_SOURCES, ROOT, SCHEME_ALIASES, TEST_SINKS, TEST_SOURCES, TESTS, make_dist
 
 from axisbridge.cli.defaults import DEFAULT_TOML
 from axisbridge.data import demo_path
@@ -17,20 +17,7 @@ from axisbridge.plugin.base import Sink, Source
 from axisbridge.plugin.options import Option
 
 CONFIGS = sorted((ROOT / "configs").glob("*.toml"))
-BUILTIN_SOURCES = {
-    "replay",
-    "axis+tcp",
-    "axis+udp",
-    "zmq+tcp",
-    "serial",
-    "usb",
-    "sensors+udp",
-    "hub+udp",
-    "hub+usb",
-}
-SCHEME_ALIASES = {"suit+udp": "hub+udp", "suit+usb": "hub+usb"}
 """Built-in sources under a second scheme: the example configs show the first."""
-BUILTIN_SINKS = {"zmq+tcp", "osc", "record"}
 
 
 @pytest.fixture

@@ -7,26 +7,11 @@ import sys
 from pathlib import Path
 
 import pytest
-from _entrypoints import TEST_SINKS, TEST_SOURCES, TESTS, make_dist
+from _entrypoints import BUILTIN_SINKS, BUILTIN_SOURCES, SCHEME_ALIASES, TEST_SINKS, TEST_SOURCES, TESTS, make_dist
 
 from axisbridge.errors import ConfigError, PluginError
 from axisbridge.plugin import registry
 from axisbridge.plugin.base import Sink, Source
-
-BUILTIN_SOURCES = {
-    "replay",
-    "axis+tcp",
-    "axis+udp",
-    "zmq+tcp",
-    "serial",
-    "usb",
-    "sensors+udp",
-    "hub+udp",
-    "hub+usb",
-    "suit+udp",
-    "suit+usb",
-}
-BUILTIN_SINKS = {"zmq+tcp", "osc", "record"}
 
 
 @pytest.fixture
@@ -49,7 +34,7 @@ def test_plugins(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
 
 
 def test_builtins_are_registered_by_entry_points() -> None:
-    assert BUILTIN_SOURCES <= set(registry.available("source"))
+    assert BUILTIN_SOURCES | set(SCHEME_ALIASES) <= set(registry.available("source"))
     assert BUILTIN_SINKS <= set(registry.available("sink"))
 
 
