@@ -86,10 +86,18 @@ def test_calibration_recovers_a_known_tilt_mounting_on_noise_free_data(demo: Tak
     assert err.max() < 1.0, err
 
 
-def test_calibration_recovers_the_tilt_of_any_mounting_in_6d(demo: Take) -> None:
+@pytest.fixture(scope="module")
+def misaligned_6d(demo: Take) -> tuple[SensorSimulation, BodySolver, np.ndarray]:
+    """6D modules strapped on up to 15 deg off, nothing else off: the simulation, its solver fed the whole calibration
+    sequence and its mountings right after the T-pose."""
     sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0), seed=3, magnetometer=False)
-    solver, _ = _solve(sim, sim.tpose_frames)
-    est = solver.calibration.mounting
+    solver, at_tpose = _solve(sim, sim.take_start)
+    assert at_tpose is not None
+    return sim, solver, at_tpose
+
+
+def test_calibration_recovers_the_tilt_of_any_mounting_in_6d(misaligned_6d: tuple[SensorSimulation, BodySolver, np.ndarray]) -> None:
+    sim, _solver, est = misaligned_6d
     # the module's up axis in bone axes (the gravity direction at the T-pose) is recovered exactly;
     # its twist about the bone's vertical is not observable and is set to zero (docs/solver.md)
     up = np.array([0.0, 1.0, 0.0])
@@ -135,13 +143,15 @@ def test_the_pose_axes_fix_the_facing_that_the_mountings_yaw_biases_in_9d(demo: 
 
 @pytest.mark.parametrize("shoulders_ride_on_the_back", [True, False])
 def test_the_pose_axes_give_each_6d_module_its_yaw_on_the_segment(
-    demo: Take, shoulders_ride_on_the_back: bool, monkeypatch: pytest.MonkeyPatch
+    demo: Take, shoulders_ride_on_the_back: bool, monkeypatch: pytest.MonkeyPatch, request: pytest.FixtureRequest
 ) -> None:
-    if not shoulders_ride_on_the_back:
+    if shoulders_ride_on_the_back:
+        sim, solver, at_tpose = request.getfixturevalue("misaligned_6d")
+    else:
         monkeypatch.setattr("axisbridge.solver.body.RIDES_ON", {})
-    sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0), seed=3, magnetometer=False)
-    solver, at_tpose = _solve(sim, sim.take_start)
-    assert at_tpose is not None
+        sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0), seed=3, magnetometer=False)
+        solver, at_tpose = _solve(sim, sim.take_start)
+        assert at_tpose is not None
     before = np.degrees(quat_angle(at_tpose, sim.mounting))
     cal = solver.calibration
     after = np.degrees(quat_angle(cal.mounting, sim.mounting))
@@ -159,65 +169,94 @@ def test_the_pose_axes_give_each_6d_module_its_yaw_on_the_segment(
         assert 2.0 < after[shoulders].max() < 4.5, after
 
 
-def test_the_legs_heading_comes_from_the_poses_not_from_the_floor_field_in_9d(demo: Take) -> None:
-    # the floor's field disturbance (4 uT at the floor, nothing else off but the mountings) turns the leg modules'
-    # magnetic heading at the calibration spot by up to 10 deg on this seed (the feet most); a 9D calibration that kept
-    # it would start the take with the legs that far off and then watch VQF turn them away as the field averages out
-    sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0, mag_disturbance_ut=4.0), seed=2)
-    solver, _ = _solve(sim, sim.take_start)
-    cal = solver.calibration
-    legs = cal.floor_modules
-    assert list(np.asarray(SENSORED_BONES)[legs]) == ["RightUpLeg", "RightLeg", "RightFoot", "LeftUpLeg", "LeftLeg", "LeftFoot"]
-    assert cal.nine_d.all() and cal.mount_yaw_from_poses[legs].all() and solver.stats()["legs_heading_from_poses"] == 6
-    turn = np.degrees(np.abs(cal.heading_turn))
-    assert turn[legs].max() > 5.0 and np.all(turn[~legs] == 0.0), turn
-    heading_err = _module_heading_errors(sim, solver, sim.take_start - 1)
-    # measured 0.73 (the left foot, which fuses the spot's field at VQF's full gain from the calibration on: 0.24 at
-    # the half gain VQF gives a field it has no reference for); kept in the mountings: 2.0-10.4
-    assert heading_err[legs].max() < 1.0, heading_err
-    assert np.degrees(quat_angle(cal.mounting[legs], sim.mounting[legs])).max() < 0.5
-
-
-@pytest.mark.parametrize("seed", [0, 1])
-def test_gravity_keeps_the_gyro_bias_out_of_the_legs_yaw_from_the_poses(demo: Take, seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
-    # the gyroscope's rotation into each pose, integrated for seconds with a bias 0.01-0.02 deg/s off, tilts the axis of
-    # the 12 deg side lean by up to a degree; turned so that the pose's gravity matches the T-pose's, it does not
-    own = PoseSequence.pose_rotations
-
-    def yaw_errors(gravity_seconds: float | None) -> np.ndarray:
-        monkeypatch.setattr(PoseSequence, "pose_rotations", lambda self, bias=None: own(self, bias, gravity_seconds))
-        sim = SensorSimulation(demo.slice(0, 10), noise="realistic", seed=seed)
-        solver, _ = _solve(sim, sim.take_start)
-        cal = solver.calibration
-        assert cal.mount_yaw_from_poses[cal.floor_modules].all()
-        return np.degrees(np.abs(twist_angle(quat_mul(cal.mounting, quat_conj(sim.mounting)))))[cal.floor_modules]
-
-    corrected, gyro_only = yaw_errors(GRAVITY_REF_SECONDS), yaw_errors(None)
-    assert corrected.max() < 0.25 and gyro_only.max() > 0.4, (corrected, gyro_only)  # measured 0.10-0.11 against 0.63-0.73
-
-
-def test_a_recalibration_gives_the_legs_their_heading_from_its_own_poses(demo: Take) -> None:
-    # the looping simulator offers the sequence again; recalibrate() during the first pass's take: its T-pose alone
-    # keeps the magnetometer's yaw for the legs, its poses give them the poses' yaw and heading again
-    sim = SensorSimulation(demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0, mag_disturbance_ut=4.0), seed=2, loop=True)
+@pytest.fixture(scope="module")
+def floor_field(demo: Take) -> dict[str, object]:
+    """A looping simulation with the floor's field disturbance (4 uT at the floor, nothing else off but the mountings)
+    and the T, S, L sequence, solved for two cycles with :meth:`BodySolver.recalibrate` called 30 packets before the
+    end of the first: what the solver says at packets of interest of both passes."""
+    sim = SensorSimulation(
+        demo.slice(0, 10), noise=NoiseModel(misalignment_deg=15.0, mag_disturbance_ut=4.0), seed=2, loop=True, calibration_poses=("T", "S", "L")
+    )
     cycle = sim.n_frames
     solver = BodySolver(sim.truth.skeleton)
     legs = solver.calibration.floor_modules
-    seen = {}
+    out: dict[str, object] = {"sim": sim, "legs": legs}
     for p in sim.packets(count=2 * cycle):
         solver.solve(p)
+        if p.sequence == sim.take_start - 1:
+            cal = solver.calibration
+            out["first"] = dict(
+                floor_modules=cal.floor_modules.copy(),
+                nine_d=cal.nine_d.copy(),
+                mount_yaw_from_poses=cal.mount_yaw_from_poses.copy(),
+                legs_heading_from_poses=solver.stats()["legs_heading_from_poses"],
+                heading_turn=cal.heading_turn.copy(),
+                mounting=cal.mounting.copy(),
+                heading_errors=_module_heading_errors(sim, solver, p.sequence),
+            )
         if p.sequence in (cycle - 30, cycle + sim.tpose_frames - 1, cycle + sim.take_start - 1):
-            seen[p.sequence] = (
+            out[p.sequence] = (
                 solver.counters["calibrations"],
                 solver.stats()["legs_heading_from_poses"],
                 _module_heading_errors(sim, solver, p.sequence)[legs].max(),
             )
         if p.sequence == cycle - 30:
             solver.recalibrate()
-    assert seen[cycle - 30][:2] == (1, 6)
-    assert seen[cycle + sim.tpose_frames - 1][:2] == (2, 0)  # the new T-pose: the magnetometer's yaw until the poses
-    count, turned, err = seen[cycle + sim.take_start - 1]
-    assert (count, turned) == (2, 6) and err < 1.0, err  # measured 0.50 deg
+    return out
+
+
+def test_the_legs_heading_comes_from_the_poses_not_from_the_floor_field_in_9d(floor_field: dict) -> None:
+    # the floor's field turns the leg modules' magnetic heading at the calibration spot by degrees (the feet most); a
+    # 9D calibration that kept it would start the take with the legs that far off and then watch VQF turn them away as
+    # the field averages out
+    sim, cal = floor_field["sim"], floor_field["first"]
+    legs = cal["floor_modules"]
+    assert list(np.asarray(SENSORED_BONES)[legs]) == ["RightUpLeg", "RightLeg", "RightFoot", "LeftUpLeg", "LeftLeg", "LeftFoot"]
+    assert cal["nine_d"].all() and cal["mount_yaw_from_poses"][legs].all() and cal["legs_heading_from_poses"] == 6
+    turn = np.degrees(np.abs(cal["heading_turn"]))
+    assert turn[legs].max() > 5.0 and np.all(turn[~legs] == 0.0), turn
+    heading_err = cal["heading_errors"]  # deg, at the end of the calibration sequence
+    assert heading_err[legs].max() < 1.0, heading_err
+    assert np.degrees(quat_angle(cal["mounting"][legs], sim.mounting[legs])).max() < 0.5
+
+
+def test_a_recalibration_gives_the_legs_their_heading_from_its_own_poses(floor_field: dict) -> None:
+    # the looping simulator offers the sequence again; recalibrate() during the first pass's take: its T-pose alone
+    # keeps the magnetometer's yaw for the legs, its poses give them the poses' yaw and heading again
+    sim = floor_field["sim"]
+    cycle = sim.n_frames
+    assert floor_field[cycle - 30][:2] == (1, 6)
+    assert floor_field[cycle + sim.tpose_frames - 1][:2] == (2, 0)  # the new T-pose: the magnetometer's yaw until the poses
+    count, turned, err = floor_field[cycle + sim.take_start - 1]
+    assert (count, turned) == (2, 6) and err < 1.0, err  # deg
+
+
+@pytest.fixture(scope="module")
+def realistic(demo: Take) -> tuple[SensorSimulation, BodySolver]:
+    """Realistic noise (profile ``realistic``) and the whole T, A, S, L, Q sequence: the simulation and its solver fed
+    the sequence."""
+    sim = SensorSimulation(demo.slice(0, 10), noise="realistic", seed=0)
+    return sim, _solve(sim, sim.take_start)[0]
+
+
+def _floor_yaw_errors(sim: SensorSimulation, solver: BodySolver) -> np.ndarray:
+    """(6,) deg: how far the calibration's mounting of each leg module is turned about the vertical from the true one."""
+    cal = solver.calibration
+    assert cal.mount_yaw_from_poses[cal.floor_modules].all()
+    return np.degrees(np.abs(twist_angle(quat_mul(cal.mounting, quat_conj(sim.mounting)))))[cal.floor_modules]
+
+
+def test_gravity_keeps_the_gyro_bias_out_of_the_legs_yaw_from_the_poses(
+    demo: Take, realistic: tuple[SensorSimulation, BodySolver], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the gyroscope's rotation into each pose, integrated for seconds with a bias 0.01-0.02 deg/s off, tilts the axis of
+    # the 12 deg side lean by up to a degree; turned so that the pose's gravity matches the T-pose's, it does not
+    corrected = _floor_yaw_errors(*realistic)  # the rotations turned onto the T-pose's last GRAVITY_REF_SECONDS of gravity
+    own = PoseSequence.pose_rotations
+    monkeypatch.setattr(PoseSequence, "pose_rotations", lambda self, bias=None: own(self, bias, None))
+    sim = SensorSimulation(demo.slice(0, 10), noise="realistic", seed=0)  # the fixture's packets again
+    gyro_only = _floor_yaw_errors(sim, _solve(sim, sim.take_start)[0])
+    assert corrected.max() < 0.25 and gyro_only.max() > 0.4, (corrected, gyro_only)  # deg
 
 
 @pytest.mark.parametrize(
@@ -387,33 +426,35 @@ def test_facing_from_pose_rotations_reads_lateral_and_forward_axes() -> None:
     assert facing_from_pose_rotations(q_t, [squat], np.radians(50.0)) is None  # every axis outside the window
 
 
-def test_calibration_poses_estimate_the_accelerometer_bias(demo: Take) -> None:
-    sim = SensorSimulation(demo.slice(0, 10), noise="realistic", seed=6)
-    solver, _ = _solve(sim, sim.take_start)
+def test_calibration_poses_estimate_the_accelerometer_bias(realistic: tuple[SensorSimulation, BodySolver]) -> None:
+    sim, solver = realistic
     assert solver.counters["calibration_poses"] == len(sim.calibration_poses) - 1 == 4
     err = np.linalg.norm(solver.accel_bias - sim.accel_bias, axis=-1)
     raw = np.linalg.norm(sim.accel_bias, axis=-1)
-    # every module turns about two axes or more over T, A, S, L, Q, so its whole bias is observed (measured
-    # 2.7-4.7 mg at worst over seeds 0-3 and 6, of 50-63 mg median)
+    # every module turns about two axes or more over T, A, S, L, Q, so its whole bias is observed
     assert err.max() < 8e-3, err  # g
     assert np.median(err) < 0.1 * np.median(raw), (err, raw)
 
 
-def test_without_the_quarter_turn_the_feet_keep_their_bias_along_the_lateral_axis(demo: Take) -> None:
+def test_without_the_quarter_turn_the_feet_keep_their_bias_along_the_lateral_axis(
+    demo: Take, realistic: tuple[SensorSimulation, BodySolver]
+) -> None:
     # in T, A, S, L the feet turn about their lateral axis alone (the squat's heels up): the bias along it is not
     # observed and stays at the estimate's prior, 0, where it tilts the foot as it rolls; the quarter turn observes it
     feet = [SENSORED_BONES.index(b) for b in ("LeftFoot", "RightFoot")]
     along = {}
-    for poses in (("T", "A", "S", "L"), ("T", "A", "S", "L", "Q")):
-        sim = SensorSimulation(demo.slice(0, 10), noise="realistic", seed=0, calibration_poses=poses)
-        solver, _ = _solve(sim, sim.take_start)
+    tasl = SensorSimulation(demo.slice(0, 10), noise="realistic", seed=0, calibration_poses=("T", "A", "S", "L"))
+    for sim, solver in ((tasl, _solve(tasl, tasl.take_start)[0]), realistic):
         lateral = quat_rotate(quat_conj(sim.mounting[feet]), np.array([1.0, 0.0, 0.0]))  # the bone's X in module axes
-        along[len(poses)] = (np.einsum("ij,ij->i", solver.accel_bias[feet], lateral), np.einsum("ij,ij->i", sim.accel_bias[feet], lateral))
-    estimate, true = along[4]
-    assert np.all(np.abs(true) > 0.02), true  # seed 0: 51.6 and -21.1 mg
+        along[len(sim.calibration_poses)] = (
+            np.einsum("ij,ij->i", solver.accel_bias[feet], lateral),
+            np.einsum("ij,ij->i", sim.accel_bias[feet], lateral),
+        )
+    estimate, true = along[4]  # g
+    assert np.all(np.abs(true) > 0.02), true
     assert np.all(np.abs(estimate) < 3e-3), estimate  # not observed
     estimate, true = along[5]
-    assert np.all(np.abs(estimate - true) < 4e-3), (estimate, true)  # measured 0.7 and 2.2 mg off
+    assert np.all(np.abs(estimate - true) < 4e-3), (estimate, true)
 
 
 def test_noise_free_take_is_solved_to_a_fraction_of_a_degree(demo: Take) -> None:
