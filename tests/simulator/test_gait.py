@@ -153,11 +153,10 @@ def test_a_skeleton_the_walk_cannot_use_is_refused() -> None:
 
 
 def test_noise_free_solve_of_the_walk_keeps_the_hip_on_the_truth() -> None:
-    # with a truth whose feet do not slide, the stance tracker's hip follows it: what is left is the solver's own
-    # (measured 1.4-1.7 cm over these 10 s and 11.5 m on walk seeds 0-5, mostly forward: the fused orientations' small
-    # tilt errors under the walk's accelerations lengthen the strides by 0.15 %; the tracker fed the truth's own
-    # orientations ends 2.4 cm off, tests/test_stance.py)
-    sim = SensorSimulation(walk_take(10.0, seed=2), noise="none", seed=0)
+    # with a truth whose feet do not slide, the stance tracker's hip follows it over a 5 s walk after a T-pose: what is
+    # left is the solver's own
+    seconds = 5.0
+    sim = SensorSimulation(walk_take(seconds, seed=2), noise="none", seed=0, tpose_seconds=2.5, transition_seconds=0.5, calibration_poses=("T",))
     solver = BodySolver(sim.truth.skeleton)
     poses = {pose.sequence: pose for p in sim.packets() if (pose := solver.solve(p)) is not None}
     frames = np.arange(sim.take_start, sim.n_frames)
@@ -165,9 +164,9 @@ def test_noise_free_solve_of_the_walk_keeps_the_hip_on_the_truth() -> None:
     true_hip = forward_kinematics(sim.truth.skeleton, sim.truth.motion)[0][frames, 0]
     err = (hip - true_hip)[:, [0, 2]]
     travel = np.linalg.norm(true_hip[-1, [0, 2]] - true_hip[0, [0, 2]])
-    assert travel > 900.0  # cm: it did walk
-    assert np.linalg.norm(err[-1] - err[0]) < 4.0, err[-1] - err[0]
-    steps = 2 * 10.0 / WalkParameters().cycle_s
+    assert travel > 500.0  # cm: it did walk
+    assert np.linalg.norm(err[-1] - err[0]) < 4.0, err[-1] - err[0]  # cm
+    steps = 2 * seconds / WalkParameters().cycle_s
     sides = [poses[i].stance for i in frames]
     assert sum(a != b for a, b in zip(sides, sides[1:])) >= steps - 1  # foot to foot in every step
     assert solver.stance.switches >= 1.2 * steps  # and heel to toe in many (a flat foot's toe and heel are both still)

@@ -139,8 +139,8 @@ def test_the_cli_takes_suit_id_under_both_names() -> None:
         assert parser.parse_args(["simulate", "sensors", "--udp", "127.0.0.1:9", flag, "5"]).suit_id == 5
 
 
-def _serve_sensors(udp: int, zport: int, *extra: str) -> subprocess.Popen[str]:
-    """``axisbridge serve`` with a sensors+udp source (1.5 s T-pose calibration) and a ZeroMQ sink."""
+def _serve_sensors(udp: int, zport: int, *extra: str, calibrate_seconds: float = 1.5) -> subprocess.Popen[str]:
+    """``axisbridge serve`` with a sensors+udp source (calibrating on ``calibrate_seconds`` of T-pose) and a ZeroMQ sink."""
     return subprocess.Popen(
         [
             PY,
@@ -149,7 +149,7 @@ def _serve_sensors(udp: int, zport: int, *extra: str) -> subprocess.Popen[str]:
             "serve",
             *extra,
             "--source",
-            f"sensors+udp://127.0.0.1:{udp}?calibrate_seconds=1.5",
+            f"sensors+udp://127.0.0.1:{udp}?calibrate_seconds={calibrate_seconds}",
             "--sink",
             f"zmq+tcp://127.0.0.1:{zport}",
             "--duration",
@@ -240,16 +240,17 @@ def test_simulate_sensors_into_serve_publishes_calc_on_zmq(tmp_path: Path) -> No
 
 @pytest.mark.skipif(not hasattr(signal, "SIGUSR1"), reason="POSIX signal")
 def test_sigusr1_recalibrates_the_sensor_sources_of_serve(tmp_path: Path) -> None:
-    # a short take looping through a 2 s T-pose: each pass offers a T-pose to calibrate again at
+    # a 10-frame take looping through a 0.8 s T-pose (a 1.3 s pass) into a source calibrating on 0.5 s of it: each pass
+    # offers a T-pose to calibrate again at
     short = tmp_path / "short.bvh"
     from axisbridge.formats.bvh import write_bvh
 
-    write_bvh(read_bvh(demo_path()).slice(0, 60), short)
+    write_bvh(read_bvh(demo_path()).slice(0, 10), short)
     udp = free_port(socket.SOCK_DGRAM)
     zport = free_port(socket.SOCK_STREAM)
     ctx = zmq.Context()
     sub = _subscriber(ctx, zport, b"status")
-    serve = _serve_sensors(udp, zport, "--no-status")
+    serve = _serve_sensors(udp, zport, "--no-status", calibrate_seconds=0.5)
     sim = None
 
     def stats(until: float, pred: Any) -> dict:
@@ -275,11 +276,11 @@ def test_sigusr1_recalibrates_the_sensor_sources_of_serve(tmp_path: Path) -> Non
                 "--file",
                 str(short),
                 "--tpose-seconds",
-                "2",
+                "0.8",
                 "--calibration-poses",
                 "T",
                 "--transition-seconds",
-                "0.5",
+                "0.2",
                 "--loop",
                 "--duration",
                 "40",
@@ -290,7 +291,7 @@ def test_sigusr1_recalibrates_the_sensor_sources_of_serve(tmp_path: Path) -> Non
         )
         first = stats(time.monotonic() + 20, lambda st: st.get("calibrations", 0) >= 1 and st.get("solver") == "tracking")
         assert first["calibrations"] == 1 and first.get("recalibrations_requested", 0) == 0
-        time.sleep(2.5)  # more than one pass: without the signal nothing calibrates again
+        time.sleep(1.5)  # more than one pass: without the signal nothing calibrates again
         assert stats(time.monotonic() + 5, lambda st: True)["calibrations"] == 1
         serve.send_signal(signal.SIGUSR1)
         again = stats(time.monotonic() + 15, lambda st: st.get("calibrations", 0) >= 2)
