@@ -156,7 +156,9 @@ def test_noise_free_solve_of_the_walk_keeps_the_hip_on_the_truth() -> None:
     # with a truth whose feet do not slide, the stance tracker's hip follows it over a 5 s walk after a T-pose: what is
     # left is the solver's own
     seconds = 5.0
-    sim = SensorSimulation(walk_take(seconds, seed=2), noise="none", seed=0, tpose_seconds=2.5, transition_seconds=0.5, calibration_poses=("T",))
+    sim = SensorSimulation(
+        walk_take(seconds, seed=2), noise="none", seed=0, tpose_seconds=2.5, transition_seconds=0.5, calibration_poses=("T",)
+    )
     solver = BodySolver(sim.truth.skeleton)
     poses = {pose.sequence: pose for p in sim.packets() if (pose := solver.solve(p)) is not None}
     frames = np.arange(sim.take_start, sim.n_frames)

@@ -31,11 +31,10 @@ from axisbridge.protocols.sensor_packet import SEGMENT_MODULES, SensorPacket, Se
 from axisbridge.solver.accuracy import hip_drift, pose_errors
 from axisbridge.solver.body import BodySolver, SegmentPlan
 from axisbridge.solver.pose_axes import facing_from_pose_rotations
-from axisbridge.solver.poses import GRAVITY_REF_SECONDS, PoseSequence
+from axisbridge.solver.poses import PoseSequence
 from axisbridge.take import Take
 from axisbridge_simulator.gait import WalkParameters, walk_take
 from axisbridge_simulator.sensors import NoiseModel, SensorSimulation
-
 
 SHORT_HOLDS: dict[str, float] = {"tpose_seconds": 2.5, "transition_seconds": 0.5, "pose_seconds": 1.5}
 """A calibration sequence held just long enough (s): the solver calibrates on 2 s of still T-pose and takes a pose
