@@ -5,17 +5,14 @@
 
 Takes: the bundled demo walk (meredith_walk retargeted with its contacts
 kept: the heel or toe the capture planted stays still in 3D, and the ground
-levelled), the same capture retargeted as the demo was built from
-2026-12-16 to 2026-12-23 (``flat floor``: the planted point still only
-horizontally, the lowest point on the floor every frame) and with the hip
-path only scaled (``retarget_to_axis``, as the bundled demo was built until
-2026-12-16: its planted points slide), and the
+levelled), the same capture with its hip path only scaled
+(``scaled retarget``: its planted points slide), and the
 other two real takes of ../shared/data retargeted onto the Axis skeleton with
 axisbridge.retarget (neither is a walk: mixamo_zyx is a short
 in-place motion at 30 Hz, mocapbank_zxy a bending / crouching motion at 30 Hz;
 both are resampled to 120 Hz by the simulator), and mixamo_zyx once more,
 resampled to 120 Hz first and retargeted with its planted point still in 3D
-(``planted in 3D``, as ``simulate sensors --keep-contacts 3d`` does); and two minutes of
+(``planted in 3D``, as ``simulate sensors --keep-contacts`` does); and two minutes of
 ``axisbridge_simulator.gait`` walks (seed 100, which no test uses), one
 straight and one in laps of a 2.5 m circle, whose feet roll on still points,
 so their hip drift is the solver's, not the capture's foot sliding. Noise: ``realistic``
@@ -84,9 +81,6 @@ def takes() -> dict[str, Take]:
         "demo_walk (meredith, 120 Hz)": read_bvh(demo_path()),
         # the same capture with the hip path only scaled: its planted points slide
         "demo walk, scaled retarget (meredith, 120 Hz)": retarget_to_axis(meredith),
-        # the demo as it was built before 2026-12-23: the planted heel or toe still only horizontally, the lowest
-        # point on the floor every frame (so the planted point moves up and down)
-        "demo walk, flat floor (meredith, 120 Hz)": retarget_to_axis(meredith, keep_contacts=True),
         "mixamo_zyx (30 Hz)": retarget_to_axis(mixamo),
         "mocapbank_zxy (30 Hz)": retarget_to_axis(mocapbank),
         # its feet slide in the capture; here the planted point still in 3D, at 120 Hz
