@@ -100,7 +100,7 @@ class OscSink(Sink):
         "max_datagram": Option(int, DEFAULT_MAX_DATAGRAM, "largest UDP datagram in bytes; bundles are split to fit", minimum=_MIN_DATAGRAM),
         "actor": Option(str, "", "VMC only: the actor to send (default: the first actor seen)"),
         "upper_chest": Option(bool, True, "VMC only: send UpperChest (else the top spine joint is folded into Chest)"),
-        "name": Option(str, "", "sink name in status messages"),
+        "name": Option(str, "", "sink name in status messages (default osc://HOST:PORT of its targets)"),
     }
 
     queue_size = 8  # a live avatar wants the newest pose, not a backlog
@@ -132,7 +132,7 @@ class OscSink(Sink):
         self.max_datagram = int(max_datagram)
         self.actor = actor
         self.upper_chest = bool(upper_chest)
-        self.name = name
+        self.name = name or "osc://" + ",".join(f"{h}:{p}" for h, p in dests)  # where it sends, in status and the start-up line
         self._addrs: list[tuple[socket.socket, tuple[Any, ...]]] = []
         self._sockets: list[socket.socket] = []
         self._actors: dict[str, _ActorState] = {}

@@ -173,6 +173,7 @@ def test_serve_embedded_default_publishes_on_7100_and_vmc(sub: zmq.Socket) -> No
         if vmc is not None:
             vmc.close()
     assert proc.returncode == 0, err
+    assert "-> zmq+tcp://127.0.0.1:7100, osc://127.0.0.1:39539 (Ctrl-C stops)" in err.splitlines()[0], err  # every sink by its address
     actor = demo_path().stem
     topics = {t for t, _ in msgs}
     assert {f"skeleton/{actor}", f"bvh/{actor}", f"calc/{actor}"} <= topics
