@@ -7,6 +7,7 @@ import math
 from collections.abc import Mapping
 from pathlib import Path
 
+from axisbridge.data import resolve_demo_token
 from axisbridge.errors import ConfigError, UsageError
 
 
@@ -44,6 +45,11 @@ def positive_int(text: str) -> int:
     if int(text) < 1:
         raise argparse.ArgumentTypeError(f"must be at least 1, got {text!r}")
     return int(text)
+
+
+def input_file(text: str) -> str:
+    """An input file argument: ``@demo`` stands for the bundled demo take (argparse ``type=``)."""
+    return str(resolve_demo_token(text))
 
 
 def existing_file(path: str, what: str = "FILE") -> str:

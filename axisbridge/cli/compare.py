@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from axisbridge.cli import description, existing_file
+from axisbridge.cli import description, existing_file, input_file
 from axisbridge.errors import UsageError
 from axisbridge.solver.accuracy import TARGETS
 
@@ -43,8 +43,8 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         description=description(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("solved", metavar="SOLVED", help="the solved take: a recording (.mcap) or a .bvh / .calc")
-    parser.add_argument("truth", metavar="TRUTH", help="the truth (.bvh, .calc or .mcap), frame i = row i")
+    parser.add_argument("solved", metavar="SOLVED", type=input_file, help="the solved take: a recording (.mcap) or a .bvh / .calc")
+    parser.add_argument("truth", metavar="TRUTH", type=input_file, help="the truth (.bvh, .calc or .mcap; @demo: the bundled demo take), frame i = row i")
     parser.add_argument("--actor", help="which actor of an .mcap SOLVED (default: the first)")
     parser.add_argument(
         "--start", type=int, default=0, metavar="FRAME", help="compare from this truth frame on (default 0: every frame both have)"

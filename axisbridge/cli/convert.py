@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from axisbridge.cli import description, existing_file, positive_float
+from axisbridge.cli import description, existing_file, input_file, positive_float
 from axisbridge.cli.outputs import add_overwrite, new_output
 from axisbridge.cli.progress import Progress
 from axisbridge.errors import UnsupportedFormatError
@@ -46,7 +46,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         description=description(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("input", metavar="IN", help="input file: .bvh, .calc or .mcap")
+    parser.add_argument("input", metavar="IN", type=input_file, help="input file: .bvh, .calc or .mcap (@demo: the bundled demo take)")
     parser.add_argument("output", metavar="OUT", help="output file: .bvh, .calc, .csv (or .mcap)")
     parser.add_argument(
         "--skeleton",

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from axisbridge.cli import description, existing_file, positive_float
+from axisbridge.cli import description, existing_file, input_file, positive_float
 from axisbridge.formats.calc import stored_frame_time
 from axisbridge.model.calc import CalcData
 from axisbridge.take import Take
@@ -30,7 +30,7 @@ __all__ = ["register", "run", "describe"]
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     parser = subparsers.add_parser("inspect", help="summarise a .bvh, .calc or .mcap file", description=description(__doc__))
-    parser.add_argument("file", metavar="FILE", help=".bvh, .calc or .mcap file")
+    parser.add_argument("file", metavar="FILE", type=input_file, help=".bvh, .calc or .mcap file (@demo: the bundled demo take)")
     parser.add_argument("--json", action="store_true", help="machine-readable output")
     parser.add_argument("--tree", action="store_true", help="also list the joint hierarchy")
     parser.add_argument("--frame-time", type=positive_float, metavar="S", help="seconds per frame for a calc file (default 1/120)")

@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from axisbridge.cli import description, existing_file, positive_float
+from axisbridge.cli import description, existing_file, input_file, positive_float
 from axisbridge.cli.outputs import add_overwrite, new_output
 
 __all__ = ["register", "run"]
@@ -44,7 +44,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         help="plot BVH or calc quantities of bones over time (PNG)",
         description=description(__doc__),
     )
-    parser.add_argument("file", metavar="FILE", help=".bvh, .calc or .mcap file")
+    parser.add_argument("file", metavar="FILE", type=input_file, help=".bvh, .calc or .mcap file (@demo: the bundled demo take)")
     parser.add_argument("--bones", metavar="A,B", help="comma-separated joint / calc bone names (default: the root)")
     parser.add_argument(
         "--quantity",

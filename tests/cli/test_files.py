@@ -14,6 +14,7 @@ import pytest
 
 import axisbridge as ab
 from axisbridge.cli.progress import Progress
+from axisbridge.data import demo_path
 from axisbridge.take import Take
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -311,3 +312,17 @@ def test_convert_mcap_recording(run_cli, axis_take: Take, tmp_path: Path) -> Non
     assert np.array_equal(calc.Q, recorded.Q)  # the recording's own calc frames, not recomputed
     proc = run_cli("inspect", "rec.mcap", "--json")
     assert json.loads(proc.stdout)["frames"] == axis_take.n_frames
+
+
+def test_at_demo_stands_for_the_bundled_take_wherever_a_file_is_read(run_cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    demo = ab.load(str(demo_path()))
+    proc = run_cli("inspect", "@demo", "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout)["frames"] == demo.n_frames
+    proc = run_cli("convert", "@demo", "demo.bvh")
+    assert proc.returncode == 0, proc.stderr
+    np.testing.assert_allclose(ab.load(str(tmp_path / "demo.bvh")).motion, demo.motion, atol=1e-4)
+    proc = run_cli("plot", "@demo", "--bone", "Hips", "-o", "demo.png")
+    assert proc.returncode == 0 and (tmp_path / "demo.png").stat().st_size > 0, proc.stderr
+    proc = run_cli("compare", "@demo", "demo.bvh", "--json")
+    assert proc.returncode == 0, proc.stderr
