@@ -44,7 +44,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("solved", metavar="SOLVED", type=input_file, help="the solved take: a recording (.mcap) or a .bvh / .calc")
-    parser.add_argument("truth", metavar="TRUTH", type=input_file, help="the truth (.bvh, .calc or .mcap; @demo: the bundled demo take), frame i = row i")
+    parser.add_argument(
+        "truth", metavar="TRUTH", type=input_file, help="the truth (.bvh, .calc or .mcap; @demo: the bundled demo take), frame i = row i"
+    )
     parser.add_argument("--actor", help="which actor of an .mcap SOLVED (default: the first)")
     parser.add_argument(
         "--start", type=int, default=0, metavar="FRAME", help="compare from this truth frame on (default 0: every frame both have)"

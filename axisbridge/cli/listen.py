@@ -9,6 +9,10 @@ decode is reported on stderr and skipped. A hub whose ZeroMQ sink requires
 CURVE takes ``--curve-secret`` (this client's ``NAME.key_secret``, its public
 key listed in the sink's ``curve_clients``) and ``--curve-server`` (the hub's
 public ``NAME.key``); see docs/security.md.
+
+On stderr it says what it waits on, once when nothing has come after
+:data:`QUIET_S` seconds, and at exit what it received (messages per topic
+kind, skipped payloads), so stdout holds only the messages.
 """
 
 from __future__ import annotations
@@ -29,6 +33,8 @@ from axisbridge.protocols import payload as pl
 __all__ = ["register", "run", "summarize", "to_json", "normalize_endpoint", "curve_keys"]
 
 DEFAULT_ENDPOINT = "tcp://127.0.0.1:7100"
+QUIET_S = 3.0
+"""Seconds without a message after which ``listen`` says that nothing is publishing there."""
 
 
 def normalize_endpoint(text: str) -> str:
@@ -162,19 +168,32 @@ def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
     for prefix in args.topic or [""]:
         sock.setsockopt(zmq.SUBSCRIBE, prefix.encode())
     sock.connect(args.endpoint)
-    end = None if args.duration is None else time.monotonic() + args.duration
+    topics = ", ".join(args.topic) if args.topic else "all topics"
+    _say(f"waiting on {args.endpoint} ({topics}; Ctrl-C stops)")
+    start = time.monotonic()
+    end = None if args.duration is None else start + args.duration
     seen = bad = 0
+    kinds: dict[str, int] = {}
+    quiet_said = False
     try:
         while args.count is None or seen < args.count:
             wait = 200 if end is None else max(0, min(200, int((end - time.monotonic()) * 1000)))
             if end is not None and time.monotonic() >= end:
                 break
             if not sock.poll(wait):
+                if not seen and not quiet_said and time.monotonic() - start >= QUIET_S:
+                    quiet_said = True
+                    _say(
+                        f"nothing received from {args.endpoint} in {QUIET_S:g} s: is a hub publishing there (axisbridge serve)? still waiting"
+                    )
                 continue
             parts = sock.recv_multipart()
             received = time.time_ns()
             seen += 1
             topic = parts[0].decode(errors="replace")
+            kind = topic.split("/", 1)[0][:32]
+            if kind in kinds or len(kinds) < 64:  # a hostile publisher's topics cannot grow the count table
+                kinds[kind] = kinds.get(kind, 0) + 1
             try:
                 if len(parts) != 2:
                     raise ProtocolError(f"{len(parts)} message frames, expected 2 (topic, payload)")
@@ -192,4 +211,11 @@ def run(args: argparse.Namespace, out: IO[str] | None = None) -> int:
     finally:
         sock.close(0)
         ctx.term()
+    per_kind = ", ".join(f"{k} {n}" for k, n in sorted(kinds.items()))
+    _say(f"received {seen} messages" + (f" ({per_kind})" if per_kind else "") + (f", {bad} skipped" if bad else ""))
     return 0
+
+
+def _say(line: str) -> None:
+    """One line on stderr (stdout holds only the messages)."""
+    print(f"axisbridge listen: {line}", file=sys.stderr, flush=True)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import subprocess
+import sys
 import time
 import warnings
 from collections.abc import Awaitable, Callable
@@ -13,8 +15,10 @@ import pytest
 import zmq
 import zmq.asyncio
 from _paths import ROOT
+from _sockets import free_port
 from _waiting import wait_until
 
+from axisbridge.cli.listen import QUIET_S
 from axisbridge.errors import ConfigError
 from axisbridge.model.calc import CalcData
 from axisbridge.model.frame import Frame
@@ -398,3 +402,27 @@ async def test_sink_io_thread_runs_under_sched_batch() -> None:
         assert new and all(policy == os.SCHED_BATCH for policy in new.values()), new
     finally:
         await sink.stop()
+
+
+def test_listen_says_what_it_waits_on_when_nothing_comes_and_what_it_received() -> None:
+    port = free_port()
+    r = subprocess.run(
+        [sys.executable, "-m", "axisbridge", "listen", f"127.0.0.1:{port}", "--topic", "bvh/", "--duration", str(QUIET_S + 1.5)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 0 and r.stdout == "", r.stderr
+    lines = r.stderr.splitlines()
+    assert lines[0] == f"axisbridge listen: waiting on tcp://127.0.0.1:{port} (bvh/; Ctrl-C stops)"
+    assert lines[1].startswith(f"axisbridge listen: nothing received from tcp://127.0.0.1:{port} in {QUIET_S:g} s")
+    assert lines[2:] == ["axisbridge listen: received 0 messages"]
+
+
+async def test_listen_at_exit_counts_what_it_received_per_topic_kind(sink: ZmqSink) -> None:
+    rc, out, err = await _run_listen(sink, "--topic", "bvh/", "--topic", "skeleton/", "--count", "12")
+    assert rc == 0, err
+    lines = out.splitlines()
+    counts = {k: sum(line.startswith(k + "/") for line in lines) for k in ("bvh", "skeleton")}
+    said = ", ".join(f"{k} {n}" for k, n in sorted(counts.items()) if n)
+    assert err.splitlines()[-1] == f"axisbridge listen: received 12 messages ({said})" and "nothing received" not in err
