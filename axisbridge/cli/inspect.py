@@ -6,7 +6,9 @@ bones, metadata keys, ranges of X (m), V (m/s), Q, A (g), W (rad/s) per
 component and of foot contact. ``--json`` prints the same as one JSON object;
 ``--tree`` adds the joint hierarchy. For a recording a ``damage`` line
 counts the damaged chunks and spans that were skipped (each also a warning
-naming its byte offset) and says where a recording cut short ends.
+naming its byte offset) and says where a recording cut short ends; a
+``topics`` list gives each topic's actor, message count, span, rate and
+``seq`` gaps.
 """
 
 from __future__ import annotations
@@ -21,8 +23,10 @@ from typing import Any
 import numpy as np
 
 from axisbridge.cli import description, existing_file, input_file, positive_float
+from axisbridge.errors import ProtocolError
 from axisbridge.formats.calc import stored_frame_time
 from axisbridge.model.calc import CalcData
+from axisbridge.protocols import payload as pl
 from axisbridge.take import Take
 
 __all__ = ["register", "run", "describe"]
@@ -58,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
     info = describe(obj, path, frame_time_given=args.frame_time is not None)
     if report is not None:
         info["damage"] = dataclasses.asdict(report)
+        info["topics"] = recording_topics(path)
     if args.json:
         print(json.dumps(info, indent=2))
     else:
@@ -123,6 +128,40 @@ def describe(obj: Take | CalcData, path: Path | None = None, frame_time_given: b
     return info
 
 
+MAX_TOPICS = 1024
+"""Topics ``inspect`` lists of a recording; messages of further topics are counted under ``other``."""
+
+
+def recording_topics(path: Path) -> dict[str, dict[str, Any]]:
+    """Per topic of a recording: its actor, message count, span (s, log times), rate (Hz) and ``seq`` gaps.
+
+    A gap is a ``seq`` that is not one more than the topic's one before (a
+    drop or a restart); a payload that does not decode is counted in ``bad``.
+    """
+    from axisbridge.formats.mcap import RecordingReader
+
+    topics: dict[str, dict[str, Any]] = {}
+    last_seq: dict[str, int] = {}
+    for m in RecordingReader(path):
+        topic = m.topic if m.topic in topics or len(topics) < MAX_TOPICS else "other"
+        t = topics.setdefault(topic, {"actor": topic.partition("/")[2], "messages": 0, "first_ns": m.log_time_ns, "gaps": 0, "bad": 0})
+        t["messages"] += 1
+        t["last_ns"] = m.log_time_ns
+        try:
+            seq = pl.decode(m.payload)["seq"]
+        except ProtocolError:
+            t["bad"] += 1
+            continue
+        if topic in last_seq and seq != last_seq[topic] + 1:
+            t["gaps"] += 1
+        last_seq[topic] = seq
+    for t in topics.values():
+        span = (t.pop("last_ns") - t.pop("first_ns")) * 1e-9
+        t["span_s"] = span
+        t["rate_hz"] = (t["messages"] - 1) / span if span > 0 else None
+    return topics
+
+
 def _damage(d: dict[str, Any]) -> str:
     """The damage line of a recording: what the reader skipped, or none."""
     parts = []
@@ -162,6 +201,12 @@ def _text(info: dict[str, Any], tree: bool = False) -> str:
     out.append(f"duration:   {info['duration_s']:.3f} s")
     if "damage" in info:
         out.append(f"damage:     {_damage(info['damage'])}")
+    if "topics" in info:
+        out.append("topics:")
+        for topic, t in sorted(info["topics"].items()):
+            rate = "" if t["rate_hz"] is None else f", {t['rate_hz']:.4g} Hz"
+            bad = f", {t['bad']} undecodable" if t["bad"] else ""
+            out.append(f"  {topic}: {t['messages']} messages over {t['span_s']:.3f} s{rate}, {t['gaps']} seq gaps{bad}")
     out.append("ranges:")
     if info["format"] == "bvh":
         for key, label in (("position_cm", "positions (cm)"), ("rotation_deg", "rotations (deg)")):

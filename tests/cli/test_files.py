@@ -7,6 +7,7 @@ import os
 import struct
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ import pytest
 import axisbridge as ab
 from axisbridge.cli.progress import Progress
 from axisbridge.data import demo_path
+from axisbridge.formats.mcap import RecordingReader, RecordingWriter
 from axisbridge.take import Take
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -326,3 +328,31 @@ def test_at_demo_stands_for_the_bundled_take_wherever_a_file_is_read(run_cli, tm
     assert proc.returncode == 0 and (tmp_path / "demo.png").stat().st_size > 0, proc.stderr
     proc = run_cli("compare", "@demo", "demo.bvh", "--json")
     assert proc.returncode == 0, proc.stderr
+
+
+def test_inspect_lists_a_recordings_topics_with_counts_rates_and_seq_gaps(run_cli, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    proc = run_cli("record", "rec.mcap", "--source", "replay:@demo?speed=8", "--duration", "1", "--no-status")
+    assert proc.returncode == 0, proc.stderr
+    rec, gapped = tmp_path / "rec.mcap", tmp_path / "gapped.mcap"
+    messages = list(RecordingReader(rec))
+    dropped = 0
+    with RecordingWriter(gapped) as w:
+        for k, m in enumerate(messages):
+            if m.topic.startswith("bvh/") and k % 10 == 5:
+                dropped += 1  # a gap in the bvh topic's seq
+                continue
+            w.write_payload(m.topic, m.payload, m.log_time_ns)
+    for path, gaps in ((rec, 0), (gapped, dropped)):
+        proc = run_cli("inspect", path.name, "--json")
+        assert proc.returncode == 0, proc.stderr
+        topics = json.loads(proc.stdout)["topics"]
+        counts = Counter(m.topic for m in RecordingReader(path))
+        assert {t: v["messages"] for t, v in topics.items()} == dict(counts)
+        bvh = topics["bvh/demo_walk"]
+        assert bvh["actor"] == "demo_walk" and bvh["gaps"] == gaps and bvh["bad"] == 0 and topics["calc/demo_walk"]["gaps"] == 0
+        logs = [m.log_time_ns for m in RecordingReader(path) if m.topic == "bvh/demo_walk"]
+        assert bvh["span_s"] == pytest.approx((logs[-1] - logs[0]) * 1e-9) and bvh["rate_hz"] == pytest.approx(
+            (len(logs) - 1) / bvh["span_s"]
+        )
+    text = run_cli("inspect", "gapped.mcap").stdout
+    assert f"  bvh/demo_walk: {counts['bvh/demo_walk']} messages over" in text and f"{dropped} seq gaps" in text
