@@ -325,13 +325,14 @@ class BodySolver:
 
     def stats(self) -> dict[str, Any]:
         """The solver's state, its counters, the modules seen, the leg modules whose heading came from the calibration
-        poses and the modules whose field the fusion currently takes for a disturbance."""
+        poses and the modules whose field the fusion currently takes for a disturbance (0 until calibrated: the
+        field at the calibration is the reference a disturbance is told against)."""
         out: dict[str, Any] = {
             "solver": self.state,
             **self.counters,
             "modules_seen": int(self._seen.sum()),
             "legs_heading_from_poses": int(self.calibration.heading_from_poses.sum()),
-            "mag_disturbed": int(self.fusion.field_disturbed().sum()),
+            "mag_disturbed": int(self.fusion.field_disturbed().sum()) if self.calibration.calibrated else 0,
         }
         return out
 

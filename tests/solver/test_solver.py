@@ -380,6 +380,18 @@ def test_the_field_at_the_calibration_is_the_reference_a_disturbance_is_rejected
     assert not with_no_mag.field_disturbed().any()
 
 
+def test_no_module_counts_as_magnetically_disturbed_before_the_calibration(demo: Take) -> None:
+    # before the calibration the fusion has no reference field to tell a disturbance against
+    sim = SensorSimulation(demo.slice(0, 10), noise="realistic", seed=1, calibration_poses=("T",), **SHORT_HOLDS)
+    solver = BodySolver(sim.truth.skeleton)
+    states: list[tuple[str, int]] = []
+    for p in sim.packets():
+        solver.solve(p)
+        states.append((solver.state, solver.stats()["mag_disturbed"]))
+    assert {d for state, d in states if state != "tracking"} == {0}
+    assert states[-1][0] == "tracking" and states[-1][1] == 0  # an undisturbed room once calibrated too
+
+
 def test_the_solver_rejects_a_field_disturbance_during_the_take(demo: Take) -> None:
     # the demo with a magnet passing the whole body for 2 s (every module's field 1.5 times stronger and 15 uT more
     # along its own X: at least 10 uT, 20 %, off the room's norm, which VQF calls a disturbance): the solved
