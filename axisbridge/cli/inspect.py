@@ -137,24 +137,30 @@ def recording_topics(path: Path) -> dict[str, dict[str, Any]]:
 
     A gap is a ``seq`` that is not one more than the topic's one before (a
     drop or a restart); a payload that does not decode is counted in ``bad``.
+    The reader's damage warnings are not repeated (the take's read said them).
     """
     from axisbridge.formats.mcap import RecordingReader
+    from axisbridge.formats.mcap import log as reader_log
 
     topics: dict[str, dict[str, Any]] = {}
     last_seq: dict[str, int] = {}
-    for m in RecordingReader(path):
-        topic = m.topic if m.topic in topics or len(topics) < MAX_TOPICS else "other"
-        t = topics.setdefault(topic, {"actor": topic.partition("/")[2], "messages": 0, "first_ns": m.log_time_ns, "gaps": 0, "bad": 0})
-        t["messages"] += 1
-        t["last_ns"] = m.log_time_ns
-        try:
-            seq = pl.decode(m.payload)["seq"]
-        except ProtocolError:
-            t["bad"] += 1
-            continue
-        if topic in last_seq and seq != last_seq[topic] + 1:
-            t["gaps"] += 1
-        last_seq[topic] = seq
+    quiet, reader_log.disabled = reader_log.disabled, True
+    try:
+        for m in RecordingReader(path):  # one message at a time: memory stays flat with the recording's length
+            topic = m.topic if m.topic in topics or len(topics) < MAX_TOPICS else "other"
+            t = topics.setdefault(topic, {"actor": topic.partition("/")[2], "messages": 0, "first_ns": m.log_time_ns, "gaps": 0, "bad": 0})
+            t["messages"] += 1
+            t["last_ns"] = m.log_time_ns
+            try:
+                seq = pl.decode(m.payload)["seq"]
+            except ProtocolError:
+                t["bad"] += 1
+                continue
+            if topic in last_seq and seq != last_seq[topic] + 1:
+                t["gaps"] += 1
+            last_seq[topic] = seq
+    finally:
+        reader_log.disabled = quiet
     for t in topics.values():
         span = (t.pop("last_ns") - t.pop("first_ns")) * 1e-9
         t["span_s"] = span
