@@ -43,11 +43,9 @@ def _follow(take: Take, step: int = 1, accel: bool = True) -> tuple[np.ndarray, 
 
 @pytest.mark.parametrize(("take_name", "step", "end_cm"), [("demo", 1, 2.0), ("walk", 1, 3.0), ("walk", 2, 3.0)])
 def test_fed_the_true_poses_the_tracker_pins_a_still_point_and_follows_the_hip(take_name: str, step: int, end_cm: float) -> None:
-    # measured: the pinned point within 6 cm/s of the truth's slowest in 99.7 % (demo) and 99.3 % (walk) of the
-    # frames; the hip 0.5 cm off after the demo's 8.9 s (5.0 without the hip's acceleration; 3.6 on the demo as built
-    # before 2026-12-23, whose planted point moved up and down), 2.4 cm after the walk's 11.5 m (1.6 at 60 Hz). The rule
-    # before (the lower of the stance foot's heel and toe) pinned the point the demo's truth keeps still in 67 % of
-    # the frame steps of a noise-free solve
+    # fed the truth's own poses: the pinned point moves within 6 cm/s of the truth's slowest contact point in at
+    # least 98.5 % of the frame steps, the hip ends within end_cm (cm) of the truth's horizontal path, and its height
+    # within 3 cm
     take = read_bvh(demo_path()) if take_name == "demo" else walk_take(10.0, seed=2)
     placed, hip, speeds, tracker = _follow(take, step)
     near_slowest = speeds[:, 0] <= speeds[:, 1] + 6.0
@@ -65,9 +63,8 @@ def test_a_still_subject_does_not_move_and_the_pin_does_not_hop() -> None:
     tracker = StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))
     tracker.reset((10.0, -5.0))
     rel = pos[0] - pos[0, 0]
-    for _ in range(
-        600
-    ):  # 5 s at 120 Hz, each joint shaking by 0.05 mm (the fused poses shake by about 0.01) and the accelerometer by 2 cm/s^2
+    # 5 s at 120 Hz, each joint shaking by 0.05 mm and the accelerometer by 2 cm/s^2
+    for _ in range(600):
         hip = tracker.update(rel + rng.normal(0.0, 0.005, rel.shape), quat[0], 1 / 120, rng.normal(0.0, 2.0, 3))
     assert np.hypot(hip[0] - 10.0, hip[2] + 5.0) < 1.0
     assert tracker.switches <= 2
