@@ -119,25 +119,13 @@ class CalcData:
         if not -n <= i < n:
             raise IndexError(f"calc frame {i} out of range for {n} frames")
         i %= n
-        s = slice(i, i + 1)
-        # rows of arrays this object already validated: the checks cost more than the slicing
-        return CalcData.trusted(
-            self.bones,
-            self.X[s],
-            self.V[s],
-            self.Q[s],
-            self.A[s],
-            self.W[s],
-            self.contact[s],
-            self.frame_time,
-            self.metadata,
-            self.name,
-            self.origin,
-        )
+        return self.slice(i, i + 1)
 
     def slice(self, start: int = 0, stop: int | None = None) -> CalcData:
+        """Frames ``start`` to ``stop`` (a Python slice of the frames; views, no copy)."""
         s = slice(start, stop)
-        return CalcData(
+        # rows of arrays this object already validated: the checks cost more than the slicing
+        return CalcData.trusted(
             self.bones,
             self.X[s],
             self.V[s],

@@ -39,7 +39,7 @@ from axisbridge.model.states import SourceState
 from axisbridge.net.allow import SenderAllowList
 from axisbridge.protocols.sensor_packet import PacketDecoder, SensorPacket, sequence_delta
 
-__all__ = ["PacketTransport", "SerialTransport", "UsbTransport", "UdpTransport", "DeviceNotPresent"]
+__all__ = ["PacketTransport", "SerialTransport", "UsbTransport", "UdpTransport", "DeviceNotPresent", "add_counts"]
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +48,13 @@ OPEN_WARNING_INTERVAL_S = 10.0
 
 _STOP = object()
 _RESTART = object()  # the link was re-established: drop any partial frame
+
+
+def add_counts(total: dict[str, int], counts: dict[str, int]) -> dict[str, int]:
+    """Add ``counts`` into ``total`` key by key (a closed link's counters carried into a source's); returns ``total``."""
+    for key, n in counts.items():
+        total[key] = total.get(key, 0) + n
+    return total
 
 
 class DeviceNotPresent(OSError):

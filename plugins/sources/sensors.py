@@ -39,7 +39,7 @@ from axisbridge.plugin.base import Source
 from axisbridge.plugin.options import Option
 from axisbridge.plugin.uri import host_port, split_uri
 from axisbridge.protocols.sensor_packet import RATE_HZ, SensorPacket, sequence_delta
-from axisbridge.sensors.transport import PacketTransport, SerialTransport, UdpTransport
+from axisbridge.sensors.transport import PacketTransport, SerialTransport, UdpTransport, add_counts
 from axisbridge.solver.body import BodySolver
 from axisbridge_plugins.sources._udp import ALLOW_OPTION
 from axisbridge_plugins.sources._usb import USB_OPTIONS, UsbAddressed
@@ -136,8 +136,7 @@ class SensorSource(Source):
     async def start(self) -> PacketTransport:
         """Create the transport (and bind, for UDP) before the first frame is awaited; a new one after :meth:`close`."""
         if self._transport is not None and self._transport_closed:
-            for key, n in self._transport.counters.items():  # a restart: the closed link's counts carry over
-                self._link_before[key] = self._link_before.get(key, 0) + n
+            add_counts(self._link_before, self._transport.counters)  # a restart: the closed link's counts carry over
             self._transport = None
         if self._transport is None:
             self._transport = self._make_transport()
@@ -191,10 +190,7 @@ class SensorSource(Source):
             self.state = SourceState.FINISHED
 
     def stats(self) -> dict[str, Any]:
-        link = dict(self._link_before)
-        if self._transport is not None:
-            for key, n in self._transport.counters.items():
-                link[key] = link.get(key, 0) + n
+        link = add_counts(dict(self._link_before), self._transport.counters if self._transport is not None else {})
         state = self.state
         if self._transport is not None and self._transport.state in (SourceState.RECONNECTING, SourceState.CONNECTING, SourceState.FAILED):
             state = self._transport.state

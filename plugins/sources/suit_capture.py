@@ -48,7 +48,7 @@ from axisbridge.plugin.options import Option
 from axisbridge.plugin.uri import host_port, split_uri
 from axisbridge.protocols.crc import make_crc8
 from axisbridge.protocols.suit_frame import SuitFrame, SuitFrameDecoder
-from axisbridge.sensors.transport import PacketTransport, UdpTransport
+from axisbridge.sensors.transport import PacketTransport, UdpTransport, add_counts
 from axisbridge_plugins.sources._udp import ALLOW_OPTION
 from axisbridge_plugins.sources._usb import USB_OPTIONS, UsbAddressed, int_option
 
@@ -182,8 +182,7 @@ class _SuitCaptureSource(Source):
     async def _close_link(self) -> None:
         if self._transport is not None:
             await self._transport.close()
-            for key, n in self._transport.counters.items():  # carried over into the next link's counts
-                self._link_before[key] = self._link_before.get(key, 0) + n
+            add_counts(self._link_before, self._transport.counters)  # carried over into the next link's counts
             self._transport = None
 
     async def close(self) -> None:
@@ -194,10 +193,7 @@ class _SuitCaptureSource(Source):
             self.state = SourceState.FINISHED
 
     def stats(self) -> dict[str, Any]:
-        link = dict(self._link_before)
-        if self._transport is not None:
-            for key, n in self._transport.counters.items():
-                link[key] = link.get(key, 0) + n
+        link = add_counts(dict(self._link_before), self._transport.counters if self._transport is not None else {})
         out: dict[str, Any] = {
             "state": self.state,
             "bytes": link.get("bytes", 0),

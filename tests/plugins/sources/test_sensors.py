@@ -359,33 +359,7 @@ def test_kept_contacts_of_a_slower_take_hold_at_the_packet_rate(tmp_path: Path, 
     truth = tmp_path / "truth.bvh"
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
         rx.bind(("127.0.0.1", 0))
-        proc = subprocess.run(
-            [
-                PY,
-                "-m",
-                "axisbridge",
-                "simulate",
-                "sensors",
-                "--udp",
-                f"127.0.0.1:{rx.getsockname()[1]}",
-                "--file",
-                str(shared_data / "mixamo_zyx.bvh"),
-                "--tpose-seconds",
-                "0.2",
-                "--calibration-poses",
-                "T",
-                "--transition-seconds",
-                "0",
-                "--truth",
-                str(truth),
-                "--duration",
-                "0.2",
-                "--keep-contacts",
-            ],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
+        proc = _simulate_mixamo(rx, shared_data, truth, "--duration", "0.2", "--keep-contacts")
     assert proc.returncode == 0, proc.stderr
     take = read_bvh(truth)
     assert take.frame_time == pytest.approx(1 / 120, rel=1e-3)
@@ -393,6 +367,15 @@ def test_kept_contacts_of_a_slower_take_hold_at_the_packet_rate(tmp_path: Path, 
     points = contact_point_positions(take.skeleton, pos, quat, foot_joints(take.skeleton))[24:]  # the take
     slowest_3d = np.linalg.norm(np.diff(points, axis=0), axis=-1).min(axis=1).sum()  # cm over the take
     assert slowest_3d < 0.1, slowest_3d
+
+
+def _simulate_mixamo(rx: socket.socket, shared_data: Path, truth: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+    """``simulate sensors`` of the Mixamo capture to ``rx`` after a 0.2 s T-pose alone, writing its truth to ``truth``."""
+    args = ["--udp", f"127.0.0.1:{rx.getsockname()[1]}", "--file", str(shared_data / "mixamo_zyx.bvh"), "--truth", str(truth)]
+    poses = ["--tpose-seconds", "0.2", "--calibration-poses", "T", "--transition-seconds", "0"]
+    return subprocess.run(
+        [PY, "-m", "axisbridge", "simulate", "sensors", *args, *poses, *extra], capture_output=True, text=True, timeout=120
+    )
 
 
 def test_magnetometer_and_calibration_pose_options() -> None:
@@ -408,30 +391,7 @@ def test_simulate_sensors_retargets_a_take_on_another_skeleton(tmp_path: Path, s
         rx.bind(("127.0.0.1", 0))
         rx.settimeout(30)
         truth = tmp_path / "truth.bvh"
-        proc = subprocess.run(
-            [
-                PY,
-                "-m",
-                "axisbridge",
-                "simulate",
-                "sensors",
-                "--udp",
-                f"127.0.0.1:{rx.getsockname()[1]}",
-                "--file",
-                str(shared_data / "mixamo_zyx.bvh"),
-                "--tpose-seconds",
-                "0.2",
-                "--calibration-poses",
-                "T",
-                "--transition-seconds",
-                "0",
-                "--truth",
-                str(truth),
-            ],
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
+        proc = _simulate_mixamo(rx, shared_data, truth)
         assert proc.returncode == 0, proc.stderr
         assert "retargeted onto the Axis template" in proc.stderr
         first = rx.recv(65536)
