@@ -98,7 +98,15 @@ def _publishable(values: np.ndarray) -> bool:
 
 
 def _finite_calc(calc: CalcData) -> bool:
-    return all(_publishable(getattr(calc, key)) for key in _CALC_KEYS)
+    return bool(_publishable_rows(calc).all())
+
+
+def _publishable_rows(calc: CalcData) -> np.ndarray:
+    """(frames,) bool: each frame's X, V, Q, A, W and contact all publishable (see :func:`_publishable`)."""
+    ok = np.ones(calc.n_frames, dtype=bool)
+    for key in _CALC_KEYS:
+        ok &= (np.abs(getattr(calc, key)) <= F32_MAX).reshape(calc.n_frames, -1).all(axis=1)
+    return ok
 
 
 class Pipeline:
@@ -250,12 +258,13 @@ class Pipeline:
                 for key in _CALC_KEYS:
                     getattr(calc, key)[j] = getattr(redo, key)[n]
                 self._rebreak(frames[idx[j]], "jump")
+        publishable = _publishable_rows(calc)  # one check of the batch, not one a frame
         for k, i in enumerate(idx):
             f = frames[i]
             c = f.calc = calc.frame(k)
             c.name = f.skeleton.name
             c.frame_time = self._frame_time(f)
-            if not _finite_calc(c):
+            if not publishable[k]:
                 f.calc = None
                 errors[i] = self._drop(f, "the calc computed from it")
 
