@@ -254,6 +254,15 @@ POSES = tuple(_POSE_LOCAL)
 25 deg up, trunk forward, arms forward), L (side lean, arms down), Q (a quarter turn to the left on the spot, arms down
 as in A)."""
 CALIBRATION_POSES = ("T", "A", "S", "L", "Q")
+
+MOVED_HOLD_SECONDS = 0.7
+"""A broken hold (``moved_hold``): how long (s) the subject holds still before moving."""
+
+MOVED_SECONDS = 0.6
+"""A broken hold: how long (s) the movement back towards the previous pose and back takes."""
+
+MOVED_FRACTION = 0.4
+"""A broken hold: how far (of the way back to the previous pose) the movement goes."""
 """The default calibration sequence: the vendor's T-pose, A (steady) pose and S-pose, then a side lean (L) and a quarter
 turn (Q). The turn is about the vertical, the one axis no other pose turns the feet about: with it every module's
 accelerometer bias is observed on all three axes (docs/solver.md, step 1)."""
@@ -312,6 +321,9 @@ class SensorSimulation:
         magnetometer: the records carry a magnetometer reading (9D modules).
         calibration_poses: the sequence before the take, starting with T (:data:`POSES`).
         pose_seconds: still hold of each pose after the T-pose (s).
+        moved_hold: a pose of ``calibration_poses`` after T (its first occurrence) whose hold the subject breaks:
+            still for :data:`MOVED_HOLD_SECONDS`, a movement back towards the previous pose and back
+            (:data:`MOVED_SECONDS`), then the hold of ``pose_seconds`` (a failed hold, then the pose again); None: none.
     """
 
     def __init__(
@@ -328,6 +340,7 @@ class SensorSimulation:
         magnetometer: bool = True,
         calibration_poses: Sequence[str] = CALIBRATION_POSES,
         pose_seconds: float = 2.0,
+        moved_hold: str | None = None,
     ) -> None:
         sk = take.skeleton
         missing = [b for b in SENSORED_BONES if b not in sk.joints]
@@ -345,6 +358,11 @@ class SensorSimulation:
                 key="calibration_poses",
             )
         self.calibration_poses = poses
+        self.moved_hold = moved_hold.upper() if moved_hold else None
+        if self.moved_hold is not None and self.moved_hold not in poses[1:]:
+            raise ConfigError(
+                f"moved_hold must be one of the poses after T ({','.join(poses[1:]) or 'none'}), got {moved_hold!r}", key="moved_hold"
+            )
         self.pose_seconds = float(pose_seconds)
         self.magnetometer = magnetometer
         self.noise = NoiseModel.named(noise) if isinstance(noise, str) else noise
@@ -368,10 +386,10 @@ class SensorSimulation:
             self.mounting = quat_normalize(mounting)
         self.truth = self._cycle(take, tpose_seconds, transition_seconds)
         self.tpose_frames = int(round(tpose_seconds * self.rate_hz))
-        n_b, n_p = int(round(transition_seconds * self.rate_hz)), int(round(self.pose_seconds * self.rate_hz))
-        self.pose_starts = [0] + [self.tpose_frames + k * (n_b + n_p) + n_b for k in range(len(poses) - 1)]
-        """First frame of each calibration pose's still hold (T-pose at 0)."""
-        self.take_start = self.tpose_frames + (len(poses) - 1) * (n_b + n_p) + n_b
+        n_b = int(round(transition_seconds * self.rate_hz))
+        self.pose_starts = self._pose_starts
+        """First frame of each calibration pose's still hold (T-pose at 0; a broken hold's second one)."""
+        self.take_start = self._sequence_end + n_b
         self.take_frames = self._take_frames
         pos, quat = forward_kinematics(self.truth.skeleton, self.truth.motion)
         idx = [self.truth.skeleton.index(b) for b in SENSORED_BONES]
@@ -437,22 +455,31 @@ class SensorSimulation:
         last_q, last_hip = ident, t_hip
         n_p = int(round(self.pose_seconds * self.rate_hz))
         pose_rng = np.random.Generator(np.random.PCG64([self.seed, 31]))  # its own stream, like the sway
+        frame = n_t
+        self._pose_starts = [0]
+        moved = self.moved_hold
         for name in self.calibration_poses[1:]:
             g_p = pose_globals(sk, name, self.noise.pose_error_deg, pose_rng)
             h_p = _pose_hip(sk, g_p, t_hip)
             if n_b:
-                w = _smoothstep(n_b)[:, None]
-                parts_q.append(
-                    slerp(
-                        np.broadcast_to(last_q, (n_b,) + last_q.shape),
-                        np.broadcast_to(g_p, (n_b,) + g_p.shape),
-                        np.broadcast_to(w, (n_b, sk.n_joints)),
-                    )
-                )
-                parts_h.append(last_hip * (1 - w) + h_p * w)
+                parts_q.append(self._blend(last_q, g_p, _smoothstep(n_b)))
+                parts_h.append(last_hip * (1 - _smoothstep(n_b)[:, None]) + h_p * _smoothstep(n_b)[:, None])
+                frame += n_b
+            if name == moved:  # a hold broken by a movement back towards the previous pose and back
+                moved = None
+                n_still, n_move = int(round(MOVED_HOLD_SECONDS * self.rate_hz)), int(round(MOVED_SECONDS * self.rate_hz))
+                parts_q.append(np.broadcast_to(g_p, (n_still,) + g_p.shape))
+                parts_h.append(np.broadcast_to(h_p, (n_still, 3)))
+                there_back = MOVED_FRACTION * np.sin(np.pi * (np.arange(n_move) + 1) / (n_move + 1)) ** 2
+                parts_q.append(self._blend(g_p, last_q, there_back))
+                parts_h.append(np.broadcast_to(h_p, (n_move, 3)))
+                frame += n_still + n_move
+            self._pose_starts.append(frame)
             parts_q.append(np.broadcast_to(g_p, (n_p,) + g_p.shape))
             parts_h.append(np.broadcast_to(h_p, (n_p, 3)))
+            frame += n_p
             last_q, last_hip = g_p, h_p
+        self._sequence_end = frame
         # start the take where a hip accelerating evenly from rest over the transition arrives
         hip[:, [0, 2]] += (last_hip + 0.5 * v0 * T)[[0, 2]] - hip[0, [0, 2]]
         if n_b:
@@ -481,8 +508,14 @@ class SensorSimulation:
         g = np.concatenate(parts_q)
         h = np.concatenate(parts_h)
         if self.noise.sway_deg > 0:
-            g, h = self._sway(sk, g, h, n_t + (len(self.calibration_poses) - 1) * (n_b + n_p))
+            g, h = self._sway(sk, g, h, self._sequence_end)
         return Take(sk, motion_from_pose(sk, g, h), self.frame_time, take.name or sk.name)
+
+    @staticmethod
+    def _blend(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """(len(w), joints, 4) the global rotations ``a`` slerped towards ``b`` (joints, 4) by each weight of ``w``."""
+        n = len(w)
+        return slerp(np.broadcast_to(a, (n,) + a.shape), np.broadcast_to(b, (n,) + b.shape), np.broadcast_to(w[:, None], (n, a.shape[0])))
 
     def _sway(self, sk: Any, g: np.ndarray, h: np.ndarray, end: int) -> tuple[np.ndarray, np.ndarray]:
         """Postural sway over the calibration sequence (frames ``0..end``): the body turns about its feet."""

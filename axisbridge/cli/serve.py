@@ -16,14 +16,14 @@ import asyncio
 import contextlib
 import signal
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from axisbridge.cli import positive_seconds
 from axisbridge.errors import ConfigError, UnknownPluginError, UsageError
 from axisbridge.hub.config import HUB_OPTIONS, HubConfig, load_config
-from axisbridge.plugin.base import Plugin, Recalibrating, Sink, Source
+from axisbridge.plugin.base import CalibrationGuided, Plugin, Recalibrating, Sink, Source
 
 __all__ = ["register", "with_cli_options", "add_duration", "add_sink_uris", "add_source_uris", "recalibrate_sources", "resolve", "run_hub"]
 
@@ -190,6 +190,7 @@ async def _run(
     from axisbridge.hub.pipeline import Pipeline
 
     line = StatusLine(enabled=None if (status_line and opts.get("status_line", True)) else False)
+    _print_calibration(sources, line, command)
     hub = Hub(
         sources,
         sinks,
@@ -231,6 +232,19 @@ async def _run(
         print(f"axisbridge {command}: error: {'; '.join(losses)}", file=sys.stderr, flush=True)
         return 1
     return 0
+
+
+def _print_calibration(sources: Sequence[Source], line: Any, command: str) -> None:
+    """Have every source with a calibration sequence print its steps as they happen (``axisbridge COMMAND: NAME: ...``)."""
+    from axisbridge.cli.calibration import describe_step
+    from axisbridge.cli.outputs import label
+
+    def printer(prefix: str) -> Callable[[Any], None]:
+        return lambda event: line.message(prefix + describe_step(event))
+
+    for src in sources:
+        if isinstance(src, CalibrationGuided):
+            src.on_calibration(printer(f"axisbridge {command}: {label(src)}: "))
 
 
 def _loss(name: str, sink: Sink, info: dict[str, Any]) -> str:

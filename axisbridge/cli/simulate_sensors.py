@@ -73,6 +73,12 @@ def register(targets: argparse._SubParsersAction[argparse.ArgumentParser]) -> ar
         "then a side lean and a quarter turn); T alone: the T-pose only",
     )
     p.add_argument("--pose-seconds", type=float, default=2.0, help="hold of each pose after the T-pose (default 2)")
+    p.add_argument(
+        "--moved-hold",
+        metavar="POSE",
+        help="a pose of --calibration-poses after T whose first hold the subject breaks: still 0.7 s, a movement back "
+        "towards the previous pose and back, then the full hold (a failed hold, to see the calibration guidance)",
+    )
     p.add_argument("--no-mag", action="store_true", help="6-axis modules: no magnetometer in the records")
     p.add_argument(
         "--keep-contacts",
@@ -112,6 +118,12 @@ def run_sensors(args: argparse.Namespace) -> int:
         raise UsageError(
             f"expected T followed by any of A, S, L, Q (e.g. T,A,S,L,Q), got {args.calibration_poses!r}", key="--calibration-poses"
         )
+    moved = args.moved_hold.strip().upper() if args.moved_hold else None
+    if moved is not None and moved not in poses[1:]:
+        raise UsageError(
+            f"expected one of the poses after T in --calibration-poses ({','.join(poses[1:]) or 'none'}), got {args.moved_hold!r}",
+            key="--moved-hold",
+        )
     if not 0 <= args.suit_id <= 0xFFFF:
         raise UsageError(f"must be 0..65535, got {args.suit_id}", key="--suit-id/--hub-id")
     take = _load_take(args.file)
@@ -141,6 +153,7 @@ def run_sensors(args: argparse.Namespace) -> int:
         magnetometer=not args.no_mag,
         calibration_poses=poses,
         pose_seconds=args.pose_seconds,
+        moved_hold=moved,
     )
     if args.truth:
         from axisbridge.formats.bvh import write_bvh
@@ -149,7 +162,8 @@ def run_sensors(args: argparse.Namespace) -> int:
     where = f"UDP {args.udp[0]}:{args.udp[1]}" if args.udp else f"serial {args.serial}"
     print(
         f"axisbridge simulate sensors: {sim.n_frames} frames a pass ({sim.tpose_frames} T-pose, poses {','.join(poses)}, "
-        f"take from frame {sim.take_start}, {'6' if args.no_mag else '9'}-axis), noise {args.noise}, "
+        f"take from frame {sim.take_start}, {'6' if args.no_mag else '9'}-axis"
+        f"{f', the {moved} hold broken once' if moved else ''}), noise {args.noise}, "
         f"seed {args.seed}, to {where}{' (looping)' if args.loop else ''}",
         file=sys.stderr,
         flush=True,

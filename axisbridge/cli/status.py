@@ -2,6 +2,9 @@
 
 ``demo 120.0 fps | zmq+tcp 2 subs 0 dropped | osc 0 dropped | replay streaming``
 
+A sensor source shows its calibration instead of ``waiting`` / ``streaming``:
+``sensors+udp://0.0.0.0:7010 calibrating (pose 2 of 5)``, then ``... tracking``.
+
 Redrawn in place with ``\\r`` at most ``max_rate`` times a second, and only
 when the stream is a TTY: piped or redirected output stays clean.
 """
@@ -14,11 +17,14 @@ import time
 from collections.abc import Mapping
 from typing import Any, TextIO
 
+from axisbridge.cli.calibration import calibration_state
+
 __all__ = ["render_status", "StatusLine"]
 
 
 def render_status(status: Mapping[str, Any]) -> str:
-    """One line from a :meth:`axisbridge.hub.hub.Hub.status` dict: fps per actor, subscribers and drops per sink, source states."""
+    """One line from a :meth:`axisbridge.hub.hub.Hub.status` dict: fps per actor, subscribers and drops per sink, source
+    states (a source with a ``calibration`` in its stats: its calibration state, after any state but waiting and streaming)."""
     parts: list[str] = []
     fps = status.get("fps", {})
     parts.append(", ".join(f"{a} {v:.1f} fps" for a, v in fps.items()) if fps else "no actors yet")
@@ -33,8 +39,14 @@ def render_status(status: Mapping[str, Any]) -> str:
         if info.get("errors"):
             bits.append(f"{info['errors']} errors")
         parts.append(" ".join(bits))
+    source_stats = status.get("source_stats", {})
     for name, state in status.get("sources", {}).items():
-        parts.append(f"{name} {state}")
+        progress = source_stats.get(name, {}).get("calibration")
+        if isinstance(progress, Mapping):
+            text = calibration_state(progress)
+            parts.append(f"{name} {text}" if state in ("waiting", "streaming") else f"{name} {state}, {text}")
+        else:
+            parts.append(f"{name} {state}")
     return " | ".join(parts)
 
 
@@ -73,6 +85,16 @@ class StatusLine:
         self.stream.flush()
         self._width = len(line)
         self.drawn += 1
+
+    def message(self, text: str) -> None:
+        """Print one line of its own (``text``) on the stream: over the live line when one is drawn, which is
+        drawn again at the next :meth:`update`."""
+        if self.enabled and self._width:
+            self.stream.write("\r" + " " * self._width + "\r")
+            self._width = 0
+            self._last = -1e18
+        self.stream.write(text + "\n")
+        self.stream.flush()
 
     def close(self) -> None:
         """End the line so the shell prompt starts on a fresh one."""

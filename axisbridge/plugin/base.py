@@ -26,7 +26,7 @@ from axisbridge.model.states import SourceState
 from axisbridge.plugin.options import Option
 from axisbridge.plugin.uri import split_uri
 
-__all__ = ["Plugin", "Source", "Sink", "SourceFactory", "Recalibrating"]
+__all__ = ["Plugin", "Source", "Sink", "SourceFactory", "Recalibrating", "CalibrationGuided"]
 
 
 class Plugin(abc.ABC):  # noqa: B024 (no abstract method of its own: Source and Sink add theirs)
@@ -195,6 +195,15 @@ class Recalibrating(Protocol):
 
     def recalibrate(self) -> None:
         """Calibrate again at the next still T-pose; frames keep flowing meanwhile (call from the event loop's thread)."""
+
+
+@runtime_checkable
+class CalibrationGuided(Protocol):
+    """A source whose calibration the person takes part in, step by step (the sensor sources): ``axisbridge serve``
+    prints each step (an :class:`axisbridge.solver.guide.CalibrationEvent`) as it happens."""
+
+    def on_calibration(self, listener: Callable[[Any], None]) -> None:
+        """Call ``listener`` with every calibration step, from the event loop's thread."""
 
 
 class Sink(Plugin):

@@ -54,6 +54,7 @@ from axisbridge.model.skeleton import Skeleton
 from axisbridge.protocols.sensor_packet import FLAG_CLOCK_RESET, SEGMENT_MODULES, SensorPacket, sequence_delta
 from axisbridge.solver.calibration import Calibration
 from axisbridge.solver.fusion import ModuleFusion
+from axisbridge.solver.guide import CalibrationEvent, CalibrationGuide
 from axisbridge.solver.poses import PoseSequence
 from axisbridge.solver.stance import StanceTracker
 
@@ -266,6 +267,11 @@ class BodySolver:
         )
         self.multi_pose = multi_pose
         self.sequence = PoseSequence(len(self.bones), self.frame_time, self.calibration.needed)
+        seq = self.sequence
+        self.guide = CalibrationGuide(
+            self.frame_time, self.calibration.needed, seq.pose_samples, multi_pose, window_s=seq.window_samples * self.frame_time
+        )
+        """The calibration steps as they happen (:mod:`.guide`): :meth:`calibration_events` hands them on."""
         self.accel_bias = np.zeros((len(self.bones), 3))
         self.mag_offset = np.zeros((len(self.bones), 3))
         self.stance = StanceTracker(self.skeleton, feet)
@@ -322,6 +328,12 @@ class BodySolver:
         """Take a new calibration at the next still T-pose (``calibrate_seconds``); tracking continues meanwhile."""
         self.calibration.recalibrate()
         self.sequence.reset()
+        if self.guide.state != "waiting":
+            self.guide.start()
+
+    def calibration_events(self) -> list[CalibrationEvent]:
+        """The calibration steps since the last call, oldest first (:class:`~axisbridge.solver.guide.CalibrationEvent`)."""
+        return self.guide.drain()
 
     def stats(self) -> dict[str, Any]:
         """The solver's state, its counters, the modules seen, the leg modules whose heading came from the calibration
@@ -333,6 +345,7 @@ class BodySolver:
             "modules_seen": int(self._seen.sum()),
             "legs_heading_from_poses": int(self.calibration.heading_from_poses.sum()),
             "mag_disturbed": int(self.fusion.field_disturbed().sum()) if self.calibration.calibrated else 0,
+            "calibration": self.guide.progress(),
         }
         return out
 
@@ -389,10 +402,14 @@ class BodySolver:
         if not np.all(self._seen):
             self._wait_for_modules(packet.sequence)
             return None
+        if self.guide.state == "waiting":
+            self.guide.start()
         repeats, periods = self._bridge(packet)
+        recording = self.sequence.active
         q_fused, event = self._fuse(present, repeats)
         q_fused = self._sequence_event(event, q_fused)
         self._calibrate_when_still(q_fused)
+        self._follow_holds(recording)
         if not self.calibration.calibrated:
             return None
         return self._track(packet, q_fused, periods)
@@ -470,15 +487,53 @@ class BodySolver:
         if event == "tpose_end":
             bias = seq.gyro_bias()
             self.fusion.set_bias(bias)
+            if self.calibration.calibrated and self.guide.pose == 1:
+                self.guide.tpose_result(float(seq.tpose_sway().max()), float(np.degrees(np.abs(bias).max())))
             if self.multi_pose:
                 seq.start_poses(bias)
             else:
                 seq.finish()
         elif event == "pose":
+            taken = seq.holding
+            if taken:
+                self.guide.taken()
             q_fused = self._refine()
+            if not taken:
+                q_fused = self._judge_pose(q_fused)
             self.stance.settle()
             self._break()
         return q_fused
+
+    def _judge_pose(self, q_fused: np.ndarray) -> np.ndarray:
+        """A further pose's hold ended and refined the calibration: its result for the guide, from its gravity
+        residual (:meth:`~axisbridge.solver.poses.PoseSequence.gravity_residuals`); a pose over the guide's limit
+        is dropped and the calibration refined without it. Returns the fused orientations."""
+        seq = self.sequence
+        residual = seq.gravity_residuals(self.accel_bias)[-1]
+        kept = self.guide.pose_result(
+            float(residual.max()),
+            float(np.median(residual)),
+            float(np.degrees(np.abs(self.fusion.bias()).max())),
+            1e3 * float(np.abs(self.accel_bias).max()),
+        )
+        if kept:
+            return q_fused
+        seq.poses.pop()
+        return self._refine()
+
+    def _follow_holds(self, recording: bool) -> None:
+        """Tell the guide the still run of the pose it waits for (the calibration's for the T-pose, the sequence's
+        after it) and the end of the sequence (``recording``: it was active before this packet)."""
+        guide, seq = self.guide, self.sequence
+        if guide.state != "calibrating":
+            return
+        if guide.pose == 1:
+            if self.calibration.pending:
+                guide.still(self.calibration.detector.run)
+        elif seq.state == "poses":
+            guide.still(seq.detector.run)
+        if recording and not seq.active and self.calibration.calibrated:
+            guide.done("timeout", 1 + len(seq.poses))
 
     def _calibrate_when_still(self, q_fused: np.ndarray) -> None:
         """Take the T-pose calibration from ``q_fused`` while the subject holds still for it (:meth:`.Calibration.observe`).
@@ -499,6 +554,7 @@ class BodySolver:
             self._break()
             self.fusion.accept_field()
             self.counters["calibrations"] += 1
+            self.guide.taken()
             log.info("%s: calibrated from a still T-pose (calibration %d)", self.actor, self.counters["calibrations"])
 
     def _track(self, packet: SensorPacket, q_fused: np.ndarray, periods: int) -> SolvedPose:
@@ -516,7 +572,7 @@ class BodySolver:
         """A calibration pose was held: estimate the accelerometer bias, re-run the fusion, recalibrate."""
         seq = self.sequence
         assert seq.t_run is not None
-        bias = seq.accel_bias()
+        bias = seq.accel_bias() if seq.poses else np.zeros_like(self.accel_bias)
         start, end = seq.t_run
         gyro, accel, mag = seq.samples(start)
         hard = seq.mag_offset() if self.use_mag else None

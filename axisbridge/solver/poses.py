@@ -101,6 +101,11 @@ class PoseSequence:
         self.detector.reset()
 
     @property
+    def holding(self) -> bool:
+        """True while a further pose's still run that was taken goes on (the next ``'pose'`` event is its end)."""
+        return self._pose_run is not None
+
+    @property
     def active(self) -> bool:
         """True until the recording stops (:meth:`finish`)."""
         return self.state != "done"
@@ -243,6 +248,36 @@ class PoseSequence:
         start = max(self.t_run[0], end - max(1, int(round(gravity_seconds / self.dt))) + 1)
         ref = self._mean(self.accel, (start, end), skip=0) - bias
         return [quat_mul(quat_between(quat_rotate(q, self._mean(self.accel, run) - bias), ref), q) for q, run in zip(rotations, self.poses)]
+
+    def gravity_residuals(self, accel_bias: np.ndarray) -> np.ndarray:
+        """(poses, modules) per pose recorded so far, the angle (deg) between gravity as the accelerometer reads it
+        in the pose and the T-pose's gravity (its last :data:`GRAVITY_REF_SECONDS`) turned into the pose by the
+        gyroscope's integrated rotation (:meth:`_mean_rot`), both less ``accel_bias`` (g): how far the two sensors
+        disagree on the pose's attitude, the angle :meth:`pose_rotations` corrects."""
+        if not self.poses:
+            return np.zeros((0, self.n))
+        assert self.t_run is not None
+        end = self.t_run[1]
+        start = max(self.t_run[0], end - max(1, int(round(GRAVITY_REF_SECONDS / self.dt))) + 1)
+        ref = self._mean(self.accel, (start, end), skip=0) - accel_bias
+        out = []
+        for run in self.poses:
+            a = quat_rotate(self._mean_rot(run), self._mean(self.accel, run) - accel_bias)  # in the T-pose's module axes
+            cos = np.einsum("ij,ij->i", a, ref) / (np.linalg.norm(a, axis=-1) * np.linalg.norm(ref, axis=-1))
+            out.append(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        return np.asarray(out)
+
+    def tpose_sway(self, edge_seconds: float = 0.25) -> np.ndarray:
+        """(modules,) the angle (deg) each module's vertical turned by over the T-pose hold: between the mean
+        specific force of its first and last ``edge_seconds``."""
+        assert self.t_run is not None
+        first, last = self.t_run
+        start, end = max(first - self.offset, 0), last - self.offset + 1
+        accel = np.asarray(self.accel[start:end])
+        k = max(1, min(int(round(edge_seconds / self.dt)), len(accel) // 2))
+        a0, a1 = accel[:k].mean(axis=0), accel[-k:].mean(axis=0)
+        cos = np.einsum("ij,ij->i", a0, a1) / (np.linalg.norm(a0, axis=-1) * np.linalg.norm(a1, axis=-1))
+        return np.asarray(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
 
     def accel_bias(self) -> np.ndarray:
         """(modules, 3) bias estimate from the T-pose and the poses recorded so far."""

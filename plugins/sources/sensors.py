@@ -16,7 +16,8 @@ the same option under its former name), ``magnetometer`` (default true: 9D for
 modules that send one), ``calibration_poses`` (default true: the poses
 after the T-pose refine the calibration, docs/solver.md). No frames come out until the first
 calibration; ``stats()`` reports the transport's state and counters and the
-solver's (``solver``: waiting / calibrating / tracking). Call
+solver's (``solver``: waiting / calibrating / tracking; ``calibration``: the steps' progress, docs/protocol.md
+"status"); :meth:`~SensorSource.on_calibration` hands each calibration step on as it happens. Call
 :meth:`recalibrate` to calibrate again at the next still T-pose
 (``axisbridge serve`` does on SIGUSR1).
 """
@@ -25,7 +26,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from typing import Any
 
 from axisbridge.errors import ConfigError
@@ -41,6 +42,7 @@ from axisbridge.plugin.uri import host_port, split_uri
 from axisbridge.protocols.sensor_packet import RATE_HZ, SensorPacket, sequence_delta
 from axisbridge.sensors.transport import PacketTransport, SerialTransport, UdpTransport, add_counts
 from axisbridge.solver.body import BodySolver
+from axisbridge.solver.guide import CalibrationEvent
 from axisbridge_plugins.sources._udp import ALLOW_OPTION
 from axisbridge_plugins.sources._usb import USB_OPTIONS, UsbAddressed
 
@@ -112,6 +114,7 @@ class SensorSource(Source):
         self._transport_closed = False
         self._link_before: dict[str, int] = {}  # counters of transports closed before a restart
         self._candidates: dict[int, tuple[int, int]] = {}  # suit_id -1: per suit heard, (last sequence, packets in sequence)
+        self._listeners: list[Callable[[CalibrationEvent], None]] = []
         self.name = self.describe()
 
     def describe(self) -> str:
@@ -132,6 +135,20 @@ class SensorSource(Source):
         self.count("recalibrations_requested")
         log.info("%s: recalibration requested: stand still in the T-pose", self.name)
         self.solver.recalibrate()
+
+    def on_calibration(self, listener: Callable[[CalibrationEvent], None]) -> None:
+        """Call ``listener`` with every calibration step as it happens (``axisbridge serve`` prints them), from the
+        event loop's thread; an exception from it is logged and the source goes on."""
+        self._listeners.append(listener)
+
+    def _tell_calibration(self) -> None:
+        """Hand the solver's new calibration steps to the listeners."""
+        for event in self.solver.calibration_events():
+            for listener in self._listeners:
+                try:
+                    listener(event)
+                except Exception:
+                    log.exception("%s: calibration listener failed", self.name)
 
     async def start(self) -> PacketTransport:
         """Create the transport (and bind, for UDP) before the first frame is awaited; a new one after :meth:`close`."""
@@ -156,6 +173,8 @@ class SensorSource(Source):
                 self.count("other_hub_packets")
                 continue
             frame = solver.push(packet, time.time_ns())
+            if solver.guide.events:
+                self._tell_calibration()
             if frame is None:
                 self.state = SourceState.WAITING
                 continue
