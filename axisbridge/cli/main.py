@@ -25,7 +25,7 @@ from axisbridge.errors import AxisBridgeError, UsageError
 __all__ = ["main", "build_parser", "COMMANDS"]
 
 #: subcommand modules, in the order ``--help`` lists them
-COMMANDS = ("serve", "replay", "record", "listen", "simulate", "convert", "inspect", "compare", "plot", "keys")
+COMMANDS = ("serve", "replay", "record", "listen", "view", "simulate", "convert", "inspect", "compare", "plot", "keys")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -1,12 +1,15 @@
 """``axisbridge serve``: run the hub; also the shared code path of ``replay`` and ``record``.
 
-``serve [-c CONFIG.toml] [--source URI]... [--sink URI]... [--duration S]``.
+``serve [-c CONFIG.toml] [--source URI]... [--sink URI]... [--view] [--duration S]``.
 With no config and no URIs it runs the embedded default
 (:mod:`axisbridge.cli.defaults`). ``--source`` replaces the configured or
 default sources, ``--sink`` the sinks. SIGINT / SIGTERM stop it gracefully
 (exit 0). SIGUSR1 (POSIX) asks every source that can be recalibrated (the
 sensor sources: ``serial:``, ``usb:``, ``sensors+udp://``) to calibrate again
 at the subject's next still T-pose: ``kill -USR1 <pid of axisbridge serve>``.
+``--view`` adds the live view sink (``view://``, the ``view`` extra): a web
+page at ``http://127.0.0.1:7180/`` (``--view-host``, ``--view-port``) showing
+the hub's actors, status and calc plots live.
 """
 
 from __future__ import annotations
@@ -25,7 +28,22 @@ from axisbridge.errors import ConfigError, UnknownPluginError, UsageError
 from axisbridge.hub.config import HUB_OPTIONS, HubConfig, load_config
 from axisbridge.plugin.base import Plugin, Recalibrating, Sink, Source
 
-__all__ = ["register", "with_cli_options", "add_duration", "add_sink_uris", "add_source_uris", "recalibrate_sources", "resolve", "run_hub"]
+__all__ = [
+    "register",
+    "with_cli_options",
+    "add_duration",
+    "add_sink_uris",
+    "add_source_uris",
+    "add_view_options",
+    "view_sink",
+    "open_to_all",
+    "recalibrate_sources",
+    "resolve",
+    "run_hub",
+]
+
+DEFAULT_VIEW_PORT = 7180
+"""The live view's TCP port (the ``view`` sink's default)."""
 
 
 def add_duration(parser: argparse.ArgumentParser) -> None:
@@ -63,6 +81,40 @@ def add_sink_uris(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_view_options(parser: argparse.ArgumentParser, flag: bool = True) -> None:
+    """``--view-host`` and ``--view-port`` (``--host`` / ``--port`` when not ``flag``), and ``--view`` when ``flag``."""
+    prefix = "--view-" if flag else "--"
+    if flag:
+        parser.add_argument(
+            "--view", action="store_true", help="also serve the live view page (needs the view extra: pip install \"axisbridge[view]\")"
+        )
+    parser.add_argument(
+        f"{prefix}host",
+        dest="view_host",
+        default="127.0.0.1",
+        metavar="HOST",
+        help='interface the page binds (default 127.0.0.1; "*" or 0.0.0.0 for all, see docs/security.md)',
+    )
+    parser.add_argument(
+        f"{prefix}port", dest="view_port", type=int, default=DEFAULT_VIEW_PORT, metavar="PORT", help="TCP port of the page (default 7180)"
+    )
+
+
+def view_sink(args: argparse.Namespace, option: str = "--view") -> Sink:
+    """The live view sink of ``args.view_host`` / ``args.view_port``; a missing extra or a bad option is a usage error (exit 2)."""
+    from axisbridge.cli import as_usage_error
+    from axisbridge.errors import MissingDependencyError
+    from axisbridge.plugin.registry import load_sink
+
+    try:
+        return load_sink("view").from_options({"host": args.view_host, "port": args.view_port})  # type: ignore[return-value]
+    except MissingDependencyError as err:
+        raise UsageError(str(err), key=option) from None
+    except ConfigError as err:
+        prefix = "--view-" if option == "--view" else "--"
+        raise as_usage_error(err, {"host": f"{prefix}host", "port": f"{prefix}port"}) from None
+
+
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "serve",
@@ -76,6 +128,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     )
     add_source_uris(p)
     add_sink_uris(p)
+    add_view_options(p)
     add_duration(p)
     p.set_defaults(func=_serve)
     return p
@@ -84,8 +137,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 def _serve(args: argparse.Namespace) -> int:
     if args.config and not Path(args.config).exists():
         raise UsageError("no such config file", args.config)
+    view = [view_sink(args)] if args.view else []
     config = load_config(args.config) if args.config else None
     sources, sinks, hub = resolve(config, args.source, args.sink)
+    sinks += view
     return run_hub(sources, sinks, with_cli_options(hub, args), args.duration, status_line=not args.no_status)
 
 
@@ -147,7 +202,7 @@ def recalibrate_sources(sources: Sequence[Source]) -> int:
     return count
 
 
-def _open_to_all(plugins: Sequence[Source | Sink]) -> str:
+def open_to_all(plugins: Sequence[Source | Sink]) -> str:
     """``; listening on all interfaces: URI, ... (see docs/security.md)`` for what binds every interface, else ""."""
     from axisbridge.net.listen import on_every_interface
 
@@ -211,7 +266,7 @@ async def _run(
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(signal.SIGUSR1, recalibrate_sources, sources)
             installed.append(signal.SIGUSR1)
-    print(f"axisbridge {command}: {hub.describe()} (Ctrl-C stops){_open_to_all([*sources, *sinks])}", file=sys.stderr, flush=True)
+    print(f"axisbridge {command}: {hub.describe()} (Ctrl-C stops){open_to_all([*sources, *sinks])}", file=sys.stderr, flush=True)
     try:
         await hub.run(duration)
     finally:
