@@ -86,7 +86,7 @@ def add_view_options(parser: argparse.ArgumentParser, flag: bool = True) -> None
     prefix = "--view-" if flag else "--"
     if flag:
         parser.add_argument(
-            "--view", action="store_true", help="also serve the live view page (needs the view extra: pip install \"axisbridge[view]\")"
+            "--view", action="store_true", help='also serve the live view page (needs the view extra: pip install "axisbridge[view]")'
         )
     parser.add_argument(
         f"{prefix}host",

@@ -100,7 +100,7 @@ async def _watch(sink: Any, feed: ViewFeed, endpoint: str, curve: tuple[bytes, b
     if curve is not None:
         sock.curve_publickey, sock.curve_secretkey, sock.curve_serverkey = curve
     sock.setsockopt(zmq.SUBSCRIBE, b"")
-    reader = zmq.Socket.shadow(sock.underlying)  # plain recv with NOBLOCK raises Again here, not in a Future
+    reader: zmq.Socket[bytes] = zmq.Socket.shadow(sock.underlying)  # plain recv with NOBLOCK raises Again here, not in a Future
     assembler = FrameAssembler(eager=True)
     received = bad = 0
     try:
@@ -114,7 +114,9 @@ async def _watch(sink: Any, feed: ViewFeed, endpoint: str, curve: tuple[bytes, b
                 if not await sock.poll(200):
                     if not received and not quiet_said and loop.time() - start >= QUIET_S:
                         quiet_said = True
-                        _say(f"nothing received from {endpoint} in {QUIET_S:g} s: is a hub publishing there (axisbridge serve)? still waiting")
+                        _say(
+                            f"nothing received from {endpoint} in {QUIET_S:g} s: is a hub publishing there (axisbridge serve)? still waiting"
+                        )
                     continue
                 for _ in range(DRAIN_MAX):
                     try:

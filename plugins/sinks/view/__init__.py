@@ -26,7 +26,8 @@ be built without it (:class:`~axisbridge.errors.MissingDependencyError`).
 ``dropped`` (frames messages a slow page never took), ``refused`` (requests
 refused: foreign Host or Origin, too many pages), ``closed_for_input`` (pages
 closed because they sent something), ``not_found`` (HTTP paths that are no
-file of the page), ``refused_actors`` (actors past :data:`MAX_VIEW_ACTORS`).
+file of the page), ``refused_actors`` (actors past :data:`MAX_VIEW_ACTORS`), ``encode_errors``
+(ticks whose frames message could not be built).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import os
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -95,6 +97,7 @@ class ViewSink(Sink):
         self.server = ViewServer(self.host, int(port), int(max_clients))
         self.name = f"view:{self.url}"
         self.refused_actors = 0
+        self.encode_errors = 0
         self._actors: dict[str, _Actor] = {}
         self._fresh = False
         self._tick_task: asyncio.Task[None] | None = None
@@ -122,7 +125,10 @@ class ViewSink(Sink):
         try:
             await self.server.start()
         except OSError as err:
-            raise ConfigError(f"cannot bind {self.url}: {err.strerror or err} (another program has that port?)", key="port") from None
+            reason = os.strerror(err.errno) if err.errno else str(err)
+            raise ConfigError(
+                f"cannot bind {self.url}: {reason} (another program has that port, or it needs privileges?)", key="port"
+            ) from None
         self.name = f"view:{self.url}"
         self._tick_task = asyncio.create_task(self._tick(), name=f"{self.name} tick")
         log.info("live view on %s", self.url)
@@ -174,7 +180,9 @@ class ViewSink(Sink):
     # ------------------------------------------------------------ output
     def frames_now(self) -> bytes:
         """The ``frames`` message of every actor's latest frame."""
-        rows = [(name, a.frame.frame, a.frame.t, a.frame.epoch, a.frame.calc) for name, a in self._actors.items() if a.frame.calc is not None]
+        rows = [
+            (name, a.frame.frame, a.frame.t, a.frame.epoch, a.frame.calc) for name, a in self._actors.items() if a.frame.calc is not None
+        ]
         return frames_message(rows)
 
     async def _tick(self) -> None:
@@ -191,7 +199,9 @@ class ViewSink(Sink):
                 try:
                     self.server.push_frames(self.frames_now())
                 except Exception:  # a frame the encoder cannot take must not end the view
-                    log.exception("%s: frames message not built", self.name)
+                    self.encode_errors += 1
+                    if self.encode_errors == 1:
+                        log.exception("%s: frames message not built (further failures are counted: encode_errors)", self.name)
 
     def stats(self) -> dict[str, Any]:
         c = self.server.counters
@@ -203,4 +213,5 @@ class ViewSink(Sink):
             "closed_for_input": c["closed_for_input"],
             "not_found": c["not_found"],
             "refused_actors": self.refused_actors,
+            "encode_errors": self.encode_errors,
         }

@@ -97,14 +97,15 @@ def status_message(status: Mapping[str, Any], view: Mapping[str, Any]) -> str:
     body = {"type": "status", **{k: _plain(status[k]) for k in STATUS_KEYS if k in status}, "view": _plain(view)}
     text = json.dumps(body, separators=(",", ":"), allow_nan=False)
     if len(text) > MAX_STATUS_BYTES:
-        small = {k: body[k] for k in ("type", "fps", "dropped", "sources", "view") if k in body}
+        small: dict[str, Any] = {k: body[k] for k in ("type", "fps", "dropped", "sources", "view") if k in body}
         small["truncated"] = True
         text = json.dumps(small, separators=(",", ":"), allow_nan=False)
     return text
 
 
 def _magnitudes(vectors: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
+    out: np.ndarray = np.sqrt(np.einsum("ij,ij->i", vectors, vectors))
+    return out
 
 
 def frames_message(frames: Sequence[tuple[str, int, float, int, CalcData]]) -> bytes:

@@ -16,7 +16,7 @@ What a browser can do to the hub is bounded:
   refused (403): another site open in the browser cannot read the stream.
 * The page sends nothing: a client that sends a message is closed (1008), and
   messages above :data:`MAX_INCOMING` bytes close it before they are read.
-* At most ``max_clients`` pages at once (more: 503). Each page has one
+* Only GET is answered (405 otherwise); at most ``max_clients`` pages at once (more: 503). Each page has one
   pending slot per kind of message: a newer ``frames`` message replaces one a
   slow page has not taken yet (counted in ``dropped``), so a slow page costs
   a bounded amount of memory and never delays the hub or another page.
@@ -184,6 +184,9 @@ class ViewServer:
     def _process_request(self, connection: ServerConnection, request: Request) -> Response | None:
         """A file, a refusal, or None to go on with the WebSocket handshake at :data:`WS_PATH`."""
         path = request.path.split("?", 1)[0]
+        if getattr(request, "method", "GET") != "GET":
+            self.counters["refused"] += 1
+            return connection.respond(http.HTTPStatus.METHOD_NOT_ALLOWED, "only GET\n")
         if not self._host_allowed(request):
             self.counters["refused"] += 1
             return connection.respond(http.HTTPStatus.FORBIDDEN, "unknown Host\n")
