@@ -432,6 +432,8 @@ def test_builtins_declare_what_they_bind() -> None:
     for uri, listens in binds.items():
         assert source_from_uri(uri).listens == [listens]
     assert sink_from_uri("zmq+tcp://*:7100").listens == ["zmq+tcp://0.0.0.0:7100"]
+    assert sink_from_uri("view://*:7180").listens == ["http://0.0.0.0:7180"]
+    assert sink_from_uri("view://127.0.0.1:7180").listens == ["http://127.0.0.1:7180"]
     for client in ("axis+tcp://10.0.0.5:7001", "zmq+tcp://10.0.0.5:7100", "replay:@demo"):
         assert source_from_uri(client).listens == []
     assert sink_from_uri("osc://127.0.0.1:39539").listens == []

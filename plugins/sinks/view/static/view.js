@@ -29,13 +29,13 @@ try {
 const scene = new THREE.Scene();
 scene.background = new THREE.Color(0x14171c);
 const camera = new THREE.PerspectiveCamera(45, 1, 0.05, 200);
-camera.position.set(2.4, 1.5, 2.4);
+camera.position.set(3.0, 1.6, 3.0);
 const controls = renderer ? new OrbitControls(camera, renderer.domElement) : null;
 if (controls) {
   controls.target.set(0, 0.9, 0);
   controls.update();
 }
-const grid = new THREE.GridHelper(20, 20, 0x3a414d, 0x262b33);
+const grid = new THREE.GridHelper(6, 12, 0x59606c, 0x3a414d);
 scene.add(grid);
 const axes = new THREE.AxesHelper(0.3); // red north, green up, blue east
 scene.add(axes);
@@ -126,7 +126,11 @@ function takeFrames(buffer) {
 // ------------------------------------------------------------------ follow and the drawn region
 const centre = new THREE.Vector3();
 const shift = new THREE.Vector3();
+let lastFollow = performance.now();
 function follow() {
+  const now = performance.now();
+  const alpha = 1 - Math.exp(-(now - lastFollow) / 250); // the camera catches up with a time constant of 0.25 s
+  lastFollow = now;
   let k = 0;
   centre.set(0, 0, 0);
   for (const a of actors.values()) {
@@ -140,7 +144,7 @@ function follow() {
   if (!k) return;
   centre.divideScalar(k);
   centre.y = 0.9;
-  shift.subVectors(centre, controls.target).multiplyScalar(0.1);
+  shift.subVectors(centre, controls.target).multiplyScalar(alpha);
   controls.target.add(shift);
   camera.position.add(shift);
   grid.position.set(Math.round(controls.target.x), 0, Math.round(controls.target.z)); // the floor stays under the actors
@@ -326,3 +330,4 @@ function connect() {
 
 connect();
 animate();
+window.axisbridgeView = { actors, camera, controls, grid, scene }; // for the browser's console and the tests
