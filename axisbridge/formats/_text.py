@@ -11,7 +11,17 @@ import numpy as np
 
 from axisbridge.errors import FormatError
 
-__all__ = ["bad_number", "column_decimals", "decimals_for", "format_numbers", "write_rows", "Lines", "ROWS_PER_CHUNK", "MAX_LINE_BYTES"]
+__all__ = [
+    "bad_number",
+    "column_decimals",
+    "decimals_for",
+    "ExactDecimals",
+    "row_format",
+    "fixed_format",
+    "format_rows",
+    "format_numbers",
+    "write_rows",
+    "Lines", "ROWS_PER_CHUNK", "MAX_LINE_BYTES"]
 
 _MAX_DECIMALS = 9
 ROWS_PER_CHUNK = 2000
@@ -33,33 +43,81 @@ def bad_number(tokens: list[str]) -> str | None:
     return None
 
 
-def column_decimals(values: np.ndarray, max_decimals: int = _MAX_DECIMALS) -> list[int | None]:
-    """Per column of a 2-D array, the fewest decimals ``p`` such that ``'%.{p}f'`` reproduces it exactly.
+class ExactDecimals:
+    """Per column, the fewest decimals ``p`` such that ``'%.{p}f'`` reproduces every value seen, fed block by block.
 
-    None for a column that no ``p <= max_decimals`` reproduces. Exact because
-    ``rint(x * 10**p) / 10**p`` is correctly rounded: it equals ``x`` only if
-    ``x`` is the double nearest a p-decimal number. Non-finite values are
-    ignored.
+    A column gets the least ``p <= max_decimals`` at which every row of every
+    block passes ``rint(x * 10**p) / 10**p == x`` and ``max|x| * 10**p < 2**52``
+    (None when no ``p`` does). Exact because that division is correctly
+    rounded: it equals ``x`` only if ``x`` is the double nearest a p-decimal
+    number. Non-finite values are ignored. Feeding a take in blocks gives what
+    one call on the whole of it gives.
     """
+
+    def __init__(self, max_decimals: int = _MAX_DECIMALS) -> None:
+        self.max_decimals = max_decimals
+        self._passes: np.ndarray | None = None  # (max_decimals + 1, columns): every row so far passes at p
+        self._big: np.ndarray | None = None  # (columns,) the largest |x| so far
+
+    def update(self, values: np.ndarray) -> None:
+        """Take in a block: (rows, columns), or (rows,) as one column."""
+        v = np.asarray(values, dtype=np.float64)
+        if v.ndim == 1:
+            v = v.reshape(-1, 1)
+        v = np.where(np.isfinite(v), v, 0.0)
+        big = np.abs(v).max(axis=0, initial=0.0)
+        if self._passes is None or self._big is None:
+            self._passes = np.ones((self.max_decimals + 1, v.shape[1]), dtype=bool)
+            self._big = big
+        else:
+            np.maximum(self._big, big, out=self._big)
+        for p in range(self.max_decimals + 1):
+            scale = 10.0**p
+            todo = np.flatnonzero(self._passes[p])
+            fits = big[todo] * scale < 2.0**52  # a column too large here is too large for the whole take
+            self._passes[p, todo[~fits]] = False
+            todo = todo[fits]
+            if todo.size == 0:
+                continue
+            sub = v[:, todo]
+            ok = (np.rint(sub * scale) / scale == sub).all(axis=0)
+            self._passes[p, todo[~ok]] = False
+
+    def decimals(self, columns: int = 0) -> list[int | None]:
+        """The decimals per column (``columns`` Nones when nothing was fed)."""
+        if self._passes is None or self._big is None:
+            return [None] * columns
+        out: list[int | None] = [None] * self._passes.shape[1]
+        for p in range(self.max_decimals + 1):
+            fits = self._big * 10.0**p < 2.0**52
+            for c in np.flatnonzero(self._passes[p] & fits):
+                if out[int(c)] is None:
+                    out[int(c)] = p
+        return out
+
+    def padded(self, columns: int = 0) -> list[int | None]:
+        """:meth:`decimals`, raised to the most common value so that, e.g., a column of zeros among
+        4-decimal columns prints ``0.0000`` as the file did (still exact)."""
+        need = self.decimals(columns)
+        known = [p for p in need if p is not None]
+        if not known or self._big is None:
+            return need
+        mode = max(set(known), key=known.count)
+        big = self._big
+        return [p if p is None or p >= mode or big[i] * 10.0**mode >= 2.0**52 else mode for i, p in enumerate(need)]
+
+    def row_format(self, sep: str = " ", columns: int = 0) -> str:
+        """The ``%`` format of one row: per column its padded decimals, ``%r`` where none is exact."""
+        return row_format(self.padded(columns), sep)
+
+
+def column_decimals(values: np.ndarray, max_decimals: int = _MAX_DECIMALS) -> list[int | None]:
+    """Per column of a 2-D array, the fewest decimals ``p`` such that ``'%.{p}f'`` reproduces it exactly
+    (None where no ``p <= max_decimals`` does; see :class:`ExactDecimals`)."""
     v = np.asarray(values, dtype=np.float64)
-    if v.ndim == 1:
-        v = v.reshape(-1, 1)
-    finite = np.isfinite(v)
-    v = np.where(finite, v, 0.0)
-    out: list[int | None] = [None] * v.shape[1]
-    todo = np.arange(v.shape[1])
-    big = np.abs(v).max(axis=0, initial=0.0)
-    for p in range(max_decimals + 1):
-        scale = 10.0**p
-        todo = todo[big[todo] * scale < 2.0**52]
-        if todo.size == 0:
-            break
-        sub = v[:, todo]
-        ok = (np.rint(sub * scale) / scale == sub).all(axis=0)
-        for c in todo[ok]:
-            out[int(c)] = p
-        todo = todo[~ok]
-    return out
+    acc = ExactDecimals(max_decimals)
+    acc.update(v)
+    return acc.decimals(1 if v.ndim == 1 else v.shape[1])
 
 
 def decimals_for(values: np.ndarray, max_decimals: int = _MAX_DECIMALS) -> int | None:
@@ -68,16 +126,22 @@ def decimals_for(values: np.ndarray, max_decimals: int = _MAX_DECIMALS) -> int |
     return cols[0]
 
 
-def _padded_decimals(arr: np.ndarray) -> list[int | None]:
-    """:func:`column_decimals`, raised to the most common value so that, e.g., a column of
-    zeros among 4-decimal columns prints ``0.0000`` as the file did (still exact)."""
-    need = column_decimals(arr)
-    known = [p for p in need if p is not None]
-    if not known:
-        return need
-    mode = max(set(known), key=known.count)
-    big = np.abs(np.where(np.isfinite(arr), arr, 0.0)).max(axis=0, initial=0.0)
-    return [p if p is None or p >= mode or big[i] * 10.0**mode >= 2.0**52 else mode for i, p in enumerate(need)]
+def row_format(decimals: list[int | None], sep: str = " ") -> str:
+    """The ``%`` format of a row with these decimals per column (None: the shortest round-trip ``%r``)."""
+    return sep.join("%r" if p is None else f"%.{p}f" for p in decimals)
+
+
+def fixed_format(columns: int, precision: int, sep: str = " ") -> str:
+    """The ``%`` format of a row of ``columns`` numbers with ``precision`` decimals each."""
+    return sep.join([f"%.{int(precision)}f"] * columns)
+
+
+def format_rows(values: np.ndarray, fmt: str) -> Iterator[str]:
+    """Yield one text line per row of ``values`` (2-D) with the row format ``fmt``."""
+    arr = np.asarray(values, dtype=np.float64)
+    for start in range(0, arr.shape[0], ROWS_PER_CHUNK):
+        for row in arr[start : start + ROWS_PER_CHUNK].tolist():
+            yield fmt % tuple(row)
 
 
 def format_numbers(values: np.ndarray, precision: int | None = None, sep: str = " ") -> Iterator[str]:
@@ -92,13 +156,12 @@ def format_numbers(values: np.ndarray, precision: int | None = None, sep: str = 
     if arr.ndim == 1:
         arr = arr.reshape(1, -1)
     if precision is None:
-        fmts = ["%r" if p is None else f"%.{p}f" for p in _padded_decimals(arr)]
+        acc = ExactDecimals()
+        acc.update(arr)
+        fmt = acc.row_format(sep, arr.shape[1])
     else:
-        fmts = [f"%.{int(precision)}f"] * arr.shape[1]
-    fmt = sep.join(fmts)
-    for start in range(0, arr.shape[0], ROWS_PER_CHUNK):
-        for row in arr[start : start + ROWS_PER_CHUNK].tolist():
-            yield fmt % tuple(row)
+        fmt = fixed_format(arr.shape[1], precision, sep)
+    return format_rows(arr, fmt)
 
 
 class Lines:
