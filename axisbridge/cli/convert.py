@@ -29,6 +29,8 @@ __all__ = ["register", "run", "convert", "reorder_rotations", "positive_float", 
 
 IN_SUFFIXES = (".bvh", ".calc", ".mcap")
 OUT_SUFFIXES = (".bvh", ".calc", ".csv", ".mcap")
+STREAMED_OUT = (".bvh", ".calc", ".csv")
+"""Outputs a BVH input is streamed to (read in blocks, written as it goes)."""
 
 
 def rotation_order(text: str) -> str:
@@ -113,6 +115,8 @@ def convert(
 
     in_suffix, out_suffix = src.suffix.lower(), dst.suffix.lower()
     with Progress(f"convert {src.name}", unit="frames") as bar:
+        if in_suffix == ".bvh" and out_suffix in STREAMED_OUT:
+            return _convert_bvh(src, dst, frame_time, world, order, bones, precision, overwrite, bar)
         bar.set_stage("reading")
         avatar: Skeleton | None = resolve_skeleton(skeleton)
         obj: Take | CalcData
@@ -139,6 +143,50 @@ def convert(
         bar.set_stage("writing", obj.n_frames)
         save(obj, dst, world=world, precision=precision, progress=bar.update, overwrite=overwrite)
         return obj.n_frames
+
+
+def _convert_bvh(
+    src: Path,
+    dst: Path,
+    frame_time: float | None,
+    world: bool,
+    order: str | None,
+    bones: int | None,
+    precision: int | None,
+    overwrite: bool,
+    bar: Progress,
+) -> int:
+    """BVH -> .bvh, .calc, .csv, streamed (:mod:`axisbridge.formats.streaming`): memory stays flat with the take's length."""
+    from axisbridge.formats.bvh import BvhReader
+    from axisbridge.formats.streaming import convert_bvh
+    from axisbridge.model.presets import calc_bones_for
+
+    reader = BvhReader.open(src)
+    if frame_time is not None:
+        reader.frame_time = frame_time
+    sk = reader.skeleton
+    transform = None
+    if order is not None and dst.suffix.lower() != ".calc":
+        new = sk.with_rotation_order(order)
+        if new.channels != sk.channels:
+            old = sk
+
+            def transform(motion: np.ndarray) -> np.ndarray:
+                return reorder_rotations(Take(old, motion, reader.frame_time), order).motion
+
+            sk = new
+    return convert_bvh(
+        reader,
+        dst,
+        skeleton=sk,
+        transform=transform,
+        world=world,
+        bones=calc_bones_for(sk, bones) if bones else None,
+        precision=precision,
+        overwrite=overwrite,
+        stage=bar.set_stage,
+        count=bar.update,
+    )
 
 
 def _subset_bones(calc: CalcData, bones: int) -> CalcData:

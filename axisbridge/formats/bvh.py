@@ -6,10 +6,11 @@ End Sites, CRLF or LF line ends, tabs, trailing spaces, blank lines, several
 spaces, exponents (``1e-5``) and ``{`` on the ``JOINT`` line. Channel names
 are matched case-insensitively and stored as ``Xrotation`` etc.
 
-The MOTION block is parsed in one call to numpy's C text parser straight from
-the open file (no Python loop per value, peak memory about 1.1 x the float64
-motion array); the slow line-by-line scan runs only on the error path, to
-name the offending line.
+The MOTION rows are parsed in blocks of frames (:class:`BvhReader`), each in
+one call to numpy's C text parser (no Python loop per value); the slow
+line-by-line scan runs only on the error path, to name the offending line.
+:func:`read_bvh` fills one float64 array from the blocks; a streaming
+reader (``convert``) holds one block at a time, whatever the take's length.
 
 Errors are :class:`~axisbridge.errors.BvhFormatError` with ``path:line``.
 Our choices where the format is silent: more motion rows than ``Frames:``
@@ -37,10 +38,11 @@ depth-first, the motion columns are permuted to match.
 from __future__ import annotations
 
 import io
+import itertools
 import math
 import os
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
 from typing import IO
 
@@ -53,7 +55,7 @@ from axisbridge.limits import MAX_CHANNELS_PER_JOINT, MAX_JOINTS
 from axisbridge.model.skeleton import CHANNEL_NAMES, Skeleton
 from axisbridge.take import Take
 
-__all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh"]
+__all__ = ["read_bvh", "parse_bvh", "write_bvh", "format_bvh", "BvhReader", "BLOCK_FRAMES", "bvh_header_lines", "depth_first_columns"]
 
 
 _CHANNEL_BY_KEY = {c.lower(): c for c in CHANNEL_NAMES}
@@ -373,13 +375,16 @@ def _preamble_value(lines: Lines, label: str) -> tuple[str, int]:
     return value, lines.number
 
 
-def _diagnose_motion(rows: Iterator[str | bytes], first_line: int, h: _Header, n_channels: int, path: str | None) -> BvhFormatError | None:
-    """Scan the motion rows one by one to name the first bad line (error path only); None if every row is good.
+def _diagnose_motion(
+    rows: Iterable[str | bytes], first_line: int, h: _Header, n_channels: int, path: str | None, count: int = 0
+) -> tuple[BvhFormatError | None, int, int]:
+    """Scan motion rows one by one to name the first bad line (error path only).
 
-    None happens when the fast parser split lines where a row-by-row reading does not (``\\r\\r\\n``, a file converted to
-    CRLF twice): the caller then takes the rows as read here.
+    ``first_line``: the line number of the first row; ``count``: the frames before it. Returns the fault (None if
+    every row is good) with the frame count and the last line number reached. None happens when the fast parser
+    split lines where a row-by-row reading does not (``\\r\\r\\n``, a file converted to CRLF twice): the caller then
+    takes the rows as read here.
     """
-    count = 0
     number = first_line - 1
     for raw in rows:
         number += 1
@@ -389,15 +394,19 @@ def _diagnose_motion(rows: Iterator[str | bytes], first_line: int, h: _Header, n
             continue
         count += 1
         if count > h.frames:
-            return BvhFormatError(f"more motion rows than 'Frames: {h.frames}' (line {h.frames_line}) declares", path, number)
+            return BvhFormatError(f"more motion rows than 'Frames: {h.frames}' (line {h.frames_line}) declares", path, number), count, number
         if len(tok) != n_channels:
             few = "too few" if len(tok) < n_channels else "too many"
-            return BvhFormatError(f"frame {count} has {len(tok)} values ({few}): the hierarchy has {n_channels} channels", path, number)
+            fault = BvhFormatError(f"frame {count} has {len(tok)} values ({few}): the hierarchy has {n_channels} channels", path, number)
+            return fault, count, number
         why = bad_number(tok)
         if why is not None:
-            return BvhFormatError(f"frame {count}, {why}", path, number)
-    if count == h.frames:
-        return None
+            return BvhFormatError(f"frame {count}, {why}", path, number), count, number
+    return None, count, number
+
+
+def _short_motion(h: _Header, count: int, path: str | None, number: int) -> BvhFormatError:
+    """The error for motion that ends after ``count`` of the declared frames (``number``: the file's last line)."""
     return BvhFormatError(
         f"motion ends after {count} frames but 'Frames: {h.frames}' (line {h.frames_line}) declares {h.frames}", path, number
     )
@@ -418,22 +427,9 @@ def _check_frame_count(h: _Header, n_channels: int, remaining: int, path: str | 
         )
 
 
-def _finish(
-    h: _Header,
-    stream: IO[str] | IO[bytes],
-    first_motion_line: int,
-    path: str | None,
-    name: str,
-    rescan: Callable[[], Iterator[str | bytes]],
-) -> Take:
-    """Build the skeleton and parse the motion rows in one vectorised call."""
-    n_channels = sum(len(c) for c in h.channels)
-    here = stream.tell()
-    remaining = stream.seek(0, io.SEEK_END) - here
-    stream.seek(here)
-    _check_frame_count(h, n_channels, remaining, path)
+def _skeleton(h: _Header, path: str | None, name: str) -> Skeleton:
     try:
-        skeleton = Skeleton(
+        return Skeleton(
             tuple(h.joints),
             tuple(h.parents),
             np.array(h.offsets, dtype=np.float64).reshape(-1, 3),
@@ -443,42 +439,110 @@ def _finish(
         )
     except SkeletonMismatchError as err:
         raise BvhFormatError(str(err), path) from None
-    if n_channels == 0:
-        if stream.read().strip():
-            raise BvhFormatError("motion values after MOTION but the hierarchy has no channels", path, first_motion_line)
-        return Take(skeleton, np.zeros((h.frames, 0)), h.frame_time, name)
+
+
+def _parse_rows(raw: list[bytes], first_line: int, count: int, h: _Header, n_channels: int, path: str | None) -> np.ndarray:
+    """The (frames, channels) values of motion lines ``raw`` (blank ones skipped), ``count`` frames read before them.
+
+    One call to numpy's C text parser; the row-by-row scan runs only when that fails, to name the line at fault.
+    """
     motion: np.ndarray | None
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # numpy's "input contained no data"
-            motion = np.loadtxt(stream, dtype=np.float64, comments=None, ndmin=2)
+            motion = np.loadtxt(raw, dtype=np.float64, comments=None, ndmin=2)
     except ValueError:  # ragged rows, non-numbers; includes UnicodeDecodeError
         motion = None
     if motion is not None and motion.size == 0:
         motion = np.zeros((0, n_channels))
-    if motion is None or motion.shape != (h.frames, n_channels) or not np.isfinite(motion).all():
-        fault = _diagnose_motion(rescan(), first_motion_line, h, n_channels, path)
+    if motion is None or motion.shape[1] != n_channels or count + motion.shape[0] > h.frames or not np.isfinite(motion).all():
+        fault, _, _ = _diagnose_motion(raw, first_line, h, n_channels, path, count)
         if fault is not None:
             raise fault
-        rows = (row.split() for row in rescan())
-        motion = np.array([[float(v) for v in tok] for tok in rows if tok], dtype=np.float64).reshape(h.frames, n_channels)
-    return Take(skeleton, motion, h.frame_time, name)
+        rows = [tok for tok in (line.split() for line in raw) if tok]
+        motion = np.array([[float(v) for v in tok] for tok in rows], dtype=np.float64).reshape(len(rows), n_channels)
+    return motion
 
 
-def _lines_after(open_stream: Callable[[], IO[bytes]], skip: int) -> Iterator[bytes]:
-    """Lines of a freshly opened stream after the first ``skip`` ones (the error path's rescan)."""
-    with open_stream() as fh:
-        for i, line in enumerate(fh):
-            if i >= skip:
-                yield line
+BLOCK_FRAMES = 1024
+"""Motion rows :meth:`BvhReader.blocks` parses at a time (its memory: a block, whatever the take's length)."""
 
 
-def _read_stream(open_stream: Callable[[], IO[bytes]], path: str | None, name: str) -> Take:
-    with open_stream() as fh:
-        lines = Lines(fh, path, BvhFormatError, "BVH")
-        h = _parse_header(lines)
-        skip = lines.number
-        return _finish(h, fh, skip + 1, path, name, lambda: _lines_after(open_stream, skip))
+class BvhReader:
+    """A BVH file read in two steps: the header when made, then the MOTION rows in blocks of frames.
+
+    ``skeleton``, ``frame_time`` (s), ``n_frames`` (the ``Frames:`` count) and ``name`` are known from the header;
+    :meth:`blocks` reads the motion, a fresh pass from the first row on each call, checking every row as
+    :func:`read_bvh` does (:class:`~axisbridge.errors.BvhFormatError` with ``path:line``) and, at the end, the
+    count of rows against ``Frames:``.
+    """
+
+    def __init__(self, open_stream: Callable[[], IO[bytes]], path: str | None, name: str) -> None:
+        self._open = open_stream
+        self.path = path
+        with open_stream() as fh:
+            lines = Lines(fh, path, BvhFormatError, "BVH")
+            self._header = _parse_header(lines)
+            self._skip = lines.number
+            self.n_channels = sum(len(c) for c in self._header.channels)
+            self._motion_at = fh.tell()
+            self._remaining = fh.seek(0, io.SEEK_END) - self._motion_at
+        _check_frame_count(self._header, self.n_channels, self._remaining, path)
+        self.skeleton = _skeleton(self._header, path, name)
+        self.name = name
+        self.frame_time = self._header.frame_time
+        self.n_frames = self._header.frames
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str], name: str | None = None) -> BvhReader:
+        """The reader of the file at ``path`` (``name`` defaults to its stem)."""
+        p = Path(path)
+        return cls(lambda: open(p, "rb"), str(p), p.stem if name is None else name)
+
+    def most_frames(self) -> int:
+        """The most frames the rest of the file can hold (each row needs a value and a separator per channel)."""
+        if self.n_channels == 0:
+            return self.n_frames
+        return self._remaining // (2 * self.n_channels) + 1
+
+    def blocks(self, frames: int = BLOCK_FRAMES) -> Iterator[np.ndarray]:
+        """The motion, (rows, channels) float64 arrays of at most ``frames`` rows each, in file order."""
+        h, path, n_channels = self._header, self.path, self.n_channels
+        if frames < 1:
+            raise ValueError(f"frames: at least 1, got {frames}")
+        with self._open() as fh:
+            fh.seek(self._motion_at)
+            if n_channels == 0:
+                if fh.read().strip():
+                    raise BvhFormatError("motion values after MOTION but the hierarchy has no channels", path, self._skip + 1)
+                for start in range(0, h.frames, frames):
+                    yield np.zeros((min(frames, h.frames - start), 0))
+                return
+            number, count = self._skip, 0
+            while True:
+                raw = list(itertools.islice(fh, frames))
+                if not raw:
+                    break
+                block = _parse_rows(raw, number + 1, count, h, n_channels, path)
+                number += len(raw)
+                count += block.shape[0]
+                if block.shape[0]:
+                    yield block
+            if count != h.frames:
+                raise _short_motion(h, count, path, number)
+
+    def read(self) -> Take:
+        """The whole take (motion filled block by block into one array when the file can hold its ``Frames:``)."""
+        n, c = self.n_frames, self.n_channels
+        if n <= self.most_frames():
+            motion = np.empty((n, c))
+            done = 0
+            for block in self.blocks(BLOCK_FRAMES * 16):
+                motion[done : done + block.shape[0]] = block  # blocks() refuses rows beyond Frames:
+                done += block.shape[0]
+        else:  # cannot hold them: blocks() names where the motion ends
+            motion = np.concatenate([np.zeros((0, c)), *self.blocks(BLOCK_FRAMES * 16)])
+        return Take(self.skeleton, motion, self.frame_time, self.name)
 
 
 def read_bvh(source: str | os.PathLike[str] | IO[str] | IO[bytes], name: str | None = None) -> Take:
@@ -489,8 +553,7 @@ def read_bvh(source: str | os.PathLike[str] | IO[str] | IO[bytes], name: str | N
     malformed input and :class:`OSError` if the file cannot be opened.
     """
     if isinstance(source, (str, os.PathLike)):
-        path = Path(source)
-        return _read_stream(lambda: open(path, "rb"), str(path), path.stem if name is None else name)
+        return BvhReader.open(source, name).read()
     label = getattr(source, "name", None)
     label = label if isinstance(label, str) else None
     if name is None:
@@ -498,7 +561,7 @@ def read_bvh(source: str | os.PathLike[str] | IO[str] | IO[bytes], name: str | N
     data = source.read()
     if isinstance(data, str):
         return parse_bvh(data, path=label, name=name)
-    return _read_stream(lambda: io.BytesIO(data), label, name)
+    return BvhReader(lambda: io.BytesIO(data), label, name).read()
 
 
 def parse_bvh(text: str, path: str | os.PathLike[str] | None = None, name: str | None = None) -> Take:
@@ -507,7 +570,7 @@ def parse_bvh(text: str, path: str | os.PathLike[str] | None = None, name: str |
     if name is None:
         name = Path(label).stem if label else ""
     data = text.encode("utf-8", errors="surrogateescape")
-    return _read_stream(lambda: io.BytesIO(data), label, name)
+    return BvhReader(lambda: io.BytesIO(data), label, name).read()
 
 
 # ----------------------------------------------------------------- writing
@@ -556,18 +619,26 @@ def _close(skeleton: Skeleton, depth: list[int], nums: Callable[[np.ndarray], st
     yield pad + "}"
 
 
+def depth_first_columns(skeleton: Skeleton) -> np.ndarray | None:
+    """The motion columns in the order the file writes them (joints depth-first), or None when that is the skeleton's own."""
+    order = _depth_first(skeleton)
+    if order == list(range(skeleton.n_joints)):
+        return None
+    starts = skeleton.channel_starts
+    return np.concatenate([np.arange(starts[j], starts[j + 1]) for j in order]).astype(np.intp)
+
+
+def bvh_header_lines(skeleton: Skeleton, n_frames: int, frame_time: float) -> list[str]:
+    """The lines from HIERARCHY to ``Frame Time:`` of a file of ``n_frames`` frames."""
+    header = list(_hierarchy_lines(skeleton, _depth_first(skeleton)))
+    return header + ["MOTION", f"Frames: {n_frames}", f"Frame Time: {frame_time!r}"]
+
+
 def _bvh_parts(take: Take) -> tuple[list[str], np.ndarray]:
     """Header lines (HIERARCHY to Frame Time) and the motion in depth-first column order."""
-    skeleton = take.skeleton
-    order = _depth_first(skeleton)
-    motion = take.motion
-    if order != list(range(skeleton.n_joints)):
-        starts = skeleton.channel_starts
-        cols = np.concatenate([np.arange(starts[j], starts[j + 1]) for j in order]).astype(np.intp)
-        motion = motion[:, cols]
-    header = list(_hierarchy_lines(skeleton, order))
-    header += ["MOTION", f"Frames: {take.n_frames}", f"Frame Time: {take.frame_time!r}"]
-    return header, motion
+    cols = depth_first_columns(take.skeleton)
+    motion = take.motion if cols is None else take.motion[:, cols]
+    return bvh_header_lines(take.skeleton, take.n_frames, take.frame_time), motion
 
 
 def _motion_lines(motion: np.ndarray, precision: int | None) -> Iterator[str]:

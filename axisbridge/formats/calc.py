@@ -56,7 +56,7 @@ from axisbridge.limits import MAX_JOINTS
 from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME, CalcData
 from axisbridge.model.presets import CALC_BONES_21, CALC_BONES_59
 
-__all__ = ["read_calc", "write_calc", "calc_columns", "calc_matrix", "QUANTITIES", "COMPONENTS"]
+__all__ = ["read_calc", "write_calc", "calc_columns", "calc_matrix", "calc_header_lines", "QUANTITIES", "COMPONENTS"]
 
 QUANTITIES = ("X", "V", "Q", "A", "W")
 """Calc quantities in file order."""
@@ -322,7 +322,10 @@ def _facing(calc: CalcData) -> str:
     return "Zd:\t" + "\t".join(f"{v:.4f}" for v in ned + 0.0)
 
 
-def _header_lines(calc: CalcData) -> list[str]:
+def calc_header_lines(calc: CalcData, n_frames: int | None = None) -> list[str]:
+    """The metadata lines of a file of ``calc`` (see the module notes); ``n_frames``: the file's frames when
+    ``calc`` holds only the first (a streaming writer's), default its own."""
+    frames = calc.n_frames if n_frames is None else n_frames
     n = calc.n_bones
     standard = _standard_bones(n) == calc.bones
     names_line = f"{_BONE_NAMES_KEY}\t" + "\t".join(calc.bones)
@@ -330,7 +333,7 @@ def _header_lines(calc: CalcData) -> list[str]:
     if calc.origin is not None:
         origin_line = f"{_ORIGIN_KEY}\t" + "\t".join(repr(float(v)) for v in calc.origin)
     if not calc.metadata:
-        out = ([_facing(calc)] if calc.n_frames else []) + [f"bones:\t{n}"]
+        out = ([_facing(calc)] if frames and calc.n_frames else []) + [f"bones:\t{n}"]
         out += [] if standard else [names_line]
         out += ([origin_line] if origin_line else []) + [_frame_time_line(calc), _WRITTEN_BY]
         return out + [_PADDING] * (VENDOR_METADATA_LINES - len(out))
@@ -370,7 +373,7 @@ def write_calc(
     ``progress`` is called with the number of rows written so far.
     ``overwrite`` False refuses a ``path`` that exists (:class:`~axisbridge.errors.OutputExistsError`).
     """
-    header = _header_lines(calc)
+    header = calc_header_lines(calc)
     columns = calc_columns(calc.bones)
     with create(path, "w", overwrite, encoding="utf-8", newline="\n") as fh:
         fh.write("\n".join([*header, "\t".join(columns)]) + "\n")

@@ -35,7 +35,7 @@ from axisbridge.model.calc import CalcData
 from axisbridge.model.skeleton import Skeleton
 from axisbridge.take import Take
 
-__all__ = ["write_csv", "write_calc_csv", "read_csv", "world_columns"]
+__all__ = ["write_csv", "write_calc_csv", "read_csv", "world_columns", "frame_times"]
 
 
 def world_columns(skeleton: Skeleton) -> list[str]:
@@ -43,8 +43,13 @@ def world_columns(skeleton: Skeleton) -> list[str]:
     return [f"{j}.{s}" for j in skeleton.joints for s in ("px", "py", "pz", "qs", "qx", "qy", "qz")]
 
 
+def frame_times(start: int, stop: int, frame_time: float) -> np.ndarray:
+    """The ``time`` column (s) of frames ``start`` to ``stop`` (excluded): ``frame * frame_time`` rounded to 1 ns."""
+    return np.round(np.arange(start, stop) * frame_time, 9)
+
+
 def _times(n_frames: int, frame_time: float) -> np.ndarray:
-    return np.round(np.arange(n_frames) * frame_time, 9)
+    return frame_times(0, n_frames, frame_time)
 
 
 def _write(

@@ -145,6 +145,7 @@ def calc_arrays(
     sensor: SensorModel | None = None,
     causal: bool = False,
     floor_cm: float | np.ndarray | None = None,
+    bone_quats: np.ndarray | None = None,
 ) -> tuple[np.ndarray, ...]:
     """X, V, Q, A, W, contact from FK output of consecutive frames.
 
@@ -152,15 +153,20 @@ def calc_arrays(
     time is axis 0; any batch axes (e.g. several actors of one skeleton)
     follow it. ``origin`` (..., 3) cm is the hip at the first frame;
     ``floor_cm`` the floor height (scalar or (...,)), default the lowest foot
-    point of ``pos``. Shared by :func:`take_to_calc` (whole files) and
-    :class:`axisbridge.kinematics.streaming.LiveCalc` (a causal window).
+    point of ``pos``. ``bone_quats`` (time, ..., bones, 4): Q already signed
+    (default: the bones' rotations of ``quat``, the first frame's scalar part
+    >= 0, then sign-continuous). Shared by :func:`take_to_calc` (whole files) and
+    :class:`axisbridge.kinematics.calc_blocks.BlockCalc` (a window of a take in blocks).
     """
     idx = [skeleton.index(b) for b in bones]
     bone_pos = pos[..., idx, :]
     X = bvh_to_ned(bone_pos - np.asarray(origin)[..., None, :])
     V = velocity(X, frame_time, causal=causal)
-    Q = quat_continuous(quat[..., idx, :], axis=0)
-    Q = np.where(Q[:1, ..., :1] < 0, -Q, Q)  # first frame with s >= 0, then continuous
+    if bone_quats is None:
+        Q = quat_continuous(quat[..., idx, :], axis=0)
+        Q = np.where(Q[:1, ..., :1] < 0, -Q, Q)  # first frame with s >= 0, then continuous
+    else:
+        Q = bone_quats
     mounting = sensor.mounting_quats(bones) if sensor is not None else None
     A, W = virtual_imu(bone_pos, Q, frame_time, mounting, causal=causal)
     contact = np.zeros(pos.shape[:-2] + (2,))
