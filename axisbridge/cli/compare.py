@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from axisbridge.cli import description, existing_file, input_file
+from axisbridge.cli.progress import Progress
 from axisbridge.errors import UsageError
 from axisbridge.solver.accuracy import TARGETS
 
@@ -76,13 +77,20 @@ def run(args: argparse.Namespace) -> int:
     recording = Path(args.solved).suffix.lower() == ".mcap"
     if recording and args.first_frame:
         raise UsageError("a recording's frames carry their own numbers; --first-frame is for a .bvh / .calc SOLVED", key="--first-frame")
-    truth = load(args.truth)
-    if recording:
-        solved, numbers = load_mcap_numbered(args.solved, actor=args.actor)
-    else:
-        solved = load(args.solved, skeleton=truth.skeleton)
-        numbers = args.first_frame + np.arange(solved.n_frames)
-    result = score_take(solved, numbers, truth, start=args.start)
+    with Progress("compare", total=3, unit="steps") as bar:
+        bar.set_stage("reading the truth")
+        truth = load(args.truth)
+        bar.advance()
+        bar.stage_name("reading the solved take")
+        if recording:
+            solved, numbers = load_mcap_numbered(args.solved, actor=args.actor)
+        else:
+            solved = load(args.solved, skeleton=truth.skeleton)
+            numbers = args.first_frame + np.arange(solved.n_frames)
+        bar.advance()
+        bar.stage_name("scoring")
+        result = score_take(solved, numbers, truth, start=args.start)
+        bar.advance()
     print(json.dumps(result, indent=2) if args.json else _text(result, args.solved, args.truth))
     if not recording and result["orientation_mean_deg"] > MISALIGNED_DEG:
         print(

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from axisbridge.cli import description, existing_file, input_file, positive_float
 from axisbridge.cli.outputs import add_overwrite, new_output
+from axisbridge.cli.progress import Progress
 
 __all__ = ["register", "run"]
 
@@ -89,8 +90,11 @@ def run(args: argparse.Namespace) -> int:
     if out.suffix.lower() not in PLOT_SUFFIXES:
         args.command_parser.error(f"--out {out}: unsupported suffix {out.suffix or '(none)'!r}; use {', '.join(PLOT_SUFFIXES)}")
     new_output(out, args.overwrite, reads=(args.file, args.skeleton))
-    plot_file(
-        path, bones, quantities, out, args.start, args.end, skeleton=args.skeleton, frame_time=args.frame_time, overwrite=args.overwrite
-    )
+    with Progress("plot", total=1, unit="plots") as bar:
+        bar.set_stage(f"reading {path.name} and drawing")
+        plot_file(
+            path, bones, quantities, out, args.start, args.end, skeleton=args.skeleton, frame_time=args.frame_time, overwrite=args.overwrite
+        )
+        bar.advance()
     print(f"wrote {out}")
     return 0

@@ -67,6 +67,12 @@ class Progress:
             self._bar.set_description_str(f"{self.label}: {stage}" if stage else self.label, refresh=False)
             self._bar.reset(total=self._bar.total if total is None else total)
 
+    def stage_name(self, stage: str) -> None:
+        """Name what is being done now, keeping the count (steps of one bar)."""
+        self.stage = stage
+        if self.enabled:
+            self._bar.set_description_str(f"{self.label}: {stage}" if stage else self.label)
+
     def update(self, done: int) -> None:
         """Set the running count (the signature the writers' ``progress=`` callbacks use)."""
         done = int(done)

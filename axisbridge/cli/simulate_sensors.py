@@ -15,8 +15,10 @@ import contextlib
 import math
 import signal
 import sys
+from collections.abc import Iterator
 from typing import Any
 
+from axisbridge.cli.progress import Progress
 from axisbridge.errors import UsageError
 
 __all__ = ["register", "run_sensors"]
@@ -145,7 +147,8 @@ def run_sensors(args: argparse.Namespace) -> int:
     if args.truth:
         from axisbridge.formats.bvh import write_bvh
 
-        write_bvh(sim.truth, args.truth, overwrite=args.overwrite)
+        with Progress("simulate sensors: --truth", total=sim.truth.n_frames, unit="frames") as bar:
+            write_bvh(sim.truth, args.truth, overwrite=args.overwrite, progress=bar.update)
     where = f"UDP {args.udp[0]}:{args.udp[1]}" if args.udp else f"serial {args.serial}"
     print(
         f"axisbridge simulate sensors: {sim.n_frames} frames a pass ({sim.tpose_frames} T-pose, poses {','.join(poses)}, "
@@ -160,9 +163,30 @@ def run_sensors(args: argparse.Namespace) -> int:
 
 
 async def _send(sim: Any, args: argparse.Namespace) -> int:
+    """Send the packets; a finite job (one pass, or ``--duration``) shows a bar of the packets sent."""
+    from axisbridge_simulator.sensors import RATE_HZ
+
+    total = None if args.loop else sim.n_frames
+    if args.duration is not None:
+        limit = math.ceil(args.duration * RATE_HZ)
+        total = limit if total is None else min(total, limit)
+    if total is None:  # looping until stopped: nothing to count down
+        return await _paced(args, sim.packets())
+    with Progress("simulate sensors", total=total, unit="packets") as bar:
+        bar.set_stage("sending")
+        return await _paced(args, _counted(sim.packets(), bar))
+
+
+def _counted(packets: Iterator[Any], bar: Progress) -> Iterator[Any]:
+    """``packets``, advancing ``bar`` by one for each taken."""
+    for packet in packets:
+        yield packet
+        bar.advance()
+
+
+async def _paced(args: argparse.Namespace, packets: Iterator[Any]) -> int:
     from axisbridge_simulator.sensors_wire import send_serial, send_udp
 
-    packets = sim.packets()
     if args.udp:
         job = send_udp(packets, args.udp[0], args.udp[1], duration=args.duration)
     else:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from axisbridge.cli import as_usage_error
 from axisbridge.cli.outputs import add_overwrite, new_output
+from axisbridge.cli.progress import Progress
 from axisbridge.errors import ConfigError, UsageError
 
 __all__ = ["register", "run_walk"]
@@ -81,7 +82,9 @@ def run_walk(args: argparse.Namespace) -> int:
     except ConfigError as err:  # the same reason, named by the option the user typed
         raise as_usage_error(err, _OPTIONS) from None
     new_output(args.out, args.overwrite, reads=(args.skeleton,))  # once every option is known to be good, before the file is opened
-    save(take, args.out, overwrite=args.overwrite)
+    with Progress("simulate walk", total=take.n_frames, unit="frames") as bar:
+        bar.set_stage("writing")
+        save(take, args.out, overwrite=args.overwrite, progress=bar.update)
     path = "straight" if args.radius == 0 else f"laps of a {args.radius:g} cm circle"
     print(
         f"axisbridge simulate walk: {take.n_frames} frames at {1 / take.frame_time:g} Hz ({args.seconds:g} s, {path}, "

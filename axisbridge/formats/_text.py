@@ -21,7 +21,10 @@ __all__ = [
     "format_rows",
     "format_numbers",
     "write_rows",
-    "Lines", "ROWS_PER_CHUNK", "MAX_LINE_BYTES"]
+    "Lines",
+    "ROWS_PER_CHUNK",
+    "MAX_LINE_BYTES",
+]
 
 _MAX_DECIMALS = 9
 ROWS_PER_CHUNK = 2000

@@ -394,7 +394,11 @@ def _diagnose_motion(
             continue
         count += 1
         if count > h.frames:
-            return BvhFormatError(f"more motion rows than 'Frames: {h.frames}' (line {h.frames_line}) declares", path, number), count, number
+            return (
+                BvhFormatError(f"more motion rows than 'Frames: {h.frames}' (line {h.frames_line}) declares", path, number),
+                count,
+                number,
+            )
         if len(tok) != n_channels:
             few = "too few" if len(tok) < n_channels else "too many"
             fault = BvhFormatError(f"frame {count} has {len(tok)} values ({few}): the hierarchy has {n_channels} channels", path, number)

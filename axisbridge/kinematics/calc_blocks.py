@@ -190,7 +190,8 @@ class BlockCalc:
         begin = self._emitted
         if stop <= begin:
             n = len(self.bones)
-            return self._calc(*(np.zeros((0, n, k)) for k in (3, 3, 4, 3, 3)), np.zeros((0, 2)))
+            vec = np.zeros((0, n, 3))
+            return self._calc(vec, vec, np.zeros((0, n, 4)), vec, vec, np.zeros((0, 2)))
         lo = max(self._start, begin - CONTEXT)
         hi = held_end if final else min(held_end, stop + CONTEXT)
         w = slice(lo - self._start, hi - self._start)
