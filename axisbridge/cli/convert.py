@@ -7,6 +7,10 @@
   rotations; a calc input without ``--world`` gives the calc columns.
 * ``--rotation-order`` re-expresses BVH output in another Euler order (same pose).
 
+A BVH IN to .bvh, .calc or .csv is streamed (blocks of frames, flat memory,
+the same bytes); .calc and .mcap IN and .mcap OUT are converted whole in memory.
+A progress bar is drawn on stderr when it is a terminal.
+
 An existing OUT is replaced only with ``--overwrite``.
 """
 

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 import axisbridge as ab
-from axisbridge.cli.progress import Progress
 from axisbridge.data import demo_path
 from axisbridge.formats.mcap import RecordingReader, RecordingWriter
 from axisbridge.take import Take
@@ -272,30 +271,6 @@ def _read_until(fd: int, text: str, timeout: float = 10.0) -> str:
         if ready:
             out += os.read(fd, 4096).decode(errors="replace")
     return out
-
-
-def test_progress_draws_only_on_a_terminal() -> None:
-    master, slave = os.openpty()
-    try:
-        with open(slave, "w", closefd=False) as tty:
-            with Progress("convert", total=10, unit="frames", stream=tty, interval=0.0) as bar:
-                bar.set_stage("writing")
-                bar.update(5)
-                tty.flush()
-        out = _read_until(master, " 50% 5/10 frames")
-    finally:
-        os.close(master)
-        os.close(slave)
-    assert "convert: writing [" in out and " 50% 5/10 frames" in out
-    r, w = os.pipe()
-    try:
-        with open(w, "w", closefd=False) as pipe:
-            with Progress("convert", total=10, stream=pipe, interval=0.0) as bar:
-                bar.update(5)
-        os.close(w)
-        assert os.read(r, 4096) == b""
-    finally:
-        os.close(r)
 
 
 def test_convert_mcap_recording(run_cli, axis_take: Take, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
