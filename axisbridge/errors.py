@@ -30,6 +30,7 @@ __all__ = [
     "NonFiniteFrameError",
     "ComparisonError",
     "MissingDependencyError",
+    "ExtraNotInstalledError",
     "UnsupportedFormatError",
 ]
 
@@ -170,3 +171,9 @@ class FileConflictError(UsageError):
 
 class MissingDependencyError(AxisBridgeError, ImportError):
     """An optional extra is needed, e.g. matplotlib for ``axisbridge plot``."""
+
+
+class ExtraNotInstalledError(MissingDependencyError):
+    """A plugin the command line or a config names needs an optional extra that is not installed (the ``lsl:`` sink:
+    ``pip install "axisbridge[lsl]"``). Raised when the plugin is built, before anything runs; the CLI exits 2.
+    """

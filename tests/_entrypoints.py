@@ -20,7 +20,7 @@ BUILTIN_SOURCES = {"replay", "axis+tcp", "axis+udp", "zmq+tcp", "serial", "usb",
 """The built-in source schemes the docs and configs use; each has an example in configs/."""
 SCHEME_ALIASES = {"suit+udp": "hub+udp", "suit+usb": "hub+usb"}
 """Further built-in schemes -> the scheme of the same plugin shown above (the suit's capture under its own name)."""
-BUILTIN_SINKS = {"zmq+tcp", "osc", "record"}
+BUILTIN_SINKS = {"zmq+tcp", "osc", "record", "lsl"}
 
 TEST_SOURCES = {"gen": "_genplugin:GenSource"}
 TEST_SINKS = {"collect": "_genplugin:CollectSink"}

@@ -4,7 +4,8 @@ Each subcommand lives in its own module of this package exposing
 ``register(subparsers) -> argparse.ArgumentParser`` whose parser sets
 ``func(args) -> int``. A failed run (an :class:`AxisBridgeError`, an OS error)
 prints one line on stderr and exits 1; a wrong command line (argparse's
-checks, a :class:`UsageError`) prints one line and exits 2; ``--debug`` shows
+checks, a :class:`UsageError`, a plugin whose extra is not installed: an
+:class:`ExtraNotInstalledError`) prints one line and exits 2; ``--debug`` shows
 tracebacks.
 """
 
@@ -20,7 +21,7 @@ from collections.abc import Sequence
 from typing import Any, NoReturn
 
 from axisbridge._version import __version__
-from axisbridge.errors import AxisBridgeError, UsageError
+from axisbridge.errors import AxisBridgeError, ExtraNotInstalledError, UsageError
 
 __all__ = ["main", "build_parser", "COMMANDS"]
 
@@ -96,7 +97,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.debug:
             raise
         print(f"{args.command_parser.prog}: error: {_one_line(err)}", file=sys.stderr)
-        return 2 if isinstance(err, UsageError) else 1  # 2: the command line is wrong, as argparse's own
+        # 2: the command line (or the installation it needs) is wrong, as argparse's own
+        return 2 if isinstance(err, (UsageError, ExtraNotInstalledError)) else 1
 
 
 def _one_line(err: BaseException) -> str:
