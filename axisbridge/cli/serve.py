@@ -59,7 +59,7 @@ def add_sink_uris(parser: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="URI",
-        help="a sink URI, repeatable; replaces the configured / default sinks (zmq+tcp://HOST:PORT, osc://HOST:PORT?profile=vmc|native, record:PATH.mcap)",
+        help="a sink URI, repeatable; replaces the configured / default sinks (zmq+tcp://HOST:PORT, osc://HOST:PORT?profile=vmc|native, record:PATH.mcap, lsl:[PREFIX])",
     )
 
 

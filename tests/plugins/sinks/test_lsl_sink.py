@@ -449,3 +449,55 @@ def test_serve_with_the_example_config_offers_both_streams(tmp_path: Path, lsl_c
         _out, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
     assert "lsl:axisbridge" in err
+
+
+async def test_a_hub_started_again_resumes_the_same_stream_for_a_recovering_inlet() -> None:
+    """LabRecorder's inlets recover a lost stream by its source_id: a new sink with the same options offers the same one."""
+    prefix = unique("again")
+    sk = axis_neuron_skeleton(name="rec")
+    name = f"{prefix} again bvh"
+
+    async def serve(first: int, enough: asyncio.Event, up: asyncio.Event) -> str:
+        """A sink's life: frames ``first``, ``first + 1``, ... every 10 ms until ``enough`` (at most 5 s)."""
+        sink = LslSink(prefix=prefix, kinds=["bvh"], hub="h")
+        await sink.start()
+        try:
+            for i in range(first, first + 500):
+                values = np.full(sk.n_channels, float(i))
+                await sink.publish(Publication([], Frame.now("again", sk, i, i / 100, values=values, frame_time=0.01)))
+                up.set()
+                if enough.is_set():
+                    break
+                await asyncio.sleep(0.01)
+            return str(sink._actors["again"].outlets["bvh"].layout.source_id)
+        finally:
+            await sink.stop()
+
+    enough_a, up_a = asyncio.Event(), asyncio.Event()
+    first_run = asyncio.create_task(serve(0, enough_a, up_a))
+    await asyncio.wait_for(up_a.wait(), 10)
+    info = await resolve(name)
+    inlet = pylsl.StreamInlet(info, recover=True)
+    await asyncio.to_thread(inlet.open_stream, 5.0)
+    rows_a, _ = await pull(inlet, 20)
+    enough_a.set()
+    id_a = await first_run
+
+    enough_b, up_b = asyncio.Event(), asyncio.Event()
+    second_run = asyncio.create_task(serve(1000, enough_b, up_b))
+
+    async def resumed() -> np.ndarray:
+        while True:
+            rows, _ = await asyncio.to_thread(inlet.pull_chunk, 0.5)
+            fresh = [r for r in rows if r[0] >= 1000]
+            if fresh:
+                return np.asarray(fresh, np.float32)
+
+    try:
+        rows_b = await asyncio.wait_for(resumed(), 10)
+    finally:
+        enough_b.set()
+        id_b = await second_run
+    assert id_a == id_b == info.source_id()
+    assert np.all(rows_a[:, 0] < 1000)
+    assert np.all(rows_b == rows_b[:, :1])
