@@ -20,8 +20,9 @@ one frame carry the same time, and the step between two frames' times is
 the step between their ``stamp_ns``.
 
 Pushes never wait (liblsl copies the sample into each inlet's queue, which
-drops the oldest past ``max_buffered`` seconds); making and closing an outlet
-(which waits for its connections to close) run in a worker thread. Needs
+drops the oldest past ``max_buffered`` seconds); building a layout, making
+an outlet and closing one (which waits for its connections to close) run in
+a worker thread. Needs
 pylsl (``pip install "axisbridge[lsl]"``), whose wheels carry liblsl:
 without it the sink is refused as it is built
 (:class:`~axisbridge.errors.ExtraNotInstalledError`, exit 2).
@@ -47,11 +48,13 @@ from axisbridge.plugin.options import Option
 from axisbridge.plugin.uri import split_uri
 from axisbridge.protocols.lsl import KINDS, STREAM_TYPE, Node, StampClock, StreamLayout, bvh_layout, calc_layout, calc_sample
 
-__all__ = ["LslSink", "INSTALL_HINT", "import_pylsl"]
+__all__ = ["LslSink", "INSTALL_HINT", "LSL_MULTICAST_PORT", "import_pylsl"]
 
 log = logging.getLogger(__name__)
 
 INSTALL_HINT = 'pip install "axisbridge[lsl]"'
+LSL_MULTICAST_PORT = 16571
+"""liblsl's discovery port (UDP, lsl_api.cfg ``[ports] MulticastPort``); each outlet binds a TCP and a UDP port from 16572 up."""
 _RATE_CHANGE = 0.01  # a frame time this much (relative) off the outlet's makes a new outlet
 
 
@@ -148,6 +151,11 @@ class LslSink(Sink):
         self.counters: dict[str, int] = {"pushed": 0, "skipped": 0, "outlets_made": 0, "outlets_replaced": 0}
         self._skip_logged = False
 
+    @property
+    def listens(self) -> list[str]:
+        """liblsl binds every interface, with no option to narrow it: its discovery port, and a TCP and a UDP port per outlet."""
+        return [f"lsl://0.0.0.0:{LSL_MULTICAST_PORT}"]
+
     @classmethod
     def options_from_uri(cls, uri: str) -> dict[str, Any]:
         _scheme, rest, query = split_uri(uri)
@@ -185,8 +193,11 @@ class LslSink(Sink):
         return [self._make(layout) for layout in layouts]
 
     async def _open(self, frame: Frame, actor: _Actor | None) -> _Actor:
-        """The outlets for ``frame``'s actor, keeping those whose layout (source_id) is unchanged."""
-        layouts = self.layouts(frame)
+        """The outlets for ``frame``'s actor, keeping those whose layout (source_id) is unchanged.
+
+        The layouts (tens of ms for 59 joints and bones) are built in a worker thread, as are the outlets.
+        """
+        layouts = await asyncio.to_thread(self.layouts, frame)
         kept = dict(actor.outlets) if actor is not None else {}
         replaced = [kept.pop(k) for k in list(kept) if k not in layouts or kept[k].layout.source_id != layouts[k].source_id]
         fresh = [layout for k, layout in layouts.items() if k not in kept]

@@ -448,7 +448,9 @@ def test_serve_with_the_example_config_offers_both_streams(tmp_path: Path, lsl_c
         proc.terminate()
         _out, err = proc.communicate(timeout=20)
     assert proc.returncode == 0, err
-    assert "lsl:axisbridge" in err
+    start = err.splitlines()[0]
+    assert "lsl:axisbridge" in start
+    assert "listening on all interfaces: lsl://0.0.0.0:16571" in start  # liblsl binds every interface (docs/security.md)
 
 
 async def test_a_hub_started_again_resumes_the_same_stream_for_a_recovering_inlet() -> None:
