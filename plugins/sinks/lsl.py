@@ -266,7 +266,8 @@ class LslSink(Sink):
         outlets = [o for a in self._actors.values() for o in a.outlets.values()]
         return {
             "outlets": len(outlets),
-            "consumers": sum(1 for o in outlets if o.outlet is not None and o.outlet.have_consumers()),
+            # streams with at least one inlet (liblsl counts no more): the live line's "subs"
+            "subscribers": sum(1 for o in outlets if o.outlet is not None and o.outlet.have_consumers()),
             "rebased": self._closed_rebases + sum(a.clock.rebased for a in self._actors.values()),
             **self.counters,
         }

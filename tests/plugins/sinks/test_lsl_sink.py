@@ -289,6 +289,7 @@ async def test_hub_on_the_demo_streams_every_frame_with_labels_values_and_times(
         await asyncio.to_thread(calc_in.open_stream, 5.0)
         bvh_rows, bvh_ts = await pull(bvh_in, 120)
         calc_rows, calc_ts = await pull(calc_in, 120)
+        live = sink.stats()
     finally:
         hub.stop()
         await asyncio.wait_for(run, 20)
@@ -332,6 +333,7 @@ async def test_hub_on_the_demo_streams_every_frame_with_labels_values_and_times(
         np.testing.assert_allclose(np.diff(ts), np.diff(stamps) * 1e-9, atol=1e-6)
         np.testing.assert_allclose(ts - stamps * 1e-9, offset, atol=5e-3)
     assert sink.counters["skipped"] == 0 and sink.counters["outlets_made"] == 2
+    assert live["outlets"] == 2 and live["subscribers"] == 2 and live["rebased"] == 0
 
 
 class _SwitchSource(Source):
