@@ -141,6 +141,8 @@ def xml_text(text: str) -> str:
     Actor and joint names come from the network and from files; a stream
     description must stay readable XML whatever they hold.
     """
+    if text.isprintable():  # no control character, surrogate or non-character: the common case, kept as it is
+        return text
     out = text.translate(_NOT_XML)
     if any(0xD800 <= ord(c) <= 0xDFFF for c in out):
         out = "".join("\ufffd" if 0xD800 <= ord(c) <= 0xDFFF else c for c in out)

@@ -195,7 +195,7 @@ class LslSink(Sink):
     async def _open(self, frame: Frame, actor: _Actor | None) -> _Actor:
         """The outlets for ``frame``'s actor, keeping those whose layout (source_id) is unchanged.
 
-        The layouts (tens of ms for 59 joints and bones) are built in a worker thread, as are the outlets.
+        The layouts (about 10 ms for 59 joints and bones) are built in a worker thread, as are the outlets.
         """
         layouts = await asyncio.to_thread(self.layouts, frame)
         kept = dict(actor.outlets) if actor is not None else {}
