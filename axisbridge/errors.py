@@ -174,6 +174,6 @@ class MissingDependencyError(AxisBridgeError, ImportError):
 
 
 class ExtraNotInstalledError(MissingDependencyError):
-    """A plugin the command line or a config names needs an optional extra that is not installed (the ``lsl:`` sink:
-    ``pip install "axisbridge[lsl]"``). Raised when the plugin is built, before anything runs; the CLI exits 2.
+    """A command, or a plugin the command line or a config names, needs an optional extra that is not installed (the
+    ``lsl:`` sink: ``pip install "axisbridge[lsl]"``; ``view``, ``plot``). Raised before anything runs; the CLI exits 2.
     """

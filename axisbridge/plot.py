@@ -26,7 +26,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from axisbridge.errors import AxisBridgeError, MissingDependencyError, SkeletonMismatchError
+from axisbridge.errors import AxisBridgeError, ExtraNotInstalledError, SkeletonMismatchError
 from axisbridge.formats import load, load_calc, resolve_skeleton
 from axisbridge.formats._files import create
 from axisbridge.model.calc import CalcData
@@ -60,7 +60,7 @@ def _pyplot() -> Any:
     try:
         import matplotlib
     except ImportError:
-        raise MissingDependencyError("plotting needs matplotlib: pip install 'axisbridge[plot]'") from None
+        raise ExtraNotInstalledError("plotting needs matplotlib: pip install 'axisbridge[plot]'") from None
     matplotlib.use("Agg", force=True)
     import matplotlib.pyplot as plt
 

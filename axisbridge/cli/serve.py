@@ -101,15 +101,13 @@ def add_view_options(parser: argparse.ArgumentParser, flag: bool = True) -> None
 
 
 def view_sink(args: argparse.Namespace, option: str = "--view") -> Sink:
-    """The live view sink of ``args.view_host`` / ``args.view_port``; a missing extra or a bad option is a usage error (exit 2)."""
+    """The live view sink of ``args.view_host`` / ``args.view_port``; a bad option is a usage error and a missing extra
+    an :class:`~axisbridge.errors.ExtraNotInstalledError` (both exit 2)."""
     from axisbridge.cli import as_usage_error
-    from axisbridge.errors import MissingDependencyError
     from axisbridge.plugin.registry import load_sink
 
     try:
         return load_sink("view").from_options({"host": args.view_host, "port": args.view_port})  # type: ignore[return-value]
-    except MissingDependencyError as err:
-        raise UsageError(str(err), key=option) from None
     except ConfigError as err:
         prefix = "--view-" if option == "--view" else "--"
         raise as_usage_error(err, {"host": f"{prefix}host", "port": f"{prefix}port"}) from None

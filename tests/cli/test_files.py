@@ -16,6 +16,7 @@ import pytest
 import axisbridge as ab
 from axisbridge.data import demo_path
 from axisbridge.formats.mcap import RecordingReader, RecordingWriter
+from axisbridge.protocols import payload as pl
 from axisbridge.take import Take
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -254,7 +255,7 @@ def test_plot_without_matplotlib(shared_data: Path, tmp_path: Path) -> None:
         f"raise SystemExit(main(['plot', {str(shared_data / 'meredith_walk.bvh')!r}, '--out', 'x.png']))\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 1
+    assert proc.returncode == 2  # a missing extra, as for the view and lsl sinks
     assert "pip install 'axisbridge[plot]'" in _one_error_line(proc)
     assert not (tmp_path / "x.png").exists()
 
@@ -317,17 +318,30 @@ def test_inspect_lists_a_recordings_topics_with_counts_rates_and_seq_gaps(run_cl
                 dropped += 1  # a gap in the bvh topic's seq
                 continue
             w.write_payload(m.topic, m.payload, m.log_time_ns)
-    for path, gaps in ((rec, 0), (gapped, dropped)):
+
+    def seq_breaks(path: Path, topic: str) -> int:
+        seqs = [pl.decode(m.payload)["seq"] for m in RecordingReader(path) if m.topic == topic]
+        return sum(b != a + 1 for a, b in zip(seqs, seqs[1:]))
+
+    # a loaded machine may drop frames in the recording itself: those are gaps too, counted from the seqs here
+    recorded = seq_breaks(rec, "bvh/demo_walk")
+    assert seq_breaks(gapped, "bvh/demo_walk") >= dropped
+    for path, gaps in ((rec, recorded), (gapped, seq_breaks(gapped, "bvh/demo_walk"))):
         proc = run_cli("inspect", path.name, "--json")
         assert proc.returncode == 0, proc.stderr
         topics = json.loads(proc.stdout)["topics"]
         counts = Counter(m.topic for m in RecordingReader(path))
         assert {t: v["messages"] for t, v in topics.items()} == dict(counts)
         bvh = topics["bvh/demo_walk"]
-        assert bvh["actor"] == "demo_walk" and bvh["gaps"] == gaps and bvh["bad"] == 0 and topics["calc/demo_walk"]["gaps"] == 0
+        assert (
+            bvh["actor"] == "demo_walk"
+            and bvh["gaps"] == gaps
+            and bvh["bad"] == 0
+            and topics["calc/demo_walk"]["gaps"] == seq_breaks(rec, "calc/demo_walk")
+        )
         logs = [m.log_time_ns for m in RecordingReader(path) if m.topic == "bvh/demo_walk"]
         assert bvh["span_s"] == pytest.approx((logs[-1] - logs[0]) * 1e-9) and bvh["rate_hz"] == pytest.approx(
             (len(logs) - 1) / bvh["span_s"]
         )
     text = run_cli("inspect", "gapped.mcap").stdout
-    assert f"  bvh/demo_walk: {counts['bvh/demo_walk']} messages over" in text and f"{dropped} seq gaps" in text
+    assert f"  bvh/demo_walk: {counts['bvh/demo_walk']} messages over" in text and f"{seq_breaks(gapped, 'bvh/demo_walk')} seq gaps" in text

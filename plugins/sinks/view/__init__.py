@@ -20,7 +20,7 @@ tick encodes the latest frames of all actors into one binary message
 (``dropped``), never delays the hub. Nothing is encoded while no page is open.
 
 Needs ``websockets`` (``pip install "axisbridge[view]"``): the sink refuses to
-be built without it (:class:`~axisbridge.errors.MissingDependencyError`).
+be built without it (:class:`~axisbridge.errors.ExtraNotInstalledError`, exit 2).
 
 ``stats()``: ``subscribers`` (pages connected), ``sent`` messages,
 ``dropped`` (frames messages a slow page never took), ``refused`` (requests
@@ -39,7 +39,7 @@ import os
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
-from axisbridge.errors import ConfigError, MissingDependencyError, ProtocolError
+from axisbridge.errors import ConfigError, ExtraNotInstalledError, ProtocolError
 from axisbridge.model.frame import Frame
 from axisbridge.model.messages import Publication
 from axisbridge.model.skeleton import Skeleton
@@ -63,11 +63,11 @@ INSTALL_HINT = 'the live view needs websockets: pip install "axisbridge[view]"'
 
 
 def require_websockets() -> None:
-    """Raise :class:`MissingDependencyError` naming the ``view`` extra unless websockets (13 or later) imports."""
+    """Raise :class:`ExtraNotInstalledError` naming the ``view`` extra unless websockets (13 or later) imports."""
     try:
         import websockets.asyncio.server  # noqa: F401  (the API of websockets 13 and later)
     except ImportError:
-        raise MissingDependencyError(INSTALL_HINT) from None
+        raise ExtraNotInstalledError(INSTALL_HINT) from None
 
 
 @dataclass(slots=True, eq=False)
