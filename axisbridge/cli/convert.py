@@ -7,8 +7,9 @@
   rotations; a calc input without ``--world`` gives the calc columns.
 * ``--rotation-order`` re-expresses BVH output in another Euler order (same pose).
 
-A BVH IN to .bvh, .calc or .csv is streamed (blocks of frames, flat memory,
-the same bytes); .calc and .mcap IN and .mcap OUT are converted whole in memory.
+A .bvh or .calc IN is streamed (read in blocks of frames, written as it
+goes: memory stays flat with the take's length, the bytes are those of the
+whole-take conversion); an .mcap IN is converted whole in memory.
 A progress bar is drawn on stderr when it is a terminal.
 
 An existing OUT is replaced only with ``--overwrite``.
@@ -33,8 +34,8 @@ __all__ = ["register", "run", "convert", "reorder_rotations", "positive_float", 
 
 IN_SUFFIXES = (".bvh", ".calc", ".mcap")
 OUT_SUFFIXES = (".bvh", ".calc", ".csv", ".mcap")
-STREAMED_OUT = (".bvh", ".calc", ".csv")
-"""Outputs a BVH input is streamed to (read in blocks, written as it goes)."""
+STREAMED_OUT = (".bvh", ".calc", ".csv", ".mcap")
+"""Outputs a .bvh or .calc input is streamed to (read in blocks, written as it goes)."""
 
 
 def rotation_order(text: str) -> str:
@@ -121,6 +122,8 @@ def convert(
     with Progress(f"convert {src.name}", unit="frames") as bar:
         if in_suffix == ".bvh" and out_suffix in STREAMED_OUT:
             return _convert_bvh(src, dst, frame_time, world, order, bones, precision, overwrite, bar)
+        if in_suffix == ".calc" and out_suffix in STREAMED_OUT:
+            return _convert_calc(src, dst, skeleton, frame_time, world, order, bones, precision, overwrite, bar)
         bar.set_stage("reading")
         avatar: Skeleton | None = resolve_skeleton(skeleton)
         obj: Take | CalcData
@@ -190,6 +193,41 @@ def _convert_bvh(
         overwrite=overwrite,
         stage=bar.set_stage,
         count=bar.update,
+    )
+
+
+def _convert_calc(
+    src: Path,
+    dst: Path,
+    skeleton: str | None,
+    frame_time: float | None,
+    world: bool,
+    order: str | None,
+    bones: int | None,
+    precision: int | None,
+    overwrite: bool,
+    bar: Progress,
+) -> int:
+    """calc -> .bvh, .calc, .csv, .mcap, streamed: the calc rows read in blocks, converted and written as they come."""
+    from axisbridge.formats import resolve_skeleton
+    from axisbridge.formats.calc import CalcReader
+    from axisbridge.formats.streaming import CalcMotion, convert_bvh, convert_calc
+
+    reader = CalcReader(src, frame_time)
+    out = dst.suffix.lower()
+    if out == ".calc" or (out == ".csv" and not world):
+        n_bones = len(reader.bones)
+        select = None if out != ".calc" or not bones or bones == n_bones else lambda calc: _subset_bones(calc, bones)
+        return convert_calc(reader, dst, select=select, precision=precision, overwrite=overwrite, stage=bar.set_stage, count=bar.update)
+    avatar: Skeleton | None = resolve_skeleton(skeleton)
+    if avatar is None:
+        from axisbridge.model.presets import axis_neuron_skeleton
+
+        avatar = axis_neuron_skeleton(name=reader.name) if order is None else axis_neuron_skeleton(rotation_order=order)
+    elif order is not None:
+        avatar = avatar.with_rotation_order(order)
+    return convert_bvh(
+        CalcMotion(reader, avatar), dst, world=world, precision=precision, overwrite=overwrite, stage=bar.set_stage, count=bar.update
     )
 
 

@@ -39,6 +39,7 @@ fixed ``precision``.
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import re
@@ -56,7 +57,17 @@ from axisbridge.limits import MAX_JOINTS
 from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME, CalcData
 from axisbridge.model.presets import CALC_BONES_21, CALC_BONES_59
 
-__all__ = ["read_calc", "write_calc", "calc_columns", "calc_matrix", "calc_header_lines", "QUANTITIES", "COMPONENTS"]
+__all__ = [
+    "read_calc",
+    "CalcReader",
+    "BLOCK_FRAMES",
+    "write_calc",
+    "calc_columns",
+    "calc_matrix",
+    "calc_header_lines",
+    "QUANTITIES",
+    "COMPONENTS",
+]
 
 QUANTITIES = ("X", "V", "Q", "A", "W")
 """Calc quantities in file order."""
@@ -153,24 +164,150 @@ _BONE_DIGITS = len(str(MAX_JOINTS))
 """Significant digits of the largest bone number."""
 
 
-def _diagnose_rows(path: Path, skip: int, n_columns: int) -> CalcFormatError:
-    """Scan the rows one by one to name the first bad line (error path only)."""
-    number = skip
-    with open(path, "rb") as fh:
-        for i, raw in enumerate(fh):
-            if i < skip:
-                continue
-            number = i + 1
-            tok = raw.decode("latin-1").split()
-            if not tok:
-                continue
-            if len(tok) != n_columns:
-                few = "too few" if len(tok) < n_columns else "too many"
-                return CalcFormatError(f"row has {len(tok)} values ({few}): the column-name line has {n_columns}", path, number)
-            why = bad_number(tok)
-            if why is not None:
-                return CalcFormatError(why, path, number)
-    return CalcFormatError("unreadable data rows", path, number)
+def _diagnose_rows(raw: list[bytes], first_line: int, n_columns: int, path: Path) -> CalcFormatError | None:
+    """Scan data rows one by one to name the first bad line (error path only); ``first_line``: the number of ``raw[0]``.
+
+    None when every row is good: the fast parser split lines where a row-by-row reading does not (a lone ``\\r``).
+    """
+    for number, line in enumerate(raw, first_line):
+        tok = line.decode("latin-1").split()
+        if not tok:
+            continue
+        if len(tok) != n_columns:
+            few = "too few" if len(tok) < n_columns else "too many"
+            return CalcFormatError(f"row has {len(tok)} values ({few}): the column-name line has {n_columns}", path, number)
+        why = bad_number(tok)
+        if why is not None:
+            return CalcFormatError(why, path, number)
+    return None
+
+
+def _parse_rows(raw: list[bytes], first_line: int, n_columns: int, path: Path) -> np.ndarray:
+    """The (rows, columns) values of data lines ``raw`` (blank ones skipped), in one call to numpy's C text parser;
+    the row-by-row scan runs only when that fails, to name the line at fault."""
+    data: np.ndarray | None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # numpy's "input contained no data"
+            data = np.loadtxt(raw, dtype=np.float64, comments=None, ndmin=2)
+    except ValueError:  # ragged rows, non-numbers
+        data = None
+    if data is not None and data.size == 0:
+        data = np.zeros((0, n_columns))
+    if data is None or data.shape[1] != n_columns or not np.isfinite(data).all():
+        fault = _diagnose_rows(raw, first_line, n_columns, path)
+        if fault is not None:
+            raise fault
+        rows = [tok for tok in (line.decode("latin-1").split() for line in raw) if tok]
+        data = np.array([[float(v) for v in tok] for tok in rows], dtype=np.float64).reshape(len(rows), n_columns)
+    return data
+
+
+BLOCK_FRAMES = 1024
+"""Data rows :meth:`CalcReader.blocks` parses at a time (its memory: a block, whatever the take's length)."""
+
+
+class CalcReader:
+    """A calc file read in two steps: the header when made, then the data rows in blocks of frames.
+
+    ``bones``, ``metadata`` (the lines before the column names), ``origin``, ``frame_time`` (s) and ``name`` are known
+    from the header; :meth:`blocks` reads the rows, a fresh pass from the first on each call, as :class:`CalcData` of
+    at most the given frames, checking every row (:class:`CalcFormatError` with ``path:line``). The frame count is
+    known after a pass (``n_frames``, None before).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], frame_time: float | None = None, name: str | None = None) -> None:
+        path = Path(path)
+        self.path = path
+        if frame_time is not None and not (math.isfinite(frame_time) and frame_time > 0):
+            raise CalcFormatError(f"frame time must be a positive number of seconds, got {frame_time!r}", path)
+        with open(path, "rb") as fh:
+            lines = Lines(fh, str(path), CalcFormatError, "calc")
+            metadata: list[str] = []
+            while True:
+                line = lines.next()
+                if line is None:
+                    what = "empty file" if lines.number == 0 else f"no column-name line in {lines.number} lines"
+                    raise CalcFormatError(f"{what}: expected a header such as '01-X-x 01-X-y ...'", path, lines.number or None)
+                tokens = line.split()
+                if _is_header(tokens):
+                    break
+                if tokens and any(_COLUMN.match(t) for t in tokens):
+                    raise lines.error(f"column-name line must start with 01-X-x, found {tokens[0][:40]!r}")
+                metadata.append(line.rstrip("\r\n"))
+                if len(metadata) > _MAX_METADATA_LINES:
+                    raise CalcFormatError(
+                        f"no column-name line in the first {_MAX_METADATA_LINES} lines: expected a header such as '01-X-x 01-X-y ...'", path
+                    )
+            self._header_line = lines.number
+            n, self._index, self._contact = _parse_columns(tokens, lines)
+            self.bones = _bone_names(metadata, n, path)  # 21 or 59 bones, or as many as bone-names: lists, before any row is read
+            self.origin = _origin(metadata, path)
+            self._n_columns = len(tokens)
+            self._data_at = fh.tell()
+        self.metadata = metadata
+        self.frame_time = frame_time if frame_time is not None else stored_frame_time(metadata) or DEFAULT_CALC_FRAME_TIME
+        self.name = path.stem if name is None else name
+        self.n_frames: int | None = None
+
+    def blocks(self, frames: int = BLOCK_FRAMES) -> Iterator[CalcData]:
+        """The rows in file order, as :class:`CalcData` of at most ``frames`` frames each (metadata only on the first)."""
+        if frames < 1:
+            raise ValueError(f"frames: at least 1, got {frames}")
+        count = 0
+        for data in self._arrays(frames):
+            yield self._calc(data, self.metadata if count == 0 else [])
+            count += data.shape[0]
+        self.n_frames = count
+
+    def read(self) -> CalcData:
+        """The whole file as one :class:`CalcData` (the metadata kept)."""
+        arrays = list(self._arrays(BLOCK_FRAMES * 16))
+        data = np.concatenate(arrays) if len(arrays) > 1 else arrays[0] if arrays else np.zeros((0, self._n_columns))
+        self.n_frames = data.shape[0]
+        return self._calc(data, self.metadata)
+
+    def empty(self) -> CalcData:
+        """The file's calc data without rows (its bones, metadata, origin, frame time)."""
+        return self._calc(np.zeros((0, self._n_columns)), self.metadata)
+
+    def _arrays(self, frames: int) -> Iterator[np.ndarray]:
+        """The (rows, columns) values of the data rows, at most ``frames`` lines at a time (blocks of blank lines skipped)."""
+        number = self._header_line
+        with open(self.path, "rb") as fh:
+            fh.seek(self._data_at)
+            while True:
+                raw = list(itertools.islice(fh, frames))
+                if not raw:
+                    break
+                data = _parse_rows(raw, number + 1, self._n_columns, self.path)
+                number += len(raw)
+                if data.shape[0]:
+                    yield data
+
+    def _calc(self, data: np.ndarray, metadata: list[str]) -> CalcData:
+        """The calc data of (rows, columns) file values."""
+        block = data[:, self._index]  # (frames, bones, 16)
+        parts = {}
+        k = 0
+        for q in QUANTITIES:
+            w = len(COMPONENTS[q])
+            parts[q] = block[:, :, k : k + w]
+            k += w
+        contact = data[:, self._contact] if self._contact is not None else np.zeros((data.shape[0], 2))
+        return CalcData(
+            self.bones,
+            parts["X"],
+            parts["V"],
+            parts["Q"],
+            parts["A"],
+            parts["W"],
+            contact,
+            self.frame_time,
+            metadata,
+            self.name,
+            self.origin,
+        )
 
 
 def read_calc(path: str | os.PathLike[str], frame_time: float | None = None, name: str | None = None) -> CalcData:
@@ -180,65 +317,7 @@ def read_calc(path: str | os.PathLike[str], frame_time: float | None = None, nam
     carries, else :data:`DEFAULT_CALC_FRAME_TIME`. ``name`` defaults to the file stem. Raises
     :class:`CalcFormatError` (``path:line: what``).
     """
-    path = Path(path)
-    if frame_time is not None and not (math.isfinite(frame_time) and frame_time > 0):
-        raise CalcFormatError(f"frame time must be a positive number of seconds, got {frame_time!r}", path)
-    with open(path, "rb") as fh:
-        lines = Lines(fh, str(path), CalcFormatError, "calc")
-        metadata: list[str] = []
-        while True:
-            line = lines.next()
-            if line is None:
-                what = "empty file" if lines.number == 0 else f"no column-name line in {lines.number} lines"
-                raise CalcFormatError(f"{what}: expected a header such as '01-X-x 01-X-y ...'", path, lines.number or None)
-            tokens = line.split()
-            if _is_header(tokens):
-                break
-            if tokens and any(_COLUMN.match(t) for t in tokens):
-                raise lines.error(f"column-name line must start with 01-X-x, found {tokens[0][:40]!r}")
-            metadata.append(line.rstrip("\r\n"))
-            if len(metadata) > _MAX_METADATA_LINES:
-                raise CalcFormatError(
-                    f"no column-name line in the first {_MAX_METADATA_LINES} lines: expected a header such as '01-X-x 01-X-y ...'", path
-                )
-        header_line = lines.number
-        n, index, contact_cols = _parse_columns(tokens, lines)
-        bones = _bone_names(metadata, n, path)  # 21 or 59 bones, or as many as bone-names: lists, before any row is read
-        origin = _origin(metadata, path)
-        n_columns = len(tokens)
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)  # numpy's "input contained no data"
-                data: np.ndarray | None = np.loadtxt(fh, dtype=np.float64, comments=None, ndmin=2)
-        except ValueError:
-            data = None
-    if data is not None and data.size == 0:
-        data = np.zeros((0, n_columns))
-    if data is None or data.shape[1] != n_columns or not np.isfinite(data).all():
-        raise _diagnose_rows(path, header_line, n_columns)
-    if frame_time is None:
-        frame_time = stored_frame_time(metadata) or DEFAULT_CALC_FRAME_TIME
-    block = data[:, index]  # (frames, bones, 16)
-    parts = {}
-    k = 0
-    for q in QUANTITIES:
-        w = len(COMPONENTS[q])
-        parts[q] = block[:, :, k : k + w]
-        k += w
-    contact = data[:, contact_cols] if contact_cols is not None else np.zeros((data.shape[0], 2))
-    return CalcData(
-        bones,
-        parts["X"],
-        parts["V"],
-        parts["Q"],
-        parts["A"],
-        parts["W"],
-        contact,
-        frame_time,
-        metadata,
-        path.stem if name is None else name,
-        origin,
-    )
+    return CalcReader(path, frame_time, name).read()
 
 
 def stored_frame_time(metadata: list[str]) -> float | None:

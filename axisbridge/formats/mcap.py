@@ -21,6 +21,7 @@ read.
 from __future__ import annotations
 
 import logging
+import math
 import os
 import time
 from collections.abc import Callable, Iterator, Sequence
@@ -39,6 +40,7 @@ from axisbridge.model.calc import CalcData
 from axisbridge.model.frame import Frame
 from axisbridge.model.messages import Message
 from axisbridge.model.presets import calc_bones_for
+from axisbridge.model.skeleton import Skeleton
 from axisbridge.protocols import payload as pl
 from axisbridge.take import Take, calc_to_take
 
@@ -52,6 +54,7 @@ __all__ = [
     "load_mcap_calc",
     "load_mcap_numbered",
     "save_mcap",
+    "TakeRecording",
 ]
 
 log = logging.getLogger(__name__)
@@ -487,7 +490,7 @@ def save_mcap(
     frame_numbers: Sequence[int] | np.ndarray | None = None,
     overwrite: bool = True,
 ) -> None:
-    """Write ``take`` as a recording, as the hub would publish it.
+    """Write ``take`` as a recording, as the hub would publish it (:class:`TakeRecording` fed the whole take).
 
     One ``skeleton/<actor>`` message at the start and then once per second of
     take time, a ``bvh/<actor>`` per frame and (with ``calc``) a ``calc/<actor>``
@@ -497,27 +500,71 @@ def save_mcap(
     own count, as :func:`load_mcap_numbered` reads it back); default 0, 1, ...
     ``overwrite`` False refuses a ``path`` that exists (:class:`~axisbridge.errors.OutputExistsError`).
     """
-
-    name = actor or take.name or take.skeleton.name or "take"
-    t0 = time.time_ns() if start_ns is None else int(start_ns)
+    numbers = None if frame_numbers is None else np.asarray(frame_numbers, dtype=np.int64)
+    if numbers is not None and numbers.shape != (take.n_frames,):
+        raise ValueError(f"frame_numbers: one per frame ({take.n_frames}), got shape {numbers.shape}")
     calc_data = take.to_calc(causal=True) if calc else None
     bones = calc_data.bones if calc_data is not None else calc_bones_for(take.skeleton)
-    every = max(1, round(1.0 / take.frame_time))
-    numbers = np.arange(take.n_frames) if frame_numbers is None else np.asarray(frame_numbers, dtype=np.int64)
-    if numbers.shape != (take.n_frames,):
-        raise ValueError(f"frame_numbers: one per frame ({take.n_frames}), got shape {numbers.shape}")
-    with RecordingWriter(path, overwrite=overwrite) as w:
-        seq_skeleton = 0
-        for i in range(take.n_frames):
-            t = i * take.frame_time
-            stamp = t0 + round(t * 1e9)
-            if i % every == 0:
-                body = pl.encode_skeleton(name, take.skeleton, bones, seq_skeleton, int(numbers[i]), t, stamp, frame_time=take.frame_time)
+    name = actor or take.name or take.skeleton.name or "take"
+    with TakeRecording(path, take.skeleton, take.frame_time, name, bones, start_ns, overwrite=overwrite) as rec:
+        rec.write(take.motion, calc_data, numbers)
+
+
+class TakeRecording:
+    """A take written as a recording frame by frame, fed in blocks of motion rows: :func:`save_mcap`'s file.
+
+    ``name``: the actor; ``bones``: the calc bone order the skeleton messages name; ``start_ns``: the ``stamp_ns`` of
+    frame 0 (default: now). Chunks are closed by size alone (``chunk_size`` bytes of messages), not by the clock, so
+    the same take gives the same bytes however it is fed and however long it takes.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        skeleton: Skeleton,
+        frame_time: float,
+        name: str,
+        bones: Sequence[str],
+        start_ns: int | None = None,
+        *,
+        overwrite: bool = True,
+        chunk_size: int = 1 << 20,
+    ) -> None:
+        self.skeleton = skeleton
+        self.frame_time = frame_time
+        self.name = name
+        self.bones = tuple(bones)
+        self.t0 = time.time_ns() if start_ns is None else int(start_ns)
+        self.frames = 0  # rows written so far
+        self._every = max(1, round(1.0 / frame_time))  # a skeleton message once per second of take time
+        self._seq_skeleton = 0
+        self._writer = RecordingWriter(path, flush_interval=math.inf, chunk_size=chunk_size, overwrite=overwrite)
+
+    def write(self, motion: np.ndarray, calc: CalcData | None = None, numbers: np.ndarray | None = None) -> None:
+        """The next rows: (frames, channels) ``motion``, their ``calc`` rows (None: no calc messages) and ``frame`` numbers
+        (default the row indices from 0)."""
+        w, sk, name, ft = self._writer, self.skeleton, self.name, self.frame_time
+        for k in range(motion.shape[0]):
+            i = self.frames
+            number = i if numbers is None else int(numbers[k])
+            t = i * ft
+            stamp = self.t0 + round(t * 1e9)
+            if i % self._every == 0:
+                body = pl.encode_skeleton(name, sk, self.bones, self._seq_skeleton, number, t, stamp, frame_time=ft)
                 w.write(Message(f"skeleton/{name}", body, stamp), stamp)
-                seq_skeleton += 1
-            frame = Frame(
-                name, take.skeleton, int(numbers[i]), t, stamp, take.motion[i], calc_data.frame(i) if calc_data is not None else None
-            )
+                self._seq_skeleton += 1
+            frame = Frame(name, sk, number, t, stamp, motion[k], calc.frame(k) if calc is not None else None)
             w.write(Message(f"bvh/{name}", pl.encode_bvh(frame, i), stamp), stamp)
-            if calc_data is not None:
+            if calc is not None:
                 w.write(Message(f"calc/{name}", pl.encode_calc(frame, i), stamp), stamp)
+            self.frames += 1
+
+    def close(self) -> None:
+        """Write the summary and footer (see :meth:`RecordingWriter.close`)."""
+        self._writer.close()
+
+    def __enter__(self) -> TakeRecording:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -388,7 +388,7 @@ def motion_from_pose(
         motion[:] = template
     # Rotations, grouped by order.
     for order, joints, cols in plan.groups:
-        motion[:, cols] = quat_to_euler(local[:, joints], order).reshape(n_frames, -1)
+        motion[:, cols] = quat_to_euler(local[:, joints], order).reshape(n_frames, cols.size)
     for j, full, cols in plan.partial:
         motion[:, cols] = quat_to_euler(local[:, j], full)[:, : cols.size]
     # Positions: the root from root_position, the others from the template or offsets.

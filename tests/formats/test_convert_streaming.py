@@ -1,4 +1,4 @@
-"""Streaming conversion: a BVH read in blocks gives the bytes of loading the whole take and saving it."""
+"""Streaming conversion: a BVH or calc file read in blocks gives the bytes of loading the whole take and saving it."""
 
 from __future__ import annotations
 
@@ -8,14 +8,17 @@ import numpy as np
 import pytest
 
 import axisbridge as ab
-from axisbridge.cli.convert import convert, reorder_rotations
+from axisbridge.cli.convert import _subset_bones, convert, reorder_rotations
 from axisbridge.data import resolve_demo_token
-from axisbridge.errors import BvhFormatError
+from axisbridge.errors import BvhFormatError, CalcFormatError, UnsupportedFormatError
 from axisbridge.formats import streaming
-from axisbridge.formats.bvh import BvhReader, read_bvh
+from axisbridge.formats.bvh import BLOCK_FRAMES, BvhReader, read_bvh
+from axisbridge.formats.calc import CalcReader, read_calc
+from axisbridge.formats.mcap import RecordingReader, load_mcap, load_mcap_calc, save_mcap
 from axisbridge.kinematics.calc_blocks import BlockCalc, take_extent
 from axisbridge.kinematics.calc_convert import motion_to_calc
-from axisbridge.model.presets import calc_bones_for
+from axisbridge.model.presets import axis_neuron_skeleton, calc_bones_for
+from axisbridge.take import Take
 
 DEMO = Path(resolve_demo_token("@demo"))
 
@@ -134,3 +137,126 @@ def test_a_row_short_of_frames_is_named_in_blocks(tmp_path: Path) -> None:
 def test_the_frame_time_option_is_kept(tmp_path: Path) -> None:
     convert(DEMO, tmp_path / "out.bvh", frame_time=0.01)
     assert read_bvh(tmp_path / "out.bvh").frame_time == 0.01
+
+
+# ------------------------------------------------------------------ .mcap output
+T0 = 1_700_000_000_000_000_000
+"""The stamp_ns of frame 0 of the recordings compared byte for byte."""
+
+
+@pytest.mark.parametrize("block", [BLOCK_FRAMES, 100])
+def test_streamed_recording_is_save_mcap_byte_for_byte(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, block: int) -> None:
+    """BVH -> .mcap in blocks: the bytes of save_mcap on the whole take (its causal calc computed block by block)."""
+    monkeypatch.setattr(streaming, "BLOCK_FRAMES", block)
+    want, got = tmp_path / "want.mcap", tmp_path / "got.mcap"
+    save_mcap(read_bvh(DEMO), want, start_ns=T0)
+    assert streaming.convert_bvh(BvhReader.open(DEMO), got, start_ns=T0) == read_bvh(DEMO).n_frames
+    assert got.read_bytes() == want.read_bytes()
+
+
+def test_convert_to_mcap_streams_the_recording_save_writes(tmp_path: Path) -> None:
+    """Through convert (stamped now): the same messages, and the same motion and calc read back, as save()."""
+    want, got = tmp_path / "want.mcap", tmp_path / "got.mcap"
+    ab.save(reorder_rotations(read_bvh(DEMO), "ZXY"), want)
+    convert(DEMO, got, order="ZXY")
+    topics = [[m.topic for m in RecordingReader(p)] for p in (want, got)]
+    assert topics[0] == topics[1] and len(topics[0]) > 2 * 1064
+    assert load_mcap(got).motion.tobytes() == load_mcap(want).motion.tobytes()
+    assert load_mcap_calc(got).A.tobytes() == load_mcap_calc(want).A.tobytes()
+
+
+# ------------------------------------------------------------------ .calc input
+@pytest.fixture(scope="module")
+def demo_calc(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The demo as a calc file (written by axisbridge: its own metadata lines)."""
+    path = tmp_path_factory.mktemp("calc") / "demo.calc"
+    ab.save(read_bvh(DEMO).to_calc(), path)
+    return path
+
+
+def _bare(calc: Path, tmp_path: Path) -> Path:
+    """The calc file without its metadata lines (the column names first): the writer makes its own header."""
+    lines = calc.read_text().splitlines(keepends=True)
+    at = next(i for i, line in enumerate(lines) if line.startswith("01-X-x"))
+    path = tmp_path / "bare.calc"
+    path.write_text("".join(lines[at:]))
+    return path
+
+
+def _whole_calc(src: Path, dst: Path, bones: int | None = None, order: str | None = None, **kw: object) -> None:
+    """What convert wrote before it streamed calc input: read the whole file, convert it, save it."""
+    calc = read_calc(src)
+    if dst.suffix == ".calc" and bones == 21:
+        calc = _subset_bones(calc, 21)
+    if dst.suffix == ".calc" or (dst.suffix == ".csv" and not kw.get("world")):
+        ab.save(calc, dst, **kw)  # type: ignore[arg-type]
+        return
+    avatar = axis_neuron_skeleton(name=calc.name) if order is None else axis_neuron_skeleton(rotation_order=order)
+    ab.save(Take.from_calc(calc, avatar), dst, **kw)  # type: ignore[arg-type]
+
+
+CALC_CASES = [
+    ("out.calc", {}),
+    ("out.calc", {"bones": 21}),
+    ("out.calc", {"precision": 3}),
+    ("out.csv", {}),
+    ("out.csv", {"world": True}),
+    ("out.bvh", {}),
+    ("out.bvh", {"order": "ZXY"}),
+]
+
+
+@pytest.mark.parametrize("bare", [False, True])
+@pytest.mark.parametrize(("name", "options"), CALC_CASES)
+def test_streamed_calc_is_the_whole_file_conversion(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, demo_calc: Path, bare: bool, name: str, options: dict[str, object]
+) -> None:
+    """calc IN in blocks of 512 rows (the demo's 1064 cross two boundaries): the bytes of the whole-file conversion."""
+    monkeypatch.setattr(streaming, "BLOCK_FRAMES", 512)
+    src = _bare(demo_calc, tmp_path) if bare else demo_calc
+    want, got = tmp_path / ("want-" + name), tmp_path / name
+    _whole_calc(src, want, **dict(options))
+    assert convert(src, got, **options) == 1064  # type: ignore[arg-type]
+    assert got.read_bytes() == want.read_bytes()
+
+
+def test_streamed_calc_to_recording_is_save_mcap_byte_for_byte(tmp_path: Path, demo_calc: Path) -> None:
+    want, got = tmp_path / "want.mcap", tmp_path / "got.mcap"
+    calc = read_calc(demo_calc)
+    save_mcap(Take.from_calc(calc, axis_neuron_skeleton(name=calc.name)), want, start_ns=T0)
+    motion = streaming.CalcMotion(CalcReader(demo_calc), axis_neuron_skeleton(name="demo"))
+    streaming.convert_bvh(motion, got, start_ns=T0)
+    assert got.read_bytes() == want.read_bytes()
+
+
+def test_calc_reader_blocks_are_the_file(demo_calc: Path) -> None:
+    reader = CalcReader(demo_calc)
+    blocks = list(reader.blocks(300))
+    assert [b.n_frames for b in blocks] == [300, 300, 300, 164] and reader.n_frames == 1064
+    whole = read_calc(demo_calc)
+    assert np.concatenate([b.Q for b in blocks]).tobytes() == whole.Q.tobytes()
+    assert blocks[0].metadata == whole.metadata and not blocks[1].metadata
+
+
+def test_a_bad_calc_row_late_in_the_file_is_named_and_leaves_no_output(tmp_path: Path, demo_calc: Path) -> None:
+    lines = demo_calc.read_text().splitlines()
+    lines[-20] = lines[-20].replace("\t", "\tnope\t", 1)
+    path = tmp_path / "bad.calc"
+    path.write_text("\n".join(lines) + "\n")
+    with pytest.raises(CalcFormatError) as whole:
+        read_calc(path)
+    for out in ("out.calc", "out.bvh", "out.mcap"):
+        with pytest.raises(CalcFormatError) as streamed:
+            convert(path, tmp_path / out)
+        assert str(streamed.value) == str(whole.value)
+        assert f":{len(lines) - 19}:" in str(streamed.value)
+        assert not (tmp_path / out).exists()
+
+
+def test_a_calc_bone_selection_that_does_not_fit_fails_before_any_output(tmp_path: Path, demo_calc: Path) -> None:
+    bare = read_calc(demo_calc)
+    odd = tmp_path / "odd.calc"
+    ab.save(_subset_bones(bare, 21), odd)
+    with pytest.raises(UnsupportedFormatError):
+        convert(odd, tmp_path / "out.calc", bones=59)
+    assert not (tmp_path / "out.calc").exists()
