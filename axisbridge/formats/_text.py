@@ -142,9 +142,23 @@ def fixed_format(columns: int, precision: int, sep: str = " ") -> str:
 def format_rows(values: np.ndarray, fmt: str) -> Iterator[str]:
     """Yield one text line per row of ``values`` (2-D) with the row format ``fmt``."""
     arr = np.asarray(values, dtype=np.float64)
+    sep = _all_repr_separator(fmt, arr.shape[1] if arr.ndim == 2 else 0)
     for start in range(0, arr.shape[0], ROWS_PER_CHUNK):
-        for row in arr[start : start + ROWS_PER_CHUNK].tolist():
-            yield fmt % tuple(row)
+        rows = arr[start : start + ROWS_PER_CHUNK].tolist()
+        if sep is not None:  # a list's repr is its floats' reprs joined by ", " (no float repr holds one), in one C call
+            for row in rows:
+                yield repr(row)[1:-1].replace(", ", sep)
+        else:
+            for row in rows:
+                yield fmt % tuple(row)
+
+
+def _all_repr_separator(fmt: str, columns: int) -> str | None:
+    """The separator of a row format that is ``%r`` in every one of ``columns`` columns, else None."""
+    if columns < 1 or not fmt.startswith("%r"):
+        return None
+    sep = fmt[2 : fmt.find("%", 2)] if columns > 1 else ""
+    return sep if fmt == sep.join(["%r"] * columns) and "%" not in sep and ", " not in sep else None
 
 
 def format_numbers(values: np.ndarray, precision: int | None = None, sep: str = " ") -> Iterator[str]:
