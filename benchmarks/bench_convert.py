@@ -122,7 +122,9 @@ def main() -> int:
                 peak, wall = peak_and_wall([*cli, "convert", str(path), str(target)], folder)
                 frames = round(m * 60 * RATE_HZ)
                 size = path.stat().st_size / 1e6
-                runs.append({"input": src, "output": out, "minutes": m, "frames": frames, "input_mb": size, "peak_rss_mb": peak, "wall_s": wall})
+                runs.append(
+                    {"input": src, "output": out, "minutes": m, "frames": frames, "input_mb": size, "peak_rss_mb": peak, "wall_s": wall}
+                )
                 print(f"| {src} -> {out} | {m:g} | {frames:,} | {size:.1f} | {peak:.1f} | {wall:.1f} |", flush=True)
                 target.unlink(missing_ok=True)
         longest = files[minutes[-1]]["bvh"]

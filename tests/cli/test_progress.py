@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import fcntl
+import gc
 import os
 import re
 import select
@@ -10,12 +11,15 @@ import struct
 import subprocess
 import sys
 import termios
+import tracemalloc
 from pathlib import Path
 
 import pytest
 
+from axisbridge.cli.convert import convert
 from axisbridge.cli.progress import Progress
 from axisbridge.data import resolve_demo_token
+from axisbridge.formats import streaming
 
 DEMO = Path(resolve_demo_token("@demo"))
 BAR = re.compile(r"(\d+)%\|.*?\| *(\d+)/(\d+)")
@@ -155,3 +159,47 @@ def test_convert_memory_is_flat_in_the_take_length(tmp_path: Path) -> None:
     large = peak_rss_mb(_cli("convert", str(long), "long.calc"), tmp_path)
     assert large < 200
     assert large - small < 25, (small, large)  # 6000 frames more held whole would be ~280 MB more
+
+
+# The other streamed pairs, in this process (tracemalloc, numpy's allocations included) with blocks of 64 frames, so
+# that takes of 1200 and 2400 frames are many blocks long (and a recording past its first chunk): the peak must not grow
+# with the extra 1200 frames, which held whole cost megabytes (the motion 1.7 MB, a 21-bone calc file's values 3.2 MB,
+# each a few copies over).
+SHORT, LONG = 1200, 2400
+BOUND_MB = 1.5
+"""The most the longer take's peak may exceed the shorter's."""
+
+
+def _peak_mb(src: Path, dst: Path) -> float:
+    gc.collect()
+    tracemalloc.start()
+    try:
+        convert(src, dst)
+        return tracemalloc.get_traced_memory()[1] / 1e6
+    finally:
+        tracemalloc.stop()
+        dst.unlink()
+
+
+@pytest.fixture(scope="module")
+def takes(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, int], Path]:
+    """The demo's motion repeated to SHORT and LONG frames, as BVH and as 21-bone calc files."""
+    folder = tmp_path_factory.mktemp("takes")
+    out: dict[tuple[str, int], Path] = {}
+    for n in (SHORT, LONG):
+        out["bvh", n] = long_bvh(folder / f"{n}.bvh", n)
+        out["calc", n] = folder / f"{n}.calc"
+        convert(out["bvh", n], out["calc", n], bones=21)
+    return out
+
+
+@pytest.mark.parametrize(
+    ("src", "out"), [("bvh", "csv"), ("bvh", "bvh"), ("bvh", "mcap"), ("calc", "calc"), ("calc", "csv"), ("calc", "bvh"), ("calc", "mcap")]
+)
+def test_streamed_convert_memory_does_not_grow_with_the_take(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, takes: dict[tuple[str, int], Path], src: str, out: str
+) -> None:
+    monkeypatch.setattr(streaming, "BLOCK_FRAMES", 64)
+    short = _peak_mb(takes[src, SHORT], tmp_path / f"short.{out}")
+    long = _peak_mb(takes[src, LONG], tmp_path / f"long.{out}")
+    assert long - short < BOUND_MB, (short, long)
