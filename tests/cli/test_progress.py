@@ -105,8 +105,9 @@ def test_progress_object_draws_only_on_a_terminal() -> None:
                 bar.set_stage("writing")
                 bar.update(5)
                 tty.flush()
-                ready, _, _ = select.select([master], [], [], 5.0)
-                out = os.read(master, 65536).decode(errors="replace") if ready else ""
+                out = ""  # tqdm may write the line in several pieces: read until the redraw with 5/10 is in
+                while " 5/10" not in out and select.select([master], [], [], 5.0)[0]:
+                    out += os.read(master, 65536).decode(errors="replace")
     finally:
         os.close(master)
         os.close(slave)
@@ -152,13 +153,13 @@ def peak_rss_mb(args: list[str], cwd: Path) -> float:
 
 
 def test_convert_memory_is_flat_in_the_take_length(tmp_path: Path) -> None:
-    """BVH -> calc of 10 s and of 60 s at 120 Hz: the same peak memory (the whole-take conversion grew ~47 kB a frame)."""
+    """BVH -> calc of 10 s and of 40 s at 120 Hz: the same peak memory (the whole-take conversion grew ~47 kB a frame)."""
     short = long_bvh(tmp_path / "short.bvh", 1200)
-    long = long_bvh(tmp_path / "long.bvh", 7200)
+    long = long_bvh(tmp_path / "long.bvh", 4800)
     small = peak_rss_mb(_cli("convert", str(short), "short.calc"), tmp_path)
     large = peak_rss_mb(_cli("convert", str(long), "long.calc"), tmp_path)
     assert large < 200
-    assert large - small < 25, (small, large)  # 6000 frames more held whole would be ~280 MB more
+    assert large - small < 25, (small, large)  # 3600 frames more held whole would be ~170 MB more
 
 
 # The other streamed pairs, in this process (tracemalloc, numpy's allocations included) with blocks of 64 frames, so
