@@ -59,7 +59,6 @@ public class AxisbridgeHumanoid : MonoBehaviour
     sealed class Pose
     {
         public long Frame;
-        public long Epoch;
         public readonly Dictionary<HumanBodyBones, Quaternion> Rotations = new Dictionary<HumanBodyBones, Quaternion>();
         public Vector3 Hips; // Unity metres, root space, relative to the first frame
         public bool HasHips;
@@ -68,13 +67,13 @@ public class AxisbridgeHumanoid : MonoBehaviour
     Animator animator;
     readonly Dictionary<HumanBodyBones, Transform> bones = new Dictionary<HumanBodyBones, Transform>();
     readonly Dictionary<HumanBodyBones, Quaternion> rest = new Dictionary<HumanBodyBones, Quaternion>();
+    readonly List<HumanBodyBones> parentsFirst = new List<HumanBodyBones>(); // the avatar's bones, by depth in its hierarchy
     Vector3 restHips;
     bool hasUpperChest;
 
     Thread worker;
     volatile bool running;
     volatile Pose latest; // written by the worker, read by the main thread: a whole Pose is swapped at once
-    long applied = -1;
 
     void Start()
     {
@@ -93,6 +92,8 @@ public class AxisbridgeHumanoid : MonoBehaviour
             bones[b] = t;
             rest[b] = Quaternion.Inverse(transform.rotation) * t.rotation; // T-pose rotation relative to the root
         }
+        parentsFirst.AddRange(bones.Keys);
+        parentsFirst.Sort((a, b) => Depth(bones[a]).CompareTo(Depth(bones[b])));
         hasUpperChest = bones.ContainsKey(HumanBodyBones.UpperChest);
         restHips = transform.InverseTransformPoint(bones[HumanBodyBones.Hips].position);
 
@@ -105,12 +106,11 @@ public class AxisbridgeHumanoid : MonoBehaviour
     void LateUpdate()
     {
         Pose pose = latest;
-        if (pose == null || pose.Frame == applied) return;
-        applied = pose.Frame;
-        foreach (KeyValuePair<HumanBodyBones, Quaternion> kv in pose.Rotations)
+        if (pose == null) return; // applied every frame, new or not: the Animator rewrites the bones each frame
+        foreach (HumanBodyBones b in parentsFirst) // a parent's new rotation would move a child already set
         {
-            if (bones.TryGetValue(kv.Key, out Transform t))
-                t.rotation = transform.rotation * kv.Value * rest[kv.Key];
+            if (pose.Rotations.TryGetValue(b, out Quaternion q))
+                bones[b].rotation = transform.rotation * q * rest[b];
         }
         if (applyHipsPosition && pose.HasHips)
             bones[HumanBodyBones.Hips].position = transform.TransformPoint(restHips + positionScale * pose.Hips);
@@ -123,12 +123,20 @@ public class AxisbridgeHumanoid : MonoBehaviour
         NetMQConfig.Cleanup(false);
     }
 
+    static int Depth(Transform t)
+    {
+        int depth = 0;
+        for (; t.parent != null; t = t.parent) depth++;
+        return depth;
+    }
+
     // ------------------------------------------------------------ worker thread
 
     void Receive()
     {
         var calcBones = new Dictionary<string, string[]>(); // actor -> calc bone order, from skeleton/<actor>
         string follow = string.IsNullOrEmpty(actor) ? null : actor;
+        long skipped = 0;
         using (var sub = new SubscriberSocket())
         {
             sub.Options.ReceiveHighWatermark = 1000;
@@ -157,7 +165,7 @@ public class AxisbridgeHumanoid : MonoBehaviour
                 }
                 catch (Exception e) when (e is InvalidCastException || e is KeyNotFoundException || e is MessagePackSerializationException || e is ArgumentException)
                 {
-                    Debug.LogWarning($"axisbridge: skipped a message that does not decode: {e.Message}");
+                    if (skipped++ % 1000 == 0) Debug.LogWarning($"axisbridge: skipped a message that does not decode ({skipped} so far): {e.Message}");
                 }
             }
         }
@@ -170,7 +178,7 @@ public class AxisbridgeHumanoid : MonoBehaviour
         if (names.Length != n) throw new ArgumentException($"calc has {n} bones, its skeleton names {names.Length}");
         float[] q = Floats((byte[])msg["Q"], n * 4);
         float[] x = Floats((byte[])msg["X"], n * 3);
-        var pose = new Pose { Frame = Convert.ToInt64(msg["frame"]), Epoch = msg.TryGetValue("epoch", out object ep) ? Convert.ToInt64(ep) : 0 };
+        var pose = new Pose { Frame = Convert.ToInt64(msg["frame"]) };
         for (int i = 0; i < n; i++)
         {
             if (!BoneMap.TryGetValue(names[i], out HumanBodyBones b)) continue;
