@@ -146,3 +146,25 @@ async def test_view_command_shows_a_running_hub(procs: list[asyncio.subprocess.P
     assert "received" in err
     code, err = await _stop(hub)
     assert code == 0, err
+
+
+async def test_serve_view_shows_a_sensor_source_s_calibration(procs: list[asyncio.subprocess.Process]) -> None:
+    """A sensors+udp source fed by the simulator: the page words its calibration as the live line does."""
+    view_port, udp = free_port(), free_port()
+    source = f"sensors+udp://127.0.0.1:{udp}?calibrate_seconds=1.5"
+    proc = await _spawn("serve", "--source", source, "--view", "--view-port", str(view_port), "--no-status")
+    procs.append(proc)
+    url = f"http://127.0.0.1:{view_port}/"
+    await _line_with(proc, url)
+    calibration = "(() => { const r = document.querySelector('#sources tr[data-calibration]'); return r ? r.textContent : null; })()"
+    async with browser_page() as page:
+        await page.call("Page.navigate", url=url)
+        assert await page.wait_for(calibration, "the sensor source's calibration row") == "waiting for modules"
+        sim = await _spawn("simulate", "sensors", "--udp", f"127.0.0.1:{udp}", "--tpose-seconds", "3")
+        procs.append(sim)
+        pose2 = f"(() => {{ const t = {calibration}; return t && t.startsWith('calibrating (pose 2 of 5: A-pose') ? t : null; }})()"
+        text = await page.wait_for(pose2, "the page to ask for the A-pose", timeout=30.0)
+        assert "hold" in text and " s)" in text
+    await _stop(sim)
+    code, err = await _stop(proc)
+    assert code == 0, err

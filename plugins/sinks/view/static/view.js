@@ -187,6 +187,17 @@ function cell(row, text, cls) {
   return td;
 }
 
+// "calibrating (pose 2 of 5: A-pose, hold 1 s)", "tracking", "waiting for modules", as serve's live line words it
+function calibrationText(cal) {
+  if (cal.state === "calibrating") {
+    let text = `calibrating (pose ${cal.pose} of ${cal.poses}: ${cal.pose_name}, hold ${fmt(cal.hold_s, 1)} s)`;
+    if (typeof cal.residual_deg === "number") text += `, last residual ${fmt(cal.residual_deg, 2)} deg`;
+    return text;
+  }
+  if (cal.state === "waiting") return "waiting for modules";
+  return String(cal.state);
+}
+
 function fmt(v, digits = 1) {
   return typeof v === "number" && isFinite(v) ? v.toFixed(digits) : "-";
 }
@@ -214,12 +225,13 @@ function takeStatus(st) {
     cell(row, name);
     cell(row, String(state), "state-" + String(state));
     const extra = stats[name] || {};
-    // the sensor solver: its state (waiting / calibrating / tracking) and the pose it waits for, when the status has them
-    const solver = Object.entries(extra).filter(([k]) => /^(solver|pose|calibrat)/.test(k));
-    if (solver.length) {
+    // a sensor source's calibration (docs/protocol.md "status"): the pose it waits for, or tracking
+    const cal = extra.calibration;
+    if (cal && typeof cal === "object") {
       const r2 = sources.insertRow();
+      r2.dataset.calibration = String(cal.state);
       cell(r2, "");
-      cell(r2, solver.map(([k, v]) => `${k}: ${typeof v === "object" ? JSON.stringify(v) : v}`).join(", "), "state-" + String(extra.solver));
+      cell(r2, calibrationText(cal), "state-" + String(cal.state));
     }
   }
   const sinks = document.querySelector("#sinks tbody");
