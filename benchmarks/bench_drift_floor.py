@@ -28,46 +28,11 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+from _contact import charge, oracle_rules, slower_foot, truth_steps  # benchmarks/_contact.py
 from _results import DETERMINISTIC_NOTE, add_json_option, write_results  # benchmarks/_results.py
 from bench_solver import takes
 
-from axisbridge.kinematics.calc_convert import foot_joints
-from axisbridge.kinematics.fk import forward_kinematics
-from axisbridge.solver.stance import StanceTracker
 from axisbridge.take import Take
-
-
-def truth_steps(take: Take) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(frames - 1, 4, 2) world X, Z motion (cm) of the 4 contact points over each step, (frames, 4) their heights
-    and (frames, 2) the hip's world X, Z."""
-    sk = take.skeleton
-    feet = foot_joints(sk)
-    if feet is None:
-        raise SystemExit(f"{take.name}: no feet")
-    pos, quat = forward_kinematics(sk, take.motion)
-    points = StanceTracker(sk, feet).points(pos, quat)
-    return np.diff(points[..., [0, 2]], axis=0), points[..., 1], pos[:, 0, [0, 2]]
-
-
-def charge(steps: np.ndarray, pins: np.ndarray, seconds: float) -> dict[str, float]:
-    """Path, end error (cm) and end error per minute of the points ``pins`` (one per step) over ``steps``."""
-    motion = steps[np.arange(steps.shape[0]), pins]
-    end = float(np.linalg.norm(motion.sum(axis=0)))
-    return {"slide": float(np.linalg.norm(motion, axis=1).sum()), "end": end, "per_min": end / (seconds / 60)}
-
-
-def slower_foot(moved: np.ndarray) -> np.ndarray:
-    """Per step, the foot (0 left, 1 right) whose better contact point moves less; ``moved``: (steps, 4) cm."""
-    return moved.reshape(-1, 2, 2).min(axis=2).argmin(axis=1)
-
-
-def oracle_rules(steps: np.ndarray, heights: np.ndarray) -> dict[str, np.ndarray]:
-    """Per step, the point each oracle pins."""
-    n = steps.shape[0]
-    moved = np.linalg.norm(steps, axis=-1)  # (steps, 4) cm
-    foot = slower_foot(moved)
-    lower = heights[1:].reshape(n, 2, 2)[np.arange(n), foot].argmin(axis=1)
-    return {"slower foot, lower point": 2 * foot + lower, "least-moving point": moved.argmin(axis=1)}
 
 
 def solver_pins(take: Take) -> tuple[np.ndarray, Take, float]:

@@ -51,13 +51,15 @@ from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
+from _contact import contact_frames, flights_of, oracle_hip, truth_steps  # benchmarks/_contact.py
+from _motion_set import motion_takes  # benchmarks/_motion_set.py
 from _results import DETERMINISTIC_NOTE, add_json_option, write_results  # benchmarks/_results.py
 from _timing import free_port
 
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh, write_bvh
 from axisbridge.kinematics.fk import forward_kinematics, motion_from_pose
-from axisbridge.model.presets import CALC_BONES_21
+from axisbridge.model.presets import CALC_BONES_21, INTERPOLATED_BONES, SENSORED_BONES
 from axisbridge.retarget import retarget_to_axis
 from axisbridge.solver.accuracy import hip_drift, pose_errors
 from axisbridge.solver.body import BodySolver
@@ -75,7 +77,20 @@ WALK_SEED = 100
 """The generated walks' seed: no test uses it."""
 
 
-def takes() -> dict[str, Take]:
+SETS = ("walking", "motion", "all")
+"""``--set``: the walking takes below, the non-walking captures (benchmarks/_motion_set.py), or both."""
+
+
+def takes(which: str = "walking", motion_data: Path = DATA) -> dict[str, Take]:
+    """Label -> take of the set ``which`` (:data:`SETS`); the non-walking captures are read from ``motion_data``."""
+    out = walking_takes() if which in ("walking", "all") else {}
+    if which in ("motion", "all"):
+        out.update(motion_takes(motion_data))
+    return out
+
+
+def walking_takes() -> dict[str, Take]:
+    """The walking set: the demo walk, the shared captures, the generated walks."""
     meredith, mixamo, mocapbank = (read_bvh(DATA / f) for f in ("meredith_walk.bvh", "mixamo_zyx.bvh", "mocapbank_zxy.bvh"))
     out = {
         "demo_walk (meredith, 120 Hz)": read_bvh(demo_path()),
@@ -91,12 +106,42 @@ def takes() -> dict[str, Take]:
     return out
 
 
+_SENSORED = [CALC_BONES_21.index(b) for b in SENSORED_BONES]
+_INTERPOLATED = [CALC_BONES_21.index(b) for b in INTERPOLATED_BONES]
+
+
+def contact_scores(truth: Take, solved_hip: np.ndarray) -> dict[str, object]:
+    """Hip drift beyond the least-moving-point oracle while in contact (cm/min) and each flight's landing error (cm).
+
+    ``truth``: the truth frames the solved hip positions ``solved_hip`` (frames, 3) are of. Beyond the oracle: the
+    change of the solved hip's horizontal offset from the oracle's hip (benchmarks/_contact.py) summed over the steps
+    in contact, per minute in contact. Landing: per flight, the solved hip's displacement from the last frame in
+    contact to the first one again, less the truth's (3D): the truth's hip is the ballistic path.
+    """
+    steps, heights, hip = truth_steps(truth)
+    contact = contact_frames(heights, truth.frame_time)
+    oracle = oracle_hip(steps, hip, contact)
+    both = contact[1:] & contact[:-1]
+    change = np.diff(solved_hip[:, [0, 2]] - oracle, axis=0)[both].sum(axis=0)
+    minutes = both.sum() * truth.frame_time / 60
+    true_hip = forward_kinematics(truth.skeleton, truth.motion)[0][:, 0]
+    landings = [
+        float(np.linalg.norm((solved_hip[b] - solved_hip[a - 1]) - (true_hip[b] - true_hip[a - 1]))) for a, b in flights_of(contact)
+    ]
+    return {
+        "beyond_oracle": float(np.linalg.norm(change) / minutes) if minutes > 0 else 0.0,
+        "contact_fraction": float(contact.mean()),
+        "landings": landings,
+    }
+
+
 def score(sk, truth_motion: np.ndarray, frames: np.ndarray, g: np.ndarray, pos: np.ndarray, frame_time: float) -> dict[str, object]:
     """Errors of solved global rotations ``g`` and positions ``pos`` (len(frames), joints, ...) against the truth frames."""
     truth_fk = forward_kinematics(sk, truth_motion)
     orient, ee = pose_errors(sk, truth_motion, frames, g, pos, truth_fk=truth_fk)
     drift = hip_drift(pos[:, 0], truth_fk[0][frames, 0], (frames[-1] - frames[0] + 1) * frame_time)
     return {
+        **contact_scores(Take(sk, truth_motion[frames], frame_time), pos[:, 0]),
         "orient": orient,
         "ee": ee,
         "drift": drift,
@@ -315,6 +360,14 @@ def _per_seed(r: dict[str, object]) -> dict[str, float]:
         "end_effector_mean_cm": float(r["ee"].mean()),  # type: ignore[union-attr]
         "end_effector_p95_cm": float(np.percentile(r["ee"], 95)),  # type: ignore[arg-type]
         "hip_drift_cm_per_min": float(r["drift"]),
+        "sensored_mean_deg": float(r["orient"][:, _SENSORED].mean()),  # type: ignore[index]
+        "sensored_p95_deg": float(np.percentile(r["orient"][:, _SENSORED], 95)),  # type: ignore[index]
+        "interpolated_mean_deg": float(r["orient"][:, _INTERPOLATED].mean()),  # type: ignore[index]
+        "interpolated_p95_deg": float(np.percentile(r["orient"][:, _INTERPOLATED], 95)),  # type: ignore[index]
+        "hip_drift_beyond_oracle_cm_per_min": float(r["beyond_oracle"]),  # type: ignore[arg-type]
+        "landing_worst_cm": max(r["landings"], default=0.0),  # type: ignore[call-overload]
+        "flights": len(r["landings"]),  # type: ignore[arg-type]
+        "contact_fraction": float(r["contact_fraction"]),  # type: ignore[arg-type]
     }  # type: ignore[arg-type]
     if "sensor_drift" in r:
         out["hip_drift_vs_noise_free_cm_per_min"] = float(r["sensor_drift"])  # type: ignore[arg-type]
@@ -332,6 +385,42 @@ def _summary(rows: list[dict[str, object]]) -> dict[str, dict[str, float]]:
     return out
 
 
+TARGETS = {
+    "sensored_mean_deg": 2.0,
+    "sensored_p95_deg": 6.0,
+    "end_effector_mean_cm": 2.0,
+    "hip_drift_beyond_oracle_cm_per_min": 10.0,
+    "landing_worst_cm": 5.0,
+}
+"""Issue 22's targets, on every take and every seed: at most these."""
+
+TARGETS_HEADER = [
+    "| take | sensored mean (deg) <= 2 | sensored p95 (deg) <= 6 | end effector mean (cm) <= 2 | "
+    "hip drift beyond oracle, in contact (cm/min) <= 10 | landing, worst flight (cm) <= 5 | "
+    "interpolated mean / p95 (deg) | hip drift vs truth (cm/min) | in contact | flights |",
+    "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+]
+
+
+def _verdicts(summary: dict[str, dict[str, float]]) -> dict[str, bool | None]:
+    """Target -> met by the worst seed (None: no flight to land from)."""
+    out: dict[str, bool | None] = {k: summary[k]["worst"] <= t for k, t in TARGETS.items()}
+    if summary["flights"]["worst"] == 0:
+        out["landing_worst_cm"] = None
+    return out
+
+
+def _targets_row(label: str, rows: list[dict[str, object]]) -> str:
+    """One row of the targets table: mean over seeds (worst seed) and PASS / FAIL of the worst seed per target."""
+    m = _summary(rows)
+    verdict = _verdicts(m)
+    cells = ["-" if verdict[k] is None else f"{m[k]['mean']:.2f} ({m[k]['worst']:.2f}) {'PASS' if verdict[k] else 'FAIL'}" for k in TARGETS]
+    interp = f"{m['interpolated_mean_deg']['mean']:.2f} / {m['interpolated_p95_deg']['mean']:.2f}"
+    dr = m["hip_drift_cm_per_min"]
+    contact = f"{100 * m['contact_fraction']['mean']:.0f} %"
+    return f"| {label} | {' | '.join(cells)} | {interp} | {dr['mean']:.1f} ({dr['worst']:.1f}) | {contact} | {m['flights']['worst']:.0f} |"
+
+
 def _row(label: str, rows: list[dict[str, object]], extra: str = "") -> str:
     m = _summary(rows)
     sd = m.get("hip_drift_vs_noise_free_cm_per_min")
@@ -346,7 +435,13 @@ def _row(label: str, rows: list[dict[str, object]], extra: str = "") -> str:
 
 def _take_results(rows: list[dict[str, object]]) -> dict[str, object]:
     """The JSON record of one take in one mode: its length, the summary over seeds and every seed's scores."""
-    return {"seconds": rows[0]["seconds"], "summary": _summary(rows), "by_seed": [{"seed": s, **_per_seed(r)} for s, r in enumerate(rows)]}
+    summary = _summary(rows)
+    return {
+        "seconds": rows[0]["seconds"],
+        "summary": summary,
+        "targets_met": _verdicts(summary),
+        "by_seed": [{"seed": s, **_per_seed(r)} for s, r in enumerate(rows)],
+    }
 
 
 def main() -> None:
@@ -367,6 +462,8 @@ def main() -> None:
     )
     ap.add_argument("--e2e", type=int, default=0, metavar="SEEDS", help="also run the CLI end to end (UDP and serial) for this many seeds")
     ap.add_argument("--takes", default="", help="comma separated words; only the takes whose label contains one (default all)")
+    ap.add_argument("--set", default="all", choices=SETS, help="the walking takes, the non-walking captures or both (default)")
+    ap.add_argument("--motion-data", type=Path, default=DATA, help=f"folder of the non-walking captures (default {DATA})")
     args = ap.parse_args()
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
     header = (
@@ -376,7 +473,8 @@ def main() -> None:
     lines = [
         "## Sensor solver accuracy",
         "",
-        f"`python benchmarks/bench_solver.py --seeds {args.seeds} --modes {args.modes}{f' --e2e {args.e2e}' if args.e2e else ''}{f' --takes {args.takes}' if args.takes else ''}"
+        f"`python benchmarks/bench_solver.py --seeds {args.seeds} --modes {args.modes}{f' --set {args.set}' if args.set != 'all' else ''}"
+        f"{f' --e2e {args.e2e}' if args.e2e else ''}{f' --takes {args.takes}' if args.takes else ''}"
         f"{' --latency' if args.latency else ''}{f' --plot {args.plot}' if args.plot else ''}` on {platform.machine()} / "
         f"Python {platform.python_version()}, {datetime.date.today()}. Simulated 17-module suit "
         "(`simulator/sensors.py`, noise `realistic`: gyro bias sigma 0.5 deg/s + random walk of 0.01 deg/s per sqrt(s) "
@@ -393,7 +491,10 @@ def main() -> None:
     first: dict[str, object] = {}
     costs: dict[str, float] = {}
     numbers: dict[str, object] = {"seeds": args.seeds, "hip_drift_target_cm_per_min": HIP_DRIFT_TARGET, "modes": {}}
-    all_takes = takes()
+    try:
+        all_takes = takes(args.set, args.motion_data)
+    except FileNotFoundError as e:
+        raise SystemExit(f"bench_solver: {e}; --set walking runs without them") from None
     if args.takes:
         words = [w.strip() for w in args.takes.split(",") if w.strip()]
         all_takes = {k: v for k, v in all_takes.items() if any(w in k for w in words)}
@@ -432,6 +533,8 @@ def main() -> None:
         mode_numbers: dict[str, object] = {"magnetometer": mag, "calibration_poses": list(poses), "noise": noise, "takes": {}}
         numbers["modes"][mode] = mode_numbers  # type: ignore[index]
         by_seed = []
+        targets = [""] + [f"Targets, {mode} (issue 22; mean over seeds, in brackets the worst seed, which PASS / FAIL judges):", ""]
+        targets += TARGETS_HEADER
         for label, take in all_takes.items():
             ref = evaluate(take, 0, magnetometer=mag, noise="none", poses=poses)["hip"]
             rows = [evaluate(take, s, magnetometer=mag, poses=poses, reference=ref, noise=noise) for s in range(args.seeds)]  # type: ignore[arg-type]
@@ -445,7 +548,9 @@ def main() -> None:
                 "orientation_mean_deg_by_segment": dict(zip(CALC_BONES_21, per_bone[f"{label}, {mode}"], strict=True)),
             }
             print(lines[-1], flush=True)
+            targets.append(_targets_row(label, rows))
             by_seed.append(_drift_by_seed(label, [float(r["drift"]) for r in rows]))  # type: ignore[arg-type]
+        lines += targets
         lines += ["", f"Hip drift vs truth by seed, {mode} (cm/min, seeds 0-{args.seeds - 1}):", ""] + by_seed + [""]
     lines.append(
         "Solver cost (in-process `BodySolver.solve`, median us/packet): " + ", ".join(f"{m} {c:.0f}" for m, c in costs.items()) + "."

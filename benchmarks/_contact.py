@@ -1,0 +1,82 @@
+"""Contact with the floor in a truth take: the contact points' motion, the least-moving-point oracle, flights.
+
+Shared by bench_solver.py and bench_drift_floor.py. The four contact points
+are the stance tracker's (left heel, left toe, right heel, right toe:
+axisbridge.solver.stance). Every frame step t-1 -> t, an oracle rule pins
+one point and is charged that point's world motion over the step in the
+truth: a hip placed so that the pinned point stays still ends the step
+that far from the truth's hip, however exact the orientations.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from axisbridge.kinematics.calc_convert import foot_joints
+from axisbridge.kinematics.fk import forward_kinematics
+from axisbridge.solver.stance import StanceTracker
+from axisbridge.take import Take
+
+FLOOR_CM = 5.0
+"""A frame is in contact when its lowest contact point is at most this high (cm above y = 0, the retarget's floor)."""
+MIN_FLIGHT_S = 0.1
+"""Runs of frames without contact shorter than this are not flights (a foot's roll-off, capture noise)."""
+
+
+def truth_steps(take: Take) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(frames - 1, 4, 2) world X, Z motion (cm) of the 4 contact points over each step, (frames, 4) their heights
+    and (frames, 2) the hip's world X, Z."""
+    sk = take.skeleton
+    feet = foot_joints(sk)
+    if feet is None:
+        raise SystemExit(f"{take.name}: no feet")
+    pos, quat = forward_kinematics(sk, take.motion)
+    points = StanceTracker(sk, feet).points(pos, quat)
+    return np.diff(points[..., [0, 2]], axis=0), points[..., 1], pos[:, 0, [0, 2]]
+
+
+def charge(steps: np.ndarray, pins: np.ndarray, seconds: float) -> dict[str, float]:
+    """Path, end error (cm) and end error per minute of the points ``pins`` (one per step) over ``steps``."""
+    motion = steps[np.arange(steps.shape[0]), pins]
+    end = float(np.linalg.norm(motion.sum(axis=0)))
+    return {"slide": float(np.linalg.norm(motion, axis=1).sum()), "end": end, "per_min": end / (seconds / 60)}
+
+
+def slower_foot(moved: np.ndarray) -> np.ndarray:
+    """Per step, the foot (0 left, 1 right) whose better contact point moves less; ``moved``: (steps, 4) cm."""
+    return moved.reshape(-1, 2, 2).min(axis=2).argmin(axis=1)
+
+
+def least_moving(steps: np.ndarray) -> np.ndarray:
+    """Per step, the contact point that moves least (``steps``: (steps, 4, 2) cm)."""
+    return np.linalg.norm(steps, axis=-1).argmin(axis=1)
+
+
+def oracle_rules(steps: np.ndarray, heights: np.ndarray) -> dict[str, np.ndarray]:
+    """Per step, the point each oracle pins."""
+    n = steps.shape[0]
+    foot = slower_foot(np.linalg.norm(steps, axis=-1))
+    lower = heights[1:].reshape(n, 2, 2)[np.arange(n), foot].argmin(axis=1)
+    return {"slower foot, lower point": 2 * foot + lower, "least-moving point": least_moving(steps)}
+
+
+def contact_frames(heights: np.ndarray, frame_time: float) -> np.ndarray:
+    """(frames,) True where a contact point is near the floor; runs without one shorter than a flight count as contact."""
+    contact = heights.min(axis=1) <= FLOOR_CM
+    for a, b in flights_of(contact):
+        if (b - a) * frame_time < MIN_FLIGHT_S:
+            contact[a:b] = True
+    return contact
+
+
+def flights_of(contact: np.ndarray) -> list[tuple[int, int]]:
+    """(first frame without contact, first frame with contact again) of each run without contact that ends in a landing."""
+    edges = np.flatnonzero(np.diff(np.r_[1, contact.astype(np.int8), 1]))
+    return [(int(a), int(b)) for a, b in edges.reshape(-1, 2) if a > 0 and b < contact.size]
+
+
+def oracle_hip(steps: np.ndarray, hip: np.ndarray, contact: np.ndarray) -> np.ndarray:
+    """(frames, 2) hip X, Z of the least-moving-point oracle: the truth's hip less the pinned points' motion over
+    the contact steps (both frames in contact); over the other steps it follows the truth (a ballistic hip)."""
+    motion = steps[np.arange(steps.shape[0]), least_moving(steps)] * (contact[1:] & contact[:-1])[:, None]
+    return hip - np.vstack([np.zeros((1, 2)), np.cumsum(motion, axis=0)])
