@@ -84,8 +84,13 @@ SETS = ("walking", "motion", "all")
 def takes(which: str = "walking", motion_data: Path = DATA) -> dict[str, Take]:
     """Label -> take of the set ``which`` (:data:`SETS`); the non-walking captures are read from ``motion_data``."""
     out = walking_takes() if which in ("walking", "all") else {}
-    if which in ("motion", "all"):
+    if which == "motion":
         out.update(motion_takes(motion_data))
+    elif which == "all":
+        try:
+            out.update(motion_takes(motion_data))
+        except FileNotFoundError as e:  # CMU's terms keep the captures out of this repository
+            print(f"bench_solver: the walking set only: {e}; --motion-data DIR names another folder", file=sys.stderr)
     return out
 
 
@@ -494,7 +499,7 @@ def main() -> None:
     try:
         all_takes = takes(args.set, args.motion_data)
     except FileNotFoundError as e:
-        raise SystemExit(f"bench_solver: {e}; --set walking runs without them") from None
+        raise SystemExit(f"bench_solver: {e}") from None
     if args.takes:
         words = [w.strip() for w in args.takes.split(",") if w.strip()]
         all_takes = {k: v for k, v in all_takes.items() if any(w in k for w in words)}
