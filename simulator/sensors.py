@@ -60,7 +60,14 @@ from typing import Any
 import numpy as np
 
 from axisbridge.errors import ConfigError, SkeletonMismatchError
-from axisbridge.kinematics.fk import chain_matrix, forward_kinematics, global_rotations, motion_from_pose, positions_from_globals
+from axisbridge.kinematics.fk import (
+    chain_matrix,
+    forward_kinematics,
+    global_rotations,
+    local_rotations,
+    motion_from_pose,
+    positions_from_globals,
+)
 from axisbridge.kinematics.rotations import (
     quat_conj,
     quat_continuous,
@@ -77,6 +84,7 @@ from axisbridge.kinematics.sensor import virtual_imu
 from axisbridge.model.presets import CALC_BONES_21, SENSORED_BONES
 from axisbridge.protocols.sensor_packet import RATE_HZ, SEGMENT_MODULES, SensorPacket, SensorRecord
 from axisbridge.take import Take
+from axisbridge_simulator.pose_motion import blend_local, quarter_turn, smoothstep, toe_mid_hip, velocity_blend, yaw
 
 __all__ = ["NoiseModel", "SensorSimulation", "resample_take", "NOISE_PROFILES"]
 
@@ -285,25 +293,6 @@ def pose_globals(skeleton: Any, pose: str, error_deg: float = 0.0, rng: np.rando
     return global_rotations(skeleton, local)
 
 
-def _pose_hip(skeleton: Any, g: np.ndarray, t_hip: np.ndarray) -> np.ndarray:
-    """Hip position that keeps the toes where they are in the T-pose (on the floor)."""
-
-    ident = np.zeros_like(g)
-    ident[:, 0] = 1.0
-    feet = [skeleton.index(n) for n in ("LeftFoot", "RightFoot")]
-    toes = np.stack([skeleton.end_sites.get(n, np.zeros(3)) for n in ("LeftFoot", "RightFoot")])
-
-    def toe_mid(q: np.ndarray) -> np.ndarray:
-        return (positions_from_globals(skeleton, q)[feet] + quat_rotate(q[feet], toes)).mean(axis=0)
-
-    return t_hip + toe_mid(ident) - toe_mid(g)
-
-
-def _smoothstep(n: int) -> np.ndarray:
-    x = (np.arange(n) + 1) / (n + 1)
-    return x * x * (3 - 2 * x)
-
-
 class SensorSimulation:
     """Packets of 17 virtual modules moving through a take (see the module docstring).
 
@@ -448,11 +437,13 @@ class SensorSimulation:
         ident[:, 0] = 1.0
         t_hip = np.array([0.0, sk.offsets[root][1], 0.0])
         v0 = (hip[1] - hip[0]) / dt if n > 1 else np.zeros(3)
-        w0 = quat_to_rotvec(quat_mul(quat_conj(quat[0]), quat[1 if n > 1 else 0])) / dt  # body rates (joints, 3)
+        local = quat_continuous(local_rotations(sk, quat), axis=0)
+        wl0 = quat_to_rotvec(quat_mul(quat_conj(local[0]), local[1 if n > 1 else 0])) / dt  # local body rates (joints, 3)
         parts_q = [np.broadcast_to(ident, (n_t, sk.n_joints, 4))]
         parts_h = [np.broadcast_to(t_hip, (n_t, 3))]
         # the rest of the calibration sequence: a smooth transition into each pose, then a still hold
         last_q, last_hip = ident, t_hip
+        placed_hip = t_hip  # where the toe-midpoint rule stands the last pose: the take is placed from there
         n_p = int(round(self.pose_seconds * self.rate_hz))
         pose_rng = np.random.Generator(np.random.PCG64([self.seed, 31]))  # its own stream, like the sway
         frame = n_t
@@ -460,10 +451,21 @@ class SensorSimulation:
         moved = self.moved_hold
         for name in self.calibration_poses[1:]:
             g_p = pose_globals(sk, name, self.noise.pose_error_deg, pose_rng)
-            h_p = _pose_hip(sk, g_p, t_hip)
-            if n_b:
-                parts_q.append(self._blend(last_q, g_p, _smoothstep(n_b)))
-                parts_h.append(last_hip * (1 - _smoothstep(n_b)[:, None]) + h_p * _smoothstep(n_b)[:, None])
+            h_p = toe_mid_hip(sk, g_p, t_hip)
+            if name == "Q" and n_b:  # stand up facing as before, then turn on the spot, one foot planted at a time
+                upright = quat_mul(yaw(-np.pi / 2), g_p)
+                n_up = n_b // 4
+                w = smoothstep(n_up)
+                up = blend_local(sk, local_rotations(sk, last_q), local_rotations(sk, upright), w)
+                parts_q.append(up)
+                parts_h.append(toe_mid_hip(sk, up, t_hip))
+                turn_q, turn_h, h_p = quarter_turn(sk, upright, toe_mid_hip(sk, upright, t_hip), n_b - n_up)
+                parts_q.append(turn_q)
+                parts_h.append(turn_h)
+                frame += n_b
+            elif n_b:
+                parts_q.append(self._blend(last_q, g_p, smoothstep(n_b)))
+                parts_h.append(last_hip * (1 - smoothstep(n_b)[:, None]) + h_p * smoothstep(n_b)[:, None])
                 frame += n_b
             if name == moved:  # a hold broken by a movement back towards the previous pose and back
                 moved = None
@@ -478,30 +480,28 @@ class SensorSimulation:
             parts_q.append(np.broadcast_to(g_p, (n_p,) + g_p.shape))
             parts_h.append(np.broadcast_to(h_p, (n_p, 3)))
             frame += n_p
-            last_q, last_hip = g_p, h_p
+            last_q, last_hip, placed_hip = g_p, h_p, toe_mid_hip(sk, g_p, t_hip)
         self._sequence_end = frame
         # start the take where a hip accelerating evenly from rest over the transition arrives
-        hip[:, [0, 2]] += (last_hip + 0.5 * v0 * T)[[0, 2]] - hip[0, [0, 2]]
+        hip[:, [0, 2]] += (placed_hip + 0.5 * v0 * T)[[0, 2]] - hip[0, [0, 2]]
         if n_b:
-            # blend from the last calibration pose into the take extrapolated backwards at its initial rates:
-            # position and velocity both continuous where the take begins
-            t = (np.arange(n_b) - n_b)[:, None] * dt  # -T .. -dt
-            w = _smoothstep(n_b)[:, None]
-            ext_q = quat_mul(quat[0], quat_from_rotvec(w0[None] * t[:, :, None]))
-            parts_q.append(slerp(np.broadcast_to(last_q, ext_q.shape), ext_q, np.broadcast_to(w, ext_q.shape[:2])))
-            parts_h.append(last_hip * (1 - w) + (hip[0] + v0 * t) * w)
+            # blend from the last calibration pose into the take extrapolated backwards at its initial local rates:
+            # each joint's local rotation slerped, position and velocity both continuous where the take begins
+            t = (np.arange(n_b) - n_b) * dt  # -T .. -dt
+            w = smoothstep(n_b)
+            parts_q.append(velocity_blend(sk, local_rotations(sk, last_q), local[0], wl0, n_b, dt))
+            parts_h.append(last_hip * (1 - w[:, None]) + (hip[0] + v0 * t[:, None]) * w[:, None])
         parts_q.append(quat)
         parts_h.append(hip)
         if self.loop and n_b:
             v1 = (hip[-1] - hip[-2]) / dt if n > 1 else np.zeros(3)
-            w1 = quat_to_rotvec(quat_mul(quat_conj(quat[-2 if n > 1 else -1]), quat[-1])) / dt
-            t = (np.arange(n_b) + 1)[:, None] * dt  # dt .. T
-            w = _smoothstep(n_b)[:, None]
-            ext_q = quat_mul(quat[-1], quat_from_rotvec(w1[None] * t[:, :, None]))
-            parts_q.append(slerp(ext_q, np.broadcast_to(ident, ext_q.shape), np.broadcast_to(w, ext_q.shape[:2])))
+            wl1 = quat_to_rotvec(quat_mul(quat_conj(local[-2 if n > 1 else -1]), local[-1])) / dt
+            t = (np.arange(n_b) + 1) * dt  # dt .. T
+            w = smoothstep(n_b)
+            parts_q.append(velocity_blend(sk, local[-1], ident, wl1, n_b, dt, into=False))
             end_hip = hip[-1] + 0.5 * v1 * T
             end_hip[1] = t_hip[1]
-            parts_h.append((hip[-1] + v1 * t) * (1 - w) + end_hip * w)
+            parts_h.append((hip[-1] + v1 * t[:, None]) * (1 - w[:, None]) + end_hip * w[:, None])
             self.cycle_shift = end_hip - t_hip
         else:
             self.cycle_shift = np.zeros(3)
