@@ -72,9 +72,7 @@ MATCH_DEG = 1.0
 the take's angular velocity: a joint turning fast at the seam gets a shorter ramp."""
 
 
-def velocity_blend(
-    skeleton: Any, a: np.ndarray, b: np.ndarray, rates: np.ndarray, n: int, dt: float, into: bool = True
-) -> np.ndarray:
+def velocity_blend(skeleton: Any, a: np.ndarray, b: np.ndarray, rates: np.ndarray, n: int, dt: float, into: bool = True) -> np.ndarray:
     """(n, joints, 4) global rotations of a blend between a still pose and a moving take, their seam excluded.
 
     ``into``: from the pose ``a`` into the take starting at ``b`` (frames at -n*dt .. -dt before it); else out of the

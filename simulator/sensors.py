@@ -5,12 +5,16 @@ calibration sequence (``calibration_poses``, default T, A, S, L, Q: a still
 T-pose of ``tpose_seconds``, every local rotation the identity, facing the
 avatar's rest direction +Z, hip above the origin; then each further pose
 (:data:`POSES`) reached in ``transition_seconds`` and held still for
-``pose_seconds``, toes kept on the floor), a smooth transition of
-``transition_seconds`` into the take (global rotations slerped, hip
-interpolated), then the take resampled to 120 Hz, its first hip position
-moved near the origin. With ``loop`` a
-transition back to the T-pose closes the cycle, so the readings stay
-continuous when it repeats. :attr:`SensorSimulation.truth` is exactly that
+``pose_seconds``, toes kept on the floor; Q is reached by standing up
+facing +Z, then a 90 deg turn stepped on one planted foot at a time:
+:func:`axisbridge_simulator.pose_motion.quarter_turn`), a smooth transition
+of ``transition_seconds`` into the take (each joint's local rotation
+slerped, meeting the take's angular velocity at the seam; hip interpolated:
+:func:`~axisbridge_simulator.pose_motion.velocity_blend`), then the take
+resampled to 120 Hz, placed so that its hip starts where the toe-midpoint
+rule stands the last pose plus half its first velocity times the
+transition. With ``loop`` a transition back to the T-pose closes the
+cycle, so the readings stay continuous when it repeats. :attr:`SensorSimulation.truth` is exactly that
 motion (frame i = packet sequence i, modulo the cycle when looping).
 
 The virtual sensor is :func:`axisbridge.kinematics.sensor.virtual_imu` on
@@ -260,7 +264,7 @@ _POSE_LOCAL: dict[str, dict[str, tuple[tuple[float, float, float], float]]] = {
 POSES = tuple(_POSE_LOCAL)
 """Calibration poses: T (arms out), A (steady pose: arms down at the sides), S (half squat on the balls of the feet, heels
 25 deg up, trunk forward, arms forward), L (side lean, arms down), Q (a quarter turn to the left on the spot, arms down
-as in A)."""
+as in A, stepped round on one planted foot at a time)."""
 CALIBRATION_POSES = ("T", "A", "S", "L", "Q")
 
 MOVED_HOLD_SECONDS = 0.7

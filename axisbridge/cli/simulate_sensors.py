@@ -71,7 +71,7 @@ def register(targets: argparse._SubParsersAction[argparse.ArgumentParser]) -> ar
         metavar="POSES",
         help="the calibration sequence held before the take, comma separated, starting with T: T (T-pose), "
         "A (steady pose: arms down), S (half squat on the balls of the feet, arms forward), L (side lean, "
-        "arms down), Q (a quarter turn on the spot, arms down); default T,A,S,L,Q (the vendor's T, A, S, "
+        "arms down), Q (a quarter turn on the spot, arms down, stepped round one planted foot at a time); default T,A,S,L,Q (the vendor's T, A, S, "
         "then a side lean and a quarter turn); T alone: the T-pose only",
     )
     p.add_argument("--pose-seconds", type=float, default=2.0, help="hold of each pose after the T-pose (default 2)")

@@ -1,0 +1,138 @@
+"""The motion the sensor simulator puts its modules through outside the take: the quarter turn and the transitions.
+
+The truth is read as the solver and the benchmarks see it: contact points from
+:func:`axisbridge.kinematics.calc_convert.contact_points` (heel and toe of each
+foot), local rotations from :func:`axisbridge.kinematics.fk.local_rotations`.
+"""
+
+from __future__ import annotations
+
+import re
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from axisbridge.data import demo_path
+from axisbridge.formats.bvh import read_bvh
+from axisbridge.kinematics.calc_convert import contact_points, place_points
+from axisbridge.kinematics.fk import forward_kinematics, local_rotations
+from axisbridge.kinematics.rotations import quat_rotate
+from axisbridge.take import Take
+from axisbridge_simulator.pose_motion import toe_mid_hip
+from axisbridge_simulator.sensors import SensorSimulation, pose_globals, resample_take
+
+MATCH_EPS_DEG = 1.5
+"""How far a joint may bend beyond its two ends in the transition into the take (deg): the velocity match's 1 deg
+(``pose_motion.MATCH_DEG``) plus the 6 decimals of the --truth BVH."""
+
+
+@pytest.fixture(scope="module")
+def demo() -> Take:
+    return read_bvh(demo_path())
+
+
+def _points(take: Take) -> np.ndarray:
+    """(frames, 4, 3) left heel, left toe, right heel, right toe (cm, world)."""
+    sk = take.skeleton
+    pos, quat = forward_kinematics(sk, take.motion)
+    joints, offsets = contact_points(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))
+    out: np.ndarray = place_points(pos, quat, joints, offsets)
+    return out
+
+
+def _heading_deg(quat: np.ndarray) -> np.ndarray:
+    """Facing of segments (..., 4) about the vertical: where their +Z points, deg from +Z towards +X."""
+    z = quat_rotate(quat, np.array([0.0, 0.0, 1.0]))
+    out: np.ndarray = np.degrees(np.arctan2(z[..., 0], z[..., 2]))
+    return out
+
+
+def test_the_quarter_turn_pivots_on_a_planted_foot(demo: Take) -> None:
+    """Over the transition into Q (from the upright A pose), at every frame step one foot's heel and toe stay put
+    in 3D; the body, the feet included, turns by 90 deg."""
+    sim = SensorSimulation(demo.slice(0, 10), noise="none", seed=0, calibration_poses=("T", "A", "Q"))
+    n_p = int(round(sim.pose_seconds * sim.rate_hz))
+    a_end, q_start = sim.pose_starts[1] + n_p - 1, sim.pose_starts[2]
+    pts = _points(sim.truth)[a_end : q_start + 1]
+    step = np.linalg.norm(np.diff(pts, axis=0), axis=2)  # (steps, 4) cm
+    per_foot = np.maximum(step[:, 0::2], step[:, 1::2])  # a foot moves as much as the faster of its heel and toe
+    planted = per_foot.argmin(axis=1)
+    assert per_foot.min(axis=1).sum() < 0.1, f"the planted foot slid {per_foot.min(axis=1).sum():.2f} cm in total"
+    assert set(planted.tolist()) == {0, 1}, "each foot is planted in turn: the other one steps"
+    assert per_foot.sum(axis=0).min() > 10.0, "both feet step round"
+    heights = pts[:, :, 1]
+    floor = heights.min()
+    assert (heights[np.arange(len(step)), 2 * planted] - floor).max() < 2.0, "the planted foot stands on the floor"
+    sk = sim.truth.skeleton
+    _, quat = forward_kinematics(sk, sim.truth.motion[[a_end, q_start]])
+    turned = np.diff(_heading_deg(quat[:, [sk.index(n) for n in ("Hips", "LeftFoot", "RightFoot", "Head")]]), axis=0)
+    np.testing.assert_allclose(turned, 90.0, atol=0.5)
+
+
+def _truth_from_cli(tmp_path: Path) -> tuple[Take, int]:
+    """The --truth of ``simulate sensors`` on the demo (sent for 0.1 s to a UDP socket of ours), and the frame the take
+    starts at (from the command's stderr)."""
+    out = tmp_path / "truth.bvh"
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        port = rx.getsockname()[1]
+        argv = ["simulate", "sensors", "--udp", f"127.0.0.1:{port}", "--truth", str(out), "--duration", "0.1", "--noise", "none"]
+        proc = subprocess.run([sys.executable, "-m", "axisbridge", *argv], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr
+        rx.settimeout(5.0)
+        assert len(rx.recv(65536)) > 0  # it did send
+    found = re.search(r"take from frame (\d+)", proc.stderr)
+    assert found, proc.stderr
+    return read_bvh(out), int(found.group(1))
+
+
+def test_the_transition_into_the_take_bends_no_joint_beyond_its_ends(tmp_path: Path) -> None:
+    """Every joint's local rotation angle through the transition stays within the larger of its two ends."""
+    truth, take_start = _truth_from_cli(tmp_path)
+    sk = truth.skeleton
+    n_b = 120  # the default 1 s transition at 120 Hz
+    _, quat = forward_kinematics(sk, truth.motion[take_start - n_b - 1 : take_start + 1])
+    local = local_rotations(sk, quat)
+    bend = np.degrees(2 * np.arccos(np.clip(np.abs(local[..., 0]), 0.0, 1.0)))  # (frames, joints)
+    excess = bend.max(axis=0) - np.maximum(bend[0], bend[-1])
+    worst = int(excess.argmax())
+    assert excess[worst] < MATCH_EPS_DEG, (
+        f"{sk.joints[worst]} bends {bend[:, worst].max():.1f} deg between ends of {bend[0, worst]:.1f} and {bend[-1, worst]:.1f}"
+    )
+    for name in ("Neck", "Spine", "Spine1", "Spine2", "Head"):
+        j = sk.index(name)
+        assert bend[:, j].max() <= max(bend[0, j], bend[-1, j]) + MATCH_EPS_DEG, name
+
+
+def test_the_take_part_is_the_take_placed_from_the_last_pose(demo: Take) -> None:
+    """From the take's first frame on, the truth is the take resampled to 120 Hz, shifted horizontally so that it
+    starts where the toe-midpoint rule stands the last pose plus half the take's first velocity times the transition;
+    and the packets there do not depend on what the calibration poses were (6D: the readings do not see the place)."""
+    take = demo.slice(0, 240)
+    kw = {"noise": "realistic", "seed": 4, "magnetometer": False}
+    sim = SensorSimulation(take, calibration_poses=("T", "S", "Q"), **kw)
+    sk = take.skeleton
+    ref = resample_take(take, sim.frame_time)
+    pos_r, quat_r = forward_kinematics(sk, ref.motion)
+    pos_t, quat_t = forward_kinematics(sk, sim.truth.motion[sim.take_start :])
+    lt, lr = local_rotations(sk, quat_t), local_rotations(sk, quat_r)
+    np.testing.assert_allclose(lt * np.sign(lt[..., :1]), lr * np.sign(lr[..., :1]), atol=1e-6)
+    t_hip = np.array([0.0, sk.offsets[0][1], 0.0])
+    placed = (
+        toe_mid_hip(sk, pose_globals(sk, "Q"), t_hip) + 0.5 * (pos_r[1, 0] - pos_r[0, 0]) / sim.frame_time * 1.0
+    )  # the default 1 s transition
+    shift = pos_t[:, 0] - pos_r[:, 0]
+    np.testing.assert_allclose(shift[:, [0, 2]], np.broadcast_to((placed - pos_r[0, 0])[[0, 2]], (len(shift), 2)), atol=1e-4)
+    np.testing.assert_allclose(shift[:, 1], 0.0, atol=1e-4)
+    other = SensorSimulation(take, calibration_poses=("T", "A", "L"), **kw)
+    assert other.take_start == sim.take_start
+    a = sim.readings(0, sim.n_frames)
+    b = other.readings(0, other.n_frames)
+    s = sim.take_start + 1  # the take's first packet differences against the transition's last frame
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(x[s:], y[s:], rtol=0, atol=1e-9)  # the same up to the rounding of another place
+        assert not np.array_equal(x[:s], y[:s])
