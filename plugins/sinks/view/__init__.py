@@ -26,7 +26,8 @@ be built without it (:class:`~axisbridge.errors.ExtraNotInstalledError`, exit 2)
 ``dropped`` (frames messages a slow page never took), ``refused`` (requests
 refused: foreign Host or Origin, too many pages), ``closed_for_input`` (pages
 closed because they sent something), ``not_found`` (HTTP paths that are no
-file of the page), ``refused_actors`` (actors past :data:`MAX_VIEW_ACTORS`), ``encode_errors``
+file of the page), ``refused_connections`` (connections closed as they were accepted:
+:data:`~.server.MAX_PENDING` requests were under way), ``refused_actors`` (actors past :data:`MAX_VIEW_ACTORS`), ``encode_errors``
 (ticks whose frames message could not be built).
 """
 
@@ -212,6 +213,7 @@ class ViewSink(Sink):
             "refused": c["refused"],
             "closed_for_input": c["closed_for_input"],
             "not_found": c["not_found"],
+            "refused_connections": c["refused_connections"],
             "refused_actors": self.refused_actors,
             "encode_errors": self.encode_errors,
         }

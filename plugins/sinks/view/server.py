@@ -16,6 +16,12 @@ What a browser can do to the hub is bounded:
   refused (403): another site open in the browser cannot read the stream.
 * The page sends nothing: a client that sends a message is closed (1008), and
   messages above :data:`MAX_INCOMING` bytes close it before they are read.
+* At most :data:`MAX_PENDING` connections that are not (yet) a page's
+  WebSocket are open at once: a further one is closed as it is accepted
+  (``refused_connections``), so half-open or slow requests cannot take the
+  hub's file descriptors; each such connection lives at most
+  ``open_timeout`` seconds (the request and the answer; a request's headers
+  are capped by websockets: 128 lines of 8 KiB).
 * Only GET is answered (405 otherwise); at most ``max_clients`` pages at once (more: 503). Each page has one
   pending slot per kind of message: a newer ``frames`` message replaces one a
   slow page has not taken yet (counted in ``dropped``), so a slow page costs
@@ -39,7 +45,7 @@ if TYPE_CHECKING:
     from websockets.asyncio.server import Server, ServerConnection
     from websockets.http11 import Request, Response
 
-__all__ = ["ViewServer", "load_static", "StaticFile", "MAX_INCOMING", "WS_PATH"]
+__all__ = ["ViewServer", "load_static", "StaticFile", "MAX_INCOMING", "MAX_PENDING", "WS_PATH"]
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +54,9 @@ WS_PATH = "/ws"
 
 MAX_INCOMING = 1024
 """Largest WebSocket message (bytes) read from a page; a larger one closes the connection (the page sends none)."""
+
+MAX_PENDING = 32
+"""Most connections open at once besides the pages' WebSockets (HTTP requests, handshakes under way)."""
 
 _TYPES = {
     ".html": "text/html; charset=utf-8",
@@ -107,12 +116,15 @@ class ViewServer:
     hand a message to every page's slot and return at once.
     """
 
-    def __init__(self, host: str, port: int, max_clients: int = 16) -> None:
+    def __init__(self, host: str, port: int, max_clients: int = 16, open_timeout: float = 10.0) -> None:
         self.host, self.port, self.max_clients = host, port, max_clients
+        self.open_timeout = open_timeout
+        self.connections = 0  # TCP connections open now: pages and the rest
         self.skeletons: dict[str, str] = {}
         self.status: str | None = None
         self.files: dict[str, StaticFile] = {}
         self.counters = {"clients_served": 0, "sent": 0, "dropped": 0, "refused": 0, "closed_for_input": 0, "not_found": 0}
+        self.counters["refused_connections"] = 0  # connections closed as accepted: MAX_PENDING were open
         self._clients: set[_Client] = set()
         self._server: Server | None = None
         self._loopback = _is_loopback(host)
@@ -130,6 +142,8 @@ class ViewServer:
             self._handle,
             self.host,
             self.port,
+            create_connection=_counted_connection(self),
+            open_timeout=self.open_timeout,
             process_request=self._process_request,
             compression=None,  # float32 frames do not compress; deflate would cost the hub's loop per page
             max_size=MAX_INCOMING,
@@ -269,6 +283,25 @@ class ViewServer:
                     data, client.frames = client.frames, None
                     await conn.send(data)
                     self.counters["sent"] += 1
+
+
+def _counted_connection(view: ViewServer) -> Any:
+    """A websockets ``ServerConnection`` class that counts ``view``'s connections and closes one past :data:`MAX_PENDING`."""
+    from websockets.asyncio.server import ServerConnection
+
+    class CountedConnection(ServerConnection):
+        def connection_made(self, transport: asyncio.BaseTransport) -> None:
+            super().connection_made(transport)
+            view.connections += 1
+            if view.connections - len(view._clients) > MAX_PENDING:
+                view.counters["refused_connections"] += 1
+                transport.abort()  # before a byte is read: its handler sees the connection lost and ends
+
+        def connection_lost(self, exc: Exception | None) -> None:
+            view.connections -= 1
+            super().connection_lost(exc)
+
+    return CountedConnection
 
 
 def _is_loopback(host: str) -> bool:

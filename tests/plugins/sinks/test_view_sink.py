@@ -29,6 +29,7 @@ from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
 from axisbridge.plugin.registry import from_table, sink_from_uri, source_from_uri
 from axisbridge_plugins.sinks.view import ViewSink
 from axisbridge_plugins.sinks.view.messages import bone_parents, frames_message, status_message
+from axisbridge_plugins.sinks.view.server import MAX_PENDING, ViewServer
 
 STATIC = resources.files("axisbridge_plugins.sinks.view").joinpath("static")
 
@@ -318,3 +319,30 @@ def test_the_view_sink_builds_from_a_config_table() -> None:
     assert sink.listens == ["http://0.0.0.0:7181"]
     with pytest.raises(ValueError, match="rate"):
         from_table("sink", {"type": "view", "rate": 0}, "sinks[0]", "hub.toml")
+
+
+async def test_half_open_connections_past_max_pending_are_closed_as_accepted() -> None:
+    # slowloris: each connection sends half a request and waits; unbounded, they would take the hub's file descriptors
+    server = ViewServer("127.0.0.1", 0, open_timeout=300.0)
+    await server.start()
+    conns: list[tuple[asyncio.StreamReader, asyncio.StreamWriter]] = []
+    try:
+        extra = 5
+        for _ in range(MAX_PENDING + extra):
+            reader, writer = await asyncio.open_connection("127.0.0.1", server.port)
+            writer.write(b"GET / HTTP/1.1\r\nHost: 127.0.0.1\r\n")
+            conns.append((reader, writer))
+        reads = [asyncio.create_task(reader.read()) for reader, _w in conns]
+        await wait_until(lambda: sum(t.done() for t in reads) == extra, "the connections past MAX_PENDING to be closed", timeout=30)
+        assert server.counters["refused_connections"] == extra
+        assert server.connections == MAX_PENDING  # the others wait for their request, up to open_timeout
+        for _r, writer in conns:
+            writer.close()
+        await wait_until(lambda: server.connections == 0, "the half-open connections to be gone")
+        async with connect(f"ws://127.0.0.1:{server.port}/ws"):  # a page connects once they are gone
+            await wait_until(lambda: server.clients == 1, "the page")
+        for t in reads:
+            t.cancel()
+        await asyncio.gather(*reads, return_exceptions=True)
+    finally:
+        await server.stop()
