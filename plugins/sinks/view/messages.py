@@ -43,6 +43,11 @@ STATUS_KEYS = ("fps", "dropped", "sources", "sinks", "source_stats", "ingest_dro
 MAX_STATUS_BYTES = 256 * 1024
 """A status text longer than this keeps only ``fps``, ``dropped`` and ``sources`` (a huge upstream status stays small)."""
 
+MAX_STATUS_VALUES = 20_000
+"""Values (numbers, strings, lists, maps) read of a status; past it the status keeps only ``fps``, ``dropped`` and ``sources``."""
+
+_SMALL_KEYS = ("fps", "dropped", "sources")
+
 _MAX_DEPTH = 8
 """Nesting kept in a status value; deeper values become null."""
 
@@ -75,8 +80,19 @@ def skeleton_message(actor: str, bones: Sequence[str], skeleton: Skeleton) -> st
     return json.dumps({"type": "skeleton", "actor": actor, "bones": list(bones), "parents": bone_parents(bones, skeleton)})
 
 
-def _plain(value: Any, depth: int = 0) -> Any:
-    """``value`` as JSON-safe data: non-finite numbers and anything unknown as None, keys as strings."""
+class _TooBig(Exception):
+    """A status value holds more than :data:`MAX_STATUS_VALUES` values."""
+
+
+def _plain(value: Any, budget: list[int], depth: int = 0) -> Any:
+    """``value`` as JSON-safe data: non-finite numbers and anything unknown as None, keys as strings.
+
+    ``budget[0]`` counts down one per value; :class:`_TooBig` past zero (an upstream status
+    costs the loop a bounded time, whatever its size).
+    """
+    budget[0] -= 1
+    if budget[0] < 0:
+        raise _TooBig
     if depth > _MAX_DEPTH:
         return None
     if isinstance(value, bool) or value is None or isinstance(value, str):
@@ -86,20 +102,36 @@ def _plain(value: Any, depth: int = 0) -> Any:
     if isinstance(value, float):
         return value if math.isfinite(value) else None
     if isinstance(value, Mapping):
-        return {str(k): _plain(v, depth + 1) for k, v in value.items()}
+        return {str(k): _plain(v, budget, depth + 1) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [_plain(v, depth + 1) for v in value]
+        return [_plain(v, budget, depth + 1) for v in value]
     return None
+
+
+def _plain_keys(status: Mapping[str, Any], keys: Sequence[str]) -> dict[str, Any]:
+    """``status``'s ``keys`` (those present) as JSON-safe data, within one budget of :data:`MAX_STATUS_VALUES` values."""
+    budget = [MAX_STATUS_VALUES]
+    return {k: _plain(status[k], budget) for k in keys if k in status}
 
 
 def status_message(status: Mapping[str, Any], view: Mapping[str, Any]) -> str:
     """The ``status`` text from a decoded hub ``status`` payload and the view's own counters."""
-    body = {"type": "status", **{k: _plain(status[k]) for k in STATUS_KEYS if k in status}, "view": _plain(view)}
-    text = json.dumps(body, separators=(",", ":"), allow_nan=False)
+    view_plain = _plain(view, [MAX_STATUS_VALUES])
+    try:
+        body = {"type": "status", **_plain_keys(status, STATUS_KEYS), "view": view_plain}
+        text = json.dumps(body, separators=(",", ":"), allow_nan=False)
+        if len(text) <= MAX_STATUS_BYTES:
+            return text
+    except _TooBig:
+        pass
+    try:
+        small = {"type": "status", **_plain_keys(status, _SMALL_KEYS), "view": view_plain}
+    except _TooBig:
+        small = {"type": "status", "view": view_plain}
+    small["truncated"] = True
+    text = json.dumps(small, separators=(",", ":"), allow_nan=False)
     if len(text) > MAX_STATUS_BYTES:
-        small: dict[str, Any] = {k: body[k] for k in ("type", "fps", "dropped", "sources", "view") if k in body}
-        small["truncated"] = True
-        text = json.dumps(small, separators=(",", ":"), allow_nan=False)
+        text = json.dumps({"type": "status", "view": view_plain, "truncated": True}, separators=(",", ":"), allow_nan=False)
     return text
 
 

@@ -12,7 +12,7 @@ import gzip
 import json
 import math
 import struct
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Iterator
 from importlib import resources
 from typing import Any
 
@@ -28,7 +28,7 @@ from axisbridge.model.calc import CalcData
 from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
 from axisbridge.plugin.registry import from_table, sink_from_uri, source_from_uri
 from axisbridge_plugins.sinks.view import ViewSink
-from axisbridge_plugins.sinks.view.messages import bone_parents, frames_message, status_message
+from axisbridge_plugins.sinks.view.messages import MAX_STATUS_VALUES, bone_parents, frames_message, status_message
 from axisbridge_plugins.sinks.view.server import MAX_PENDING, ViewServer
 
 STATIC = resources.files("axisbridge_plugins.sinks.view").joinpath("static")
@@ -116,6 +116,26 @@ def test_status_message_is_strict_json_and_stays_small() -> None:
     huge = {**status, "source_stats": {f"s{k}": {"x": "y" * 1000} for k in range(400)}}
     d = json.loads(status_message(huge, {}))
     assert d["truncated"] is True and "source_stats" not in d and d["dropped"] == {"zmq": 1}
+
+
+def test_a_huge_status_costs_a_bounded_number_of_values() -> None:
+    # an upstream hub's status (axisbridge view) may hold a million values: the page gets the small status, read in bounded work
+    read = 0
+
+    class Counted(list[int]):
+        def __iter__(self) -> Iterator[int]:
+            nonlocal read
+            for v in super().__iter__():
+                read += 1
+                yield v
+
+    status = {"fps": {"a": 120.0}, "dropped": {"zmq": 0}, "sources": {"s": "streaming"}, "source_stats": {"s": Counted([1] * 1_000_000)}}
+    d = json.loads(status_message(status, {"subscribers": 1}))
+    assert d["truncated"] is True and d["fps"] == {"a": 120.0} and d["view"] == {"subscribers": 1} and "source_stats" not in d
+    assert read <= MAX_STATUS_VALUES
+    status = {"fps": Counted([1] * 1_000_000)}
+    d = json.loads(status_message(status, {}))
+    assert d == {"type": "status", "view": {}, "truncated": True}
 
 
 # ------------------------------------------------------------------ the server
