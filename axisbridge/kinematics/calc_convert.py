@@ -171,7 +171,7 @@ def calc_arrays(
     A, W = virtual_imu(bone_pos, Q, frame_time, mounting, causal=causal)
     contact = np.zeros(pos.shape[:-2] + (2,))
     feet = foot_joints(skeleton)
-    if feet is not None:
+    if feet is not None and pos.shape[0]:  # no frames: no contacts (and no floor)
         points = contact_point_positions(skeleton, pos, quat, feet)  # (time, ..., 4, 3) cm
         heights = points[..., 1]
         speeds = np.linalg.norm(velocity(points / CM_PER_M, frame_time, causal=causal), axis=-1)
@@ -203,7 +203,7 @@ def motion_to_calc(
         raise SkeletonMismatchError(f"calc bones not in skeleton {sk.name!r}: {', '.join(missing[:5])}")
     pos, quat = forward_kinematics(sk, motion)
     root = sk.parents.index(-1)
-    origin = pos[0, root].copy()
+    origin = pos[0, root].copy() if len(pos) else np.zeros(3)  # a take of no frames: the origin is 0
     X, V, Q, A, W, contact = calc_arrays(sk, pos, quat, bones, frame_time, origin, sensor, causal)
     return CalcData(bones, X, V, Q, A, W, contact, frame_time, [], name, origin)
 

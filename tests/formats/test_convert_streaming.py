@@ -144,6 +144,32 @@ T0 = 1_700_000_000_000_000_000
 """The stamp_ns of frame 0 of the recordings compared byte for byte."""
 
 
+def _short_take(tmp_path: Path, frames: int, eol: str, trailing: bool) -> Path:
+    """The demo's first ``frames`` frames as a BVH with ``eol`` line ends, with or without a newline at its end."""
+    lf = tmp_path / "lf.bvh"
+    ab.save(read_bvh(DEMO).slice(0, frames), lf)
+    text = lf.read_text()
+    text = text if trailing else text.rstrip("\n")
+    src = tmp_path / "short.bvh"
+    src.write_bytes(text.replace("\n", eol).encode())
+    return src
+
+
+@pytest.mark.parametrize("frames", [0, 1, 2])
+@pytest.mark.parametrize(("eol", "trailing"), [("\n", True), ("\n", False), ("\r\n", True), ("\r\n", False)])
+def test_a_take_of_few_frames_streams_as_the_whole_take(tmp_path: Path, frames: int, eol: str, trailing: bool) -> None:
+    src = _short_take(tmp_path, frames, eol, trailing)
+    for name in ("out.calc", "out.bvh", "out.csv"):
+        want, got = tmp_path / ("want-" + name), tmp_path / name
+        _whole(src, want)
+        assert convert(src, got) == frames
+        assert got.read_bytes() == want.read_bytes(), name
+    want, got = tmp_path / "want.mcap", tmp_path / "got.mcap"
+    save_mcap(read_bvh(src), want, start_ns=T0)
+    assert streaming.convert_bvh(BvhReader.open(src), got, start_ns=T0) == frames
+    assert got.read_bytes() == want.read_bytes()
+
+
 @pytest.mark.parametrize("block", [BLOCK_FRAMES, 100])
 def test_streamed_recording_is_save_mcap_byte_for_byte(tmp_path: Path, monkeypatch: pytest.MonkeyPatch, block: int) -> None:
     """BVH -> .mcap in blocks: the bytes of save_mcap on the whole take (its causal calc computed block by block)."""
