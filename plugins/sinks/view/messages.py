@@ -15,7 +15,7 @@ Three kinds, all built on the hub's loop from the hub's own frames and status:
   of 4, padded with spaces), the header ``{"type": "frames", "actors": [{"actor",
   "frame", "t", "epoch", "bones": n}, ...]}``, then for each listed actor in
   order ``6 n`` float32: ``X`` (n x 3, m, N-E-D, row-major), ``|V|`` (n, m/s),
-  ``|A|`` (n, g) and ``|W|`` (n, rad/s). Every float32 block starts 4-byte
+  ``|A|`` (n, g, gravity included: a still bone reads about 1) and ``|W|`` (n, rad/s). Every float32 block starts 4-byte
   aligned, so the page reads it with one ``Float32Array``.
 """
 

@@ -12,7 +12,7 @@ const SPACING = 1.5; // metres between actors placed side by side (along east)
 const HISTORY = 300; // plot samples kept per actor (10 s at 30 messages a second)
 const QUANTITIES = 4; // |V|, |A|, |W|, height
 const COLORS = [0x4fc3f7, 0xffb74d, 0x81c784, 0xe57373, 0xba68c8, 0xfff176, 0x4db6ac, 0xf06292];
-const QUANTITY_NAMES = ["|V| m/s", "|A| g", "|W| rad/s", "height m"];
+const QUANTITY_NAMES = ["|V| m/s", "|A| g (gravity included)", "|W| rad/s", "height m"];
 
 const actors = new Map(); // name -> actor record (see addActor)
 let framesSeen = 0;
