@@ -121,6 +121,15 @@ async def test_serve_view_draws_the_demo_walking(procs: list[asyncio.subprocess.
         assert f"zmq+tcp://127.0.0.1:{zmq_port}" in sinks and f"view:{url}" in sinks
         source = await page.evaluate("document.querySelector('#sources tr[data-source]').textContent")
         assert "streaming" in source
+        # the height plot stands on the floor: a foot within a step of it, the head at a person's height
+        for bone, low, high in (("RightFoot", -0.01, 0.5), ("Head", 1.2, 2.0)):
+            await page.evaluate(
+                f"(() => {{ const b = document.getElementById('plot-bone'), q = document.getElementById('plot-quantity');"
+                f" b.value = {bone!r}; q.value = '3'; q.dispatchEvent(new Event('change')); }})()"
+            )
+            ready = f"(() => {{ const p = document.getElementById('plot'); return p.dataset.quantity === '3' && p.dataset.bone === {bone!r} ? [Number(p.dataset.min), Number(p.dataset.now)] : null; }})()"
+            least, now = await page.wait_for(ready, f"the height plot of {bone}")
+            assert low <= least <= now <= high, (bone, least, now)
     code, err = await _stop(proc)
     assert code == 0, err
 

@@ -12,7 +12,7 @@ const SPACING = 1.5; // metres between actors placed side by side (along east)
 const HISTORY = 300; // plot samples kept per actor (10 s at 30 messages a second)
 const QUANTITIES = 4; // |V|, |A|, |W|, height
 const COLORS = [0x4fc3f7, 0xffb74d, 0x81c784, 0xe57373, 0xba68c8, 0xfff176, 0x4db6ac, 0xf06292];
-const QUANTITY_NAMES = ["|V| m/s", "|A| g (gravity included)", "|W| rad/s", "height m"];
+const QUANTITY_NAMES = ["|V| m/s", "|A| g (gravity included)", "|W| rad/s", "height m (above the floor)"];
 
 const actors = new Map(); // name -> actor record (see addActor)
 let framesSeen = 0;
@@ -300,8 +300,9 @@ function drawPlot() {
   for (let k = 0; k < a.count; k++) {
     const row = (a.head - a.count + k + HISTORY) % HISTORY;
     values[k] = a.history[(row * n + bone) * QUANTITIES + q];
+    if (q === 3) values[k] -= a.floor; // height above the lowest joint seen, the grid the body stands on
   }
-  let lo = q === 3 ? Math.min(...values) : 0, hi = Math.max(...values);
+  let lo = q === 3 ? Math.min(0, ...values) : 0, hi = Math.max(...values);
   if (!(hi > lo)) hi = lo + 1;
   g.strokeStyle = "#4fc3f7";
   g.lineWidth = 1.5;
@@ -315,6 +316,10 @@ function drawPlot() {
   g.fillStyle = "#8d97a8";
   g.font = "11px system-ui, sans-serif";
   g.fillText(`${QUANTITY_NAMES[q]}  max ${fmt(hi, 2)}  now ${fmt(values[values.length - 1], 2)}`, 4, 11);
+  plot.dataset.quantity = String(q); // what is plotted and its newest value, for tests and scripts
+  plot.dataset.bone = boneSelect.value;
+  plot.dataset.now = String(values[values.length - 1]);
+  plot.dataset.min = String(Math.min(...values));
   g.fillText(`${fmt(lo, 2)}`, 4, h - 3);
   g.fillText(`${(HISTORY / 30).toFixed(0)} s`, w - 26, h - 3);
 }
