@@ -635,10 +635,11 @@ class BodySolver:
         g = self.plan.globals_from_segments(segments, sk.n_joints)
         rel = positions_from_globals(sk, g, self._chain)
         k = self._hip_module
-        hip_accel = None  # a pelvis module that missed this packet holds its last reading: no prediction from it
+        hip_accel = hip_gyro = None  # a pelvis module that missed this packet holds its last reading: no prediction from it
         if self._absent[k] == 0:
             hip_accel = quat_rotate(hip_module, self._accel[k] - self.accel_bias[k]) * (GRAVITY * CM_PER_M) - _GRAVITY_UP_CM_S2
-        hip = self.stance.update(rel, g, dt, hip_accel)
+            hip_gyro = self._gyro[k]
+        hip = self.stance.update(rel, g, dt, hip_accel, hip_gyro)
         pos = rel + hip
         values = motion_from_pose(sk, g[None], hip[None])[0]
         calc = self._calc(pos, g, self.stance.points_rel + hip, dt)

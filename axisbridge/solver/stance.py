@@ -42,22 +42,86 @@ to the hip):
 * **vertical**: the lowest of the four points stands on the floor
   (``floor_cm``, default 0): no vertical drift, continuous in time.
 
+When nothing is planted (:attr:`StanceTracker.mode`, counted in
+:attr:`StanceTracker.frames_by_mode`):
+
+* **flight** (a jump, a run's flight phase): the pelvis module's specific
+  force (``hip_accel`` plus gravity's reaction), low-passed over 25 ms, is
+  under :data:`FREE_FALL_G` (0.4 g): nothing carries the body. The hip
+  moves on at the predicted velocity in 3D (the take-off velocity with the
+  accelerometer's free fall added: a ballistic path), the pin does not
+  move, and no point goes below the floor; the flight ends when the force
+  is back over 1.5 times the limit (the landing), where the pin goes at
+  once to the best point and the height the hip stands above its contact
+  height decays over :data:`LAND_TAU_S`;
+* **hold** (a swinging or sliding foot): no point within ``gate_cm`` implies
+  a velocity within ``slide_cm_s`` (60 cm/s) of the prediction. The hip
+  moves at the predicted velocity, leaking to zero over ``hold_tau_s``
+  (2 s), for at most :data:`HOLD_MAX_S` (0.5 s); after that the best point
+  is pinned again as if still, until its velocity has set the held one
+  (``tau_s``), so that a held velocity gone wrong cannot keep the hip off
+  every foot for good;
+* **still pelvis** (sitting, kneeling, standing): the pelvis module's
+  acceleration under 60 cm/s^2 and its rate (``hip_gyro``) under 0.3 rad/s
+  for :data:`STILL_S` (0.2 s): the prediction is zero and a point counts as
+  still only under :data:`STILL_POINT_CM_S` (15 cm/s), so that dangling,
+  swinging feet do not move a seated subject's hip; it holds however long.
+
 While standing, every point is still, nothing switches and the hip stays
 put: zero drift. Walking drift comes only from stride errors (segment
 orientation errors) and from frames where no point is still (a foot that
 slides). Without the hip's acceleration (``hip_accel`` None) the prediction
-is the velocity held. Limits: running (flight phases), jumps, stairs and
-sitting are not modelled.
+is the velocity held and no flight is told; without ``hip_gyro`` no still
+pelvis. Limits: the vertical while on the floor is the lowest point's, so a
+subject seated with the feet off the floor, or kneeling, has the hip as low
+as the lowest foot point allows, not the seat's or the knee's height (it
+stays bounded, it does not run away); stairs are not modelled.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from axisbridge.kinematics.axes import CM_PER_M, GRAVITY
 from axisbridge.kinematics.calc_convert import contact_points, place_points
 from axisbridge.model.skeleton import Skeleton
 
-__all__ = ["StanceTracker"]
+__all__ = ["StanceTracker", "SLIDE_CM_S", "FREE_FALL_G", "HOLD_TAU_S", "HOLD_MAX_S"]
+
+_G_CM_S2 = GRAVITY * CM_PER_M
+_UP = np.array([0.0, 1.0, 0.0])
+
+SLIDE_CM_S = 60.0
+"""No contact point is still when the best one's score (its implied hip velocity off the prediction, cm/s, plus the
+height term) exceeds this: a swinging or sliding foot."""
+
+FREE_FALL_G = 0.4
+"""A flight: the pelvis module's specific force below this (g); it ends above 1.5 times this, or when a point lands."""
+
+HOLD_TAU_S = 2.0
+"""While no point is still, the held hip velocity leaks to zero with this time constant (s)."""
+
+HOLD_MAX_S = 0.5
+"""A moving pelvis holds its velocity for at most this long (s) while no point is still; then the best point is pinned
+again as if it were, until its velocity has set the held one (``tau_s``)."""
+
+LAND_TAU_S = 0.15
+"""After a landing, the hip's height left above the contact height (a flight's error) decays with this time constant (s)."""
+
+STILL_ACCEL_CM_S2 = 60.0
+"""A still pelvis: its acceleration, gravity removed, under this (cm/s^2; a tilt error of a few degrees reads as this)."""
+
+STILL_RATE_RAD_S = 0.3
+"""A still pelvis: its angular rate under this (rad/s)."""
+
+STILL_S = 0.2
+"""The pelvis held still this long (s): the hip is taken as not moving, and a point as still only under :data:`STILL_POINT_CM_S`."""
+
+STILL_POINT_CM_S = 15.0
+"""While the pelvis holds still, a contact point is still only if it implies a hip speed under this (cm/s, plus the height term)."""
+
+FORCE_TAU_S = 0.025
+"""Time constant (s) of the low-pass on the pelvis' specific force that tells a flight (capture jitter is not one)."""
 
 
 class StanceTracker:
@@ -71,6 +135,9 @@ class StanceTracker:
         gate_cm: points more than this above the lowest are not pinned (cm).
         height_cm_s: score per cm a point stands above the lowest (cm/s per cm).
         tau_s: time constant of the held hip velocity towards the pinned point's (s).
+        slide_cm_s: no point is still when none implies a hip velocity within this of the prediction (cm/s).
+        free_fall_g: a flight while the pelvis' specific force is under this (g).
+        hold_tau_s: time constant (s) of the held velocity's leak to zero while no point is still.
     """
 
     def __init__(
@@ -82,15 +149,27 @@ class StanceTracker:
         gate_cm: float = 3.0,
         height_cm_s: float = 2.0,
         tau_s: float = 0.25,
+        slide_cm_s: float = SLIDE_CM_S,
+        free_fall_g: float = FREE_FALL_G,
+        hold_tau_s: float = HOLD_TAU_S,
     ) -> None:
-        if not tau_s > 0:
-            raise ValueError(f"tau_s must be a positive number of seconds, got {tau_s!r}")
+        for name, value in (("tau_s", tau_s), ("hold_tau_s", hold_tau_s)):
+            if not value > 0:
+                raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
         self.joints, self.offsets = contact_points(skeleton, feet)
         self.switch_cm_s = switch_cm_s
         self.floor_cm = floor_cm
         self.gate_cm = gate_cm
         self.height_cm_s = height_cm_s
         self.tau_s = tau_s
+        self.slide_cm_s = slide_cm_s
+        self.free_fall_cm_s2 = free_fall_g * _G_CM_S2
+        self.hold_tau_s = hold_tau_s
+        self.mode = "contact"
+        """'contact' (a point is pinned), 'flight' (free fall: the hip ballistic) or 'hold' (no point still: the hip
+        velocity-held)."""
+        self.frames_by_mode = {"contact": 0, "flight": 0, "hold": 0}
+        """How many :meth:`update` calls ended in each :attr:`mode`."""
         self.pin: int | None = None
         """0..3: left heel, left toe, right heel, right toe (:func:`contact_points`' order); None before the first frame."""
         self.hip = np.zeros(3)
@@ -101,6 +180,11 @@ class StanceTracker:
         self.switches = 0
         self._accel = np.zeros(3)  # the last pose's hip acceleration (cm/s^2): it predicts this pose's velocity
         self._last_points = np.zeros((4, 3))
+        self._lift = 0.0  # cm the hip stands above its contact height, left from a flight: decays over LAND_TAU_S
+        self._force = _UP * _G_CM_S2  # the low-passed specific force of the pelvis (cm/s^2, world)
+        self._still_s = 0.0  # how long the pelvis has held still (s)
+        self._hold_s = 0.0  # how long no point has been still (s)
+        self._trust_s = 0.0  # how long the held velocity has followed a pinned point since a reset or a long hold (s)
 
     @property
     def stance(self) -> str:
@@ -113,6 +197,10 @@ class StanceTracker:
         self.hip = np.array([hip_xz[0], 0.0, hip_xz[1]])
         self.velocity = np.zeros(3)
         self._accel = np.zeros(3)
+        self.mode = "contact"
+        self._lift = 0.0
+        self._force = _UP * _G_CM_S2
+        self._still_s = self._hold_s = self._trust_s = 0.0
 
     def settle(self) -> None:
         """The subject holds still now (a calibration): the held hip velocity is zero; the pin and the hip stay.
@@ -120,6 +208,8 @@ class StanceTracker:
         A calibration turns the segments at once; the contact points' jump would otherwise read as a velocity.
         """
         self.velocity[:] = 0.0
+        self.mode = "contact"
+        self._lift = 0.0
 
     def points(self, pos_rel: np.ndarray, quats: np.ndarray) -> np.ndarray:
         """(..., 4, 3) contact points (cm, BVH axes) from joint positions (..., joints, 3) and global rotations (..., joints, 4).
@@ -128,7 +218,14 @@ class StanceTracker:
         """
         return place_points(pos_rel, quats, self.joints, self.offsets)
 
-    def update(self, pos_rel: np.ndarray, quats: np.ndarray, dt: float, hip_accel: np.ndarray | None = None) -> np.ndarray:
+    def update(
+        self,
+        pos_rel: np.ndarray,
+        quats: np.ndarray,
+        dt: float,
+        hip_accel: np.ndarray | None = None,
+        hip_gyro: np.ndarray | None = None,
+    ) -> np.ndarray:
         """Hip position (3,) in cm, BVH axes, for one pose.
 
         Args:
@@ -136,28 +233,93 @@ class StanceTracker:
             quats: (joints, 4) global rotations.
             dt: seconds since the last pose.
             hip_accel: (3,) the hip's linear acceleration at this pose (cm/s^2, world BVH axes,
-                gravity removed: the hip module's accelerometer), if known; it predicts the next pose's velocity.
+                gravity removed: the hip module's accelerometer), if known; it predicts the next pose's velocity
+                and tells a free fall (flight).
+            hip_gyro: (3,) the hip module's angular rate at this pose (rad/s, any axes), if known: with
+                ``hip_accel`` it tells a still pelvis, which zeroes the held velocity while no point is still.
         """
         c = self.points_rel = self.points(pos_rel, quats)
         y = c[:, 1]
         low = float(np.min(y))
+        accel = None if hip_accel is None else np.asarray(hip_accel, dtype=np.float64)
         if self.pin is None:
             self.pin = int(np.argmin(y))
+            self.hip[1] = self.floor_cm - low
         else:
-            implied = (self._last_points - c) / dt  # (4, 3) the hip's velocity if point k is still
             predicted = self.velocity + self._accel * dt
-            above = y - low
-            score = np.linalg.norm(implied - predicted, axis=1) + self.height_cm_s * above
-            score[above > self.gate_cm] = np.inf
-            best = int(np.argmin(score))
-            pin = self.pin
-            if best != pin and score[best] < score[pin] - self.switch_cm_s:
-                self.pin = pin = best
-                self.switches += 1
-            pinned = implied[pin]
-            self.velocity = predicted + (pinned - predicted) * min(1.0, dt / self.tau_s)
-            self.hip[[0, 2]] += pinned[[0, 2]] * dt
-        self.hip[1] = self.floor_cm - low
+            if accel is not None and self._free_fall(accel, dt):
+                self._fly(predicted, low, dt)
+            else:
+                self._stand(c, low, predicted, dt, accel, hip_gyro)
+        self.frames_by_mode[self.mode] += 1
         self._last_points = c
-        self._accel = np.zeros(3) if hip_accel is None else np.asarray(hip_accel, dtype=np.float64)
+        self._accel = np.zeros(3) if accel is None else accel
         return self.hip.copy()
+
+    def _free_fall(self, accel: np.ndarray, dt: float) -> bool:
+        """The specific force (``accel`` plus gravity's reaction, cm/s^2), low-passed over :data:`FORCE_TAU_S`, is
+        below the free-fall limit: nothing carries the body; a flight goes on while it stays under twice the limit."""
+        self._force += (accel + _UP * _G_CM_S2 - self._force) * min(1.0, dt / FORCE_TAU_S)
+        return float(np.linalg.norm(self._force)) < self.free_fall_cm_s2 * (1.5 if self.mode == "flight" else 1.0)
+
+    def _fly(self, predicted: np.ndarray, low: float, dt: float) -> None:
+        """A flight step: the hip moves on at the predicted velocity (the accelerometer's free fall on the held
+        take-off velocity), in 3D (:meth:`_coast`)."""
+        self.mode = "flight"
+        self.velocity = predicted
+        self._coast(predicted, low, dt)
+
+    def _coast(self, velocity: np.ndarray, low: float, dt: float) -> None:
+        """Move the hip by ``velocity`` (cm/s) over ``dt``, in 3D, but not so far down that the lowest point goes
+        below the floor."""
+        self.hip += velocity * dt
+        ground = self.floor_cm - low
+        self.hip[1] = max(self.hip[1], ground)
+        self._lift = self.hip[1] - ground
+
+    def _stand(
+        self, c: np.ndarray, low: float, predicted: np.ndarray, dt: float, accel: np.ndarray | None, gyro: np.ndarray | None
+    ) -> None:
+        """A step on the floor: pin the still point and move the hip by its implied displacement ('contact'), or,
+        when no point moves within ``slide_cm_s`` of the prediction, hold the predicted velocity ('hold'), leaking
+        to zero over ``hold_tau_s``. While the pelvis holds still (:data:`STILL_S`) the prediction is zero and the
+        limit :data:`STILL_POINT_CM_S`."""
+        landing = self.mode == "flight"
+        still = accel is not None and gyro is not None and _still(accel, gyro)
+        self._still_s = self._still_s + dt if still else 0.0
+        limit = self.slide_cm_s
+        if self._still_s >= STILL_S:
+            predicted = np.zeros(3)
+            limit = STILL_POINT_CM_S
+        implied = (self._last_points - c) / dt  # (4, 3) the hip's velocity if point k is still
+        above = c[:, 1] - low
+        score = np.linalg.norm(implied - predicted, axis=1) + self.height_cm_s * above
+        score[above > self.gate_cm] = np.inf
+        best = int(np.argmin(score))
+        pin = self.pin
+        assert pin is not None
+        if best != pin and (landing or score[best] < score[pin] - self.switch_cm_s):
+            self.pin = pin = best
+            self.switches += 1
+        held = self._hold_s < HOLD_MAX_S and self._trust_s >= self.tau_s  # the held velocity can judge the points
+        if float(score[best]) > limit and (held or limit == STILL_POINT_CM_S):
+            self._hold_s += dt
+            self.mode = "hold"
+            self.velocity = predicted * max(0.0, 1.0 - dt / self.hold_tau_s)
+            self._coast(self.velocity, low, dt)
+            return
+        if self._hold_s >= HOLD_MAX_S:
+            self._trust_s = 0.0  # a long hold: the velocity held is no judge until the pinned point has set it again
+        self._trust_s += dt
+        self._hold_s = 0.0
+        self.mode = "contact"
+        step = implied[pin]
+        self.velocity = predicted + (step - predicted) * min(1.0, dt / self.tau_s)
+        self.hip[[0, 2]] += step[[0, 2]] * dt
+        self._lift *= max(0.0, 1.0 - dt / LAND_TAU_S)
+        self.hip[1] = self.floor_cm - low + self._lift
+
+
+def _still(accel: np.ndarray, gyro: np.ndarray) -> bool:
+    """The pelvis holds still: its acceleration (cm/s^2, gravity removed) and its rate (rad/s) under the limits."""
+    return bool(np.linalg.norm(accel) < STILL_ACCEL_CM_S2 and np.linalg.norm(gyro) < STILL_RATE_RAD_S)

@@ -12,6 +12,7 @@ import dataclasses
 
 import numpy as np
 import pytest
+from _motions import hop_flights, hop_take, sit_take
 
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
@@ -874,3 +875,34 @@ def test_the_stance_label_names_the_pinned_foot() -> None:
     for pin, side in ((0, "left"), (1, "left"), (2, "right"), (3, "right")):  # left heel, left toe, right heel, right toe
         tracker.pin = pin
         assert tracker.stance == side
+
+
+def _hip_paths(sim: SensorSimulation, poses: dict[int, object]) -> tuple[np.ndarray, np.ndarray]:
+    """(take frames, 3) the solved and the true hip over the take, cm."""
+    frames = np.arange(sim.take_start, sim.n_frames)
+    solved = np.stack([poses[i].positions[0] for i in frames])  # type: ignore[attr-defined]
+    return solved, forward_kinematics(sim.truth.skeleton, sim.truth.motion)[0][frames, 0]
+
+
+def test_a_hop_flies_the_hip_on_its_ballistic_path() -> None:
+    # realistic sensors, two forward hops (0.37 s in the air each): the hip neither freezes in the air nor rides the
+    # swinging feet; from take-off to landing it moves as the truth's, within 5 cm, and its path is the truth's length
+    take = hop_take(hops=2)
+    sim = SensorSimulation(take, noise="realistic", seed=1, **SHORT_HOLDS)
+    solved, true = _hip_paths(sim, _run(sim, BodySolver(sim.truth.skeleton)))
+    assert len(true) == take.n_frames  # row i is the take's frame i
+    err = solved - true
+    for first, last in hop_flights(take):
+        assert np.linalg.norm(err[last + 1] - err[first - 1]) < 5.0, (first, err[last + 1] - err[first - 1])  # cm
+    path, true_path = (float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in (solved, true))
+    assert abs(path - true_path) < 0.1 * true_path, (path, true_path)
+
+
+def test_a_seated_subject_swinging_the_legs_stays_put() -> None:
+    # realistic sensors, seated on a stool with both feet dangling and swinging: no contact point is still for long;
+    # the hip must not ride a swinging foot (it has no way to know the seat's height, only not to run away)
+    sim = SensorSimulation(sit_take(seconds=12.0), noise="realistic", seed=2, **SHORT_HOLDS)
+    solved, true = _hip_paths(sim, _run(sim, BodySolver(sim.truth.skeleton)))
+    err = (solved - true)[:, [0, 2]]
+    assert np.linalg.norm(err - err[0], axis=1).max() < 10.0, np.linalg.norm(err - err[0], axis=1).max()  # cm over 12 s
+    assert float(np.linalg.norm(np.diff(solved[:, [0, 2]], axis=0), axis=1).sum()) < 50.0  # cm of horizontal path

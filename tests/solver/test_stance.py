@@ -1,4 +1,5 @@
-"""The stance tracker alone, fed the true poses of walks: which contact point it pins, and the hip it places.
+"""The stance tracker alone, fed the true poses of walks, hops and a seated subject: which contact point it pins,
+and the hip it places.
 
 The bundled demo walk rolls on the heels and toes its capture planted, and
 often the still one is not the lower of a foot's two points; the generated
@@ -11,10 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _motions import hop_flights, hop_take, sit_take
 
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.fk import forward_kinematics
+from axisbridge.kinematics.rotations import quat_conj, quat_mul, quat_to_rotvec
 from axisbridge.model.presets import axis_neuron_skeleton
 from axisbridge.solver.stance import StanceTracker
 from axisbridge.take import Take
@@ -75,3 +78,45 @@ def test_a_bad_time_constant_is_refused() -> None:
     sk = axis_neuron_skeleton()
     with pytest.raises(ValueError, match="tau_s"):
         StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")), tau_s=0.0)
+
+
+def _feed(take: Take, gyro: bool = True) -> tuple[np.ndarray, np.ndarray, StanceTracker]:
+    """Feed every frame of ``take`` with the truth's hip acceleration (second difference) and, when ``gyro``, the
+    pelvis' angular rate: (hip placed, true hip) and the tracker."""
+    sk = take.skeleton
+    pos, quat = forward_kinematics(sk, take.motion)
+    dt = take.frame_time
+    hip = pos[:, 0]
+    accel = np.zeros_like(hip)
+    accel[1:-1] = (hip[2:] - 2 * hip[1:-1] + hip[:-2]) / dt**2
+    rate = np.zeros_like(hip)
+    rate[1:] = quat_to_rotvec(quat_mul(quat_conj(quat[:-1, 0]), quat[1:, 0])) / dt
+    tracker = StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))
+    tracker.reset((float(hip[0, 0]), float(hip[0, 2])))
+    placed = [tracker.update(pos[i] - hip[i], quat[i], dt, accel[i], *((rate[i],) if gyro else ())) for i in range(len(hip))]
+    return np.array(placed), hip, tracker
+
+
+def test_in_a_flight_the_hip_flies_its_ballistic_path_and_lands_on_it() -> None:
+    # two forward hops (0.37 s of flight each, 44 cm forward and 16 cm up): in the air no contact point is still,
+    # the pelvis is in free fall; the hip must neither freeze nor ride the swinging feet
+    take = hop_take(hops=2)
+    placed, hip, tracker = _feed(take, gyro=False)
+    err = placed - hip
+    err -= err[0]
+    for first, last in hop_flights(take):
+        assert np.linalg.norm(err[last + 1]) < 5.0, (first, err[last + 1])  # cm, at the landing
+        assert np.abs(err[first : last + 1]).max() < 5.0, (first, np.abs(err[first : last + 1]).max(axis=0))  # in the air
+    path, true_path = (float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in (placed, hip))
+    assert abs(path - true_path) < 0.05 * true_path, (path, true_path)
+    assert tracker.frames_by_mode["flight"] >= 0.8 * sum(b - a + 1 for a, b in hop_flights(take))
+
+
+def test_a_seated_subject_swinging_the_legs_does_not_move_the_hip() -> None:
+    # seated on a stool, the feet dangling and swinging: no contact point is still, the pelvis is; the hip stays
+    placed, hip, tracker = _feed(sit_take(seconds=20.0))
+    err = placed - hip
+    err -= err[0]
+    assert np.abs(err[:, [0, 2]]).max() < 5.0, np.abs(err).max(axis=0)  # cm over 20 s
+    assert np.abs(err[:, 1]).max() < 5.0
+    assert tracker.frames_by_mode["hold"] > 0.3 * len(placed)
