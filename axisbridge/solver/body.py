@@ -46,7 +46,7 @@ from axisbridge.errors import SkeletonMismatchError
 from axisbridge.kinematics.axes import CM_PER_M, GRAVITY, bvh_to_ned
 from axisbridge.kinematics.calc_convert import feet_contact, foot_joints
 from axisbridge.kinematics.fk import chain_matrix, motion_from_pose, positions_from_globals  # the last two re-exported
-from axisbridge.kinematics.rotations import quat_conj, quat_mul, quat_rotate, slerp
+from axisbridge.kinematics.rotations import quat_conj, quat_from_rotvec, quat_mul, quat_rotate, slerp
 from axisbridge.model.calc import DEFAULT_CALC_FRAME_TIME, CalcData
 from axisbridge.model.frame import Frame, FrameExtras
 from axisbridge.model.presets import LEG_BONES, SENSORED_BONES, axis_neuron_skeleton, calc_bones_for
@@ -211,7 +211,8 @@ class BodySolver:
         max_gap: at most this many lost periods are bridged by repetition.
         hip_xz: world X, Z (cm) of the hip at the first solved frame.
         compensate: remove the solved pose's low-frequency linear acceleration from
-            the accelerometer before fusion (keeps the vertical true while walking a curve).
+            the accelerometer before fusion, in the module's axes of the sample fused (keeps the vertical true
+            while walking a curve, and while a module turns fast).
         use_mag: fuse the magnetometer of modules whose records carry one (9D); False: 6D only.
         multi_pose: use the still poses held after the T-pose (A, S, side lean, quarter turn) to estimate
             each module's sensor biases and refine the calibration (:class:`.poses.PoseSequence`).
@@ -459,14 +460,15 @@ class BodySolver:
         """Fuse the current sample ``repeats`` times and record it in the calibration sequence while that is active.
 
         The accelerometer is fused less its bias estimate and the solved pose's linear acceleration
-        (:meth:`_compensation`), the magnetometer (9D) less its residual offset; the sequence records the raw
+        (:meth:`_compensation`, turned into the module's axes of now: :meth:`_compensation_now`), the
+        magnetometer (9D) less its residual offset; the sequence records the raw
         readings. Returns the (modules, 4) fused orientations (global BVH axes, heading per module) and the
         sequence's last event (:meth:`~axisbridge.solver.poses.PoseSequence.append`), or None.
         """
         gyro, accel = self._gyro, self._accel
         fuse_accel = accel - self.accel_bias
         if self._comp is not None:
-            fuse_accel -= self._comp
+            fuse_accel -= self._compensation_now(gyro, repeats)
         fuse_mag = self._mag - self.mag_offset if self.use_mag else None
         seq = self.sequence
         event = None
@@ -623,6 +625,18 @@ class BodySolver:
         if self._buf_i >= n:
             diff = 2 * diff - (p[1] - 2 * p[2] + p[3])  # carried forward: 2 a[t-k] - a[t-2k]
         self._comp = quat_rotate(quat_conj(module_quats), diff / (CM_PER_M * (k * self.frame_time) ** 2) / GRAVITY)
+
+    def _compensation_now(self, gyro: np.ndarray, repeats: int) -> np.ndarray:
+        """(modules, 3) the compensation (g) in each module's axes now: the one of the last solved pose
+        (:meth:`_compensation`) turned by the gyroscope's rotation over the ``repeats`` sample periods since.
+
+        The acceleration is predicted in the world; expressed in the axes the module had at the last pose, it would
+        be off by the module's turn over one period, which at the 1000 deg/s of a swinging hand is 8 deg of a
+        several-g vector, a tilt the fusion's inclination correction would follow.
+        """
+        assert self._comp is not None
+        turn = quat_from_rotvec(gyro * (repeats * self.frame_time))  # module axes at the last pose -> now
+        return quat_rotate(quat_conj(turn), self._comp)
 
     def _pose(self, packet: SensorPacket, segments: np.ndarray, hip_module: np.ndarray, dt: float) -> SolvedPose:
         """The solved pose of the (17, 4) sensored segment orientations ``segments`` (global BVH axes).

@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from _motions import hop_flights, hop_take, sit_take
+from _motions import flail_take, hop_flights, hop_take, sit_take
 
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
@@ -906,3 +906,17 @@ def test_a_seated_subject_swinging_the_legs_stays_put() -> None:
     err = (solved - true)[:, [0, 2]]
     assert np.linalg.norm(err - err[0], axis=1).max() < 10.0, np.linalg.norm(err - err[0], axis=1).max()  # cm over 12 s
     assert float(np.linalg.norm(np.diff(solved[:, [0, 2]], axis=0), axis=1).sum()) < 50.0  # cm of horizontal path
+
+
+def test_fast_arm_and_trunk_swings_do_not_tilt_the_sensored_segments() -> None:
+    # realistic sensors, standing, the arms swinging at 2 Hz by +-80 deg (the hands at about 1000 deg/s, up to 15 g)
+    # and the trunk twisting: the acceleration compensation must not tilt the fused vertical of a turning module
+    sim = SensorSimulation(flail_take(seconds=8.0), noise="realistic", seed=0, **SHORT_HOLDS)
+    poses = _run(sim, BodySolver(sim.truth.skeleton))
+    frames = np.arange(sim.take_start, sim.n_frames)
+    sk = sim.truth.skeleton
+    idx = [sk.index(b) for b in SENSORED_BONES]
+    g = np.stack([poses[i].globals[idx] for i in frames])  # type: ignore[attr-defined]
+    true = forward_kinematics(sk, sim.truth.motion)[1][frames][:, idx]
+    err = np.degrees(quat_angle(g, true))
+    assert err.mean() < 1.0 and np.percentile(err, 95) < 3.0, (err.mean(), np.percentile(err, 95))  # deg
