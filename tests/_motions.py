@@ -6,7 +6,8 @@
 * :func:`sit_take`: seated on a high stool, the hip still in the air, both legs dangling and swinging (no point of
   either foot is still or near the floor's height for long);
 * :func:`flail_take`: standing on both feet flat and still, the trunk twisting and bending and the arms swinging
-  fast (about 1000 deg/s, the hands' acceleration several g).
+  fast (about 1000 deg/s, the hands' acceleration several g);
+* :func:`slide_take`: standing, then the whole body slips sideways, the feet with it (no point is still).
 
 Legs: two-bone inverse kinematics from the hip joint to the planned ankle, the knee bending forward. Axes: BVH,
 Y up, facing +Z; cm, degrees, seconds; 120 Hz.
@@ -231,3 +232,18 @@ def flail_take(seconds: float = 8.0) -> Take:
     pelvis[:, 1] = height - 4.0 * ramp * (1.0 - np.cos(2 * np.pi * 1.4 * t))  # bobbing on the knees
     ankles = {s: np.broadcast_to([o[0], height + o[1], 0.0], (n, 3)).copy() for s, o in ankle_off.items()}
     return _pose(sk, pelvis, local, ankles)
+
+
+def slide_take(slide_cm: float = 30.0, slide_s: float = 0.3, stand_s: float = 1.0) -> Take:
+    """Standing on both feet flat; then the whole body slides ``slide_cm`` sideways (+X) in ``slide_s`` s on a
+    minimum-jerk path, the feet with it (a slip on ice, a shove on a slippery floor: no point is still meanwhile);
+    then standing again. ``stand_s`` s before and after."""
+    sk = axis_neuron_skeleton(name="slide")
+    height, ankle_off = _standing_geometry(sk)
+    n_stand, n_slide = int(round(stand_s * RATE_HZ)), int(round(slide_s * RATE_HZ))
+    shift = np.concatenate([np.zeros(n_stand), slide_cm * _smooth(np.arange(n_slide) / n_slide), np.full(n_stand, slide_cm)])
+    n = len(shift)
+    pelvis = np.zeros((n, 3))
+    pelvis[:, 0], pelvis[:, 1] = shift, height
+    ankles = {s: np.stack([shift + o[0], np.full(n, height + o[1]), np.zeros(n)], axis=1) for s, o in ankle_off.items()}
+    return _pose(sk, pelvis, _arms_down(sk, n), ankles)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _motions import hop_flights, hop_take, sit_take
+from _motions import hop_flights, hop_take, sit_take, slide_take
 
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
@@ -120,3 +120,13 @@ def test_a_seated_subject_swinging_the_legs_does_not_move_the_hip() -> None:
     assert np.abs(err[:, [0, 2]]).max() < 5.0, np.abs(err).max(axis=0)  # cm over 20 s
     assert np.abs(err[:, 1]).max() < 5.0
     assert tracker.frames_by_mode["hold"] > 0.3 * len(placed)
+
+
+def test_a_slip_of_both_feet_moves_the_hip_with_the_pelvis_accelerometer() -> None:
+    # standing, then the whole body slips 30 cm sideways in 0.3 s, the feet with it: no point is still, and pinning
+    # one would hold the hip where the slip began
+    placed, hip, tracker = _feed(slide_take(slide_cm=30.0, slide_s=0.3), gyro=False)
+    err = placed - hip
+    err -= err[0]
+    assert np.abs(err).max() < 10.0, np.abs(err).max(axis=0)  # cm
+    assert tracker.frames_by_mode["hold"] > 0
