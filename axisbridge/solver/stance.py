@@ -236,7 +236,8 @@ class StanceTracker:
                 gravity removed: the hip module's accelerometer), if known; it predicts the next pose's velocity
                 and tells a free fall (flight).
             hip_gyro: (3,) the hip module's angular rate at this pose (rad/s, any axes), if known: with
-                ``hip_accel`` it tells a still pelvis, which zeroes the held velocity while no point is still.
+                ``hip_accel`` it tells a still pelvis (:data:`STILL_S`): the prediction is then zero and a point
+                still only under :data:`STILL_POINT_CM_S`.
         """
         c = self.points_rel = self.points(pos_rel, quats)
         y = c[:, 1]
@@ -258,7 +259,7 @@ class StanceTracker:
 
     def _free_fall(self, accel: np.ndarray, dt: float) -> bool:
         """The specific force (``accel`` plus gravity's reaction, cm/s^2), low-passed over :data:`FORCE_TAU_S`, is
-        below the free-fall limit: nothing carries the body; a flight goes on while it stays under twice the limit."""
+        below the free-fall limit: nothing carries the body; a flight goes on while it stays under 1.5 times the limit."""
         self._force += (accel + _UP * _G_CM_S2 - self._force) * min(1.0, dt / FORCE_TAU_S)
         return float(np.linalg.norm(self._force)) < self.free_fall_cm_s2 * (1.5 if self.mode == "flight" else 1.0)
 
@@ -287,10 +288,10 @@ class StanceTracker:
         landing = self.mode == "flight"
         still = accel is not None and gyro is not None and _still(accel, gyro)
         self._still_s = self._still_s + dt if still else 0.0
-        limit = self.slide_cm_s
-        if self._still_s >= STILL_S:
+        pelvis_still = self._still_s >= STILL_S
+        limit = STILL_POINT_CM_S if pelvis_still else self.slide_cm_s
+        if pelvis_still:
             predicted = np.zeros(3)
-            limit = STILL_POINT_CM_S
         implied = (self._last_points - c) / dt  # (4, 3) the hip's velocity if point k is still
         above = c[:, 1] - low
         score = np.linalg.norm(implied - predicted, axis=1) + self.height_cm_s * above
@@ -302,7 +303,7 @@ class StanceTracker:
             self.pin = pin = best
             self.switches += 1
         held = self._hold_s < HOLD_MAX_S and self._trust_s >= self.tau_s  # the held velocity can judge the points
-        if float(score[best]) > limit and (held or limit == STILL_POINT_CM_S):
+        if float(score[best]) > limit and (held or pelvis_still):
             self._hold_s += dt
             self.mode = "hold"
             self.velocity = predicted * max(0.0, 1.0 - dt / self.hold_tau_s)
