@@ -18,9 +18,21 @@ from typing import Any
 import numpy as np
 
 from axisbridge.kinematics.fk import global_rotations, local_rotations, positions_from_globals
-from axisbridge.kinematics.rotations import quat_conj, quat_from_axis_angle, quat_from_rotvec, quat_mul, quat_rotate, slerp
+from axisbridge.kinematics.rotations import quat_between, quat_conj, quat_from_axis_angle, quat_from_rotvec, quat_mul, quat_rotate, slerp
 
-__all__ = ["MATCH_DEG", "blend_local", "quarter_turn", "smoothstep", "toe_mid_hip", "velocity_blend", "yaw"]
+__all__ = [
+    "MATCH_DEG",
+    "blend_local",
+    "floor_toes",
+    "planted_blend",
+    "quarter_turn",
+    "reach_leg",
+    "smoothstep",
+    "toe_mid_hip",
+    "toe_points",
+    "velocity_blend",
+    "yaw",
+]
 
 STEP_LIFT_DEG = 20.0
 """Peak flexion of a stepping leg (deg): the thigh forward by this, the knee by twice it, the foot back level; the
@@ -65,6 +77,70 @@ def blend_local(skeleton: Any, a: np.ndarray, b: np.ndarray, w: np.ndarray) -> n
     la = np.broadcast_to(a, (n, skeleton.n_joints, 4))
     lb = np.broadcast_to(b, (n, skeleton.n_joints, 4))
     return global_rotations(skeleton, slerp(la, lb, np.broadcast_to(np.asarray(w)[:, None], (n, skeleton.n_joints))))
+
+
+_SIDES = ("Left", "Right")
+
+
+def toe_points(skeleton: Any, g: np.ndarray, hip: np.ndarray) -> np.ndarray:
+    """(..., 2, 3) the left and right toe (the foot's End Site) for global rotations ``g`` and hip positions ``hip``."""
+    feet = [skeleton.index(s + "Foot") for s in _SIDES]
+    tips = np.stack([skeleton.end_sites.get(s + "Foot", np.zeros(3)) for s in _SIDES])
+    out: np.ndarray = positions_from_globals(skeleton, g, root=hip)[..., feet, :] + quat_rotate(g[..., feet, :], tips)
+    return out
+
+
+def floor_toes(skeleton: Any, g: np.ndarray, hip: np.ndarray, floor: float | None = None) -> np.ndarray:
+    """(2, 3) where the toes of the pose ``g`` (joints, 4; hip at ``hip``) stand when each leg reaches the floor: each
+    toe's place lowered to the height ``floor`` (cm; None: the lower toe's height, the floor the pose stands on)."""
+    toes = toe_points(skeleton, g, hip)
+    toes[:, 1] = toes[:, 1].min() if floor is None else floor
+    return toes
+
+
+def reach_leg(skeleton: Any, g: np.ndarray, hip: np.ndarray, side: str, ankle: np.ndarray) -> np.ndarray:
+    """Global rotations ``g`` (..., joints, 4) with the ``side`` leg's thigh and shank turned so its ankle reaches
+    ``ankle`` (..., 3) from the hip joint (hip at ``hip``), or comes as close as the straightened leg allows.
+
+    The knee bends in the plane normal to the thigh's own +X (its flexion axis), forwards; the foot and everything
+    below it keep their global rotations.
+    """
+    up, knee, foot = (skeleton.index(side + n) for n in ("UpLeg", "Leg", "Foot"))
+    g = g.copy()
+    pos = positions_from_globals(skeleton, g, root=hip)
+    h, k0, a0 = pos[..., up, :], pos[..., knee, :], pos[..., foot, :]
+    la, lb = float(np.linalg.norm(skeleton.offsets[knee])), float(np.linalg.norm(skeleton.offsets[foot]))
+    reach = np.asarray(ankle, dtype=np.float64) - h
+    d = np.clip(np.linalg.norm(reach, axis=-1, keepdims=True), abs(la - lb) + 1e-6, la + lb)
+    e = reach / np.maximum(np.linalg.norm(reach, axis=-1, keepdims=True), 1e-12)
+    f = np.cross(e, quat_rotate(g[..., up, :], _LATERAL))  # forwards, in the bending plane
+    f /= np.maximum(np.linalg.norm(f, axis=-1, keepdims=True), 1e-12)
+    cos_a = np.clip((la * la + d * d - lb * lb) / (2 * la * d), -1.0, 1.0)
+    k = h + la * (cos_a * e + np.sqrt(1.0 - cos_a * cos_a) * f)
+    thigh = quat_between(k0 - h, k - h)
+    shank = quat_mul(quat_between(quat_rotate(thigh, a0 - k0), h + d * e - k), thigh)
+    g[..., up, :] = quat_mul(thigh, g[..., up, :])
+    g[..., knee, :] = quat_mul(shank, g[..., knee, :])
+    return g
+
+
+def planted_blend(
+    skeleton: Any, a: np.ndarray, b: np.ndarray, w: np.ndarray, toes: np.ndarray, planted: str = "Left"
+) -> tuple[np.ndarray, np.ndarray]:
+    """(len(w), joints, 4) global rotations and (len(w), 3) hips of the pose ``a`` blended into ``b`` on planted feet.
+
+    ``a``, ``b``: local rotations (joints, 4); every joint's is slerped by the weights ``w`` (0: ``a``)
+    (:func:`blend_local`). The hip is placed so the ``planted`` foot's toe stands at its place in ``toes`` (2, 3: left,
+    right; :func:`floor_toes`), the foot turning about it; the other leg bends to set its own toe at its place, or
+    straightens towards it (:func:`reach_leg`). A weight of 1 gives the pose ``b`` standing on the same places.
+    """
+    g = blend_local(skeleton, a, b, w)
+    feet = [skeleton.index(s + "Foot") for s in _SIDES]
+    tips = np.stack([skeleton.end_sites.get(s + "Foot", np.zeros(3)) for s in _SIDES])
+    ankles = toes[None] - quat_rotate(g[:, feet], tips)  # (n, 2, 3) where each ankle goes
+    p = _SIDES.index(planted)
+    hips = ankles[:, p] - positions_from_globals(skeleton, g)[:, feet[p]]
+    return reach_leg(skeleton, g, hips, _SIDES[1 - p], ankles[:, 1 - p]), hips
 
 
 MATCH_DEG = 1.0

@@ -5,7 +5,12 @@ calibration sequence (``calibration_poses``, default T, A, S, L, Q: a still
 T-pose of ``tpose_seconds``, every local rotation the identity, facing the
 avatar's rest direction +Z, hip above the origin; then each further pose
 (:data:`POSES`) reached in ``transition_seconds`` and held still for
-``pose_seconds``, toes kept on the floor; Q is reached by standing up
+``pose_seconds``, every joint's local rotation slerped with the feet planted
+(:func:`axisbridge_simulator.pose_motion.planted_blend`: the toe of the
+foot on the floor in the T-pose stays put, the other leg bends to stand its
+toe on the floor or hangs straight: the template's right leg is 1.64 cm
+shorter, so in the straight-legged poses its foot floats that high, and the
+side lean hikes the hip over a bent right knee); Q is reached by standing up
 facing +Z, then a 90 deg turn stepped on one planted foot at a time:
 :func:`axisbridge_simulator.pose_motion.quarter_turn`), a smooth transition
 of ``transition_seconds`` into the take (each joint's local rotation
@@ -88,7 +93,16 @@ from axisbridge.kinematics.sensor import virtual_imu
 from axisbridge.model.presets import CALC_BONES_21, SENSORED_BONES
 from axisbridge.protocols.sensor_packet import RATE_HZ, SEGMENT_MODULES, SensorPacket, SensorRecord
 from axisbridge.take import Take
-from axisbridge_simulator.pose_motion import blend_local, quarter_turn, smoothstep, toe_mid_hip, velocity_blend, yaw
+from axisbridge_simulator.pose_motion import (
+    floor_toes,
+    planted_blend,
+    quarter_turn,
+    smoothstep,
+    toe_mid_hip,
+    toe_points,
+    velocity_blend,
+    yaw,
+)
 
 __all__ = ["NoiseModel", "SensorSimulation", "resample_take", "NOISE_PROFILES"]
 
@@ -263,7 +277,8 @@ _POSE_LOCAL: dict[str, dict[str, tuple[tuple[float, float, float], float]]] = {
 
 POSES = tuple(_POSE_LOCAL)
 """Calibration poses: T (arms out), A (steady pose: arms down at the sides), S (half squat on the balls of the feet, heels
-25 deg up, trunk forward, arms forward), L (side lean, arms down), Q (a quarter turn to the left on the spot, arms down
+25 deg up, trunk forward, arms forward), L (side lean of pelvis, trunk and head, arms down; in the simulation the legs
+are then bent to stand both feet on the floor), Q (a quarter turn to the left on the spot, arms down
 as in A, stepped round on one planted foot at a time)."""
 CALIBRATION_POSES = ("T", "A", "S", "L", "Q")
 
@@ -453,38 +468,56 @@ class SensorSimulation:
         frame = n_t
         self._pose_starts = [0]
         moved = self.moved_hold
+        ident_toes = floor_toes(sk, ident, t_hip)
+        planted = ("Left", "Right")[int(np.argmin(toe_points(sk, ident, t_hip)[:, 1]))]  # the foot on the floor in the T-pose
+        floor, toes = float(ident_toes[0, 1]), ident_toes
         for name in self.calibration_poses[1:]:
-            g_p = pose_globals(sk, name, self.noise.pose_error_deg, pose_rng)
-            h_p = toe_mid_hip(sk, g_p, t_hip)
-            if name == "Q" and n_b:  # stand up facing as before, then turn on the spot, one foot planted at a time
-                upright = quat_mul(yaw(-np.pi / 2), g_p)
+            g_def = pose_globals(sk, name, self.noise.pose_error_deg, pose_rng)
+            if name == "Q":  # stand up facing as before, then turn on the spot, one foot planted at a time
                 n_up = n_b // 4
-                w = smoothstep(n_up)
-                up = blend_local(sk, local_rotations(sk, last_q), local_rotations(sk, upright), w)
-                parts_q.append(up)
-                parts_h.append(toe_mid_hip(sk, up, t_hip))
-                turn_q, turn_h, h_p = quarter_turn(sk, upright, toe_mid_hip(sk, upright, t_hip), n_b - n_up)
-                parts_q.append(turn_q)
-                parts_h.append(turn_h)
+                up_q, up_h = planted_blend(
+                    sk,
+                    local_rotations(sk, last_q),
+                    local_rotations(sk, quat_mul(yaw(-np.pi / 2), g_def)),
+                    np.append(smoothstep(n_up), 1.0),
+                    toes,
+                    planted,
+                )
+                if n_b:
+                    parts_q.append(up_q[:-1])
+                    parts_h.append(up_h[:-1])
+                    turn_q, turn_h, h_p = quarter_turn(sk, up_q[-1], up_h[-1], n_b - n_up)
+                    parts_q.append(turn_q)
+                    parts_h.append(turn_h)
+                    frame += n_b
+                    g_p = quat_mul(yaw(np.pi / 2), up_q[-1])
+                else:
+                    g_p, h_p = planted_blend(sk, local_rotations(sk, last_q), local_rotations(sk, g_def), np.ones(1), toes, planted)
+                    g_p, h_p = g_p[0], h_p[0]
+            else:
+                q, h = planted_blend(
+                    sk, local_rotations(sk, last_q), local_rotations(sk, g_def), np.append(smoothstep(n_b), 1.0), toes, planted
+                )
+                parts_q.append(q[:-1])
+                parts_h.append(h[:-1])
                 frame += n_b
-            elif n_b:
-                parts_q.append(self._blend(last_q, g_p, smoothstep(n_b)))
-                parts_h.append(last_hip * (1 - smoothstep(n_b)[:, None]) + h_p * smoothstep(n_b)[:, None])
-                frame += n_b
+                g_p, h_p = q[-1], h[-1]
+            toes = floor_toes(sk, g_p, h_p, floor)
             if name == moved:  # a hold broken by a movement back towards the previous pose and back
                 moved = None
                 n_still, n_move = int(round(MOVED_HOLD_SECONDS * self.rate_hz)), int(round(MOVED_SECONDS * self.rate_hz))
                 parts_q.append(np.broadcast_to(g_p, (n_still,) + g_p.shape))
                 parts_h.append(np.broadcast_to(h_p, (n_still, 3)))
                 there_back = MOVED_FRACTION * np.sin(np.pi * (np.arange(n_move) + 1) / (n_move + 1)) ** 2
-                parts_q.append(self._blend(g_p, last_q, there_back))
-                parts_h.append(np.broadcast_to(h_p, (n_move, 3)))
+                q, h = planted_blend(sk, local_rotations(sk, g_p), local_rotations(sk, last_q), there_back, toes, planted)
+                parts_q.append(q)
+                parts_h.append(h)
                 frame += n_still + n_move
             self._pose_starts.append(frame)
             parts_q.append(np.broadcast_to(g_p, (n_p,) + g_p.shape))
             parts_h.append(np.broadcast_to(h_p, (n_p, 3)))
             frame += n_p
-            last_q, last_hip, placed_hip = g_p, h_p, toe_mid_hip(sk, g_p, t_hip)
+            last_q, last_hip, placed_hip = g_p, h_p, toe_mid_hip(sk, g_def, t_hip)
         self._sequence_end = frame
         # start the take where a hip accelerating evenly from rest over the transition arrives
         hip[:, [0, 2]] += (placed_hip + 0.5 * v0 * T)[[0, 2]] - hip[0, [0, 2]]
@@ -514,12 +547,6 @@ class SensorSimulation:
         if self.noise.sway_deg > 0:
             g, h = self._sway(sk, g, h, self._sequence_end)
         return Take(sk, motion_from_pose(sk, g, h), self.frame_time, take.name or sk.name)
-
-    @staticmethod
-    def _blend(a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """(len(w), joints, 4) the global rotations ``a`` slerped towards ``b`` (joints, 4) by each weight of ``w``."""
-        n = len(w)
-        return slerp(np.broadcast_to(a, (n,) + a.shape), np.broadcast_to(b, (n,) + b.shape), np.broadcast_to(w[:, None], (n, a.shape[0])))
 
     def _sway(self, sk: Any, g: np.ndarray, h: np.ndarray, end: int) -> tuple[np.ndarray, np.ndarray]:
         """Postural sway over the calibration sequence (frames ``0..end``): the body turns about its feet."""

@@ -136,3 +136,58 @@ def test_the_take_part_is_the_take_placed_from_the_last_pose(demo: Take) -> None
     for x, y in zip(a, b):
         np.testing.assert_allclose(x[s:], y[s:], rtol=0, atol=1e-9)  # the same up to the rounding of another place
         assert not np.array_equal(x[:s], y[:s])
+
+
+PLANTED_CM = 0.5
+"""How far (cm, summed over a transition) the planted foot's contact points may move, and a sole may miss the floor."""
+
+
+def _holds(sim: SensorSimulation) -> list[tuple[int, int]]:
+    """(first, last) frame of each calibration pose's still hold (the T-pose's, then each further pose's last one)."""
+    n_p = int(round(sim.pose_seconds * sim.rate_hz))
+    return [(0, sim.tpose_frames - 1)] + [(s, s + n_p - 1) for s in sim.pose_starts[1:]]
+
+
+def _planted_slide(pts: np.ndarray, floor: float) -> float:
+    """Summed motion (cm) of the planted foot over ``pts`` (frames, 4, 3): per frame step, of the two feet, the slower
+    one's contact points that stay on the floor (within :data:`PLANTED_CM` of ``floor``) throughout (a heel rising
+    onto the ball of the foot is not planted, its toe is). A stretch in which no point stays on the floor slides
+    without bound."""
+    step = np.linalg.norm(np.diff(pts, axis=0), axis=2)
+    down = (np.abs(pts[..., 1] - floor) < PLANTED_CM).all(axis=0)
+    per_foot = [step[:, [2 * f + k for k in (0, 1) if down[2 * f + k]]].max(axis=1) for f in (0, 1) if down[2 * f : 2 * f + 2].any()]
+    return float(np.min(per_foot, axis=0).sum()) if per_foot else float("inf")
+
+
+def test_every_calibration_transition_keeps_a_foot_planted(demo: Take) -> None:
+    """T -> A -> S -> L: at every frame step the slower foot's contact points that stay on the floor stay put in 3D
+    (the heel may rise onto the ball of the foot, the toe stays); the quarter turn has its own test."""
+    sim = SensorSimulation(demo.slice(0, 10), noise="none", seed=0, calibration_poses=("T", "A", "S", "L"))
+    pts = _points(sim.truth)
+    holds = _holds(sim)
+    for (_, end), (start, _), name in zip(holds, holds[1:], ("A", "S", "L")):
+        slide = _planted_slide(pts[end : start + 1], pts[0, :, 1].min())
+        assert slide < PLANTED_CM, f"into {name}: the planted foot slid {slide:.2f} cm"
+
+
+def test_the_side_lean_stands_both_feet_on_the_floor(demo: Take) -> None:
+    """In the L pose the lower sole point (heel or toe) of each foot is at the floor the T-pose stands on (its lower
+    foot's soles): the lean hikes the hip over one bent knee instead of lifting a foot or sinking one into the floor."""
+    sim = SensorSimulation(demo.slice(0, 10), noise="none", seed=0, calibration_poses=("T", "A", "L"))
+    pts = _points(sim.truth)
+    floor = pts[0, :, 1].min()
+    lean = sim.pose_starts[2]
+    soles = pts[lean, :, 1].reshape(2, 2).min(axis=1) - floor
+    assert np.abs(soles).max() < PLANTED_CM, f"the soles stand {soles.round(2)} cm from the floor"
+
+
+@pytest.mark.parametrize("pose", ["S", "L"])
+def test_a_broken_hold_moves_on_planted_feet(demo: Take, pose: str) -> None:
+    """The movement that breaks a hold (back towards the previous pose and back) keeps the planted foot in place."""
+    sim = SensorSimulation(demo.slice(0, 10), noise="none", seed=0, calibration_poses=("T", "A", "S", "L"), moved_hold=pose)
+    pts = _points(sim.truth)
+    i = ("T", "A", "S", "L").index(pose)
+    n_b = int(round(1.0 * sim.rate_hz))  # the default 1 s transition
+    broken = _holds(sim)[i - 1][1] + n_b  # the first, broken hold starts where the transition into the pose ends
+    slide = _planted_slide(pts[broken : sim.pose_starts[i] + 1], pts[0, :, 1].min())
+    assert slide < PLANTED_CM, f"the broken hold of {pose} slid the planted foot {slide:.2f} cm"
