@@ -105,6 +105,10 @@ HOLD_MAX_S = 0.5
 """A moving pelvis holds its velocity for at most this long (s) while no point is still; then the best point is pinned
 again as if it were, until its velocity has set the held one (``tau_s``)."""
 
+HOLD_SHARE, HOLD_SHARE_S = 0.5, 1.0
+"""Holds over more than this share of the last ``HOLD_SHARE_S`` seconds distrust the held velocity: the best point is
+pinned again, as after a long hold (a walk whose held velocity went to zero would otherwise hold at every step)."""
+
 LAND_TAU_S = 0.15
 """After a landing, the hip's height left above the contact height (a flight's error) decays with this time constant (s)."""
 
@@ -184,6 +188,7 @@ class StanceTracker:
         self._force = _UP * _G_CM_S2  # the low-passed specific force of the pelvis (cm/s^2, world)
         self._still_s = 0.0  # how long the pelvis has held still (s)
         self._hold_s = 0.0  # how long no point has been still (s)
+        self._hold_share = 0.0  # the share of recent steps held, averaged over HOLD_SHARE_S
         self._trust_s = 0.0  # how long the held velocity has followed a pinned point since a reset or a long hold (s)
 
     @property
@@ -200,7 +205,7 @@ class StanceTracker:
         self.mode = "contact"
         self._lift = 0.0
         self._force = _UP * _G_CM_S2
-        self._still_s = self._hold_s = self._trust_s = 0.0
+        self._still_s = self._hold_s = self._trust_s = self._hold_share = 0.0
 
     def settle(self) -> None:
         """The subject holds still now (a calibration): the held hip velocity is zero; the pin and the hip stay.
@@ -302,8 +307,12 @@ class StanceTracker:
         if best != pin and (landing or score[best] < score[pin] - self.switch_cm_s):
             self.pin = pin = best
             self.switches += 1
-        held = self._hold_s < HOLD_MAX_S and self._trust_s >= self.tau_s  # the held velocity can judge the points
-        if float(score[best]) > limit and (held or pelvis_still):
+        # the held velocity can judge the points: not in a long hold, not before a pinned point has set it, and not
+        # when holds have taken most of the last HOLD_SHARE_S (a held velocity gone wrong holds again at once)
+        held = self._hold_s < HOLD_MAX_S and self._trust_s >= self.tau_s and self._hold_share < HOLD_SHARE
+        hold = float(score[best]) > limit and (held or pelvis_still)
+        self._hold_share += (float(hold) - self._hold_share) * min(1.0, dt / HOLD_SHARE_S)
+        if hold:
             self._hold_s += dt
             self.mode = "hold"
             self.velocity = predicted * max(0.0, 1.0 - dt / self.hold_tau_s)

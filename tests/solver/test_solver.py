@@ -920,3 +920,15 @@ def test_fast_arm_and_trunk_swings_do_not_tilt_the_sensored_segments() -> None:
     true = forward_kinematics(sk, sim.truth.motion)[1][frames][:, idx]
     err = np.degrees(quat_angle(g, true))
     assert err.mean() < 1.0 and np.percentile(err, 95) < 3.0, (err.mean(), np.percentile(err, 95))  # deg
+
+
+def test_a_straight_walk_after_the_calibration_does_not_freeze_the_hip() -> None:
+    # realistic sensors, the full pose sequence, then 20 s of a generated straight walk whose feet roll on still
+    # points: once the walk is under way the hip follows the truth's path; a held velocity gone wrong must not hold
+    # the hip at every step (it froze: 1.8 m behind after 16 s)
+    sim = SensorSimulation(walk_take(20.0, seed=7), noise="realistic", seed=0)
+    solved, true = _hip_paths(sim, _run(sim, BodySolver(sim.truth.skeleton)))
+    start = int(round(2.0 / sim.frame_time))  # the walk under way
+    moved, true_moved = (np.linalg.norm(p[-1, [0, 2]] - p[start, [0, 2]]) for p in (solved, true))
+    assert true_moved > 1500.0  # cm: the walk covers ~20 m
+    assert abs(moved - true_moved) < 0.02 * true_moved, (moved, true_moved)
