@@ -24,9 +24,11 @@ __all__ = [
     "MATCH_DEG",
     "blend_local",
     "floor_toes",
+    "pinned_blend",
     "planted_blend",
     "quarter_turn",
     "reach_leg",
+    "run_in",
     "smoothstep",
     "toe_mid_hip",
     "toe_points",
@@ -141,6 +143,38 @@ def planted_blend(
     p = _SIDES.index(planted)
     hips = ankles[:, p] - positions_from_globals(skeleton, g)[:, feet[p]]
     return reach_leg(skeleton, g, hips, _SIDES[1 - p], ankles[:, 1 - p]), hips
+
+
+def pinned_blend(
+    skeleton: Any, a: np.ndarray, b: np.ndarray, w: np.ndarray, joint: int, offset: np.ndarray, place: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(len(w), joints, 4) global rotations and (len(w), 3) hips of the pose ``a`` blended into ``b`` (local rotations
+    (joints, 4), each joint's slerped by the weights ``w``: :func:`blend_local`), the hip placed so the point at
+    ``offset`` (3,) cm in the axes of ``joint`` stands at ``place`` ((3,) or (len(w), 3) cm); the segment turns about it."""
+    g = blend_local(skeleton, a, b, w)
+    point = positions_from_globals(skeleton, g)[:, joint] + quat_rotate(g[:, joint], offset)
+    return g, np.broadcast_to(place, point.shape) - point
+
+
+def run_in(local: np.ndarray, hip: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """A take's first frames played from rest: (n, joints, 4) local rotations and (n, 3) hips, and the take frame the
+    run-in reaches after its last frame.
+
+    ``local``: (frames, joints, 4) the take's local rotations (root global), hemisphere-continuous; ``hip``: (frames, 3)
+    its hip positions; ``n``: the run-in's frames (even, ``n // 2`` < frames). Frame ``i`` shows the take at the time
+    ``tau = n F(i / n)`` (frames), ``F(x) = x^3 - x^4 / 2``: the playback speed ``tau' = 3x^2 - 2x^3`` rises smoothly from
+    0 to 1 (zero acceleration at both ends), so frame 0 is the take's first frame at rest and the frame after the last
+    is the take's frame ``n // 2`` at its own speed. Between take frames the local rotations are slerped, the hip
+    interpolated linearly.
+    """
+    x = np.arange(n) / max(n, 1)
+    tau = n * (x**3 - 0.5 * x**4)
+    i0 = np.minimum(np.floor(tau).astype(np.intp), len(local) - 1)
+    i1 = np.minimum(i0 + 1, len(local) - 1)
+    f = tau - i0
+    q = slerp(local[i0], local[i1], np.broadcast_to(f[:, None], (n, local.shape[1])))
+    h = hip[i0] * (1 - f[:, None]) + hip[i1] * f[:, None]
+    return q, h, n // 2
 
 
 MATCH_DEG = 1.0

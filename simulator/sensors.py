@@ -69,6 +69,7 @@ from typing import Any
 import numpy as np
 
 from axisbridge.errors import ConfigError, SkeletonMismatchError
+from axisbridge.kinematics.calc_convert import contact_points, place_points
 from axisbridge.kinematics.fk import (
     chain_matrix,
     forward_kinematics,
@@ -95,16 +96,17 @@ from axisbridge.protocols.sensor_packet import RATE_HZ, SEGMENT_MODULES, SensorP
 from axisbridge.take import Take
 from axisbridge_simulator.pose_motion import (
     floor_toes,
+    pinned_blend,
     planted_blend,
     quarter_turn,
+    run_in,
     smoothstep,
-    toe_mid_hip,
     toe_points,
     velocity_blend,
     yaw,
 )
 
-__all__ = ["NoiseModel", "SensorSimulation", "resample_take", "NOISE_PROFILES"]
+__all__ = ["NoiseModel", "SensorSimulation", "resample_take", "NOISE_PROFILES", "RUN_IN_SECONDS"]
 
 NOISE_PROFILES = ("realistic", "none", "realistic-sway", "realistic-sloppy", "realistic-stable", "realistic-trimmed")
 
@@ -282,6 +284,17 @@ are then bent to stand both feet on the floor), Q (a quarter turn to the left on
 as in A, stepped round on one planted foot at a time)."""
 CALIBRATION_POSES = ("T", "A", "S", "L", "Q")
 
+RUN_IN_SECONDS = 1.0 / 3.0
+"""How long (s) the take-in's run-in plays the take's first frames from rest up to its own speed: it reaches the take
+half as far, 1/6 s (the scored take starts that far into the resampled take)."""
+
+
+def _heading(q: np.ndarray) -> float:
+    """Facing (rad) about the vertical of a segment's global rotation (4,): where its +Z points, from +Z towards +X."""
+    z = quat_rotate(q, np.array([0.0, 0.0, 1.0]))
+    return float(np.arctan2(z[0], z[2]))
+
+
 MOVED_HOLD_SECONDS = 0.7
 """A broken hold (``moved_hold``): how long (s) the subject holds still before moving."""
 
@@ -399,6 +412,9 @@ class SensorSimulation:
         """First frame of each calibration pose's still hold (T-pose at 0; a broken hold's second one)."""
         self.take_start = self._sequence_end + n_b
         self.take_frames = self._take_frames
+        """Frames of the take from ``take_start`` on: the resampled take from its frame :attr:`take_offset`."""
+        self.take_offset = self._take_offset
+        """The resampled take's frame at ``take_start`` (the run-in plays the frames before it from rest)."""
         pos, quat = forward_kinematics(self.truth.skeleton, self.truth.motion)
         idx = [self.truth.skeleton.index(b) for b in SENSORED_BONES]
         seg_pos, seg_q = pos[:, idx], quat_continuous(quat[:, idx], axis=0)
@@ -448,21 +464,16 @@ class SensorSimulation:
         quat = quat_continuous(quat, axis=0)
         hip = pos[:, root].copy()
         n = take.n_frames
-        self._take_frames = n
         n_t = int(round(tpose_seconds * self.rate_hz))
         n_b = int(round(transition_seconds * self.rate_hz))
         T = n_b * dt
         ident = np.zeros((sk.n_joints, 4))
         ident[:, 0] = 1.0
         t_hip = np.array([0.0, sk.offsets[root][1], 0.0])
-        v0 = (hip[1] - hip[0]) / dt if n > 1 else np.zeros(3)
-        local = quat_continuous(local_rotations(sk, quat), axis=0)
-        wl0 = quat_to_rotvec(quat_mul(quat_conj(local[0]), local[1 if n > 1 else 0])) / dt  # local body rates (joints, 3)
         parts_q = [np.broadcast_to(ident, (n_t, sk.n_joints, 4))]
         parts_h = [np.broadcast_to(t_hip, (n_t, 3))]
         # the rest of the calibration sequence: a smooth transition into each pose, then a still hold
         last_q, last_hip = ident, t_hip
-        placed_hip = t_hip  # where the toe-midpoint rule stands the last pose: the take is placed from there
         n_p = int(round(self.pose_seconds * self.rate_hz))
         pose_rng = np.random.Generator(np.random.PCG64([self.seed, 31]))  # its own stream, like the sway
         frame = n_t
@@ -517,22 +528,41 @@ class SensorSimulation:
             parts_q.append(np.broadcast_to(g_p, (n_p,) + g_p.shape))
             parts_h.append(np.broadcast_to(h_p, (n_p, 3)))
             frame += n_p
-            last_q, last_hip, placed_hip = g_p, h_p, toe_mid_hip(sk, g_def, t_hip)
+            last_q, last_hip = g_p, h_p
         self._sequence_end = frame
-        # start the take where a hip accelerating evenly from rest over the transition arrives
-        hip[:, [0, 2]] += (placed_hip + 0.5 * v0 * T)[[0, 2]] - hip[0, [0, 2]]
+        c_j, c_o = contact_points(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))
+        # the take-in: a blend at rest into the take's first frame on its stance foot, then a run-in from rest
+        n_w = 2 * min(int(round(RUN_IN_SECONDS * self.rate_hz / 2)), n_b // 2, n - 1)
+        k = n_w // 2
+        pts = place_points(pos, quat, c_j, c_o)  # (n, 4, 3) left heel, left toe, right heel, right toe
+        ends = np.stack([np.argmin(pts[0, 2 * f : 2 * f + 2, 1]) + 2 * f for f in (0, 1)])  # each foot's lower point
+        travel = np.linalg.norm(np.diff(pts[: max(k, 1) + 1, ends], axis=0), axis=-1).sum(axis=0)
+        c = int(ends[int(np.argmin(travel))])  # the stance foot's lower point: the still one of the run-in
+        foot = int(c_j[c])
+        turn = yaw(_heading(last_q[foot]) - _heading(quat[0, foot]))  # the stance foot faces as in the last pose
+        quat = quat_continuous(quat_mul(turn, quat), axis=0)
+        hip = quat_rotate(turn, hip)
+        last_pt = place_points(positions_from_globals(sk, last_q, root=last_hip), last_q, c_j, c_o)[c]
+        hip += last_pt - (hip[0] + place_points(positions_from_globals(sk, quat[0]), quat[0], c_j, c_o)[c])
+        local = quat_continuous(local_rotations(sk, quat), axis=0)
+        self.take_turn = float(2 * np.arctan2(turn[2], turn[0]))
+        self.take_shift = hip[0] - quat_rotate(turn, pos[0, root])
+        self._take_offset = k
         if n_b:
-            # blend from the last calibration pose into the take extrapolated backwards at its initial local rates:
-            # each joint's local rotation slerped, position and velocity both continuous where the take begins
-            t = (np.arange(n_b) - n_b) * dt  # -T .. -dt
-            w = smoothstep(n_b)
-            parts_q.append(velocity_blend(sk, local_rotations(sk, last_q), local[0], wl0, n_b, dt))
-            parts_h.append(last_hip * (1 - w[:, None]) + (hip[0] + v0 * t[:, None]) * w[:, None])
+            w = smoothstep(n_b - n_w)
+            g_b, h_b = pinned_blend(sk, local_rotations(sk, last_q), local[0], w, foot, c_o[c], last_pt)
+            parts_q.append(g_b)
+            parts_h.append(h_b)
+            q_w, h_w, _ = run_in(local, hip, n_w)
+            parts_q.append(global_rotations(sk, q_w))
+            parts_h.append(h_w)
+        quat, hip, local = quat[k:], hip[k:], local[k:]
+        self._take_frames = n - k
         parts_q.append(quat)
         parts_h.append(hip)
         if self.loop and n_b:
-            v1 = (hip[-1] - hip[-2]) / dt if n > 1 else np.zeros(3)
-            wl1 = quat_to_rotvec(quat_mul(quat_conj(local[-2 if n > 1 else -1]), local[-1])) / dt
+            v1 = (hip[-1] - hip[-2]) / dt if len(hip) > 1 else np.zeros(3)
+            wl1 = quat_to_rotvec(quat_mul(quat_conj(local[-2 if len(local) > 1 else -1]), local[-1])) / dt
             t = (np.arange(n_b) + 1) * dt  # dt .. T
             w = smoothstep(n_b)
             parts_q.append(velocity_blend(sk, local[-1], ident, wl1, n_b, dt, into=False))

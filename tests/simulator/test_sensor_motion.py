@@ -20,10 +20,12 @@ from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.calc_convert import contact_points, place_points
 from axisbridge.kinematics.fk import forward_kinematics, local_rotations
-from axisbridge.kinematics.rotations import quat_rotate
+from axisbridge.kinematics.rotations import quat_mul, quat_rotate
+from axisbridge.retarget import retarget_to_axis
 from axisbridge.take import Take
-from axisbridge_simulator.pose_motion import toe_mid_hip
-from axisbridge_simulator.sensors import SensorSimulation, pose_globals, resample_take
+from axisbridge_simulator.gait import walk_take
+from axisbridge_simulator.pose_motion import yaw
+from axisbridge_simulator.sensors import RUN_IN_SECONDS, SensorSimulation, resample_take
 
 MATCH_EPS_DEG = 1.5
 """How far a joint may bend beyond its two ends in the transition into the take (deg): the velocity match's 1 deg
@@ -91,11 +93,13 @@ def _truth_from_cli(tmp_path: Path) -> tuple[Take, int]:
 
 
 def test_the_transition_into_the_take_bends_no_joint_beyond_its_ends(tmp_path: Path) -> None:
-    """Every joint's local rotation angle through the transition stays within the larger of its two ends."""
+    """Every joint's local rotation angle through the blend into the take's first frame (the transition before the
+    run-in, which plays the take's own frames) stays within the larger of its two ends."""
     truth, take_start = _truth_from_cli(tmp_path)
     sk = truth.skeleton
     n_b = 120  # the default 1 s transition at 120 Hz
-    _, quat = forward_kinematics(sk, truth.motion[take_start - n_b - 1 : take_start + 1])
+    n_w = int(round(RUN_IN_SECONDS * 120))
+    _, quat = forward_kinematics(sk, truth.motion[take_start - n_b - 1 : take_start - n_w + 1])
     local = local_rotations(sk, quat)
     bend = np.degrees(2 * np.arccos(np.clip(np.abs(local[..., 0]), 0.0, 1.0)))  # (frames, joints)
     excess = bend.max(axis=0) - np.maximum(bend[0], bend[-1])
@@ -109,33 +113,64 @@ def test_the_transition_into_the_take_bends_no_joint_beyond_its_ends(tmp_path: P
 
 
 def test_the_take_part_is_the_take_placed_from_the_last_pose(demo: Take) -> None:
-    """From the take's first frame on, the truth is the take resampled to 120 Hz, shifted horizontally so that it
-    starts where the toe-midpoint rule stands the last pose plus half the take's first velocity times the transition;
-    and the packets there do not depend on what the calibration poses were (6D: the readings do not see the place)."""
+    """From ``take_start`` on, the truth is the take resampled to 120 Hz from its frame ``take_offset`` (the run-in
+    plays the frames before it), turned about the vertical by ``take_turn`` and shifted by ``take_shift``: its stance
+    foot faces as in the last pose and its lower contact point at the take's first frame stands where that point stands
+    in the last pose; and the packets there do not depend on what the calibration poses were (the readings see neither
+    the place nor the heading)."""
     take = demo.slice(0, 240)
     kw = {"noise": "realistic", "seed": 4, "magnetometer": False}
     sim = SensorSimulation(take, calibration_poses=("T", "S", "Q"), **kw)
     sk = take.skeleton
     ref = resample_take(take, sim.frame_time)
-    pos_r, quat_r = forward_kinematics(sk, ref.motion)
+    k = sim.take_offset
+    assert k == 20  # the 1/3 s run-in reaches the take's frame 20 (1/6 s at 120 Hz)
+    assert sim.take_frames == ref.n_frames - k == sim.n_frames - sim.take_start
+    pos_r, quat_r = forward_kinematics(sk, ref.motion[k:])
     pos_t, quat_t = forward_kinematics(sk, sim.truth.motion[sim.take_start :])
+    turn = yaw(sim.take_turn)
     lt, lr = local_rotations(sk, quat_t), local_rotations(sk, quat_r)
+    lr[:, 0] = quat_mul(turn, lr[:, 0])
     np.testing.assert_allclose(lt * np.sign(lt[..., :1]), lr * np.sign(lr[..., :1]), atol=1e-6)
-    t_hip = np.array([0.0, sk.offsets[0][1], 0.0])
-    placed = (
-        toe_mid_hip(sk, pose_globals(sk, "Q"), t_hip) + 0.5 * (pos_r[1, 0] - pos_r[0, 0]) / sim.frame_time * 1.0
-    )  # the default 1 s transition
-    shift = pos_t[:, 0] - pos_r[:, 0]
-    np.testing.assert_allclose(shift[:, [0, 2]], np.broadcast_to((placed - pos_r[0, 0])[[0, 2]], (len(shift), 2)), atol=1e-4)
-    np.testing.assert_allclose(shift[:, 1], 0.0, atol=1e-4)
+    np.testing.assert_allclose(pos_t[:, 0], quat_rotate(turn, pos_r[:, 0]) + sim.take_shift, atol=1e-4)
+    # the take's first frame, at rest where the run-in starts, stands its stance foot's lower point on the last pose's
+    pts = _points(sim.truth)
+    first, last = pts[sim.take_start - k * 2], pts[sim.take_start - 121]
+    stance = int(np.argmin(np.linalg.norm(first - last, axis=1)))
+    np.testing.assert_allclose(first[stance], last[stance], atol=1e-6)
+    assert first[stance, 1] <= first[stance ^ 1, 1] + 1e-9  # the lower of that foot's heel and toe
     other = SensorSimulation(take, calibration_poses=("T", "A", "L"), **kw)
     assert other.take_start == sim.take_start
     a = sim.readings(0, sim.n_frames)
     b = other.readings(0, other.n_frames)
-    s = sim.take_start + 1  # the take's first packet differences against the transition's last frame
+    s = sim.take_start - 2 * k + 1  # the run-in's first packet differences against the blend's last frame
     for x, y in zip(a, b):
         np.testing.assert_allclose(x[s:], y[s:], rtol=0, atol=1e-9)  # the same up to the rounding of another place
         assert not np.array_equal(x[:s], y[:s])
+
+
+TAKE_IN_CM = 1.0
+"""How far (cm, summed over the last second before the take) the still foot's weight-bearing point may move."""
+
+
+def _stance_slide(pts: np.ndarray) -> float:
+    """Summed motion (cm) over ``pts`` (frames, 4, 3) of the weight-bearing points: per frame step, of the two feet,
+    the slower one's lower contact point (heel or toe, the lower one at the step's first frame)."""
+    step = np.linalg.norm(np.diff(pts, axis=0), axis=2)
+    lower = [np.where(pts[:-1, 2 * f, 1] <= pts[:-1, 2 * f + 1, 1], step[:, 2 * f], step[:, 2 * f + 1]) for f in (0, 1)]
+    return float(np.min(lower, axis=0).sum())
+
+
+@pytest.mark.parametrize("which", ["mixamo_zyx", "straight walk"])
+def test_the_take_in_keeps_a_foot_planted(shared_data: Path, which: str) -> None:
+    """Into a take that starts walking, through the last second before ``take_start`` one foot always stands still on
+    its weight-bearing point (the heel of a heel strike, the toe of a rising heel): the body turns and steps into the
+    take's first pose on it, then the run-in plays the take's own first frames from rest, its stance foot planted."""
+    take = retarget_to_axis(read_bvh(shared_data / "mixamo_zyx.bvh")) if which == "mixamo_zyx" else walk_take(4.0, seed=100)
+    sim = SensorSimulation(take, noise="none", seed=0)
+    pts = _points(sim.truth)[sim.take_start - 120 : sim.take_start + 1]  # the default 1 s transition
+    slide = _stance_slide(pts)
+    assert slide < TAKE_IN_CM, f"the slower foot moved {slide:.2f} cm in the last second before the take"
 
 
 PLANTED_CM = 0.5
