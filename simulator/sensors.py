@@ -12,13 +12,21 @@ toe on the floor or hangs straight: the template's right leg is 1.64 cm
 shorter, so in the straight-legged poses its foot floats that high, and the
 side lean hikes the hip over a bent right knee); Q is reached by standing up
 facing +Z, then a 90 deg turn stepped on one planted foot at a time:
-:func:`axisbridge_simulator.pose_motion.quarter_turn`), a smooth transition
-of ``transition_seconds`` into the take (each joint's local rotation
-slerped, meeting the take's angular velocity at the seam; hip interpolated:
-:func:`~axisbridge_simulator.pose_motion.velocity_blend`), then the take
-resampled to 120 Hz, placed so that its hip starts where the toe-midpoint
-rule stands the last pose plus half its first velocity times the
-transition. With ``loop`` a transition back to the T-pose closes the
+:func:`axisbridge_simulator.pose_motion.quarter_turn`), a take-in of
+``transition_seconds`` (a blend into the take's first frame at rest, every
+joint's local rotation slerped, the hip placed so the stance foot's lower
+contact point stays still: :func:`~axisbridge_simulator.pose_motion.pinned_blend`;
+then a run-in of :data:`RUN_IN_SECONDS` that plays the take's first frames
+from rest up to its own speed: :func:`~axisbridge_simulator.pose_motion.run_in`),
+then the take resampled to 120 Hz from the frame the run-in reaches
+(:attr:`SensorSimulation.take_offset`), turned about the vertical so the
+stance foot faces as in the last pose (``take_turn``, rad) and shifted so its
+lower contact point at the take's first frame stands where that point stands
+in the last pose (``take_shift``, cm). The stance foot is the one whose lower
+contact point (heel or toe) moves least over the run-in's part of the take.
+With ``loop`` a transition back to the T-pose (joints slerped, meeting the
+take's angular velocity: :func:`~axisbridge_simulator.pose_motion.velocity_blend`;
+hip interpolated) closes the
 cycle, so the readings stay continuous when it repeats. :attr:`SensorSimulation.truth` is exactly that
 motion (frame i = packet sequence i, modulo the cycle when looping).
 
@@ -286,7 +294,8 @@ CALIBRATION_POSES = ("T", "A", "S", "L", "Q")
 
 RUN_IN_SECONDS = 1.0 / 3.0
 """How long (s) the take-in's run-in plays the take's first frames from rest up to its own speed: it reaches the take
-half as far, 1/6 s (the scored take starts that far into the resampled take)."""
+half as far, 1/6 s (the scored take starts that far into the resampled take); shorter when the transition or the take
+is."""
 
 
 def _heading(q: np.ndarray) -> float:
@@ -415,6 +424,11 @@ class SensorSimulation:
         """Frames of the take from ``take_start`` on: the resampled take from its frame :attr:`take_offset`."""
         self.take_offset = self._take_offset
         """The resampled take's frame at ``take_start`` (the run-in plays the frames before it from rest)."""
+        self.take_turn: float = self._take_turn
+        """How far (rad, about +Y) the take is turned: from ``take_start`` on, every global rotation is the take's
+        turned by it and every position the take's turned by it plus :attr:`take_shift`."""
+        self.take_shift: np.ndarray = self._take_shift
+        """(3,) cm added to the turned take's positions (its hip's too)."""
         pos, quat = forward_kinematics(self.truth.skeleton, self.truth.motion)
         idx = [self.truth.skeleton.index(b) for b in SENSORED_BONES]
         seg_pos, seg_q = pos[:, idx], quat_continuous(quat[:, idx], axis=0)
@@ -545,8 +559,8 @@ class SensorSimulation:
         last_pt = place_points(positions_from_globals(sk, last_q, root=last_hip), last_q, c_j, c_o)[c]
         hip += last_pt - (hip[0] + place_points(positions_from_globals(sk, quat[0]), quat[0], c_j, c_o)[c])
         local = quat_continuous(local_rotations(sk, quat), axis=0)
-        self.take_turn = float(2 * np.arctan2(turn[2], turn[0]))
-        self.take_shift = hip[0] - quat_rotate(turn, pos[0, root])
+        self._take_turn = float(2 * np.arctan2(turn[2], turn[0]))
+        self._take_shift = hip[0] - quat_rotate(turn, pos[0, root])
         self._take_offset = k
         if n_b:
             w = smoothstep(n_b - n_w)

@@ -165,7 +165,7 @@ def run_sensors(args: argparse.Namespace) -> int:
     where = f"UDP {args.udp[0]}:{args.udp[1]}" if args.udp else f"serial {args.serial}"
     print(
         f"axisbridge simulate sensors: {sim.n_frames} frames a pass ({sim.tpose_frames} T-pose, poses {','.join(poses)}, "
-        f"take from frame {sim.take_start}, {'6' if args.no_mag else '9'}-axis"
+        f"take from frame {sim.take_start}, its own frame {sim.take_offset} on, {'6' if args.no_mag else '9'}-axis"
         f"{f', the {moved} hold broken once' if moved else ''}), noise {args.noise}, "
         f"seed {args.seed}, to {where}{' (looping)' if args.loop else ''}",
         file=sys.stderr,
