@@ -890,10 +890,13 @@ def test_a_hop_flies_the_hip_on_its_ballistic_path() -> None:
     take = hop_take(hops=2)
     sim = SensorSimulation(take, noise="realistic", seed=1, **SHORT_HOLDS)
     solved, true = _hip_paths(sim, _run(sim, BodySolver(sim.truth.skeleton)))
-    assert len(true) == take.n_frames  # row i is the take's frame i
+    k = sim.take_offset
+    assert len(true) == take.n_frames - k  # row i is the take's frame k + i (the run-in plays the frames before k)
     err = solved - true
     for first, last in hop_flights(take):
-        assert np.linalg.norm(err[last + 1] - err[first - 1]) < 5.0, (first, err[last + 1] - err[first - 1])  # cm
+        assert first - 1 >= k
+        d = err[last + 1 - k] - err[first - 1 - k]
+        assert np.linalg.norm(d) < 5.0, (first, d)  # cm
     path, true_path = (float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in (solved, true))
     assert abs(path - true_path) < 0.1 * true_path, (path, true_path)
 
