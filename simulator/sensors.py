@@ -294,8 +294,8 @@ CALIBRATION_POSES = ("T", "A", "S", "L", "Q")
 
 RUN_IN_SECONDS = 1.0 / 3.0
 """How long (s) the take-in's run-in plays the take's first frames from rest up to its own speed: it reaches the take
-half as far, 1/6 s (the scored take starts that far into the resampled take); shorter when the transition or the take
-is."""
+half as far, 1/6 s (the scored take starts that far into the resampled take); at most a third of the transition, and
+shorter for a take too short for it."""
 
 
 def _heading(q: np.ndarray) -> float:
@@ -546,7 +546,7 @@ class SensorSimulation:
         self._sequence_end = frame
         c_j, c_o = contact_points(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))
         # the take-in: a blend at rest into the take's first frame on its stance foot, then a run-in from rest
-        n_w = 2 * min(int(round(RUN_IN_SECONDS * self.rate_hz / 2)), n_b // 2, n - 1)
+        n_w = 2 * min(int(round(RUN_IN_SECONDS * self.rate_hz / 2)), n_b // 6, n - 1)  # at most a third of it
         k = n_w // 2
         pts = place_points(pos, quat, c_j, c_o)  # (n, 4, 3) left heel, left toe, right heel, right toe
         ends = np.stack([np.argmin(pts[0, 2 * f : 2 * f + 2, 1]) + 2 * f for f in (0, 1)])  # each foot's lower point

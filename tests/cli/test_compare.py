@@ -181,6 +181,7 @@ def test_a_sensor_run_recorded_by_serve_scores_against_the_simulator_s_truth(tru
         err = serve.communicate(timeout=30)[1]
     assert serve.returncode == 0, err
     start = int(sim.stderr.split("take from frame ")[1].split(",")[0])
+    offset = int(sim.stderr.split("its own frame ")[1].split(" ")[0])  # the run-in plays the take's frames before it
     out = subprocess.run(
         [py, "-m", "axisbridge", "compare", str(rec), str(truth_path), "--start", str(start), "--json"],
         capture_output=True,
@@ -189,5 +190,7 @@ def test_a_sensor_run_recorded_by_serve_scores_against_the_simulator_s_truth(tru
     )
     assert out.returncode == 0, out.stderr
     r = json.loads(out.stdout)
-    assert (r["frames"], r["first_frame"], r["missing_frames"]) == (120, start, 0)  # every frame of the take, by number
+    assert offset == 10  # the run-in of a 0.5 s transition: 1/6 s
+    # every frame of the take from there on, by number
+    assert (r["frames"], r["first_frame"], r["missing_frames"]) == (120 - offset, start, 0)
     assert r["orientation_mean_deg"] < 0.5 and r["end_effector_mean_cm"] < 0.5, r  # noise-free sensors
