@@ -7,6 +7,7 @@ import struct
 import msgpack
 import numpy as np
 import pytest
+from _calcdata import random_calc
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -20,24 +21,9 @@ SKEL = axis_neuron_skeleton(name="alice")
 STAMP = 1_700_000_000_123_456_789
 
 
-def _calc(n: int = 21, seed: int = 0) -> CalcData:
-    rng = np.random.default_rng(seed)
-    q = rng.normal(size=(1, n, 4))
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return CalcData(
-        CALC_BONES_21[:n],
-        rng.normal(size=(1, n, 3)),
-        rng.normal(size=(1, n, 3)),
-        q,
-        rng.normal(size=(1, n, 3)),
-        rng.normal(size=(1, n, 3)),
-        [[0.25, 1.0]],
-    )
-
-
 def _frame(seed: int = 0) -> Frame:
     rng = np.random.default_rng(seed)
-    return Frame("alice", SKEL, 42, 0.35, STAMP, rng.uniform(-180, 180, SKEL.n_channels), _calc(seed=seed))
+    return Frame("alice", SKEL, 42, 0.35, STAMP, rng.uniform(-180, 180, SKEL.n_channels), random_calc(seed=seed))
 
 
 def test_finish_appends_uint64_pub_ns_as_last_key() -> None:

@@ -18,13 +18,13 @@ from typing import Any
 
 import numpy as np
 import pytest
+from _calcdata import random_calc
 from _genplugin import CollectSink
 from _waiting import wait_until
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from axisbridge.hub.hub import Hub
-from axisbridge.model.calc import CalcData
 from axisbridge.model.presets import CALC_BONES_21, axis_neuron_skeleton
 from axisbridge.plugin.registry import from_table, sink_from_uri, source_from_uri
 from axisbridge_plugins.sinks.view import ViewSink
@@ -50,26 +50,11 @@ def parse_frames(data: bytes) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     return header, out
 
 
-def random_calc(n: int, seed: int = 0) -> CalcData:
-    rng = np.random.default_rng(seed)
-    q = rng.normal(size=(1, n, 4))
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    return CalcData(
-        CALC_BONES_21[:n],
-        rng.normal(size=(1, n, 3)),
-        rng.normal(size=(1, n, 3)),
-        q,
-        rng.normal(size=(1, n, 3)),
-        rng.normal(size=(1, n, 3)),
-        [[1.0, 0.0]],
-    )
-
-
 # ------------------------------------------------------------------ messages
 
 
 def test_frames_message_holds_x_and_magnitudes_as_aligned_float32() -> None:
-    a, b = random_calc(21, 1), random_calc(5, 2)
+    a, b = random_calc(21, 1, contact=(1.0, 0.0)), random_calc(5, 2, contact=(1.0, 0.0))
     data = frames_message([("alice", 7, 0.5, 2, a), ("bob-with-a-longer-name", 9, 1.5, 0, b)])
     header, blocks = parse_frames(data)
     assert [h["actor"] for h in header["actors"]] == ["alice", "bob-with-a-longer-name"]
