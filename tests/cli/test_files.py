@@ -325,7 +325,7 @@ def test_inspect_lists_a_recordings_topics_with_counts_rates_and_seq_gaps(run_cl
 
     # a loaded machine may drop frames in the recording itself: those are gaps too, counted from the seqs here
     recorded = seq_breaks(rec, "bvh/demo_walk")
-    assert seq_breaks(gapped, "bvh/demo_walk") >= dropped
+    assert dropped > 50 and seq_breaks(gapped, "bvh/demo_walk") > recorded  # a drop next to a recorded gap makes no new one
     for path, gaps in ((rec, recorded), (gapped, seq_breaks(gapped, "bvh/demo_walk"))):
         proc = run_cli("inspect", path.name, "--json")
         assert proc.returncode == 0, proc.stderr
