@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import struct
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -111,14 +112,7 @@ def _body(actor: str, seq: int, frame: int, t: float, stamp_ns: int, fields: Seq
     map, so the array's own header is dropped. The map header plus ``v`` and
     ``actor`` come from a per-(actor, entry count) cache.
     """
-    n = len(fields) + 6
-    head = _HEAD_CACHE.get((actor, n))
-    if head is None:
-        actor = str(actor)
-        head = _map_header(n + 1) + _PACKER.pack("v") + _PACKER.pack(VERSION) + _PACKER.pack("actor") + _PACKER.pack(actor)
-        if len(_HEAD_CACHE) > 4096:
-            _HEAD_CACHE.clear()
-        _HEAD_CACHE[(actor, n)] = head
+    head = _head(actor, len(fields) + 6)
     flat: list[Any] = ["seq", int(seq), "frame", int(frame), "t", float(t), "stamp_ns", int(stamp_ns)]
     for key, value in fields:
         flat.append(key)
@@ -127,6 +121,18 @@ def _body(actor: str, seq: int, frame: int, t: float, stamp_ns: int, fields: Seq
     skip = 1 if len(flat) <= 15 else (3 if len(flat) <= 0xFFFF else 5)
     body: bytes = head + packed[skip:]
     return body
+
+
+def _head(actor: str, entries: int) -> bytes:
+    """Map header (``entries`` + the pub_ns entry), then ``v`` and ``actor``: cached per (actor, entries)."""
+    head = _HEAD_CACHE.get((actor, entries))
+    if head is None:
+        actor = str(actor)
+        head = _map_header(entries + 1) + _PACKER.pack("v") + _PACKER.pack(VERSION) + _PACKER.pack("actor") + _PACKER.pack(actor)
+        if len(_HEAD_CACHE) > 4096:
+            _HEAD_CACHE.clear()
+        _HEAD_CACHE[(actor, entries)] = head
+    return head
 
 
 _HEAD_CACHE: dict[tuple[str, int], bytes] = {}
@@ -167,7 +173,9 @@ def encode_bvh(frame: Frame, seq: int) -> bytes:
     """Body of ``bvh/<actor>``: ``values`` = the BVH MOTION line as float32 (cm, degrees)."""
     if frame.values is None:
         raise ValueError(f"frame {frame.frame} of {frame.actor!r} has no BVH values to encode")
-    return _body(frame.actor, seq, frame.frame, frame.t, frame.stamp_ns, (("epoch", int(frame.epoch)), ("values", _f32(frame.values))))
+    values = np.asarray(frame.values)
+    tails, width = _bvh_tails([values.reshape(-1)])
+    return b"".join((_head(frame.actor, _BVH_ENTRIES), _middle(frame, seq), tails[:width]))
 
 
 def encode_calc(frame: Frame, seq: int) -> bytes:
@@ -175,29 +183,17 @@ def encode_calc(frame: Frame, seq: int) -> bytes:
     calc = frame.calc
     if calc is None:
         raise ValueError(f"frame {frame.frame} of {frame.actor!r} has no calc data to encode")
-    i = calc.X.shape[0] - 1
-    arrays = [getattr(calc, key)[i].astype(_F32).tobytes() for key, _width in _CALC_ARRAYS]
-    return _body(
-        frame.actor, seq, frame.frame, frame.t, frame.stamp_ns, _calc_fields(frame.epoch, len(calc.bones), arrays, calc.contact[i].tolist())
-    )
-
-
-#: the calc body's arrays in payload order, with their widths
-_CALC_ARRAYS = (("X", 3), ("V", 3), ("Q", 4), ("A", 3), ("W", 3))
-
-
-def _calc_fields(epoch: int, bones: int, arrays: Sequence[bytes], contact: list[float]) -> list[tuple[str, Any]]:
-    """The calc body's entries after the common keys: ``epoch``, ``bones``, the float32 arrays of :data:`_CALC_ARRAYS`, ``contact``."""
-    return [("epoch", int(epoch)), ("bones", bones), *zip((key for key, _width in _CALC_ARRAYS), arrays), ("contact", contact)]
+    tails, width = _calc_tails([calc.slice(calc.X.shape[0] - 1)], len(calc.bones))
+    return b"".join((_head(frame.actor, _CALC_ENTRIES), _middle(frame, seq), tails[:width]))
 
 
 def encode_frames(frames: Sequence[Frame], seqs: Sequence[tuple[int, int]]) -> list[tuple[bytes, bytes]]:
     """``(encode_bvh(frame, seq_bvh), encode_calc(frame, seq_calc))`` of every frame, byte for byte.
 
     For a batch (one frame per actor of a tick) the float32 conversion runs
-    once per field over the whole batch instead of once per frame and field;
-    frames that do not fit one array (different channel or bone counts,
-    multi-frame calc) are encoded one by one.
+    once per field over the whole batch, into one buffer of every frame's
+    array entries; frames that do not fit one array (different channel or
+    bone counts, multi-frame calc) are encoded one by one.
     """
     n = len(frames)
     calcs = [f.calc for f in frames]
@@ -210,24 +206,136 @@ def encode_frames(frames: Sequence[Frame], seqs: Sequence[tuple[int, int]]) -> l
         or len({len(c.bones) for c in calcs}) != 1  # type: ignore[union-attr]
     ):
         return [(encode_bvh(f, sb), encode_calc(f, sc)) for f, (sb, sc) in zip(frames, seqs)]
-    width = 4 * values[0].shape[0]  # type: ignore[union-attr]
-    flat = np.concatenate(values).astype(_F32).tobytes()  # type: ignore[arg-type]
-    bones = len(calcs[0].bones)  # type: ignore[union-attr]
-    blobs = [(np.concatenate([getattr(c, key) for c in calcs]).astype(_F32).tobytes(), 4 * w * bones) for key, w in _CALC_ARRAYS]
-    contact = np.concatenate([c.contact for c in calcs]).tolist()  # type: ignore[union-attr]
+    bvh_tails, bvh_width = _bvh_tails(values)  # type: ignore[arg-type]
+    calc_tails, calc_width = _calc_tails(calcs, len(calcs[0].bones))  # type: ignore[arg-type, union-attr]
     out = []
+    join = b"".join
     for k, (frame, (seq_bvh, seq_calc)) in enumerate(zip(frames, seqs)):
-        bvh = _body(
-            frame.actor,
-            seq_bvh,
-            frame.frame,
-            frame.t,
-            frame.stamp_ns,
-            (("epoch", int(frame.epoch)), ("values", flat[k * width : (k + 1) * width])),
-        )
-        fields = _calc_fields(frame.epoch, bones, [blob[k * size : (k + 1) * size] for blob, size in blobs], contact[k])
-        out.append((bvh, _body(frame.actor, seq_calc, frame.frame, frame.t, frame.stamp_ns, fields)))
+        middle = _middle(frame, seq_bvh)
+        bvh = join((_head(frame.actor, _BVH_ENTRIES), middle, bvh_tails[k * bvh_width : (k + 1) * bvh_width]))
+        if seq_calc != seq_bvh:
+            middle = _middle(frame, seq_calc)
+        out.append((bvh, join((_head(frame.actor, _CALC_ENTRIES), middle, calc_tails[k * calc_width : (k + 1) * calc_width]))))
     return out
+
+
+# A bvh or calc body is three pieces: the head (map header, v, actor: cached per actor), the middle (seq, frame, t,
+# stamp_ns, epoch: one pack per frame) and the tail (the arrays and their keys: a fixed layout per channel or bone
+# count, so a batch's tails are one byte buffer, filled by one float32 conversion per field).
+
+#: the calc body's arrays in payload order, with their widths
+_CALC_ARRAYS = (("X", 3), ("V", 3), ("Q", 4), ("A", 3), ("W", 3))
+_BVH_ENTRIES = 8  # common keys (6), epoch, values (pub_ns follows)
+_CALC_ENTRIES = 8 + len(_CALC_ARRAYS) + 1  # common keys, epoch, bones, the arrays, contact
+_CONTACT_WIDTH = 2
+
+
+def _middle(frame: Frame, seq: int) -> bytes:
+    """The entries ``seq``, ``frame``, ``t``, ``stamp_ns`` and ``epoch`` of a bvh or calc body."""
+    packed: bytes = _PACKER.pack(
+        ["seq", int(seq), "frame", int(frame.frame), "t", float(frame.t), "stamp_ns", int(frame.stamp_ns), "epoch", int(frame.epoch)]
+    )
+    return packed[1:]  # a flat array of 10 items: its 1-byte header dropped, the entries stay
+
+
+def _bin_header(size: int) -> bytes:
+    """msgpack's ``bin`` header for ``size`` bytes (as the packer writes it)."""
+    packed: bytes = _PACKER.pack(bytes(size))
+    return packed[: len(packed) - size]
+
+
+class _Tail:
+    """The fixed layout of a body's array entries: a template of keys and headers, and where each array's bytes go.
+
+    ``arrays`` lists (key, row shape, dtype) in payload order; ``prefix`` are the
+    bytes before the first one (``bones`` for calc). A float64 list (calc
+    ``contact``) is packed as msgpack packs Python floats: an array header,
+    then per item ``0xcb`` and 8 big-endian bytes.
+    """
+
+    def __init__(self, prefix: bytes, arrays: Sequence[tuple[str, tuple[int, ...], str]]) -> None:
+        parts = [prefix]
+        size = len(prefix)
+        self.slots: list[tuple[int, tuple[int, ...], tuple[int, ...], str]] = []  # offset, row shape, row strides, dtype
+        for key, shape, dtype in arrays:
+            count = int(np.prod(shape))
+            if dtype == ">f8":  # a list of float64
+                head = _PACKER.pack(key) + _PACKER.pack([0.0] * count)[: -9 * count]
+                strides: tuple[int, ...] = (9,)
+                body = b"\xcb" + bytes(8)
+                parts += [head, body * count]
+                self.slots.append((size + len(head) + 1, shape, strides, dtype))
+                size += len(head) + 9 * count
+            else:
+                nbytes = 4 * count
+                head = _PACKER.pack(key) + _bin_header(nbytes)
+                strides = tuple(int(4 * np.prod(shape[d + 1 :])) for d in range(len(shape)))
+                parts += [head, bytes(nbytes)]
+                self.slots.append((size + len(head), shape, strides, dtype))
+                size += len(head) + nbytes
+        self.template = np.frombuffer(b"".join(parts), dtype=np.uint8)
+        self.width = size
+
+    def fill(self, fields: Sequence[Sequence[np.ndarray]]) -> memoryview:
+        """Every frame's tail, concatenated (frame k at ``k * width``), in a buffer the next fill of this thread reuses.
+
+        ``fields[i]`` holds array i of each frame: of its row shape (stacked)
+        or with one leading frame axis (concatenated); converted as ``astype`` would.
+        """
+        n = len(fields[0])
+        cache: dict[tuple[_Tail, int], tuple[memoryview, list[np.ndarray]]] = _LOCAL.__dict__.setdefault("tails", {})
+        work = cache.get((self, n))
+        if work is None:
+            buf = np.empty((n, self.width), dtype=np.uint8)
+            buf[:] = self.template  # the keys and headers, never overwritten: the fills write the arrays' bytes only
+            views = [
+                np.ndarray((n, *shape), dtype=dtype, buffer=buf, offset=offset, strides=(self.width, *strides))
+                for offset, shape, strides, dtype in self.slots
+            ]
+            if len(cache) > 64:
+                cache.clear()
+            work = cache[(self, n)] = (buf.reshape(-1).data, views)
+        out, views = work
+        for view, rows in zip(views, fields):
+            if n == 1:
+                view[...] = rows[0]
+            elif rows[0].ndim == view.ndim - 1:  # rows without a frame axis: one flat concatenation
+                view[...] = np.concatenate(rows).reshape(view.shape)
+            else:
+                np.concatenate(rows, axis=0, out=view, casting="same_kind")
+        return out
+
+
+_LOCAL = threading.local()  # per thread: the tail buffers (a sink thread may encode while the hub's loop does)
+_TAILS: dict[tuple[str, int], _Tail] = {}
+
+
+def _tail(kind: str, size: int) -> _Tail:
+    """The tail layout of ``bvh`` bodies of ``size`` channels or ``calc`` bodies of ``size`` bones (cached)."""
+    tail = _TAILS.get((kind, size))
+    if tail is None:
+        if kind == "bvh":
+            tail = _Tail(b"", [("values", (size,), "<f4")])
+        else:
+            arrays = [(key, (size, width), "<f4") for key, width in _CALC_ARRAYS]
+            tail = _Tail(_PACKER.pack("bones") + _PACKER.pack(size), [*arrays, ("contact", (_CONTACT_WIDTH,), ">f8")])
+        if len(_TAILS) > 256:
+            _TAILS.clear()
+        _TAILS[(kind, size)] = tail
+    return tail
+
+
+def _bvh_tails(values: Sequence[np.ndarray]) -> tuple[memoryview, int]:
+    """The ``values`` entries of frames of equal channel counts, concatenated, and the bytes of one."""
+    tail = _tail("bvh", values[0].shape[0])
+    return tail.fill([values]), tail.width
+
+
+def _calc_tails(calcs: Sequence[CalcData], bones: int) -> tuple[memoryview, int]:
+    """The ``bones`` ... ``contact`` entries of one-frame calcs of ``bones`` bones, concatenated, and the bytes of one."""
+    tail = _tail("calc", bones)
+    fields = [[getattr(c, key) for c in calcs] for key, _width in _CALC_ARRAYS]
+    return tail.fill([*fields, [c.contact for c in calcs]]), tail.width
 
 
 def encode_status(

@@ -218,3 +218,79 @@ def test_encode_frames_equals_encoding_each_frame() -> None:
         assert pl.encode_frames(frames, seqs) == want
     with pytest.raises(ValueError, match="no BVH values"):
         pl.encode_frames([same[0], Frame("x", sk, 0, 0.0, 0, None, calc(21))], [(0, 0), (0, 0)])
+
+
+def _plain_bodies(frame: Frame, seq_bvh: int, seq_calc: int) -> tuple[bytes, bytes]:
+    """The bvh and calc bodies as msgpack.packb of the contract's maps (the oracle), pub_ns stripped."""
+    calc = frame.calc
+    assert calc is not None and frame.values is not None
+    common = {"v": 1, "actor": frame.actor, "frame": frame.frame, "t": frame.t, "stamp_ns": frame.stamp_ns}
+
+    def pack(seq: int, fields: dict[str, object]) -> bytes:
+        d = {"v": 1, "actor": frame.actor, "seq": seq, **common, "epoch": frame.epoch, **fields, "pub_ns": 2**63}
+        return pl.body_of(msgpack.packb(d, use_bin_type=True))
+
+    with np.errstate(over="ignore"):  # values beyond float32 become infinities, as in the encoder
+        bvh = pack(seq_bvh, {"values": np.asarray(frame.values).astype("<f4").tobytes()})
+        arrays = {k: getattr(calc, k)[-1].astype("<f4").tobytes() for k in ("X", "V", "Q", "A", "W")}
+    return bvh, pack(seq_calc, {"bones": len(calc.bones), **arrays, "contact": calc.contact[-1].tolist()})
+
+
+def test_batch_bodies_equal_a_plain_msgpack_map_on_the_demo_and_random_frames() -> None:
+    """encode_frames (one buffer for a batch's arrays), encode_bvh and encode_calc give the oracle's bytes."""
+    from axisbridge.data import demo_path
+    from axisbridge.formats.bvh import read_bvh
+
+    take = read_bvh(demo_path())
+    calc = take.to_calc()
+    n = take.n_frames
+    batches = [
+        [
+            Frame(
+                f"actor{k}",
+                take.skeleton,
+                i,
+                i * take.frame_time,
+                STAMP + i,
+                take.motion[(i + 37 * k) % n],
+                calc.frame((i + 37 * k) % n),
+                epoch=k,
+            )
+            for k in range(8)
+        ]
+        for i in range(0, n, 97)
+    ]
+    rng = np.random.default_rng(11)
+    specials = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 3.4e38, 3.5e38, 1e-46, 5e-324, 2.0**24 + 1.0])
+
+    def arr(*shape: int) -> np.ndarray:
+        a = rng.normal(size=shape) * 10.0 ** rng.integers(-3, 6)
+        hit = rng.random(shape) < 0.05
+        a[hit] = rng.choice(specials, size=int(hit.sum()))
+        return a
+
+    for _ in range(60):
+        bones = int(rng.choice([1, 3, 21, 59]))
+        batch = []
+        for k in range(int(rng.integers(1, 9))):
+            c = CalcData(
+                tuple(f"b{j}" for j in range(bones)),
+                arr(1, bones, 3),
+                arr(1, bones, 3),
+                arr(1, bones, 4),
+                arr(1, bones, 3),
+                arr(1, bones, 3),
+                arr(1, 2),
+            )
+            actor = str(rng.choice(["a", "", "a-name-longer-than-31-bytes-" * 3, "\u00fc\u00df"])) + str(k)
+            frame_no, t = int(rng.integers(-(2**40), 2**40)), float(arr(1)[0])
+            batch.append(
+                Frame(actor, SKEL, frame_no, t, int(rng.integers(0, 2**63)), arr(SKEL.n_channels), c, epoch=int(rng.integers(0, 2**32)))
+            )
+        batches.append(batch)
+    for batch in batches:
+        seqs = [(s, s) if k % 2 else (s, int(rng.integers(0, 2**63))) for k, s in enumerate(rng.integers(0, 2**40, len(batch)).tolist())]
+        want = [_plain_bodies(f, sb, sc) for f, (sb, sc) in zip(batch, seqs)]
+        with np.errstate(over="ignore"):
+            assert pl.encode_frames(batch, seqs) == want
+            assert [(pl.encode_bvh(f, sb), pl.encode_calc(f, sc)) for f, (sb, sc) in zip(batch, seqs)] == want
