@@ -42,6 +42,7 @@ object changes starts a fresh history.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -106,6 +107,72 @@ def _publishable_rows(calc: CalcData) -> np.ndarray:
     ok = np.ones(calc.n_frames, dtype=bool)
     for key in _CALC_KEYS:
         ok &= (np.abs(getattr(calc, key)) <= F32_MAX).reshape(calc.n_frames, -1).all(axis=1)
+    return ok
+
+
+def _distance(a: np.ndarray, b: np.ndarray) -> float:
+    """``np.linalg.norm(a - b)`` of two vectors, without its checks (the same dot product and square root)."""
+    d = a - b
+    return math.sqrt(d.dot(d))
+
+
+class _ValueBlocks:
+    """The BVH values of a wave's frames stacked per channel count, each frame's row checked once (see :func:`_publishable`)."""
+
+    def __init__(self, frames: Sequence[Frame], idx: list[int]) -> None:
+        groups: dict[int, list[int]] = {}
+        for i in idx:
+            groups.setdefault(frames[i].values.shape[0], []).append(i)  # type: ignore[union-attr]
+        self._where: dict[int, tuple[np.ndarray, int]] = {}  # frame index -> (its block, its row)
+        self.ok: dict[int, bool] = {}  # frame index -> its values are publishable
+        for members in groups.values():
+            block = np.concatenate([frames[i].values for i in members]).reshape(len(members), -1)
+            fine = (np.abs(block) <= F32_MAX).all(axis=1).tolist()
+            for row, i in enumerate(members):
+                self._where[i] = (block, row)
+                self.ok[i] = fine[row]
+        self._roots: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}  # (block, columns) by id -> both, the roots
+
+    def root(self, i: int, cols: np.ndarray) -> np.ndarray | None:
+        """Frame ``i``'s root position channels ``cols`` (cm; rows of one gather per block, not views of its values), None without any."""
+        if not cols.size:
+            return None
+        block, row = self._where[i]
+        kept = self._roots.get((id(block), id(cols)))
+        if kept is None or kept[0] is not block or kept[1] is not cols:
+            kept = self._roots[(id(block), id(cols))] = (block, cols, block[:, cols])
+        root: np.ndarray = kept[2][row]
+        return root
+
+    def rows(self, idx: list[int]) -> np.ndarray:
+        """The (len(idx), channels) values of frames ``idx`` (of one skeleton)."""
+        block = self._where[idx[0]][0]
+        if all(self._where[i][0] is block for i in idx):
+            rows = [self._where[i][1] for i in idx]
+            return block if rows == list(range(block.shape[0])) else block[rows]
+        return np.stack([block[row] for block, row in (self._where[i] for i in idx)])
+
+
+def _calcs_publishable(frames: Sequence[Frame], idx: list[int]) -> dict[int, bool]:
+    """Per frame index, whether its calc is publishable (:func:`_finite_calc`): one check per field for one-frame calcs of equal bones."""
+    groups: dict[tuple[tuple[int, ...], ...], list[int]] = {}
+    ok: dict[int, bool] = {}
+    for i in idx:
+        calc = frames[i].calc
+        assert calc is not None
+        if calc.n_frames == 1:
+            groups.setdefault((calc.X.shape, calc.V.shape, calc.Q.shape, calc.A.shape, calc.W.shape, calc.contact.shape), []).append(i)
+        else:
+            ok[i] = _finite_calc(calc)
+    for members in groups.values():
+        if len(members) == 1:
+            ok[members[0]] = _finite_calc(frames[members[0]].calc)  # type: ignore[arg-type]
+            continue
+        fine = np.ones(len(members), dtype=bool)
+        for key in _CALC_KEYS:
+            block = np.concatenate([getattr(frames[i].calc, key) for i in members])
+            fine &= (np.abs(block) <= F32_MAX).reshape(len(members), -1).all(axis=1)
+        ok.update(zip(members, fine.tolist()))
     return ok
 
 
@@ -196,13 +263,11 @@ class Pipeline:
 
     def _wave(self, frames: Sequence[Frame], wave: list[int], errors: list[AxisBridgeError | None]) -> None:
         """Check, track and fill the frames of one wave (each actor at most once)."""
-        to_calc: dict[Skeleton, list[int]] = {}
-        to_bvh: dict[Skeleton, list[int]] = {}
-        steps: dict[int, tuple[float, bool]] = {}  # frame index -> (step since the actor's previous frame, starts a history)
+        shaped: list[int] = []  # the frames whose halves fit their skeletons, in wave order
         for i in wave:
             frame = frames[i]
             self._note_skeleton(frame)
-            values, calc = frame.values, frame.calc
+            values = frame.values
             if values is not None:
                 values = frame.values = np.asarray(values, dtype=np.float64)
                 if values.shape != (frame.skeleton.n_channels,):
@@ -210,22 +275,32 @@ class Pipeline:
                         f"actor {frame.actor!r} frame {frame.frame}: {values.size} values, skeleton needs {frame.skeleton.n_channels}"
                     )
                     continue
-            elif calc is None:
+            elif frame.calc is None:
                 errors[i] = SkeletonMismatchError(
                     f"actor {frame.actor!r} frame {frame.frame}: the frame has neither BVH values nor calc data"
                 )
                 continue
-            if not (np.isfinite(frame.t) and (values is None or _publishable(values)) and (calc is None or _finite_calc(calc))):
+            shaped.append(i)
+        blocks = _ValueBlocks(frames, [i for i in shaped if frames[i].values is not None])
+        calc_ok = _calcs_publishable(frames, [i for i in shaped if frames[i].calc is not None])
+        to_calc: dict[Skeleton, list[int]] = {}
+        to_bvh: dict[Skeleton, list[int]] = {}
+        steps: dict[int, tuple[float, bool]] = {}  # frame index -> (step since the actor's previous frame, starts a history)
+        for i in shaped:
+            frame = frames[i]
+            values, calc = frame.values, frame.calc
+            if not (math.isfinite(frame.t) and (values is None or blocks.ok[i]) and (calc is None or calc_ok[i])):
                 errors[i] = self._drop(frame, "its input")
                 continue
             skeleton = self._canonical(frame.skeleton)
             own = values is not None and calc is not None
-            steps[i] = self._continue(frame, skeleton, own)
+            root = None if own or values is None else blocks.root(i, self._root_columns_of(skeleton))
+            steps[i] = self._continue(frame, skeleton, own, root)
             if own:
                 continue
             (to_calc if values is not None else to_bvh).setdefault(skeleton, []).append(i)
         for skeleton, idx in to_calc.items():
-            self._fill_calc(skeleton, frames, idx, steps, errors)
+            self._fill_calc(skeleton, frames, idx, steps, errors, blocks.rows(idx))
         for skeleton, idx in to_bvh.items():
             self._fill_values(skeleton, [frames[i] for i in idx], errors, idx)
             for i in idx:
@@ -241,11 +316,11 @@ class Pipeline:
         idx: list[int],
         steps: dict[int, tuple[float, bool]],
         errors: list[AxisBridgeError | None],
+        values: np.ndarray,
     ) -> None:
-        """Causal calc of the frames ``idx`` (one per actor) of one skeleton; a bone turning too fast restarts its actor."""
+        """Causal calc of the frames ``idx`` (one per actor, ``values`` their rows) of one skeleton; a bone turning too fast restarts its actor."""
         conv = self.converter(skeleton)
         actors = [frames[i].actor for i in idx]
-        values = np.stack([frames[i].values for i in idx])  # type: ignore[misc]
         dt = np.array([steps[i][0] for i in idx])
         restart = np.array([steps[i][1] for i in idx])
         calc = conv.push_many(actors, values, dt, restart)
@@ -259,26 +334,28 @@ class Pipeline:
                     getattr(calc, key)[j] = getattr(redo, key)[n]
                 self._rebreak(frames[idx[j]], "jump")
         publishable = _publishable_rows(calc)  # one check of the batch, not one a frame
+        X, V, Q, A, W, contact = calc.X, calc.V, calc.Q, calc.A, calc.W, calc.contact
+        bones, origin = calc.bones, calc.origin
         for k, i in enumerate(idx):
             f = frames[i]
-            c = f.calc = calc.frame(k)
-            c.name = f.skeleton.name
-            c.frame_time = self._frame_time(f)
             if not publishable[k]:
                 f.calc = None
                 errors[i] = self._drop(f, "the calc computed from it")
+                continue
+            s = slice(k, k + 1)  # row k as one-frame calc data (views of the batch's arrays)
+            f.calc = CalcData.trusted(bones, X[s], V[s], Q[s], A[s], W[s], contact[s], self._frame_time(f), [], f.skeleton.name, origin)
 
     def _frame_time(self, frame: Frame) -> float:
         ft = frame.frame_time
         return ft if ft > 0 else (self.frame_time or DEFAULT_CALC_FRAME_TIME)
 
-    def _continue(self, frame: Frame, skeleton: Skeleton, own: bool) -> tuple[float, bool]:
+    def _continue(self, frame: Frame, skeleton: Skeleton, own: bool, root: np.ndarray | None) -> tuple[float, bool]:
         """Track ``frame``'s actor's continuity; (its step in s, True at a break), and set ``frame.epoch``.
 
         ``own``: the frame brings its own calc, so only its source's epoch can break it.
+        ``root``: the root's position channels (cm) of a frame with BVH values, None without.
         """
         ft = self._frame_time(frame)
-        root = None if own else self._root(frame, skeleton)
         st = self._streams.get(frame.actor)
         if st is None:
             self._streams[frame.actor] = _Stream(frame.epoch, frame.epoch, frame.frame, frame.t, root)
@@ -296,7 +373,7 @@ class Pipeline:
             cause = "frame"
         elif not 0.0 < dt <= limit:
             cause = "step"
-        elif root is not None and st.root is not None and float(np.linalg.norm(root - st.root)) > MAX_ROOT_SPEED_M_S * CM_PER_M * dt:
+        elif root is not None and st.root is not None and _distance(root, st.root) > MAX_ROOT_SPEED_M_S * CM_PER_M * dt:
             cause = "jump"
         if cause is not None:
             self._count_break(cause)
@@ -316,10 +393,8 @@ class Pipeline:
         st.epoch += 1
         frame.epoch = st.epoch
 
-    def _root(self, frame: Frame, skeleton: Skeleton) -> np.ndarray | None:
-        """The root's position channels (cm) of a frame with BVH values, None without."""
-        if frame.values is None:
-            return None
+    def _root_columns_of(self, skeleton: Skeleton) -> np.ndarray:
+        """The value columns of ``skeleton``'s root position channels (cached; empty without any)."""
         cols = self._root_columns.get(skeleton)
         if cols is None:
             root = skeleton.parents.index(-1)
@@ -327,7 +402,7 @@ class Pipeline:
             cols = self._root_columns[skeleton] = np.array(
                 [start + k for k, name in enumerate(skeleton.channels[root]) if name in POSITION_CHANNELS], dtype=np.intp
             )
-        return frame.values[cols] if cols.size else None
+        return cols
 
     def _drop(self, frame: Frame, what: str) -> NonFiniteFrameError:
         """A non-publishable frame: its actor's next frame starts new derivatives."""
