@@ -103,10 +103,14 @@ def _finite_calc(calc: CalcData) -> bool:
 
 
 def _publishable_rows(calc: CalcData) -> np.ndarray:
-    """(frames,) bool: each frame's X, V, Q, A, W and contact all publishable (see :func:`_publishable`)."""
-    ok = np.ones(calc.n_frames, dtype=bool)
-    for key in _CALC_KEYS:
-        ok &= (np.abs(getattr(calc, key)) <= F32_MAX).reshape(calc.n_frames, -1).all(axis=1)
+    """(frames,) bool: each frame's X, V, Q, A, W and contact all publishable (see :func:`_publishable`).
+
+    One check of every frame's values side by side: the largest magnitude
+    per frame, which is NaN when any value is (and NaN fails the comparison).
+    """
+    n = calc.n_frames
+    block = np.concatenate([getattr(calc, key).reshape(n, -1) for key in _CALC_KEYS], axis=1)
+    ok: np.ndarray = np.abs(block, out=block).max(axis=1) <= F32_MAX
     return ok
 
 
@@ -325,25 +329,24 @@ class Pipeline:
         restart = np.array([steps[i][1] for i in idx])
         calc = conv.push_many(actors, values, dt, restart)
         spin = np.einsum("abi,abi->ab", calc.W, calc.W).max(axis=1) > MAX_ANGULAR_SPEED_RAD_S**2
-        jumped = spin & ~restart
-        if jumped.any():  # a jump in the rotations: this frame starts new derivatives after all
+        if spin.any() and (jumped := spin & ~restart).any():  # a jump in the rotations: this frame starts new derivatives after all
             rows = np.flatnonzero(jumped)
             redo = conv.push_many([actors[j] for j in rows], values[rows], dt[rows], np.ones(rows.size, dtype=bool))
             for n, j in enumerate(rows.tolist()):
                 for key in _CALC_KEYS:
                     getattr(calc, key)[j] = getattr(redo, key)[n]
                 self._rebreak(frames[idx[j]], "jump")
-        publishable = _publishable_rows(calc)  # one check of the batch, not one a frame
-        X, V, Q, A, W, contact = calc.X, calc.V, calc.Q, calc.A, calc.W, calc.contact
+        publishable = _publishable_rows(calc).tolist()  # one check of the batch, not one a frame
+        # each frame's row as one-frame calc data: views of the batch's arrays, each with its frame axis
+        views = [list(getattr(calc, key)[:, None]) for key in _CALC_KEYS]
         bones, origin = calc.bones, calc.origin
-        for k, i in enumerate(idx):
+        for k, (i, X, V, Q, A, W, contact) in enumerate(zip(idx, *views)):
             f = frames[i]
             if not publishable[k]:
                 f.calc = None
                 errors[i] = self._drop(f, "the calc computed from it")
                 continue
-            s = slice(k, k + 1)  # row k as one-frame calc data (views of the batch's arrays)
-            f.calc = CalcData.trusted(bones, X[s], V[s], Q[s], A[s], W[s], contact[s], self._frame_time(f), [], f.skeleton.name, origin)
+            f.calc = CalcData.trusted(bones, X, V, Q, A, W, contact, self._frame_time(f), [], f.skeleton.name, origin)
 
     def _frame_time(self, frame: Frame) -> float:
         ft = frame.frame_time

@@ -513,48 +513,95 @@ class SmallBatchFk:
                 p = slice(int(parents[0]), int(parents[-1]) + 1)
             levels.append((start, stop, p))
         self._levels = tuple(levels)
-        self._buffers: dict[int, tuple[np.ndarray, ...]] = {}
+        self._buffers: dict[int, _FkWork] = {}
 
-    def _work(self, frames: int) -> tuple[np.ndarray, ...]:
-        buf = self._buffers.get(frames)
-        if buf is None:
+    def _work(self, frames: int) -> _FkWork:
+        """The buffers of a batch of ``frames`` and every view :meth:`transforms` works through (made once)."""
+        work = self._buffers.get(frames)
+        if work is None:
             n = self._local.shape[0]
             vals = np.zeros((frames, self.n_channels + 1))  # frames x channels, the last channel 0
             u = np.ones((3, 3, frames * n))  # per angle: cos, sin, 1 of (frames x joints)
             local = np.empty((frames, n, 4, 4))
             local[:] = self._local
-            buf = self._buffers[frames] = (vals, u, local, np.empty((frames, n, 4, 4)))
-        return buf
+            glob = np.empty((frames, n, 4, 4))
+            angles = np.empty((frames, 3, n))
+            pairs = np.empty((3, 3, frames * n))
+            mono = np.empty((9, 3, frames * n))
+            levels: list[tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray]] = []
+            for start, stop, parents in self._levels:
+                if isinstance(parents, slice):
+                    levels.append((glob[:, parents], None, local[:, start:stop], glob[:, start:stop]))
+                else:
+                    levels.append((np.empty((frames, parents.size, 4, 4)), parents, local[:, start:stop], glob[:, start:stop]))
+            work = self._buffers[frames] = _FkWork(
+                vals[:, :-1],
+                vals,
+                angles,
+                angles.transpose(1, 0, 2),
+                u[:, 0].reshape(3, frames, n),
+                u[:, 1].reshape(3, frames, n),
+                (u[0, :, None], u[1, None, :], pairs, pairs.reshape(9, 1, -1), u[2, None, :], mono),
+                mono.reshape(27, -1).T,
+                local,
+                local.reshape(-1, 16),
+                local[:, :, :3, 3],
+                (glob[:, : self._n_roots], local[:, : self._n_roots]),
+                tuple(levels),
+                glob,
+            )
+        return work
 
     def transforms(self, motion: np.ndarray) -> np.ndarray:
         """(frames, joints, 4, 4) global transforms (cm), joints in depth order; a reused buffer."""
         frames = motion.shape[0]
-        vals, u, local, glob = self._work(frames)
-        n = local.shape[1]
-        np.multiply(motion, _RAD_PER_DEG, out=vals[:, :-1])  # every channel in radians (as np.radians does)
-        angles = vals.take(self._cols_t, axis=1).transpose(1, 0, 2)  # (3 angles, frames, joints)
-        np.cos(angles, out=u[:, 0].reshape(3, frames, n))
-        np.sin(angles, out=u[:, 1].reshape(3, frames, n))
-        mono = (u[0, :, None] * u[1, None, :]).reshape(9, 1, -1) * u[2, None, :]  # (27, frames x joints)
+        w = self._work(frames)
+        local = w.local
+        np.multiply(motion, _RAD_PER_DEG, out=w.radians)  # every channel in radians (as np.radians does)
+        np.take(w.vals, self._cols_t, axis=1, out=w.angles)
+        np.cos(w.angles_t, out=w.cos)  # (3 angles, frames, joints)
+        np.sin(w.angles_t, out=w.sin)
+        a0, a1, pairs, pairs9, a2, mono = w.mono
+        np.multiply(a0, a1, out=pairs)
+        np.multiply(pairs9, a2, out=mono)  # (27, frames x joints)
         for coef, js in self._groups:
             if isinstance(js, slice):  # one order: the product writes whole 4 x 4 rows, then the offsets
-                np.matmul(mono.reshape(27, -1).T, coef, out=local.reshape(-1, 16))
-                local[:, :, :3, 3] = self._local[:, :3, 3]
+                np.matmul(w.mono_t, coef, out=w.local_flat)
+                w.offsets[...] = self._local[:, :3, 3]
             else:
                 rows = mono.reshape(27, frames, -1)[:, :, js].reshape(27, -1)
                 local[:, js, :3, :3] = (rows.T @ coef.reshape(27, 4, 4)[:, :3, :3].reshape(27, 9)).reshape(frames, -1, 3, 3)
         if self._pos is not None:
             pj, pa, pc = self._pos
             local[:, pj, pa, 3] = motion.take(pc, axis=1)
-        r = self._n_roots
-        glob[:, :r] = local[:, :r]
-        for start, stop, parents in self._levels:
-            np.matmul(
-                glob[:, parents] if isinstance(parents, slice) else glob.take(parents, axis=1),
-                local[:, start:stop],
-                out=glob[:, start:stop],
-            )
+        roots_out, roots_in = w.roots
+        roots_out[...] = roots_in
+        glob = w.glob
+        for parent, gather, child, out in w.levels:
+            if gather is not None:
+                np.take(glob, gather, axis=1, out=parent)
+            np.matmul(parent, child, out=out)
         return glob
+
+
+@dataclass(slots=True)
+class _FkWork:
+    """:class:`SmallBatchFk`'s buffers for one batch size, and the views of them it computes through."""
+
+    radians: np.ndarray  # (frames, channels): the values in radians
+    vals: np.ndarray  # the same with an extra zero channel (the angle of a missing rotation channel)
+    angles: np.ndarray  # (frames, 3, joints): each joint's three angles
+    angles_t: np.ndarray  # (3, frames, joints) view of it
+    cos: np.ndarray  # (3, frames, joints) views of the monomial factors
+    sin: np.ndarray
+    mono: tuple[np.ndarray, ...]  # the factors' views and the products' buffers of the 27 monomials
+    mono_t: np.ndarray  # (frames x joints, 27)
+    local: np.ndarray  # (frames, joints, 4, 4) local transforms
+    local_flat: np.ndarray  # (frames x joints, 16)
+    offsets: np.ndarray  # (frames, joints, 3) view: the translation column
+    roots: tuple[np.ndarray, np.ndarray]  # the roots' global and local transforms
+    levels: tuple[tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray], ...]  # parents (gathered into when indices), children, out
+    glob: np.ndarray  # (frames, joints, 4, 4) global transforms
 
 
 def chain_matrix(skeleton: Skeleton) -> np.ndarray:

@@ -50,10 +50,10 @@ for _c, _signs in enumerate(((1, 1, 1), (1, -1, -1), (-1, 1, -1), (-1, -1, 1))):
 for _c, (_a, _b, _sign) in enumerate(((9, 6, -1), (2, 8, -1), (4, 1, -1), (1, 4, 1), (2, 8, 1), (6, 9, 1))):
     _SHEPPERD[_a, 8 + _c] = 1.0
     _SHEPPERD[_b, 8 + _c] = _sign
-# per case (the largest of s, x, y, z): the 4 numerators and r^2 (5 columns each), then the 4 diagonal
-# combinations whose argmax picks the case: one product gives every case, one gather the best one's
+# the 4 diagonal combinations whose argmax picks the case (the largest of s, x, y, z), then per case the 4
+# numerators and r^2 (5 columns each): one product gives every case, one gather of the flat result the best one's
 _SHEPPERD_PICK = np.array([[4, 8, 9, 10, 4], [8, 5, 11, 12, 5], [9, 11, 6, 13, 6], [10, 12, 13, 7, 7]], dtype=np.intp)
-_SHEPPERD_CASES = np.ascontiguousarray(_SHEPPERD[:, np.r_[_SHEPPERD_PICK.reshape(-1), 0:4]])  # (16, 24)
+_SHEPPERD_CASES = np.ascontiguousarray(_SHEPPERD[:, np.r_[0:4, _SHEPPERD_PICK.reshape(-1)]])  # (16, 24)
 # conj(a) * b as a matrix of a applied to b: rows gather a's components with these signs
 _CONJ_MUL = np.zeros((4, 16))  # a (4,) -> the (4, 4) matrix of conj(a) * . (row major)
 for _r, (_idx, _row_signs) in enumerate(
@@ -61,6 +61,7 @@ for _r, (_idx, _row_signs) in enumerate(
 ):
     for _col, (_i, _g) in enumerate(zip(_idx, _row_signs)):
         _CONJ_MUL[_i, 4 * _r + _col] = _g
+_FIVE = np.arange(5)
 _GRAVITY_UP = GRAVITY * UP_BVH
 _NED_CM = bvh_to_ned(np.eye(3)) + 0.0  # BVH cm -> N-E-D m as a right factor (+ 0.0: no -0 entries)
 
@@ -270,8 +271,10 @@ class LiveCalc:
         cx, cq, cs, cf = self._cols
         work = self._rows.get(b)
         if work is None:
-            work = self._rows[b] = (np.empty((b, self._width)), np.arange(b * n), np.empty((b, 2, 2, 2)))
-        row, every, ramp = work
+            # per matrix, the flat index of its first case column in the Shepperd product, and a case's 5 columns
+            first = (24 * np.arange(b * n) + 4)[:, None]
+            work = self._rows[b] = (np.empty((b, self._width)), first, np.empty((b, 2, 2, 2)))
+        row, first, ramp = work
         glob = self._fk.transforms(values)  # (actors, joints in depth order, 4, 4)
         tb = glob.take(self._bone_rank, axis=1)  # (actors, bones, 4, 4), C order (glob[:, rank] would not be)
         x2 = np.divide(tb[..., :3, 3], CM_PER_M, out=row[:, : 3 * n].reshape(b, n, 3))  # m, BVH axes
@@ -281,7 +284,10 @@ class LiveCalc:
             np.divide(points, CM_PER_M, out=row[:, 3 * n : cx].reshape(b, 2, 2, 3))
         # quaternions (s >= 0), Shepperd: per matrix the best conditioned of the four formulas
         k = tb.reshape(b * n, 16) @ _SHEPPERD_CASES
-        picked = k[:, :20].reshape(b * n, 4, 5)[every, k[:, 20:].argmax(axis=1)]  # (b n, 5): the 4 numerators and r^2
+        case = k[:, :4].argmax(axis=1)[:, None]
+        case *= 5
+        case += first
+        picked = k.reshape(-1).take(case + _FIVE)  # (b n, 5): the 4 numerators and r^2
         h = np.sqrt(picked[:, 4:])
         np.divide(0.5, h, out=h)
         # s >= 0: h takes the sign of s's numerator (+ 0.0 turns -0.0 into +0.0: s = -0 is not flipped)
@@ -323,9 +329,9 @@ class LiveCalc:
         X1 = old[1, :, cx:cq].reshape(b, n, 3)
         q1 = old[1, :, cq:cs].reshape(b, n, 4)
         age = old[1, :, self._cage]  # frames of the history before this one (at most 2)
-        known = age > 0  # a previous frame: V and W
-        if not known.all():
-            dt = np.where(known, dt, 1.0)  # V = W = 0 there: the window holds this frame itself
+        youngest = age.min()  # 2: every row has a previous frame and the one before it
+        if youngest < 1:
+            dt = np.where(age > 0, dt, 1.0)  # V = W = 0 there: the window holds this frame itself
         V = np.subtract(X, X1)
         V /= dt[:, None, None]
         # conj(q1) q2 (raw rotations, s >= 0): its scalar part q1 . q2 gives the sign continuity, the whole W
@@ -339,7 +345,7 @@ class LiveCalc:
         # conversion's order of operations on equal steps, the uneven-step form otherwise, and no
         # linear acceleration before a history's third frame
         dt1 = old[1, :, self._cdt]
-        if np.array_equal(dt1, dt):
+        if (dt1 == dt).all():
             accel = np.multiply(x1, 2.0)
             np.subtract(x2, accel, out=accel)
             accel += x0
@@ -350,7 +356,7 @@ class LiveCalc:
             accel /= dt[:, None, None]
             accel -= (x1 - x0) / span[:, None, None]
             accel *= (2.0 / (span + dt))[:, None, None]
-        if not (age > 1).all():
+        if youngest < 2:
             accel[age <= 1] = 0.0
         accel += _GRAVITY_UP
         accel /= GRAVITY
@@ -361,8 +367,8 @@ class LiveCalc:
         if self._mount_sandwich is not None:
             rel = np.einsum("nij,...nj->...ni", self._mount_sandwich, rel)  # its scalar part is q1 . q2 still
         W = _rotvec(rel, step, (1.0 / dt)[:, None, None])
-        if not known.all():
-            W[~known] = 0.0
+        if youngest < 1:
+            W[age <= 0] = 0.0
         if self._feet is None:
             contact = np.zeros((b, 2))
         else:
@@ -372,7 +378,7 @@ class LiveCalc:
             heights -= floor[:, None, None]
             moved = np.subtract(row[:, 3 * n : cx], old[1, :, 3 * n : cx]).reshape(b, 2, 2, 3)  # m in one frame
             np.sqrt(np.einsum("...i,...i->...", moved, moved), out=ramp[..., 1])
-            if np.all(dt == self.frame_time):
+            if (dt == self.frame_time).all():
                 np.subtract(self._ramp_hi, ramp, out=ramp)
                 ramp *= self._ramp_gain
             else:  # the speed ramp over each row's own step
