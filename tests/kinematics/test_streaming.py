@@ -254,3 +254,28 @@ def test_calc_frame_index_is_checked() -> None:
         calc.frame(5)
     with pytest.raises(IndexError):
         calc.frame(-6)
+
+
+@pytest.mark.parametrize("bones", [None, 21], ids=["59 bones", "21 bones"])
+def test_live_calc_of_8_demo_actors_matches_the_causal_file_conversion(bones: int | None) -> None:
+    """The hub's case: 8 actors of the bundled demo take (59 joints), each a few frames into it, converted in one batch per tick."""
+    from axisbridge.kinematics.calc_convert import motion_to_calc
+    from axisbridge.model.presets import calc_bones_for
+
+    take = read_bvh(demo_path())
+    frames, shift = 150, 37
+    names = calc_bones_for(take.skeleton, bones) if bones else None
+    motions = [take.motion[k * shift : k * shift + frames] for k in range(8)]
+    files = [motion_to_calc(take.skeleton, m, take.frame_time, names, causal=True) for m in motions]
+    contacts = [running_floor_contact(Take(take.skeleton, m, take.frame_time), None) for m in motions]
+    live = LiveCalc(take.skeleton, bones=names, frame_time=take.frame_time)
+    actors = [f"actor{k}" for k in range(8)]
+    for i in range(frames):
+        out = live.push_many(actors, np.stack([m[i] for m in motions]))
+        for k, ref in enumerate(files):
+            np.testing.assert_allclose(out.contact[k], contacts[k][i], rtol=1e-9, atol=1e-9, err_msg=f"contact actor {k} frame {i}")
+            for key in ("X", "V", "A", "W"):
+                np.testing.assert_allclose(
+                    getattr(out, key)[k], getattr(ref, key)[i], rtol=1e-9, atol=1e-9, err_msg=f"{key} actor {k} frame {i}"
+                )
+            assert np.degrees(quat_angle(out.Q[k], ref.Q[i])).max() < 1e-9, f"Q actor {k} frame {i}"
