@@ -372,10 +372,9 @@ class LiveCalc:
         if self._feet is None:
             contact = np.zeros((b, 2))
         else:
-            heights = ramp[..., 0]
-            heights[...] = points[..., 1]
-            floor = np.minimum(old[1, :, cf], heights.reshape(b, 4).min(axis=1), out=row[:, cf])
-            heights -= floor[:, None, None]
+            up = points[..., 1]  # (actors, foot, heel / toe) cm
+            floor = np.minimum(old[1, :, cf], up.min(axis=(1, 2)), out=row[:, cf])
+            np.subtract(up, floor[:, None, None], out=ramp[..., 0])  # heights above the floor
             moved = np.subtract(row[:, 3 * n : cx], old[1, :, 3 * n : cx]).reshape(b, 2, 2, 3)  # m in one frame
             np.sqrt(np.einsum("...i,...i->...", moved, moved), out=ramp[..., 1])
             if (dt == self.frame_time).all():
