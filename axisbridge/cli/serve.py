@@ -26,6 +26,7 @@ from typing import Any
 from axisbridge.cli import positive_seconds
 from axisbridge.errors import ConfigError, UnknownPluginError, UsageError
 from axisbridge.hub.config import HUB_OPTIONS, HubConfig, load_config
+from axisbridge.hub.profile import StageProfile, format_summary
 from axisbridge.plugin.base import CalibrationGuided, Plugin, Recalibrating, Sink, Source
 
 __all__ = [
@@ -57,6 +58,13 @@ def add_duration(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="calc computed from BVH frames: all bones (default; 59 with fingers for Axis Neuron) or the 21 body segments "
         "(overrides [hub] calc_bones)",
+    )
+    parser.add_argument(
+        "--profile",
+        action="store_true",
+        default=None,
+        help="time every frame's way through the hub (source wake-up, pipeline, encode, each sink's send); status "
+        "messages carry the stage times and a table of them is printed at exit (as [hub] profile = true)",
     )
 
 
@@ -146,6 +154,8 @@ def with_cli_options(hub: dict[str, Any], args: argparse.Namespace) -> dict[str,
     """``hub`` options with those given on the command line (:func:`add_duration`'s flags) put over them."""
     if getattr(args, "calc_bones", None) is not None:
         hub = {**hub, "calc_bones": args.calc_bones}
+    if getattr(args, "profile", None):
+        hub = {**hub, "profile": True}
     return hub
 
 
@@ -254,6 +264,7 @@ async def _run(
         pipeline=Pipeline(body_only=opts.get("calc_bones", "all") == "body"),
         freeze_gc=True,
         max_actors=opts.get("max_actors", 32),
+        profile=opts.get("profile", False),
     )
     loop = asyncio.get_running_loop()
     installed: list[signal.Signals] = []
@@ -279,6 +290,8 @@ async def _run(
         for name, info in sink_stats.items()
     )
     print(f"axisbridge {command}: stopped ({sent or 'no sinks'})", file=sys.stderr, flush=True)
+    if hub.profile is not None:
+        _print_profile(hub.profile, command)
     losses = [_loss(name, sink, info) for sink, (name, info) in zip(sinks, sink_stats.items()) if sink.failed is not None]
     losses += [f"{label(src)} failed: {src.failed}" for src in sources if src.failed is not None]
     if losses:
@@ -308,3 +321,10 @@ def _loss(name: str, sink: Sink, info: dict[str, Any]) -> str:
     ]
     text = ", ".join(part for part in lost if part)
     return f"{name} failed: {sink.failed}" + (f"; not recorded: {text}" if text else "")
+
+
+def _print_profile(profile: StageProfile, command: str) -> None:
+    """The stage table of the frames the ring still holds (``--profile``), on stderr."""
+    summary = profile.summary(0)
+    head = f"axisbridge {command}: profile of the last {summary['frames']} frames (us between marks; docs/benchmarks.md 'Stages'):"
+    print("\n".join([head, *("  " + line for line in format_summary(summary))]), file=sys.stderr, flush=True)

@@ -57,6 +57,9 @@ HUB_OPTIONS: dict[str, Option] = {
     "max_actors": Option(
         int, 32, "distinct actors each source may bring; frames of further ones are dropped and counted", minimum=1, maximum=4096
     ),
+    "profile": Option(
+        bool, False, "time every frame's stages through the hub: status gets 'profile', the command prints a stage table at exit"
+    ),
 }
 _MAXIMA = {"status_interval": 1.0, "skeleton_interval": 1.0}
 _TOP_KEYS = ("hub", "sources", "sinks")

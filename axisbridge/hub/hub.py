@@ -42,6 +42,7 @@ from typing import Any
 
 from axisbridge.errors import AxisBridgeError, NonFiniteFrameError
 from axisbridge.hub.pipeline import Pipeline
+from axisbridge.hub.profile import DEQUEUE, ENCODE, FILL, StageProfile
 from axisbridge.model.frame import Frame
 from axisbridge.model.messages import Message, Publication
 from axisbridge.model.states import SourceState
@@ -178,6 +179,10 @@ class Hub:
         max_actors: distinct actors each source may bring; frames of further ones
             are dropped and counted (``refused_actors``), so no input grows the
             hub's state (converters, sequence numbers, the status) without bound.
+        profile: mark every frame's way through the hub
+            (:class:`~axisbridge.hub.profile.StageProfile`, :attr:`profile`);
+            each status then carries ``profile``, the stage times of the frames
+            since the last one.
 
     A source that raises an :class:`~axisbridge.errors.AxisBridgeError` is
     ``failed`` for good; one that raises anything else is closed and started
@@ -198,6 +203,7 @@ class Hub:
         pipeline: Pipeline | None = None,
         freeze_gc: bool = False,
         max_actors: int = MAX_ACTORS_PER_SOURCE,
+        profile: bool = False,
     ) -> None:
         if not sources:
             raise ValueError("a hub needs at least one source")
@@ -224,9 +230,12 @@ class Hub:
         self._sources_left = 0
         self._last_failure: BaseException | None = None  # when every source failed, run() raises this one
         self._ratelog = _RateLimitedLog()
-        self._ingest: asyncio.Queue[tuple[_SourceSlot, Frame]] | None = None
+        self._ingest: asyncio.Queue[tuple[_SourceSlot, Frame, int]] | None = None
         self._ingest_dropped = 0
         self._process_task: asyncio.Task[None] | None = None
+        self._profiling = bool(profile)
+        #: the stage profile of this run (None unless ``profile``); set when :meth:`run` starts the sinks
+        self.profile: StageProfile | None = None
         self.running = False
 
     # ------------------------------------------------------------ control
@@ -265,6 +274,8 @@ class Hub:
                 await sink.start()
                 started.append(slot)
             self._sinks = started
+            if self._profiling:
+                self.profile = StageProfile([s.name for s in started])
             for slot in started:
                 if not slot.inline:
                     slot.task = asyncio.create_task(self._consume(slot), name=f"sink {slot.name}")
@@ -407,7 +418,8 @@ class Hub:
                 if ingest.full():
                     ingest.get_nowait()
                     self._ingest_dropped += 1
-                ingest.put_nowait((slot, frame))
+                prof = self.profile
+                ingest.put_nowait((slot, frame, -1 if prof is None else prof.begin(frame.due_ns, frame.stamp_ns)))
                 burst += 1
                 if burst >= _BURST:
                     # a source that is behind (a fast replay, a TCP backlog) yields frames
@@ -432,35 +444,43 @@ class Hub:
             batch = [await ingest.get()]
             while not ingest.empty():
                 batch.append(ingest.get_nowait())
+            if self.profile is not None:
+                self.profile.mark_many([row for _s, _f, row in batch], DEQUEUE)
             try:
                 self._process_batch(batch)
             except Exception as fault:  # no frame may stop the pipeline: count, log, go on
-                for slot, _frame in batch:
+                for slot, _frame, _row in batch:
                     slot.source.count("bad_frames")
                 self._ratelog("batch", "%d frame(s) not published: %s: %s", len(batch), type(fault).__name__, fault, exc_info=fault)
             finally:
                 for _ in batch:
                     ingest.task_done()
 
-    def _process_batch(self, batch: list[tuple[_SourceSlot, Frame]]) -> None:
-        frames = [f for _s, f in batch]
+    def _process_batch(self, batch: list[tuple[_SourceSlot, Frame, int]]) -> None:
+        frames = [f for _s, f, _r in batch]
         try:
             errors: Sequence[BaseException | None] = self.pipeline.process_many(frames)
         except Exception as fault:  # a converter fault must not take the hub down: count, log, skip the batch
             errors = [fault] * len(batch)
             self._ratelog("pipeline", "pipeline failed on %d frame(s): %s", len(batch), fault, exc_info=True)
-        good = [(slot, frame) for (slot, frame), err in zip(batch, errors) if err is None]
-        for (slot, _frame), err in zip(batch, errors):
+        good = [entry for entry, err in zip(batch, errors) if err is None]
+        for (slot, _frame, _row), err in zip(batch, errors):
             if err is not None:
                 slot.source.count("nonfinite_frames" if isinstance(err, NonFiniteFrameError) else "bad_frames")
                 self._ratelog(f"frame:{slot.name}", "source %s: frame skipped: %s", slot.name, err)
-        bodies = self._encode_bodies([f for _s, f in good])
+        prof = self.profile
+        if prof is not None:
+            prof.mark_many([row for _s, _f, row in good], FILL)
+        bodies = self._encode_bodies([f for _s, f, _r in good])
         publications: list[Publication] = []
         now = time.monotonic()
-        for k, (slot, frame) in enumerate(good):
+        for k, (slot, frame, row) in enumerate(good):
             pub = self._on_frame(slot, frame, now, None if bodies is None else bodies[k])
             if pub is not None:
+                pub.trace = row
                 publications.append(pub)
+        if prof is not None:
+            prof.mark_many([p.trace for p in publications], ENCODE)
         # encode the whole batch first, then hand it over in one burst: an inline ZeroMQ sink's
         # sends then wake its I/O thread once per batch, not once per frame
         for pub in publications:
@@ -562,7 +582,8 @@ class Hub:
 
     # ------------------------------------------------------------ sinks
     def _fan_out(self, publication: Publication) -> None:
-        for slot in self._sinks:
+        prof = self.profile
+        for k, slot in enumerate(self._sinks):
             if slot.sink.failed is not None:  # it takes no more (Plugin.failed): count what it misses
                 slot.undelivered += 1
                 continue
@@ -570,6 +591,8 @@ class Hub:
                 try:
                     slot.sink.publish_now(publication)
                     slot.published += 1
+                    if prof is not None:
+                        prof.mark(publication.trace, prof.sink_column(k))
                 except Exception as err:
                     slot.errors += 1
                     self._ratelog(
@@ -592,12 +615,16 @@ class Hub:
 
     async def _consume(self, slot: _SinkSlot) -> None:
         q, sink = slot.queue, slot.sink
+        column = self._sinks.index(slot)  # its column in the stage profile
         while True:
             publication = await q.get()
             try:
                 if sink.failed is None:
                     await sink.publish(publication)
                     slot.published += 1
+                    prof = self.profile
+                    if prof is not None:
+                        prof.mark(publication.trace, prof.sink_column(column))
                 else:
                     slot.undelivered += 1
             except asyncio.CancelledError:
@@ -664,6 +691,8 @@ class Hub:
         st = self.status()
         stamp = time.time_ns()
         extra = {"sinks": st["sinks"], "source_stats": st["source_stats"], "ingest_dropped": st["ingest_dropped"], "breaks": st["breaks"]}
+        if self.profile is not None:
+            st["profile"] = extra["profile"] = self.profile.report()
         try:
             body = payload.encode_status(self._status_seq, stamp, st["fps"], st["dropped"], st["sources"], extra)
         except Exception as err:  # a stats value that does not encode: this tick is lost, the hub goes on

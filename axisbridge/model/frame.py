@@ -62,6 +62,9 @@ class Frame:
             published epoch, which increases at every break in the actor's
             stream, the source's or one the pipeline detects (docs/protocol.md
             "Breaks"). No velocity or acceleration is computed across a change.
+        due_ns: ``time.time_ns()`` at which a paced source's frame was due (a
+            replay's deadline; ``stamp_ns`` minus the wake-up's lateness), 0
+            for a source that is not paced. Only the hub's stage profile reads it.
     """
 
     actor: str
@@ -74,6 +77,7 @@ class Frame:
     raw: FrameExtras | None = None
     frame_time: float = 0.0
     epoch: int = 0
+    due_ns: int = 0
 
     @classmethod
     def now(cls, actor: str, skeleton: Skeleton, frame: int, t: float, **kw: object) -> Frame:

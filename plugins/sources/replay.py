@@ -158,19 +158,21 @@ class ReplaySource(Source):
         k = 0
         while True:
             for i in range(i0, n):
-                await self.pacer.wait(k * ft)
+                late = await self.pacer.wait(k * ft)
                 t = i * ft + self.passes * span
+                stamp = time.time_ns()
                 yield Frame(
                     actor,
                     skeleton,
                     i,
                     t,
-                    time.time_ns(),
+                    stamp,
                     values[i] if values is not None else None,
                     calc.frame(i) if calc is not None else None,
                     None,
                     ft,
                     self.passes,
+                    stamp - round(late * 1e9),
                 )
                 k += 1
             if not self.loop:
@@ -216,7 +218,8 @@ class ReplaySource(Source):
                     last_rel = max(last_rel, rel)
                     top_epoch = max(top_epoch, frame.epoch)
                     frame.epoch += shift_epoch
-                    await self.pacer.wait((rel + shift_ns) * 1e-9)
+                    late = await self.pacer.wait((rel + shift_ns) * 1e-9)
+                    frame.due_ns = time.time_ns() - round(late * 1e9)
                     if shift_ns:
                         frame.t += shift_ns * 1e-9
                         frame.stamp_ns += shift_ns
