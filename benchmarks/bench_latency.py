@@ -1,15 +1,23 @@
-"""Live latency: source frame received -> a subscriber holds the decoded frame.
+"""Live latency and CPU of ``axisbridge serve`` against this machine's floor, measured in the same run.
 
-The hub replays the bundled demo take (59 joints) for each of A actors at
-its 120 Hz on absolute deadlines (``ReplaySource``, one per actor), runs the
-pipeline (causal calc), encodes once and publishes on a real ZeroMQ PUB
-socket. One child process connects S SUB sockets and, for every ``calc/``
-message (the last message of a frame), records ``time.time_ns()`` after
-:func:`axisbridge.protocols.payload.decode` minus the payload's ``stamp_ns``
-(set when the source produced the frame). Same machine, same clock.
+Hub: the real ``axisbridge serve --profile`` process as users run it: the
+bundled demo take (59 joints, 120 Hz) replayed per actor on absolute
+deadlines, calc computed in the pipeline, published to ZeroMQ on loopback
+and as VMC over OSC (UDP, to a port nobody reads). Floor: a bare pyzmq PUB
+process (no asyncio, no pipeline) that, per 120 Hz tick on absolute deadlines
+and actor, stamps ``time.time_ns()`` and sends the same bvh and calc payloads
+at once. The same subscriber process (S SUB sockets, every message decoded)
+measures, for every ``calc/`` message: ``stamp_ns`` -> received (recv
+returned) -> decoded, and ``pub_ns`` (just before the send) -> received.
 
-Hub CPU is the hub process's user + system time over the measured window
-divided by the frames it published (and as % of one core).
+Where the hub's time goes: the hub's own stage profile (``--profile``: the
+status messages' ``profile``, median over its 1 s windows) from the wake-up
+after the frame's deadline to each sink's send returning, then the
+subscriber's transport and decode, so that every microsecond from
+``stamp_ns`` to the decoded payload is attributed to a stage.
+
+CPU: user + system time of the publishing process (all its threads,
+``/proc/PID/stat``, Linux) over the measured window, as % of one core.
 
     python benchmarks/bench_latency.py                                              # print a markdown section
     python benchmarks/bench_latency.py --json benchmarks/results/bench_latency.json  # also write the results as JSON
@@ -18,45 +26,36 @@ divided by the frames it published (and as % of one core).
 from __future__ import annotations
 
 import argparse
-import asyncio
 import multiprocessing as mp
+import os
 import platform
-import resource
+import signal
+import subprocess
+import sys
+import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from _results import TIMING_NOTE, add_json_option, write_results  # benchmarks/_results.py
 from _timing import free_port
 
+CASES = ((1, 1), (1, 8), (8, 1), (8, 8))
+"""(actors, subscribers) of every case."""
 
-def _cpu() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
-
-
-def _restamped(source: object) -> object:
-    """A recording replays its recorded ``stamp_ns``; re-stamp on emission, as a live source would."""
-    from axisbridge.plugin import Source
-
-    class Restamped(Source):
-        def __init__(self) -> None:
-            super().__init__()
-            self.name = source.name  # type: ignore[attr-defined]
-
-        async def frames(self):  # type: ignore[no-untyped-def]
-            async for f in source.frames():  # type: ignore[attr-defined]
-                f.stamp_ns = time.time_ns()
-                yield f
-
-        def stats(self):  # type: ignore[no-untyped-def]
-            return source.stats()  # type: ignore[attr-defined]
-
-    return Restamped()
+TARGETS = {(1, 1): {"p50": 3.0, "p99": 2.0}, (8, 8): {"p99": 3.0}}
+"""The issue's targets: the hub's percentile at most this multiple of the floor's, same actors and subscribers."""
 
 
-def subscriber(port: int, n_sockets: int, warmup: float, duration: float, ready: mp.synchronize.Event, out: mp.Queue) -> None:
-    """Child process: S SUB sockets, decode every message, latency of each calc/ message (ns)."""
+def proc_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far, all threads (``/proc/PID/stat`` fields 14 and 15)."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def subscriber(port: int, n_sockets: int, warmup: float, duration: float, ready: Any, out: Any) -> None:
+    """Child process: S SUB sockets; per calc/ message stamp -> recv, pub -> recv, recv -> decoded (ns); status profiles."""
     import zmq
 
     from axisbridge.protocols.payload import decode
@@ -71,8 +70,8 @@ def subscriber(port: int, n_sockets: int, warmup: float, duration: float, ready:
         poller.register(s, zmq.POLLIN)
         socks.append(s)
     ready.set()
-    lat: list[int] = []
-    hub: list[int] = []
+    rows: list[tuple[int, int, int]] = []
+    profiles: list[dict[str, Any]] = []
     start = None
     while True:
         events = poller.poll(200)
@@ -81,79 +80,29 @@ def subscriber(port: int, n_sockets: int, warmup: float, duration: float, ready:
             start = now
         if start is not None and now - start > warmup + duration:
             break
+        measuring = start is not None and now - start > warmup
         for s, _ in events:
             while True:
                 try:
                     topic, payload = s.recv_multipart(zmq.NOBLOCK)
                 except zmq.Again:
                     break
+                received = time.time_ns()
                 d = decode(payload)
-                if topic.startswith(b"calc/") and start is not None and now - start > warmup:
-                    lat.append(time.time_ns() - d["stamp_ns"])
-                    hub.append(d["pub_ns"] - d["stamp_ns"])
+                if not measuring:
+                    continue
+                if topic.startswith(b"calc/"):
+                    rows.append((received - d["stamp_ns"], received - d["pub_ns"], time.time_ns() - received))
+                elif topic == b"status" and s is socks[0] and "profile" in d:
+                    profiles.append(d["profile"])
     for s in socks:
         s.close(0)
     ctx.term()
-    out.put((np.asarray(lat, dtype=np.int64), np.asarray(hub, dtype=np.int64)))
+    out.put((np.asarray(rows, dtype=np.int64).reshape(-1, 3), profiles))
 
 
-async def run_case(n_actors: int, n_subs: int, warmup: float, duration: float, mcaps: list[Path] | None = None) -> dict[str, float]:
-    """One case; ``mcaps`` (one recording per actor) replays frames that already carry calc."""
-    from axisbridge.data import demo_path
-    from axisbridge.hub.hub import Hub
-    from axisbridge_plugins.sinks.zmq import ZmqSink
-    from axisbridge_plugins.sources.replay import ReplaySource
-
-    port = free_port()
-    mpctx = mp.get_context("spawn")
-    ready, out = mpctx.Event(), mpctx.Queue()
-    child = mpctx.Process(target=subscriber, args=(port, n_subs, warmup, duration, ready, out))
-    child.start()
-    await asyncio.to_thread(ready.wait, 30)
-    if mcaps is None:
-        sources = [ReplaySource(str(demo_path()), loop=True, actor=f"actor{i}") for i in range(n_actors)]
-    else:
-        sources = [_restamped(ReplaySource(str(mcaps[i]), loop=True)) for i in range(n_actors)]
-    sink = ZmqSink(port=port, hwm=10000)
-    hub = Hub(sources, [sink], freeze_gc=True)  # as axisbridge serve runs it
-    run = asyncio.create_task(hub.run(warmup + duration + 30))
-    await asyncio.sleep(warmup + 0.5)
-    cpu0, wall0, sent0 = _cpu(), time.monotonic(), sink.sent
-    await asyncio.sleep(duration)
-    cpu1, wall1, sent1 = _cpu(), time.monotonic(), sink.sent
-    lat, hub_lat = await asyncio.to_thread(out.get, True, 60)
-    hub.stop()
-    await run
-    child.join(10)
-    st = hub.status()
-    n_frames = (sent1 - sent0) / 2  # bvh + calc per frame (plus one skeleton a second per actor)
-    fps = n_frames / (wall1 - wall0)
-    ms = lat / 1e6
-    return {
-        "source": "bvh" if mcaps is None else "mcap",
-        "actors": n_actors,
-        "subs": n_subs,
-        "samples": int(lat.size),
-        "p50": float(np.percentile(ms, 50)),
-        "p99": float(np.percentile(ms, 99)),
-        "p999": float(np.percentile(ms, 99.9)),
-        "max": float(ms.max()),
-        "hub_p50": float(np.percentile(hub_lat / 1e6, 50)),
-        "hub_p99": float(np.percentile(hub_lat / 1e6, 99)),
-        "cpu_pct": 100 * (cpu1 - cpu0) / (wall1 - wall0),
-        "cpu_us_per_frame": 1e6 * (cpu1 - cpu0) / max(1.0, n_frames),
-        "fps": fps,
-        "dropped": sum(st["dropped"].values()),
-    }
-
-
-def run_floor(n_actors: int, n_subs: int, warmup: float, duration: float) -> dict[str, float]:
-    """The same subscriber and payloads from a plain pyzmq PUB loop (no hub, no asyncio): the floor of this machine.
-
-    Per 120 Hz tick (absolute deadlines) and actor: the demo take's next frame
-    with its calc, stamped, encoded (bvh and calc bodies) and sent, as a
-    minimal hand-written publisher would.
-    """
+def floor_publisher(port: int, n_actors: int, seconds: float, ready: Any) -> None:
+    """Child process: per 120 Hz tick (absolute deadlines) and actor, the demo's next bvh and calc payloads, stamped and sent."""
     import zmq
 
     from axisbridge.data import demo_path
@@ -163,150 +112,197 @@ def run_floor(n_actors: int, n_subs: int, warmup: float, duration: float) -> dic
 
     take = read_bvh(demo_path())
     calc = take.to_calc()
-    port = free_port()
-    mpctx = mp.get_context("spawn")
-    ready, out = mpctx.Event(), mpctx.Queue()
-    child = mpctx.Process(target=subscriber, args=(port, n_subs, warmup, duration, ready, out))
-    child.start()
     ctx = zmq.Context()
     pub = ctx.socket(zmq.PUB)
     pub.setsockopt(zmq.SNDHWM, 10000)
     pub.setsockopt(zmq.LINGER, 0)
     pub.bind(f"tcp://127.0.0.1:{port}")
-    ready.wait(30)
-    time.sleep(0.5)  # subscriptions arrive
+    ready.set()
     topics = [(f"bvh/actor{a}".encode(), f"calc/actor{a}".encode()) for a in range(n_actors)]
-    t0, i, end = time.monotonic(), 0, time.monotonic() + warmup + duration + 1.0
+    bodies = [[] for _ in range(take.n_frames)]  # bodies encoded ahead: the floor sends, it does not compute
+    for k in range(take.n_frames):
+        frame = Frame("actor", take.skeleton, k, k * take.frame_time, time.time_ns(), take.motion[k], calc.frame(k))
+        bodies[k] = [encode_bvh(frame, k), encode_calc(frame, k)]
+    t0, i = time.monotonic(), 0
+    end = t0 + seconds
     while time.monotonic() < end:
         delay = t0 + i * take.frame_time - time.monotonic()
         if delay > 0:
             time.sleep(delay)
-        k = i % take.n_frames
-        stamp = time.time_ns()  # one stamp a tick, as the hub's sources stamp every actor's frame on emission
-        for a, (t_bvh, t_calc) in enumerate(topics):
-            frame = Frame(f"actor{a}", take.skeleton, k, i * take.frame_time, stamp, take.motion[k], calc.frame(k))
-            pub.send_multipart([t_bvh, finish(encode_bvh(frame, i), time.time_ns())])
-            pub.send_multipart([t_calc, finish(encode_calc(frame, i), time.time_ns())])
+        b_bvh, b_calc = bodies[i % take.n_frames]
+        for t_bvh, t_calc in topics:
+            stamp = time.time_ns()  # the frame is "received" now, just before its sends
+            pub.send_multipart([t_bvh, finish(_restamp(b_bvh, stamp), time.time_ns())])
+            pub.send_multipart([t_calc, finish(_restamp(b_calc, stamp), time.time_ns())])
         i += 1
-    lat, _hub = out.get(True, 60)
-    child.join(10)
     pub.close(0)
     ctx.term()
-    ms = lat / 1e6
+
+
+def _restamp(body: bytes, stamp_ns: int) -> bytes:
+    """``body`` with its ``stamp_ns`` entry (msgpack uint64 after the key) set to ``stamp_ns``."""
+    key = b"\xa8stamp_ns\xcf"
+    at = body.index(key) + len(key)
+    return body[:at] + stamp_ns.to_bytes(8, "big") + body[at + 8 :]
+
+
+def serve_config(path: Path, port: int, osc_port: int, n_actors: int) -> Path:
+    """A TOML config: n replays of the demo (actor0..), the default sinks (ZeroMQ, VMC over OSC), profiling on."""
+    lines = ["[hub]", "profile = true", "status_line = false", ""]
+    for a in range(n_actors):
+        lines += ["[[sources]]", 'type = "replay"', 'path = "@demo"', "loop = true", f'actor = "actor{a}"', ""]
+    lines += ["[[sinks]]", 'type = "zmq+tcp"', 'host = "127.0.0.1"', f"port = {port}", "hwm = 10000", ""]
+    lines += ["[[sinks]]", 'type = "osc"', 'host = "127.0.0.1"', f"port = {osc_port}", ""]
+    path.write_text("\n".join(lines))
+    return path
+
+
+def run_case(kind: str, n_actors: int, n_subs: int, warmup: float, duration: float, tmp: Path) -> dict[str, Any]:
+    """One case: the subscriber process, then the publisher (the floor's child or ``axisbridge serve``), measured."""
+    port = free_port()
+    mpctx = mp.get_context("spawn")
+    ready, out = mpctx.Event(), mpctx.Queue()
+    sub = mpctx.Process(target=subscriber, args=(port, n_subs, warmup, duration, ready, out))
+    sub.start()
+    ready.wait(30)
+    seconds = warmup + duration + 4.0
+    if kind == "floor":
+        pub_ready = mpctx.Event()
+        proc: Any = mpctx.Process(target=floor_publisher, args=(port, n_actors, seconds, pub_ready))
+        proc.start()
+        pub_ready.wait(30)
+        pid = proc.pid
+    else:
+        cfg = serve_config(tmp / f"serve{n_actors}.toml", port, free_port(), n_actors)
+        proc = subprocess.Popen([sys.executable, "-m", "axisbridge", "serve", "-c", str(cfg)], stderr=subprocess.PIPE, text=True)
+        pid = proc.pid
+    time.sleep(1.0 + warmup)  # started, subscribers connected, warmed up
+    cpu0, wall0 = proc_cpu_s(pid), time.monotonic()
+    time.sleep(duration)
+    cpu1, wall1 = proc_cpu_s(pid), time.monotonic()
+    rows, profiles = out.get(True, 120)
+    sub.join(10)
+    if kind == "floor":
+        proc.join(seconds + 10)
+    else:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=30)
+    ms = rows / 1e6
+    total, transport, decode = ms[:, 0], ms[:, 1], ms[:, 2]
     return {
-        "source": "plain pyzmq, no hub",
+        "kind": kind,
         "actors": n_actors,
         "subs": n_subs,
-        "samples": int(lat.size),
-        "p50": float(np.percentile(ms, 50)),
-        "p99": float(np.percentile(ms, 99)),
-        "p999": float(np.percentile(ms, 99.9)),
-        "max": float(ms.max()),
-        "fps": n_actors / take.frame_time,
+        "samples": int(total.size),
+        "p50": float(np.percentile(total, 50)),
+        "p99": float(np.percentile(total, 99)),
+        "p999": float(np.percentile(total, 99.9)),
+        "max": float(total.max()),
+        "transport_p50": float(np.percentile(transport, 50)),
+        "transport_p99": float(np.percentile(transport, 99)),
+        "decode_p50": float(np.percentile(decode, 50)),
+        "cpu_pct": 100 * (cpu1 - cpu0) / (wall1 - wall0),
+        "stages": _stages(profiles),
     }
+
+
+def _stages(profiles: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Each hub stage's p50 and p99 (ms): the median over the status windows of the window's own percentile."""
+    names: dict[str, None] = {}
+    for p in profiles:
+        names.update(dict.fromkeys(p.get("stages_us", {})))
+    out = {}
+    for name in names:
+        got = [p["stages_us"][name] for p in profiles if name in p.get("stages_us", {})]
+        out[name] = {q: float(np.median([g[q] for g in got])) / 1e3 for q in ("p50", "p99")}
+    return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=8.0, help="measured seconds per case")
     ap.add_argument("--warmup", type=float, default=1.0)
+    ap.add_argument("--cases", default=",".join(f"{a}x{s}" for a, s in CASES), help="ACTORSxSUBSCRIBERS, comma-separated")
     add_json_option(ap)
     args = ap.parse_args()
-    import tempfile
-
-    from axisbridge.data import demo_path
-    from axisbridge.formats.bvh import read_bvh
-    from axisbridge.formats.mcap import save_mcap
-
+    cases = [tuple(int(x) for x in c.split("x")) for c in args.cases.split(",")]
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        take = read_bvh(demo_path())
-        mcaps = [Path(tmp) / f"actor{i}.mcap" for i in range(8)]
-        for i, path in enumerate(mcaps):
-            save_mcap(take, path, actor=f"actor{i}")
-        for source in ("floor", "mcap", "bvh"):
-            for actors, subs in ((1, 1), (1, 8), (8, 1), (8, 8)):
-                if source == "floor":
-                    r = run_floor(actors, subs, args.warmup, args.duration)
-                else:
-                    r = asyncio.run(run_case(actors, subs, args.warmup, args.duration, mcaps if source == "mcap" else None))
-                print(r, flush=True)
+        for actors, subs in cases:
+            for kind in ("floor", "hub"):  # interleaved: each pair shares the machine's state of the moment
+                r = run_case(kind, actors, subs, args.warmup, args.duration, Path(tmp))
+                print({k: v for k, v in r.items() if k != "stages"}, flush=True)
                 rows.append(r)
-    lines = [
-        "",
-        "## Live latency",
-        "",
-        f"`python benchmarks/bench_latency.py` on {platform.machine()} / Python {platform.python_version()}, {time.strftime('%Y-%m-%d')}, "
-        f"{args.duration:g} s per case after {args.warmup:g} s warm-up. Source frame produced (`stamp_ns`) -> decoded `calc/` payload "
-        "in a subscriber process (every message decoded); hub = replay of the 59-joint demo take per actor at 120 Hz + causal calc + "
-        'encode once + ZeroMQ PUB on loopback, run as `axisbridge serve` runs it (`freeze_gc`). "In hub" = `pub_ns - stamp_ns` '
-        "of the same messages (without transport and subscriber). Hub CPU = the hub process's user+system time.",
-        "",
-        "Source `mcap`: each actor replays a recording of the demo take whose frames already carry calc, so the hub's own path is "
-        "measured (encode once + fan out + send). Source `bvh`: each actor replays the .bvh and the pipeline computes calc "
-        "causally per frame (`LiveCalc`). Source `plain pyzmq, no hub`: the same payloads encoded and sent by a bare pyzmq PUB loop "
-        "(no asyncio, no pipeline) to the same subscriber process: what this machine's sockets, threads and scheduler cost on "
-        "their own; in brackets each hub row's p99 as a multiple of it.",
-        "",
-        "| source | actors | subscribers | frames/s | p50 ms | p99 ms | p99.9 ms | max ms | in hub p50 ms | in hub p99 ms | hub CPU % of a core | hub CPU us/frame | dropped |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    floor = {(r["actors"], r["subs"]): r for r in rows if "hub_p50" not in r}
-    for r in rows:
-        if "hub_p50" not in r:
-            lines.append(
-                f"| {r['source']} | {r['actors']} | {r['subs']} | {r['fps']:.0f} | {r['p50']:.2f} | {r['p99']:.2f} | "
-                f"{r['p999']:.2f} | {r['max']:.2f} | | | | | |"
-            )
-            continue
-        base = floor.get((r["actors"], r["subs"]))
-        ratio = f" ({r['p99'] / base['p99']:.1f}x)" if base else ""
-        lines.append(
-            f"| {r['source']} | {r['actors']} | {r['subs']} | {r['fps']:.0f} | {r['p50']:.2f} | {r['p99']:.2f}{ratio} | {r['p999']:.2f} | "
-            f"{r['max']:.2f} | {r['hub_p50']:.2f} | {r['hub_p99']:.2f} | {r['cpu_pct']:.1f} | {r['cpu_us_per_frame']:.0f} | {r['dropped']} |"
-        )
-    lines.append("")
-    lines.append(
-        "2-core VM: the subscriber process (decoding up to 8 x 8 x 2 x 120 = 15 360 messages/s in Python) shares the cores with the hub, "
-        "so the 8 x 8 tail mostly measures that process's queueing, not the hub's."
-    )
-    text = "\n".join(lines) + "\n"
+    text = report(rows, args)
     print(text)
     if args.json is not None:
         write_results(
             args.json,
-            {"duration_s": args.duration, "warmup_s": args.warmup, "cases": [_units(r, floor.get((r["actors"], r["subs"]))) for r in rows]},
-            f"{TIMING_NOTE} Latency is stamp_ns (the source's frame) to the decoded calc/ payload in a "
-            "subscriber process on the same machine and clock; in_hub is pub_ns - stamp_ns.",
+            {"duration_s": args.duration, "warmup_s": args.warmup, "cases": rows, "ratios": ratios(rows)},
+            f"{TIMING_NOTE} Latency is stamp_ns to the decoded calc/ payload in a subscriber process on the same machine "
+            "and clock (ms); stages are the hub's --profile (ms, median over 1 s windows); cpu_pct is the publishing "
+            "process's CPU as % of one core.",
         )
 
 
-_UNITS = {
-    "source": "source",
-    "actors": "actors",
-    "subs": "subscribers",
-    "samples": "samples",
-    "p50": "p50_ms",
-    "p99": "p99_ms",
-    "p999": "p99_9_ms",
-    "max": "max_ms",
-    "hub_p50": "in_hub_p50_ms",
-    "hub_p99": "in_hub_p99_ms",
-    "cpu_pct": "hub_cpu_pct_of_a_core",
-    "cpu_us_per_frame": "hub_cpu_us_per_frame",
-    "fps": "frames_per_s",
-    "dropped": "frames_dropped",
-}
-"""The keys of a case's row in the JSON results, each number's unit in its name."""
-
-
-def _units(row: dict[str, float], floor: dict[str, float] | None) -> dict[str, object]:
-    """One case for the JSON results; a hub row also gets its p50 and p99 over the floor's of the same actors and subscribers."""
-    out: dict[str, object] = {_UNITS[k]: v for k, v in row.items()}
-    if "hub_p50" in row and floor is not None:
-        out["p50_over_floor"] = row["p50"] / floor["p50"]
-        out["p99_over_floor"] = row["p99"] / floor["p99"]
+def ratios(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per case: the hub's p50, p99 and CPU over the floor's, with the target and PASS/FAIL where the issue sets one."""
+    floor = {(r["actors"], r["subs"]): r for r in rows if r["kind"] == "floor"}
+    out = []
+    for r in rows:
+        base = floor.get((r["actors"], r["subs"]))
+        if r["kind"] != "hub" or base is None:
+            continue
+        entry: dict[str, Any] = {"actors": r["actors"], "subs": r["subs"]}
+        for q in ("p50", "p99", "cpu_pct"):
+            entry[f"{q}_over_floor"] = r[q] / base[q]
+        for q, limit in TARGETS.get((r["actors"], r["subs"]), {}).items():
+            entry[f"{q}_target"] = limit
+            entry[f"{q}_pass"] = bool(r[q] / base[q] <= limit)
+        out.append(entry)
     return out
+
+
+def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
+    """The markdown section: one row per case and publisher, the ratios, then the 1-actor hub's stage attribution."""
+    lines = [
+        "",
+        "## Live latency against the floor",
+        "",
+        f"`python benchmarks/bench_latency.py` on {platform.machine()} / Python {platform.python_version()}, "
+        f"{time.strftime('%Y-%m-%d')}, {args.duration:g} s per case after {args.warmup:g} s warm-up. stamp_ns -> decoded "
+        "calc/ payload in a subscriber process (ms); hub = `axisbridge serve` (demo replay per actor, calc in the "
+        "pipeline, ZeroMQ + VMC); floor = a bare pyzmq PUB of the same payloads.",
+        "",
+        "| publisher | actors | subscribers | p50 ms | p99 ms | p99.9 ms | pub -> recv p50 ms | CPU % of a core | p50 / floor | p99 / floor | CPU / floor |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    by_case = {(e["actors"], e["subs"]): e for e in ratios(rows)}
+    for r in rows:
+        e = by_case.get((r["actors"], r["subs"])) if r["kind"] == "hub" else None
+        tail = "| | | |" if e is None else _ratio_cells(e)
+        lines.append(
+            f"| {r['kind']} | {r['actors']} | {r['subs']} | {r['p50']:.2f} | {r['p99']:.2f} | {r['p999']:.2f} | "
+            f"{r['transport_p50']:.2f} | {r['cpu_pct']:.1f} {tail}"
+        )
+    hub1 = next((r for r in rows if r["kind"] == "hub" and r["actors"] == 1 and r["subs"] == 1), None)
+    if hub1 is not None and hub1["stages"]:
+        lines += ["", "Where the 1-actor hub's time goes (ms, p50 / p99 of each stage):", "", "| stage | p50 | p99 |", "|---|---:|---:|"]
+        for name, s in hub1["stages"].items():
+            lines.append(f"| {name} | {s['p50']:.3f} | {s['p99']:.3f} |")
+        lines.append(f"| subscriber: pub_ns -> received | {hub1['transport_p50']:.3f} | {hub1['transport_p99']:.3f} |")
+        lines.append(f"| subscriber: decode | {hub1['decode_p50']:.3f} | |")
+    return "\n".join(lines) + "\n"
+
+
+def _ratio_cells(e: dict[str, Any]) -> str:
+    cells = []
+    for q in ("p50", "p99", "cpu_pct"):
+        cell = f"{e[f'{q}_over_floor']:.2f}x"
+        if f"{q}_target" in e:
+            cell += f" (<= {e[f'{q}_target']:g}x {'PASS' if e[f'{q}_pass'] else 'FAIL'})"
+        cells.append(cell)
+    return "| " + " | ".join(cells) + " |"
 
 
 if __name__ == "__main__":

@@ -9,10 +9,11 @@ while running; :meth:`ZmqSink.stop` gives queued messages at most ``linger``
 milliseconds to leave, then drops them.
 
 The hub calls :meth:`ZmqSink.publish_now` straight from its pipeline step
-(``inline``: a PUB send never waits). On Linux the context's I/O thread runs
-under ``SCHED_BATCH``, so a send that wakes it does not preempt the hub in
-the middle of a batch (on a 2-core machine that halves the time from a
-frame's arrival to its last send).
+(``inline``: a PUB send never waits). The context's I/O thread keeps the
+normal scheduling policy, so a send wakes it at once: it writes to the
+subscribers while the hub goes on with the other sinks (under
+``SCHED_BATCH`` it waited for the hub's own work, adding milliseconds
+between the send and the subscriber on a loaded 2-core machine).
 
 CURVE (docs/security.md): with ``curve_secret`` (the server's
 ``NAME.key_secret``) the socket is a CURVE server: every link is encrypted
@@ -32,7 +33,6 @@ import asyncio
 import contextlib
 import errno
 import logging
-import os
 import time
 from typing import Any, ClassVar
 
@@ -57,7 +57,6 @@ DEFAULT_PORT = 7100
 
 _NOBLOCK = int(zmq.NOBLOCK)
 _MORE_NOBLOCK = int(zmq.SNDMORE) | int(zmq.NOBLOCK)
-_BATCH_POLICY = getattr(os, "SCHED_BATCH", None)
 
 
 class ZmqSink(Sink):
@@ -130,11 +129,6 @@ class ZmqSink(Sink):
 
     async def start(self) -> None:
         self._ctx = zmq.asyncio.Context()
-        if _BATCH_POLICY is not None:
-            # the I/O thread does not preempt the hub when a send wakes it (no wake-up
-            # preemption for SCHED_BATCH): the hub finishes its burst of sends first
-            with contextlib.suppress(zmq.ZMQError, AttributeError):
-                self._ctx.set(zmq.THREAD_SCHED_POLICY, _BATCH_POLICY)
         if self.clients is not None:
             self._auth = start_authenticator(self._ctx, self.clients)
         sock = self._ctx.socket(zmq.PUB)

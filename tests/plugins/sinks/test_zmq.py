@@ -384,22 +384,22 @@ def _zmq_io_threads() -> dict[str, int]:
     return out
 
 
-@pytest.mark.skipif(not hasattr(__import__("os"), "SCHED_BATCH"), reason="Linux scheduling policy")
-async def test_sink_io_thread_runs_under_sched_batch() -> None:
+@pytest.mark.skipif(not hasattr(__import__("os"), "SCHED_OTHER"), reason="Linux scheduling policy")
+async def test_sink_io_thread_keeps_the_normal_policy_so_a_send_wakes_it_at_once() -> None:
+    """Under SCHED_BATCH the I/O thread waited for a free core behind the hub's own work (benchmarks/bench_latency.py)."""
     import os
 
     before = set(_zmq_io_threads())
     sink = ZmqSink(port=0)
     await sink.start()
     try:
-        # libzmq names its I/O thread and sets its policy from inside the new thread: give it a moment
         deadline = time.monotonic() + 2.0
-        while True:
+        while True:  # libzmq starts its I/O thread from the context: give it a moment
             new = {tid: policy for tid, policy in _zmq_io_threads().items() if tid not in before}
-            if (new and all(policy == os.SCHED_BATCH for policy in new.values())) or time.monotonic() > deadline:
+            if new or time.monotonic() > deadline:
                 break
             await asyncio.sleep(0.01)
-        assert new and all(policy == os.SCHED_BATCH for policy in new.values()), new
+        assert new and all(policy == os.SCHED_OTHER for policy in new.values()), new
     finally:
         await sink.stop()
 
