@@ -194,10 +194,11 @@ def local_quaternions(skeleton: Skeleton, motion: np.ndarray) -> np.ndarray:
 def joint_offsets(skeleton: Skeleton, motion: np.ndarray) -> np.ndarray:
     """(frames, joints, 3) translation of each joint in its parent's frame (cm): position channels replace offsets."""
     motion = _check_motion(skeleton, motion)
-    plan = _plan(skeleton)
     off = np.broadcast_to(skeleton.offsets, (motion.shape[0], skeleton.n_joints, 3)).copy()
-    if plan.pos_cols.size:
-        off[:, plan.pos_joints, plan.pos_axes] = motion[:, plan.pos_cols]
+    cols = skeleton.position_columns  # (joints, 3), -1 where the joint has no such channel
+    joints, axes = np.nonzero(cols >= 0)
+    if joints.size:
+        off[:, joints, axes] = motion[:, cols[joints, axes]]
     return off
 
 

@@ -48,12 +48,13 @@ from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from axisbridge.errors import SkeletonMismatchError
 from axisbridge.kinematics.fk import joint_offsets, local_matrices
-from axisbridge.kinematics.rotations import matrix_to_quat
+from axisbridge.kinematics.rotations import matrix_to_quat, quat_mul
 from axisbridge.model.skeleton import Skeleton
 from axisbridge.protocols.osc import RowEncoder, element, encode_message, message_prefix
 
@@ -199,6 +200,23 @@ class VmcMapping:
     def n_bones(self) -> int:
         return len(self.names)
 
+    @cached_property
+    def _one_frame(self) -> _OneFramePlan | None:
+        return _OneFramePlan.build(self)
+
+    def unity_pose(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`unity_poses` of one frame's BVH ``values`` (channels,): root (7,) and bones (bones, 7).
+
+        The same numbers (to float64 rounding) by quaternion forms instead of
+        matrices: a few numpy calls on (bones, ...) arrays, for a live sink's
+        frame-by-frame use.
+        """
+        plan = self._one_frame
+        if plan is None:  # a joint with more than 3 rotation channels: the matrix path
+            root, bones = self.unity_poses(values)
+            return root[0], bones[0]
+        return plan.pose(np.asarray(values, dtype=np.float64))
+
     def local_poses(self, motion: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each mapped bone's pose relative to its nearest mapped ancestor, BVH axes.
 
@@ -245,6 +263,135 @@ class VmcMapping:
         return root, bones
 
 
+def _hamilton_form() -> np.ndarray:
+    """(4, 4, 4) ``H`` with ``(a * b)_k = sum_ij H[k, i, j] a_i b_j`` (Hamilton product, (s, x, y, z))."""
+    h = np.zeros((4, 4, 4))
+    for i in range(4):
+        for j in range(4):
+            h[:, i, j] = quat_mul(np.eye(4)[i], np.eye(4)[j])
+    return h
+
+
+def _rotation_form() -> np.ndarray:
+    """(3, 3, 4, 4) ``T`` with ``R(q)_kl = sum_ij T[k, l, i, j] q_i q_j`` for a unit quaternion (homogeneous form)."""
+    t = np.zeros((3, 3, 4, 4))
+    w, x, y, z = range(4)
+    terms = {
+        (0, 0): [(w, w, 1), (x, x, 1), (y, y, -1), (z, z, -1)],
+        (1, 1): [(w, w, 1), (x, x, -1), (y, y, 1), (z, z, -1)],
+        (2, 2): [(w, w, 1), (x, x, -1), (y, y, -1), (z, z, 1)],
+        (0, 1): [(x, y, 2), (w, z, -2)],
+        (1, 0): [(x, y, 2), (w, z, 2)],
+        (0, 2): [(x, z, 2), (w, y, 2)],
+        (2, 0): [(x, z, 2), (w, y, -2)],
+        (1, 2): [(y, z, 2), (w, x, -2)],
+        (2, 1): [(y, z, 2), (w, x, 2)],
+    }
+    for (k, l_), entries in terms.items():
+        for i, j, c in entries:
+            t[k, l_, i, j] += c
+    return t
+
+
+_HAMILTON_16 = _hamilton_form().reshape(4, 16).T.copy()
+"""(16, 4): ``a * b = outer(a, b).ravel() @ _HAMILTON_16``."""
+_ROTATION_16 = _rotation_form().reshape(9, 16).T.copy()
+"""(16, 9): ``R(q).ravel() = outer(q, q).ravel() @ _ROTATION_16``."""
+_AXES = {"X": 0, "Y": 1, "Z": 2}
+
+
+@dataclass(frozen=True, eq=False)
+class _OneFramePlan:
+    """Index arrays for :meth:`VmcMapping.unity_pose`: the joints the chains use, their angle and position columns.
+
+    A joint's local quaternion is ``q_a(t0) * q_b(t1) * q_c(t2)`` for its
+    rotation channels a, b, c (missing ones: angle 0); as each factor is
+    ``(cos, sin * axis)`` of the half angle, the product is linear in the 8
+    products of one cos-or-sin per factor: ``forms`` (joints, 4, 8) holds the
+    coefficients, so one einsum gives every joint's quaternion.
+    """
+
+    mapping: VmcMapping
+    angle_cols: np.ndarray  # (used, 3) columns of values; n_channels = a 0 (missing channel)
+    forms: np.ndarray  # (used, 4, 8)
+    rest: np.ndarray  # (used + 1, 3) rest offsets, cm; last row: the placeholder's zero
+    pos_rows: np.ndarray  # position channels: row in ``rest``, axis, column of values
+    pos_axes: np.ndarray
+    pos_cols: np.ndarray
+    chains: np.ndarray  # (bones, L) rows of the used joints; ``used`` = identity placeholder
+
+    @classmethod
+    def build(cls, mapping: VmcMapping) -> _OneFramePlan | None:
+        sk = mapping.skeleton
+        pad = sk.n_joints
+        used = sorted({int(j) for j in mapping.chains.ravel() if j != pad})
+        row_of = {j: r for r, j in enumerate(used)}
+        starts = sk.channel_starts
+        angle_cols = np.full((len(used), 3), sk.n_channels, dtype=np.intp)
+        forms = np.zeros((len(used), 4, 8))
+        pos: list[tuple[int, int, int]] = []
+        for r, j in enumerate(used):
+            rot = [(k, c[0]) for k, c in enumerate(sk.channels[j]) if c.endswith("rotation")]
+            if len(rot) > 3:
+                return None
+            axes = [_AXES[a] for _k, a in rot] + [0] * (3 - len(rot))
+            angle_cols[r, : len(rot)] = [starts[j] + k for k, _a in rot]
+            for m in range(8):  # the cos/sin choice of each factor: bit 2 = first factor
+                q = np.eye(4)[0]
+                for f in range(3):
+                    factor = np.zeros(4)
+                    if (m >> (2 - f)) & 1:
+                        factor[1 + axes[f]] = 1.0
+                    else:
+                        factor[0] = 1.0
+                    q = quat_mul(q, factor)
+                forms[r, :, m] = q
+            pos += [(r, _AXES[c[0]], starts[j] + k) for k, c in enumerate(sk.channels[j]) if c.endswith("position")]
+        rest = np.zeros((len(used) + 1, 3))
+        rest[:-1] = sk.offsets[used]
+        row_of[pad] = len(used)
+        chains = np.vectorize(row_of.__getitem__, otypes=[np.intp])(mapping.chains)
+        p = np.array(pos, dtype=np.intp).reshape(-1, 3)
+        return cls(mapping, angle_cols, forms, rest, p[:, 0], p[:, 1], p[:, 2], chains)
+
+    def pose(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Root (7,) and bones (bones, 7), Unity axes and metres, of one frame's ``values``."""
+        half = np.radians(np.append(values, 0.0)[self.angle_cols]) * 0.5
+        cs = np.stack((np.cos(half), np.sin(half)), axis=-1)  # (used, 3, 2)
+        mono = (cs[:, 0, :, None, None] * cs[:, 1, None, :, None] * cs[:, 2, None, None, :]).reshape(-1, 8)
+        q = np.empty((len(self.rest), 4))
+        q[:-1] = np.einsum("um,ukm->uk", mono, self.forms)
+        q[-1] = (1.0, 0.0, 0.0, 0.0)
+        off = self.rest.copy()
+        off[self.pos_rows, self.pos_axes] = values[self.pos_cols]
+        last = self.chains[:, -1]
+        r, p = q[last], off[last]
+        for col in range(self.chains.shape[1] - 2, -1, -1):
+            idx = self.chains[:, col]
+            qu = q[idx]
+            rot = ((qu[:, :, None] * qu[:, None, :]).reshape(-1, 16) @ _ROTATION_16).reshape(-1, 3, 3)
+            p = off[idx] + np.einsum("bkl,bl->bk", rot, p)
+            r = (qu[:, :, None] * r[:, None, :]).reshape(-1, 16) @ _HAMILTON_16
+        r *= np.where(r[:, :1] < 0, -1.0, 1.0) / np.linalg.norm(r, axis=1, keepdims=True)  # unit, s >= 0 (as Shepperd's)
+        m = self.mapping
+        bones = np.empty((len(r), 7))
+        hips_global = p[m.hips].copy()
+        p[m.hips] = m.hips_rest_cm
+        bones[:, :3] = p * _TO_UNITY_M
+        bones[:, 3] = r[:, 1]
+        bones[:, 4] = -r[:, 2]
+        bones[:, 5] = -r[:, 3]
+        bones[:, 6] = r[:, 0]
+        root = np.zeros(7)
+        root[:3] = (hips_global - m.hips_rest_cm) * _TO_UNITY_M
+        root[6] = 1.0
+        return root, bones
+
+
+_TO_UNITY_M = np.array([-0.01, 0.01, 0.01])
+"""BVH cm -> Unity m with the X mirror (:func:`bvh_to_unity_position`)."""
+
+
 class VmcEncoder:
     """One VMC frame as bundle elements: Root/Pos, a Bone/Pos per mapped bone, OK, T.
 
@@ -276,5 +423,5 @@ class VmcEncoder:
 
     def encode(self, values: np.ndarray, t: float) -> list[bytes]:
         """Elements for one frame of BVH ``values`` (channels,) at sender time ``t`` s."""
-        root, bones = self.mapping.unity_poses(values)
-        return self.encode_pose(root[0], bones[0], t)
+        root, bones = self.mapping.unity_pose(values)
+        return self.encode_pose(root, bones, t)

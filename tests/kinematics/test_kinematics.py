@@ -11,7 +11,14 @@ from scipy.spatial.transform import Rotation
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.axes import bvh_to_ned, ned_to_bvh
 from axisbridge.kinematics.derivatives import acceleration, angular_velocity, velocity
-from axisbridge.kinematics.fk import end_site_positions, forward_kinematics, local_rotations, motion_from_pose, world_positions
+from axisbridge.kinematics.fk import (
+    end_site_positions,
+    forward_kinematics,
+    joint_offsets,
+    local_rotations,
+    motion_from_pose,
+    world_positions,
+)
 from axisbridge.kinematics.rotations import ORDERS, euler_to_quat, quat_angle, quat_from_axis_angle, quat_to_euler
 from axisbridge.kinematics.sensor import SensorModel, virtual_imu
 from axisbridge.kinematics.streaming import LiveBvh, LiveCalc
@@ -353,3 +360,17 @@ def test_live_bvh_inverts_calc() -> None:
     live = LiveBvh(sk)
     for i in (0, 7, 19):
         np.testing.assert_allclose(live.push(calc.frame(i)), take.motion[i], atol=1e-8)
+
+
+def test_joint_offsets_puts_each_joints_position_channels_on_that_joint() -> None:
+    """A BVH "with displacement" (position channels on every joint): each joint's translation is its own three values."""
+    base = axis_neuron_skeleton()
+    pos = ("Xposition", "Yposition", "Zposition")
+    skeleton = base.with_channels([pos + tuple(c for c in chans if c.endswith("rotation")) for chans in base.channels])
+    motion = np.random.default_rng(3).uniform(-50, 50, (4, skeleton.n_channels))
+    off = joint_offsets(skeleton, motion)
+    for j in range(skeleton.n_joints):
+        start = skeleton.channel_starts[j]
+        np.testing.assert_array_equal(off[:, j], motion[:, start : start + 3])
+    # and the hip-only template keeps the rest offsets below the hips
+    np.testing.assert_array_equal(joint_offsets(base, np.zeros((1, base.n_channels)))[0, 1:], base.offsets[1:])

@@ -197,6 +197,41 @@ def test_tpose_gives_identity_local_rotations_and_rest_offsets() -> None:
     np.testing.assert_allclose(bones[0, mapping.names.index("LeftUpperLeg"), :3], [-0.09625, -0.01639, 0], atol=1e-12)
 
 
+_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    orders=st.lists(st.sampled_from(_ORDERS + ("Z", "XY")), min_size=SKELETON.n_joints, max_size=SKELETON.n_joints),
+    positions=st.booleans(),
+    seed=st.integers(0, 2**32 - 1),
+)
+def test_the_one_frame_path_gives_the_numbers_of_the_matrix_path(orders: list[str], positions: bool, seed: int) -> None:
+    """unity_pose (the live sink's path) against unity_poses (checked against scipy FK above), any rotation order."""
+    channels = [(("Xposition", "Yposition", "Zposition") if positions or j == 0 else ()) + tuple(f"{a}rotation" for a in o)
+                for j, o in enumerate(orders)]  # fmt: skip
+    skeleton = SKELETON.with_channels(channels)
+    mapping = VmcMapping.from_skeleton(skeleton)
+    values = np.random.default_rng(seed).uniform(-400, 400, skeleton.n_channels)
+    root, bones = mapping.unity_poses(values)
+    one_root, one_bones = mapping.unity_pose(values)
+    np.testing.assert_allclose(one_root, root[0], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(one_bones, bones[0], rtol=0, atol=1e-12)
+
+
+def test_the_one_frame_path_matches_on_every_demo_frame() -> None:
+    from axisbridge.data import demo_path
+    from axisbridge.formats.bvh import read_bvh
+
+    take = read_bvh(demo_path())
+    mapping = VmcMapping.from_skeleton(take.skeleton)
+    root, bones = mapping.unity_poses(take.motion)
+    for f in range(take.n_frames):
+        one_root, one_bones = mapping.unity_pose(take.motion[f])
+        np.testing.assert_allclose(one_root, root[f], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(one_bones, bones[f], rtol=0, atol=1e-12)
+
+
 def test_elbow_bent_90_degrees_forward_gives_the_unity_quaternion() -> None:
     v = tpose()
     set_rotation(v, SKELETON, "RightForeArm", Y=90.0)  # BVH: forearm (-X) swings to +Z, the face direction
