@@ -481,10 +481,9 @@ class Hub:
                 publications.append(pub)
         if prof is not None:
             prof.mark_many([p.trace for p in publications], ENCODE)
-        # encode the whole batch first, then hand it over in one burst: an inline ZeroMQ sink's
-        # sends then wake its I/O thread once per batch, not once per frame
-        for pub in publications:
-            self._fan_out(pub)
+        # encode the whole batch first, then hand it over sink by sink: an inline ZeroMQ sink's
+        # sends wake its I/O thread once per batch, and a later sink's work waits for them
+        self._fan_out(publications)
 
     def describe(self) -> str:
         """``sources -> sinks`` by the names the status uses, e.g. ``replay:demo_walk.bvh -> zmq+tcp://127.0.0.1:7100, osc``."""
@@ -581,13 +580,23 @@ class Hub:
         return Publication(messages, frame)
 
     # ------------------------------------------------------------ sinks
-    def _fan_out(self, publication: Publication) -> None:
+    def _fan_out(self, publications: Sequence[Publication]) -> None:
+        """Hand ``publications`` to every sink in turn: all of them to the first sink, then to the next."""
         prof = self.profile
         for k, slot in enumerate(self._sinks):
             if slot.sink.failed is not None:  # it takes no more (Plugin.failed): count what it misses
-                slot.undelivered += 1
+                slot.undelivered += len(publications)
                 continue
-            if slot.inline:
+            if not slot.inline:
+                q = slot.queue
+                for publication in publications:
+                    if q.full():
+                        q.get_nowait()
+                        q.task_done()
+                        slot.dropped += 1
+                    q.put_nowait(publication)
+                continue
+            for publication in publications:
                 try:
                     slot.sink.publish_now(publication)
                     slot.published += 1
@@ -603,15 +612,6 @@ class Hub:
                         err,
                         exc_info=slot.errors == 1,
                     )
-                continue
-            q = slot.queue
-            try:
-                q.put_nowait(publication)
-            except asyncio.QueueFull:
-                q.get_nowait()
-                q.task_done()
-                slot.dropped += 1
-                q.put_nowait(publication)
 
     async def _consume(self, slot: _SinkSlot) -> None:
         q, sink = slot.queue, slot.sink
@@ -699,7 +699,7 @@ class Hub:
             self._ratelog("status", "status message not encoded: %s", err)
             return st
         self._status_seq += 1
-        self._fan_out(Publication([Message("status", body, stamp)], None))
+        self._fan_out([Publication([Message("status", body, stamp)], None)])
         return st
 
     async def _status_loop(self) -> None:

@@ -103,7 +103,9 @@ class OscSink(Sink):
         "name": Option(str, "", "sink name in status messages (default osc://HOST:PORT of its targets)"),
     }
 
-    queue_size = 8  # a live avatar wants the newest pose, not a backlog
+    #: UDP sends on a non-blocking socket never wait (a full buffer is counted as would_block): the hub
+    #: calls publish_now() from its pipeline step, so a live avatar always gets the newest pose, no backlog
+    inline = True
 
     def __init__(
         self,
@@ -189,6 +191,9 @@ class OscSink(Sink):
 
     # ---------------------------------------------------------------- publish
     async def publish(self, publication: Publication) -> None:
+        self.publish_now(publication)
+
+    def publish_now(self, publication: Publication) -> None:
         frame = publication.frame
         if frame is None:
             return

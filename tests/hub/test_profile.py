@@ -133,3 +133,20 @@ def test_every_frame_of_a_replay_gets_a_complete_row() -> None:
     assert prof is not None and prof.rows == n_frames
     assert sent >= 2 * n_frames  # bvh + calc of every frame (plus skeletons)
     assert np.all(prof.marks[:n_frames] > 0), "a frame with a mark missing"
+
+
+@pytest.mark.asyncio
+async def test_a_batch_goes_to_the_first_sink_whole_before_the_next_sink_starts() -> None:
+    """Two actors on one deadline grid make one batch: both ZeroMQ sends come before the (inline) OSC encode of either."""
+    sources = [ReplaySource(str(demo_path()), loop=True, actor=a) for a in ("a", "b")]
+    hub = Hub(sources, [ZmqSink(port=free_port()), OscSink(port=free_port(socket.SOCK_DGRAM))], profile=True)
+    await hub.run(1.0)
+    prof = hub.profile
+    assert prof is not None
+    m = prof.marks[: prof.rows]
+    m = m[m[:, prof.sink_column(1)] > 0]
+    batches = [m[m[:, DEQUEUE] == d] for d in np.unique(m[:, DEQUEUE])]
+    pairs = [b for b in batches if len(b) >= 2]
+    assert len(pairs) > 50  # most ticks carry both actors' frames
+    for b in pairs:
+        assert b[:, prof.sink_column(0)].max() <= b[:, prof.sink_column(1)].min()
