@@ -103,9 +103,9 @@ def _finite_calc(calc: CalcData) -> bool:
 
 def _publishable_rows(calc: CalcData) -> np.ndarray:
     """(frames,) bool: each frame's X, V, Q, A, W and contact all publishable (see :func:`_publishable`)."""
-    ok = np.ones(calc.n_frames, dtype=bool)
-    for key in _CALC_KEYS:
-        ok &= (np.abs(getattr(calc, key)) <= F32_MAX).reshape(calc.n_frames, -1).all(axis=1)
+    n = calc.n_frames
+    rows = np.concatenate([getattr(calc, key).reshape(n, -1) for key in _CALC_KEYS], axis=1)  # one pass over every value
+    ok: np.ndarray = (np.abs(rows) <= F32_MAX).all(axis=1)
     return ok
 
 
