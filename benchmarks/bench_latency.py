@@ -29,6 +29,7 @@ import argparse
 import multiprocessing as mp
 import os
 import platform
+import re
 import signal
 import subprocess
 import sys
@@ -207,14 +208,18 @@ def run_case(kind: str, n_actors: int, n_subs: int, warmup: float, duration: flo
 
 
 def _stages(profiles: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
-    """Each hub stage's p50 and p99 (ms): the median over the status windows of the window's own percentile."""
+    """Each hub stage's p50 and p99 (ms): the median over the status windows of the window's own percentile.
+
+    Sinks are named by kind (``zmq``, ``osc``): their ports change from run to run.
+    """
     names: dict[str, None] = {}
     for p in profiles:
         names.update(dict.fromkeys(p.get("stages_us", {})))
     out = {}
     for name in names:
         got = [p["stages_us"][name] for p in profiles if name in p.get("stages_us", {})]
-        out[name] = {q: float(np.median([g[q] for g in got])) / 1e3 for q in ("p50", "p99")}
+        label = re.sub(r"(zmq|osc)\S*", r"\1", name)
+        out[label] = {q: float(np.median([g[q] for g in got])) / 1e3 for q in ("p50", "p99")}
     return out
 
 
@@ -292,7 +297,17 @@ def report(rows: list[dict[str, Any]], args: argparse.Namespace) -> str:
             lines.append(f"| {name} | {s['p50']:.3f} | {s['p99']:.3f} |")
         lines.append(f"| subscriber: pub_ns -> received | {hub1['transport_p50']:.3f} | {hub1['transport_p99']:.3f} |")
         lines.append(f"| subscriber: decode | {hub1['decode_p50']:.3f} | |")
+        parts = [s["p50"] for name, s in hub1["stages"].items() if name in _CHAIN or name.startswith("zmq")]
+        lines.append(
+            f"| sum of the p50s from stamp_ns (to hub ... ZeroMQ send, transport, decode) | "
+            f"{sum(parts) + hub1['transport_p50'] + hub1['decode_p50']:.3f} | |"
+        )
+        lines.append(f"| measured p50, stamp_ns -> decoded | {hub1['p50']:.3f} | |")
     return "\n".join(lines) + "\n"
+
+
+_CHAIN = ("to hub", "queue", "pipeline", "encode")
+"""The hub's stages between stamp_ns and the sinks (the wake-up comes before stamp_ns)."""
 
 
 def _ratio_cells(e: dict[str, Any]) -> str:
