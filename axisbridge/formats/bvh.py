@@ -6,11 +6,13 @@ End Sites, CRLF or LF line ends, tabs, trailing spaces, blank lines, several
 spaces, exponents (``1e-5``) and ``{`` on the ``JOINT`` line. Channel names
 are matched case-insensitively and stored as ``Xrotation`` etc.
 
-The MOTION rows are parsed in blocks of frames (:class:`BvhReader`), each in
-one call to numpy's C text parser (no Python loop per value); the slow
-line-by-line scan runs only on the error path, to name the offending line.
-:func:`read_bvh` fills one float64 array from the blocks; a streaming
-reader (``convert``) holds one block at a time, whatever the take's length.
+The MOTION text is parsed in chunks of whole lines by a vectorised parser
+(:func:`~axisbridge.formats._table.parse_table`: no Python loop per value,
+each value bit for bit Python's ``float()`` of its token); what it cannot
+vouch for goes to numpy's text parser and a line-by-line scan, which names
+the offending line. :func:`read_bvh` fills one float64 array; a streaming
+reader (:class:`BvhReader`, ``convert``) holds one block of frames at a
+time, whatever the take's length.
 
 Errors are :class:`~axisbridge.errors.BvhFormatError` with ``path:line``.
 Our choices where the format is silent: more motion rows than ``Frames:``
@@ -38,7 +40,6 @@ depth-first, the motion columns are permuted to match.
 from __future__ import annotations
 
 import io
-import itertools
 import math
 import os
 import warnings
@@ -50,7 +51,8 @@ import numpy as np
 
 from axisbridge.errors import BvhFormatError, SkeletonMismatchError
 from axisbridge.formats._files import create
-from axisbridge.formats._text import Lines, bad_number, decimals_for, format_numbers, write_rows
+from axisbridge.formats._table import parse_table
+from axisbridge.formats._text import MAX_LINE_BYTES, Lines, bad_number, decimals_for, format_numbers, write_rows
 from axisbridge.limits import MAX_CHANNELS_PER_JOINT, MAX_JOINTS
 from axisbridge.model.skeleton import CHANNEL_NAMES, Skeleton
 from axisbridge.take import Take
@@ -445,11 +447,44 @@ def _skeleton(h: _Header, path: str | None, name: str) -> Skeleton:
         raise BvhFormatError(str(err), path) from None
 
 
-def _parse_rows(raw: list[bytes], first_line: int, count: int, h: _Header, n_channels: int, path: str | None) -> np.ndarray:
-    """The (frames, channels) values of motion lines ``raw`` (blank ones skipped), ``count`` frames read before them.
+MOTION_CHUNK_BYTES = 1 << 16
+"""Motion text parsed at a time (whole lines): numpy's temporaries for it stay below the size at which the C
+allocator maps fresh pages for each, which would cost more than the parse."""
 
-    One call to numpy's C text parser; the row-by-row scan runs only when that fails, to name the line at fault.
+
+def _motion_chunks(fh: IO[bytes], first_line: int, path: str | None) -> Iterator[tuple[bytes, int]]:
+    """Whole lines of the motion text, about :data:`MOTION_CHUNK_BYTES` at a time, each with its first line's number.
+
+    A line longer than :data:`~axisbridge.formats._text.MAX_LINE_BYTES` is an error (no motion row is that long).
     """
+    number = first_line
+    while True:
+        chunk = fh.read(MOTION_CHUNK_BYTES)
+        if not chunk:
+            return
+        if not chunk.endswith(b"\n"):
+            rest = fh.readline(MAX_LINE_BYTES + 1)
+            if len(rest) > MAX_LINE_BYTES:
+                raise BvhFormatError(f"motion line longer than {MAX_LINE_BYTES} bytes", path, number + chunk.count(b"\n"))
+            chunk += rest
+        yield chunk, number
+        number += chunk.count(b"\n") + (not chunk.endswith(b"\n"))
+
+
+def _parse_rows(chunk: bytes, first_line: int, count: int, h: _Header, n_channels: int, path: str | None) -> np.ndarray:
+    """The (frames, channels) values of the motion lines in ``chunk`` (blank ones skipped), ``count`` frames read before.
+
+    :func:`~axisbridge.formats._table.parse_table` does the common text (each value bit for bit Python's
+    ``float()``); what it cannot vouch for goes to :func:`_parse_lines`, which names the line at fault.
+    """
+    motion = parse_table(chunk, n_channels)
+    if motion is not None and count + motion.shape[0] <= h.frames:
+        return motion
+    return _parse_lines(io.BytesIO(chunk).readlines(), first_line, count, h, n_channels, path)
+
+
+def _parse_lines(raw: list[bytes], first_line: int, count: int, h: _Header, n_channels: int, path: str | None) -> np.ndarray:
+    """The exact path of :func:`_parse_rows`: numpy's text parser, then a row-by-row scan when that fails, to name the line."""
     motion: np.ndarray | None
     try:
         with warnings.catch_warnings():
@@ -469,7 +504,7 @@ def _parse_rows(raw: list[bytes], first_line: int, count: int, h: _Header, n_cha
 
 
 BLOCK_FRAMES = 1024
-"""Motion rows :meth:`BvhReader.blocks` parses at a time (its memory: a block, whatever the take's length)."""
+"""Motion rows :meth:`BvhReader.blocks` yields at a time (its memory: a block, whatever the take's length)."""
 
 
 class BvhReader:
@@ -509,43 +544,59 @@ class BvhReader:
             return self.n_frames
         return self._remaining // (2 * self.n_channels) + 1
 
-    def blocks(self, frames: int = BLOCK_FRAMES) -> Iterator[np.ndarray]:
-        """The motion, (rows, channels) float64 arrays of at most ``frames`` rows each, in file order."""
+    def _rows(self) -> Iterator[np.ndarray]:
+        """The motion as parsed, one array per chunk of text (no empty ones); then the count is checked against ``Frames:``."""
         h, path, n_channels = self._header, self.path, self.n_channels
-        if frames < 1:
-            raise ValueError(f"frames: at least 1, got {frames}")
         with self._open() as fh:
             fh.seek(self._motion_at)
             if n_channels == 0:
                 if fh.read().strip():
                     raise BvhFormatError("motion values after MOTION but the hierarchy has no channels", path, self._skip + 1)
-                for start in range(0, h.frames, frames):
-                    yield np.zeros((min(frames, h.frames - start), 0))
+                if h.frames:
+                    yield np.zeros((h.frames, 0))
                 return
-            number, count = self._skip, 0
-            while True:
-                raw = list(itertools.islice(fh, frames))
-                if not raw:
-                    break
-                block = _parse_rows(raw, number + 1, count, h, n_channels, path)
-                number += len(raw)
-                count += block.shape[0]
-                if block.shape[0]:
-                    yield block
+            count, number = 0, self._skip
+            for chunk, first in _motion_chunks(fh, self._skip + 1, path):
+                rows = _parse_rows(chunk, first, count, h, n_channels, path)
+                number = first - 1 + chunk.count(b"\n") + (not chunk.endswith(b"\n"))
+                count += rows.shape[0]
+                if rows.shape[0]:
+                    yield rows
             if count != h.frames:
                 raise _short_motion(h, count, path, number)
 
+    def blocks(self, frames: int = BLOCK_FRAMES) -> Iterator[np.ndarray]:
+        """The motion, (rows, channels) float64 arrays of ``frames`` rows each (the last may have fewer), in file order."""
+        if frames < 1:
+            raise ValueError(f"frames: at least 1, got {frames}")
+        pending: list[np.ndarray] = []
+        have = 0
+        for rows in self._rows():
+            pending.append(rows)
+            have += rows.shape[0]
+            if have < frames:
+                continue
+            joined = np.concatenate(pending) if len(pending) > 1 else pending[0]
+            start = 0
+            while have - start >= frames:
+                yield joined[start : start + frames]
+                start += frames
+            pending = [joined[start:]] if start < have else []
+            have -= start
+        if have:
+            yield np.concatenate(pending) if len(pending) > 1 else pending[0]
+
     def read(self) -> Take:
-        """The whole take (motion filled block by block into one array when the file can hold its ``Frames:``)."""
+        """The whole take (motion filled chunk by chunk into one array when the file can hold its ``Frames:``)."""
         n, c = self.n_frames, self.n_channels
         if n <= self.most_frames():
             motion = np.empty((n, c))
             done = 0
-            for block in self.blocks(BLOCK_FRAMES * 16):
-                motion[done : done + block.shape[0]] = block  # blocks() refuses rows beyond Frames:
-                done += block.shape[0]
-        else:  # cannot hold them: blocks() names where the motion ends
-            motion = np.concatenate([np.zeros((0, c)), *self.blocks(BLOCK_FRAMES * 16)])
+            for rows in self._rows():
+                motion[done : done + rows.shape[0]] = rows  # _rows() refuses rows beyond Frames:
+                done += rows.shape[0]
+        else:  # cannot hold them: _rows() names where the motion ends
+            motion = np.concatenate([np.zeros((0, c)), *self._rows()])
         return Take(self.skeleton, motion, self.frame_time, self.name)
 
 
