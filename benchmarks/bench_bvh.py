@@ -1,21 +1,30 @@
 """BVH load + forward kinematics: axisbridge vs pybvh 0.9 and bvhio, same files, same run.
 
-    python benchmarks/bench_bvh.py [--frames 10000] [--repeat 3] [--json benchmarks/results/bench_bvh.json]
+    python benchmarks/bench_bvh.py [--frames 10000] [--repeat 5] [--json benchmarks/results/bench_bvh.json]
 
 Generates a smooth random take on the Axis Neuron 59-joint template (YXZ,
-root 6 channels, others 3; values written with 6 decimals as exporters do),
-writes it to a temporary BVH file, then times, best of ``--repeat``:
+values written with 6 decimals as exporters do) in two kinds of file:
 
-* axisbridge: ``read_bvh`` + ``world_positions`` (FK, positions only) and
-  ``read_bvh`` + ``Take.world()`` (positions and quaternions);
-* pybvh 0.9: ``read_bvh_file`` + ``Bvh.joint_positions()``;
+* hips-only positions (root 6 channels, others 3; like the bundled demo);
+* every-joint positions (6 channels a joint, X Y Z position first, each
+  joint's offset plus noise of 0.01 cm as the value: Axis Neuron's export
+  "with displacement"; the same rotations and frames).
+
+Then times, best of ``--repeat``, the libraries interleaved in one run:
+
+* axisbridge: ``read_bvh`` + ``Take.world()`` (world positions and
+  quaternions) and ``read_bvh`` + ``fk.world_positions`` (positions only);
+* pybvh 0.9: ``read_bvh_file`` + ``Bvh.joint_positions()`` (parse, degrees
+  to radians, world positions of every joint: no world rotations). pybvh
+  refuses position channels on joints other than the root, so for the
+  every-joint kind it loads the hips-only file of the same take;
 * bvhio: ``readAsHierarchy`` + per frame ``loadPose`` and ``PositionWorld``
   of every joint (on a shorter file: it is per-frame Python).
 
-Also: peak memory of ``read_bvh`` (tracemalloc) against the float64 motion
-array, and how the cost grows with frames (1k, 10k, 50k) and joints (~20,
-59, 120; random trees for 20 and 120). ``--json PATH`` also writes the
-numbers to PATH.
+Ratios are pybvh's time over axisbridge's. Also: peak memory of ``read_bvh``
+(tracemalloc) against the float64 motion array, and how the cost grows with
+frames (1k, 10k, 50k) and joints (~20, 59, 120; random trees for 20 and
+120). ``--json PATH`` also writes the numbers to PATH.
 """
 
 from __future__ import annotations
@@ -145,10 +154,69 @@ def write_take(skeleton: Skeleton, frames: int, folder: Path) -> tuple[Path, Tak
     return path, take
 
 
+def with_displacement(skeleton: Skeleton) -> Skeleton:
+    """``skeleton`` with X Y Z position channels first on every joint, as Axis Neuron writes with displacement on."""
+    pos = ("Xposition", "Yposition", "Zposition")
+    channels = [pos + tuple(c for c in chans if c.endswith("rotation")) for chans in skeleton.channels]
+    return Skeleton(skeleton.joints, skeleton.parents, skeleton.offsets, channels, skeleton.end_sites, skeleton.name + "_disp")
+
+
+def write_displaced_take(take: Take, folder: Path, seed: int = 2) -> Path:
+    """``take`` with every joint's position channels: the root's motion, the others their offset plus 0.01 cm noise."""
+    sk, src = with_displacement(take.skeleton), take.skeleton
+    rng = np.random.default_rng(seed)
+    motion = np.empty((take.n_frames, sk.n_channels))
+    for j in range(sk.n_joints):
+        a, b = sk.channel_starts[j], sk.channel_starts[j + 1]
+        rot = [src.channel_starts[j] + k for k, c in enumerate(src.channels[j]) if c.endswith("rotation")]
+        motion[:, a + 3 : b] = take.motion[:, rot]
+        root_cols = src.position_columns[j]
+        if (root_cols >= 0).all():
+            motion[:, a : a + 3] = take.motion[:, root_cols]
+        else:
+            motion[:, a : a + 3] = src.offsets[j] + rng.normal(0.0, 0.01, (take.n_frames, 3))
+    path = folder / f"{sk.name}_{take.n_frames}.bvh"
+    write_bvh(Take(sk, motion, take.frame_time, sk.name), path, precision=6)
+    return path
+
+
+def interleaved(repeat: int, fns: dict[str, Callable[[], object]]) -> dict[str, float]:
+    """Best seconds of each function over ``repeat`` rounds, one call of each per round (load drifts hit all alike)."""
+    best = dict.fromkeys(fns, float("inf"))
+    for _ in range(repeat):
+        for key, fn in fns.items():
+            gc.collect()
+            t0 = time.perf_counter()
+            fn()
+            best[key] = min(best[key], time.perf_counter() - t0)
+    return best
+
+
+def measure_kind(path: Path, pybvh_path: Path, repeat: int) -> dict[str, float]:
+    """Seconds (best of ``repeat``): axisbridge's load, load + positions, load + positions and rotations; pybvh's."""
+    import pybvh
+
+    def pybvh_load() -> object:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return pybvh.read_bvh_file(pybvh_path, world_up="+y")
+
+    return interleaved(
+        repeat,
+        {
+            "ours_load": lambda: read_bvh(path),
+            "ours_positions": lambda: ours_positions(path),
+            "ours_world": lambda: ours_world(path),
+            "pybvh_load": pybvh_load,
+            "pybvh_positions": lambda: pybvh_positions(pybvh_path),
+        },
+    )
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=10000)
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--bvhio-frames", type=int, default=1000, help="frames of the (slow) bvhio run")
     add_json_option(ap)
     args = ap.parse_args()
@@ -158,26 +226,28 @@ def main() -> int:
         folder = Path(tmp)
         axis = axis_neuron_skeleton(name="axis59")
         path, take = write_take(axis, args.frames, folder)
-        size_mb = path.stat().st_size / 1e6
-        print(f"file: {axis.n_joints} joints, {axis.n_channels} channels, {args.frames} frames, {size_mb:.1f} MB")
+        disp_path = write_displaced_take(take, folder)
+        disp = read_bvh(disp_path)
+        size_mb, disp_mb = path.stat().st_size / 1e6, disp_path.stat().st_size / 1e6
+        print(
+            f"files: {axis.n_joints} joints, {args.frames} frames; hips-only {axis.n_channels} channels {size_mb:.1f} MB, "
+            f"every-joint {disp.skeleton.n_channels} channels {disp_mb:.1f} MB"
+        )
 
-        # correctness first: all three agree on the positions
+        # correctness first: the libraries agree on the positions
         ours = ours_positions(path)
         theirs = pybvh_positions(path)
         assert np.allclose(ours, theirs, atol=1e-6), np.abs(ours - theirs).max()
-        short, _ = write_take(axis, args.bvhio_frames, folder)
+        short, short_take = write_take(axis, args.bvhio_frames, folder)
         bvhio_pos = bvhio_positions(short)
         assert np.allclose(ours_positions(short), bvhio_pos, atol=1e-3), np.abs(ours_positions(short) - bvhio_pos).max()
+        short_disp = write_displaced_take(short_take, folder)
+        bvhio_disp = bvhio_positions(short_disp)
+        assert np.allclose(ours_positions(short_disp), bvhio_disp, atol=1e-3), np.abs(ours_positions(short_disp) - bvhio_disp).max()
+        drift = np.abs(ours_positions(disp_path) - ours).max()  # 0.01 cm noise on every offset, along chains
+        assert drift < 1.0, drift
 
-        t_load = best_of(args.repeat, lambda: read_bvh(path))
-        t_ours = best_of(args.repeat, lambda: ours_positions(path))
-        t_ours_world = best_of(args.repeat, lambda: ours_world(path))
-        t_pybvh = best_of(args.repeat, lambda: pybvh_positions(path))
-        import pybvh
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            t_pybvh_load = best_of(args.repeat, lambda: pybvh.read_bvh_file(path, world_up="+y"))
+        kinds = {"hips": measure_kind(path, path, args.repeat), "every_joint": measure_kind(disp_path, path, args.repeat)}
         t_bvhio = best_of(1, lambda: bvhio_positions(short))
         fps = lambda t, n=args.frames: n / t  # noqa: E731
 
@@ -191,31 +261,33 @@ def main() -> int:
         lines.append(
             f"`python benchmarks/bench_bvh.py --frames {args.frames} --repeat {args.repeat}` on {platform.machine()} / "
             f"Python {platform.python_version()}, numpy {np.__version__}, {datetime.date.today().isoformat()}. "
-            f"Generated Axis Neuron take: {axis.n_joints} joints, {axis.n_channels} channels (YXZ), {args.frames} frames, "
-            f"6 decimals, {size_mb:.1f} MB. Best of {args.repeat}; frames per second (higher is better). "
-            "All three libraries' positions agree (pybvh to 1e-6 cm, bvhio to 1e-3 cm)."
-        )
-        lines.append("")
-        lines.append("| library | load + world positions | frames/s | axisbridge is |")
-        lines.append("|---|---|---:|---:|")
-        lines.append(f"| axisbridge | `read_bvh` + `fk.world_positions` | {fps(t_ours):,.0f} | 1.0x |")
-        lines.append(f"| axisbridge | `read_bvh` + `Take.world()` (positions and quaternions) | {fps(t_ours_world):,.0f} | - |")
-        lines.append(f"| pybvh 0.9.0 | `read_bvh_file` + `joint_positions()` | {fps(t_pybvh):,.0f} | {t_pybvh / t_ours:.1f}x faster |")
-        lines.append(
-            f"| bvhio 1.5.4 | `readAsHierarchy` + `loadPose` / `PositionWorld` per frame ({args.bvhio_frames} frames) "
-            f"| {fps(t_bvhio, args.bvhio_frames):,.0f} | {fps(t_ours) / fps(t_bvhio, args.bvhio_frames):.0f}x faster |"
+            f"Generated Axis Neuron take: {axis.n_joints} joints (YXZ), {args.frames} frames, 6 decimals; hips-only "
+            f"positions {axis.n_channels} channels ({size_mb:.1f} MB), every-joint positions {disp.skeleton.n_channels} "
+            f"channels ({disp_mb:.1f} MB). Best of {args.repeat}, interleaved; frames per second (higher is better). "
+            "Positions agree with pybvh to 1e-6 cm and bvhio to 1e-3 cm (both kinds for bvhio; pybvh refuses position "
+            "channels on non-root joints and loads the hips-only file of the same take for the every-joint row)."
         )
         lines.append("")
         lines.append(
-            f"Load alone: axisbridge `read_bvh` {fps(t_load):,.0f} frames/s, pybvh `read_bvh_file` {fps(t_pybvh_load):,.0f} "
-            f"frames/s ({t_pybvh_load / t_load:.1f}x). Peak memory of `read_bvh` (tracemalloc): {peak / 1e6:.1f} MB = "
-            f"{ratio_mem:.2f}x the float64 motion array ({take.motion.nbytes / 1e6:.1f} MB). "
-            f"Split (total minus load): axisbridge {t_load * 1e3:.0f} ms load + {(t_ours - t_load) * 1e3:.0f} ms FK; "
-            f"pybvh {t_pybvh_load * 1e3:.0f} ms load + {(t_pybvh - t_pybvh_load) * 1e3:.0f} ms FK. Both parse MOTION with "
-            "numpy's C `loadtxt`, so loading is near parity; the margin comes from forward kinematics "
-            "(`axisbridge.kinematics.fk`: structure-of-arrays, one vectorised step per tree depth, not per joint). "
-            f"Load average while measuring: {os.getloadavg()[0]:.1f} (2 cores); timings of both libraries move "
-            "together with load, the ratio less so."
+            "| kind | axisbridge load + positions and rotations | load + positions | pybvh 0.9.0 load + positions | ratio (both) | ratio (positions) |"
+        )
+        lines.append("|---|---:|---:|---:|---:|---:|")
+        for kind, t in kinds.items():
+            lines.append(
+                f"| {kind} | {fps(t['ours_world']):,.0f} | {fps(t['ours_positions']):,.0f} | {fps(t['pybvh_positions']):,.0f} | "
+                f"{t['pybvh_positions'] / t['ours_world']:.2f}x | {t['pybvh_positions'] / t['ours_positions']:.2f}x |"
+            )
+        hips = kinds["hips"]
+        lines.append("")
+        lines.append(
+            f"bvhio 1.5.4 (`readAsHierarchy` + `loadPose` / `PositionWorld` per frame, {args.bvhio_frames} frames): "
+            f"{fps(t_bvhio, args.bvhio_frames):,.0f} frames/s, {fps(hips['ours_positions']) / fps(t_bvhio, args.bvhio_frames):.0f}x "
+            "slower than axisbridge's load + positions. "
+            f"Split (hips-only): axisbridge {hips['ours_load'] * 1e3:.0f} ms load + "
+            f"{(hips['ours_world'] - hips['ours_load']) * 1e3:.0f} ms FK with rotations; pybvh {hips['pybvh_load'] * 1e3:.0f} ms load + "
+            f"{(hips['pybvh_positions'] - hips['pybvh_load']) * 1e3:.0f} ms FK. Peak memory of `read_bvh` (tracemalloc): "
+            f"{peak / 1e6:.1f} MB = {ratio_mem:.2f}x the float64 motion array ({take.motion.nbytes / 1e6:.1f} MB). "
+            f"Load average while measuring: {os.getloadavg()[0]:.1f} (2 cores)."
         )
         print("\n".join(lines))
 
@@ -260,24 +332,33 @@ def main() -> int:
             p.unlink()
 
         results = {
-            "take": {"joints": axis.n_joints, "channels": axis.n_channels, "frames": args.frames, "file_mb": size_mb},
-            "load_and_world_positions_frames_per_s": {
-                "axisbridge": fps(t_ours),
-                "pybvh": fps(t_pybvh),
-                "bvhio": fps(t_bvhio, args.bvhio_frames),
+            "take": {"joints": axis.n_joints, "frames": args.frames},
+            "files": {
+                "hips": {"channels": axis.n_channels, "file_mb": size_mb},
+                "every_joint": {"channels": disp.skeleton.n_channels, "file_mb": disp_mb, "pybvh_reads": "the hips-only file"},
             },
-            "load_and_world_positions_and_rotations_frames_per_s": {"axisbridge": fps(t_ours_world)},
+            "kinds": {
+                kind: {
+                    "axisbridge_load_positions_rotations_frames_per_s": fps(t["ours_world"]),
+                    "axisbridge_load_positions_frames_per_s": fps(t["ours_positions"]),
+                    "axisbridge_load_frames_per_s": fps(t["ours_load"]),
+                    "pybvh_load_positions_frames_per_s": fps(t["pybvh_positions"]),
+                    "pybvh_load_frames_per_s": fps(t["pybvh_load"]),
+                    "pybvh_positions_over_axisbridge_positions_rotations": t["pybvh_positions"] / t["ours_world"],
+                    "pybvh_positions_over_axisbridge_positions": t["pybvh_positions"] / t["ours_positions"],
+                    "split_ms": {
+                        "axisbridge_load": t["ours_load"] * 1e3,
+                        "axisbridge_fk_positions": (t["ours_positions"] - t["ours_load"]) * 1e3,
+                        "axisbridge_fk_positions_rotations": (t["ours_world"] - t["ours_load"]) * 1e3,
+                        "pybvh_load": t["pybvh_load"] * 1e3,
+                        "pybvh_fk": (t["pybvh_positions"] - t["pybvh_load"]) * 1e3,
+                    },
+                }
+                for kind, t in kinds.items()
+            },
             "bvhio_frames": args.bvhio_frames,
-            "pybvh_over_axisbridge": t_pybvh / t_ours,
-            "pybvh_positions_over_axisbridge_positions_and_rotations": t_pybvh / t_ours_world,
-            "bvhio_over_axisbridge": fps(t_ours) / fps(t_bvhio, args.bvhio_frames),
-            "load_only_frames_per_s": {"axisbridge": fps(t_load), "pybvh": fps(t_pybvh_load)},
-            "split_ms": {
-                "axisbridge_load": t_load * 1e3,
-                "axisbridge_fk": (t_ours - t_load) * 1e3,
-                "pybvh_load": t_pybvh_load * 1e3,
-                "pybvh_fk": (t_pybvh - t_pybvh_load) * 1e3,
-            },
+            "bvhio_load_positions_frames_per_s": fps(t_bvhio, args.bvhio_frames),
+            "bvhio_over_axisbridge_positions": fps(hips["ours_positions"]) / fps(t_bvhio, args.bvhio_frames),
             "read_bvh_peak_mb": peak / 1e6,
             "motion_mb": take.motion.nbytes / 1e6,
             "read_bvh_peak_over_motion": ratio_mem,
@@ -288,7 +369,7 @@ def main() -> int:
         write_results(
             args.json,
             results,
-            f"{TIMING_NOTE} Best of {args.repeat} runs per case; bvhio once.",
+            f"{TIMING_NOTE} Best of {args.repeat} runs per case, the libraries interleaved; bvhio once.",
             pybvh=version("pybvh"),
             bvhio=version("bvhio"),
         )

@@ -36,8 +36,8 @@ _U = np.uint64
 def _tables() -> tuple[np.ndarray, ...]:
     """Lookup tables of the two 8-byte words of a token's 16-byte window (word 0 the earlier bytes).
 
-    ``keep[w][n]``, ``fill[w][n]``: for the last n (0..16) bytes of the window kept, the mask keeping them in
-    word w and the ``'0'`` bytes filling the rest. ``point[w][f]``: for f (0..15) digits after the point, what
+    ``keep[w][n]``: for the last n (0..16) bytes of the window kept, the mask keeping them in word w.
+    ``point[w][f]``: for f (0..15) digits after the point, what
     turns that ``'.'`` (0x2E) into ``'0'`` (0x30); row 16 (no point) adds nothing.
     """
     keep = np.zeros((2, 17), dtype=_U)
@@ -48,11 +48,10 @@ def _tables() -> tuple[np.ndarray, ...]:
     for f in range(16):
         at = 15 - f  # the point's byte in the window
         point[at // 8, f] = 2 << (8 * (at % 8))
-    fill = ~keep & _U(_ZEROS)
-    return keep[0], keep[1], fill[0], fill[1], point[0], point[1]
+    return keep[0], keep[1], point[0], point[1]
 
 
-_KEEP0, _KEEP1, _FILL0, _FILL1, _POINT0, _POINT1 = _tables()
+_KEEP0, _KEEP1, _POINT0, _POINT1 = _tables()
 _POW10 = np.array([10**f for f in range(16)] + [1], dtype=_U)  # 10**F; 1 without a point
 _DROP = np.array([10] * 16 + [1], dtype=_U)  # the point's '0' digit is divided out; 1 without a point
 _DIVISOR = np.array([10.0**f for f in range(16)] + [1.0] + [-(10.0**f) for f in range(16)] + [-1.0])
@@ -70,11 +69,12 @@ def _eight_digits(words: np.ndarray) -> np.ndarray:
     return out
 
 
-def _digits_only(words: np.ndarray, keep: np.ndarray, fill: np.ndarray, point: np.ndarray) -> np.ndarray:
+def _digits_only(words: np.ndarray, keep: np.ndarray, point: np.ndarray) -> np.ndarray:
     """Keep each word's token bytes, fill the rest with ``'0'``, turn the point into ``'0'`` (in place); True where a
     byte is then not a digit."""
+    words ^= _U(_ZEROS)  # kept bytes x -> x ^ '0', the rest -> 0, then back: the rest is '0'
     words &= keep
-    words |= fill
+    words ^= _U(_ZEROS)
     words += point
     bad = words + _U(0x4646464646464646)
     bad |= words - _U(_ZEROS)
@@ -127,8 +127,8 @@ def parse_table(block: bytes, columns: int) -> np.ndarray | None:
     at = np.ndarray((buf.size - 7,), dtype="<u8", buffer=buf, strides=(1,))  # the 8 bytes from each byte on
     word0 = at[ends - 16].astype(_U, copy=False)  # native order, the 16 bytes ending at the token's last
     word1 = at[ends - 8].astype(_U, copy=False)
-    other |= _digits_only(word0, _KEEP0.take(length), _FILL0.take(length), _POINT0.take(fraction))
-    other |= _digits_only(word1, _KEEP1.take(length), _FILL1.take(length), _POINT1.take(fraction))
+    other |= _digits_only(word0, _KEEP0.take(length), _POINT0.take(fraction))
+    other |= _digits_only(word1, _KEEP1.take(length), _POINT1.take(fraction))
     whole = _eight_digits(word0)
     whole *= _U(100_000_000)
     whole += _eight_digits(word1)

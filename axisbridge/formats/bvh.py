@@ -447,9 +447,9 @@ def _skeleton(h: _Header, path: str | None, name: str) -> Skeleton:
         raise BvhFormatError(str(err), path) from None
 
 
-MOTION_CHUNK_BYTES = 1 << 16
-"""Motion text parsed at a time (whole lines): numpy's temporaries for it stay below the size at which the C
-allocator maps fresh pages for each, which would cost more than the parse."""
+MOTION_CHUNK_BYTES = 1 << 18
+"""Motion text parsed at a time (whole lines): large enough that numpy's per-call cost is spread over many
+values, small enough that the parser's temporaries (about 10 bytes a byte of text) stay in the caches."""
 
 
 def _motion_chunks(fh: IO[bytes], first_line: int, path: str | None) -> Iterator[tuple[bytes, int]]:
