@@ -10,15 +10,92 @@ instead of bursting the backlog, and counts it in :attr:`Pacer.resyncs`.
 grid, so several replays (one per actor, say) wake the event loop together
 once per frame instead of once per actor per frame: on a 2-core VM every
 wake-up from idle costs about 0.1 ms of CPU.
+
+On Linux the wait is a ``timerfd`` armed for the deadline on
+``CLOCK_MONOTONIC`` (the clock of :func:`time.monotonic` and the event loop)
+and watched by the loop (:meth:`Pacer.close` releases it): asyncio's own timers wake
+through ``epoll``'s millisecond timeout, rounded up, so a frame left 0 to
+1 ms late; the timer wakes the loop within microseconds of the deadline.
+Elsewhere it is :func:`asyncio.sleep`.
 """
 
 from __future__ import annotations
 
 import asyncio
+import ctypes
 import math
+import os
 import time
 
 __all__ = ["Pacer", "aligned_start"]
+
+
+class _Timespec(ctypes.Structure):
+    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
+
+
+class _Itimerspec(ctypes.Structure):
+    _fields_ = [("it_interval", _Timespec), ("it_value", _Timespec)]
+
+
+_CLOCK_MONOTONIC = 1
+_TFD_FLAGS = 0o4000 | 0o2000000  # TFD_NONBLOCK | TFD_CLOEXEC
+_TFD_TIMER_ABSTIME = 1
+
+
+def _libc_timerfd() -> ctypes.CDLL | None:
+    """libc with ``timerfd_create`` / ``timerfd_settime`` (Linux), else None."""
+    if not hasattr(os, "sched_getaffinity"):  # not Linux
+        return None
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.timerfd_create.argtypes = (ctypes.c_int, ctypes.c_int)
+        libc.timerfd_settime.argtypes = (ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Itimerspec), ctypes.c_void_p)
+    except (OSError, AttributeError):
+        return None
+    return libc
+
+
+_LIBC = _libc_timerfd()
+
+
+class _FdTimer:
+    """A timerfd on CLOCK_MONOTONIC watched by one event loop: :meth:`wait_until` re-arms it for each deadline."""
+
+    def __init__(self, libc: ctypes.CDLL, loop: asyncio.AbstractEventLoop) -> None:
+        fd = libc.timerfd_create(_CLOCK_MONOTONIC, _TFD_FLAGS)
+        if fd < 0:
+            raise OSError(ctypes.get_errno(), "timerfd_create failed")
+        self.fd, self.loop = fd, loop
+        self._libc = libc
+        self._spec = _Itimerspec()
+        self._fired: asyncio.Future[None] | None = None
+        loop.add_reader(fd, self._on_readable)
+
+    def _on_readable(self) -> None:
+        try:
+            os.read(self.fd, 8)  # the expiry count; reading it disarms the readiness
+        except BlockingIOError:
+            return
+        if self._fired is not None and not self._fired.done():
+            self._fired.set_result(None)
+
+    async def wait_until(self, deadline: float) -> None:
+        """Return at ``deadline`` (seconds, CLOCK_MONOTONIC); one already past returns at the next loop iteration."""
+        ns = max(1, round(deadline * 1e9))
+        self._spec.it_value.tv_sec, self._spec.it_value.tv_nsec = divmod(ns, 1_000_000_000)
+        self._fired = fired = self.loop.create_future()
+        if self._libc.timerfd_settime(self.fd, _TFD_TIMER_ABSTIME, ctypes.byref(self._spec), None) < 0:
+            raise OSError(ctypes.get_errno(), "timerfd_settime failed")
+        await fired
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            if not self.loop.is_closed():
+                self.loop.remove_reader(self.fd)
+            os.close(self.fd)
+            self.fd = -1
+
 
 _GRID: dict[float, float] = {}
 
@@ -39,6 +116,7 @@ class Pacer:
         self.t0: float | None = None
         self.resyncs = 0
         self._shift = 0.0
+        self._timer: _FdTimer | None = None
 
     @staticmethod
     def now() -> float:
@@ -49,6 +127,28 @@ class Pacer:
         """Anchor the schedule: offset 0 is ``t0`` (default: now)."""
         self.t0 = self.now() if t0 is None else t0
         self._shift = 0.0
+
+    async def _sleep_until(self, due: float) -> None:
+        loop = asyncio.get_running_loop()
+        timer = self._timer
+        if timer is not None and timer.loop is not loop:  # a pacer reused on another loop
+            self.close()
+            timer = None
+        if timer is None and _LIBC is not None:
+            try:
+                timer = self._timer = _FdTimer(_LIBC, loop)
+            except (OSError, NotImplementedError):  # out of descriptors; a loop without add_reader
+                timer = None
+        if timer is None:
+            await asyncio.sleep(max(0.0, due - self.now()))
+        else:
+            await timer.wait_until(due)
+
+    def close(self) -> None:
+        """Release the pacer's timer (a file descriptor on Linux); the pacer still works afterwards."""
+        if self._timer is not None:
+            self._timer.close()
+            self._timer = None
 
     def deadline(self, offset: float) -> float:
         """Monotonic time at which ``offset`` (seconds on the media timeline) is due."""
@@ -62,7 +162,7 @@ class Pacer:
         due = self.deadline(offset)
         delay = due - self.now()
         if delay > 0:
-            await asyncio.sleep(delay)
+            await self._sleep_until(due)
             return max(0.0, self.now() - due)
         late = -delay
         if late > self.max_lag:

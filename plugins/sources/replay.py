@@ -128,9 +128,18 @@ class ReplaySource(Source):
         return (self.path,) if self.skeleton_path is None else (self.path, self.skeleton_path)
 
     def frames(self) -> AsyncIterator[Frame]:
-        if self.suffix == ".mcap":
-            return self._mcap_frames()
-        return self._file_frames()
+        return self._paced(self._mcap_frames() if self.suffix == ".mcap" else self._file_frames())
+
+    async def _paced(self, frames: AsyncIterator[Frame]) -> AsyncIterator[Frame]:
+        """``frames``, with the pacer's timer released when they end, fail or are closed."""
+        try:
+            async for frame in frames:
+                yield frame
+        finally:
+            self.pacer.close()
+
+    async def close(self) -> None:
+        self.pacer.close()
 
     # ------------------------------------------------------------ bvh / calc
     async def _file_frames(self) -> AsyncIterator[Frame]:

@@ -5,6 +5,8 @@ a late subscriber gets a skeleton within a second."""
 from __future__ import annotations
 
 import asyncio
+import os
+import sys
 import time
 from collections.abc import AsyncIterator
 from pathlib import Path
@@ -13,6 +15,7 @@ import numpy as np
 import pytest
 import zmq
 import zmq.asyncio
+from _genplugin import CollectSink
 from _sockets import free_port
 
 import axisbridge as ab
@@ -79,6 +82,35 @@ async def test_pacer_reanchors_after_a_stall() -> None:
     before = Pacer.now()
     await p.wait(0.05)  # due 50 ms after the re-anchor, not in a burst
     assert Pacer.now() - before >= 0.045
+
+
+def _open_fds() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="timerfd is Linux's")
+async def test_pacer_wakes_by_a_monotonic_timerfd_never_before_the_deadline_and_releases_it() -> None:
+    """The timer is on CLOCK_MONOTONIC: on another clock (CLOCK_REALTIME) every deadline would be long past, so early."""
+    before = _open_fds()
+    p = Pacer()
+    p.start()
+    assert p.t0 is not None
+    for i in range(1, 41):
+        await p.wait(i * 0.002)
+        assert Pacer.now() >= p.t0 + i * 0.002
+    assert p._timer is not None and p._timer.fd >= 0  # the timerfd path, not asyncio.sleep
+    assert _open_fds() == before + 1
+    p.close()
+    assert _open_fds() == before and p._timer is None
+    await p.wait(0.1)  # still works after close(): a new timer
+    p.close()
+
+
+async def test_a_replay_through_the_hub_leaves_no_timer_open(bvh_file: Path) -> None:
+    before = _open_fds()
+    sink = CollectSink()
+    await Hub([ReplaySource(str(bvh_file), speed=20.0), ReplaySource(str(bvh_file), speed=20.0, loop=True)], [sink]).run(0.5)
+    assert sink.received and _open_fds() == before
 
 
 # ------------------------------------------------------------- file sources
