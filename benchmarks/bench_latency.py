@@ -226,7 +226,9 @@ def _stages(profiles: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=8.0, help="measured seconds per case")
-    ap.add_argument("--warmup", type=float, default=1.0)
+    ap.add_argument(
+        "--warmup", type=float, default=2.0, help="seconds after the first message before measuring (start-up: every actor reads its take)"
+    )
     ap.add_argument("--cases", default=",".join(f"{a}x{s}" for a, s in CASES), help="ACTORSxSUBSCRIBERS, comma-separated")
     add_json_option(ap)
     args = ap.parse_args()
