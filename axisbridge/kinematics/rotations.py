@@ -67,21 +67,29 @@ def quat_identity(shape: tuple[int, ...] = ()) -> np.ndarray:
     return q
 
 
+# The Hamilton product's 16 terms: component c is ((T[c,0] + T[c,1]) + T[c,2]) + T[c,3] with T[c,n] = SIGN[c,n] *
+# a[A[c,n]] * b[B[c,n]], the same products and sums, in the same order, as the textbook formula (a - b == a + (-b)).
+_MUL_A = np.array([[0, 1, 2, 3], [0, 1, 2, 3], [0, 1, 2, 3], [0, 1, 2, 3]], dtype=np.intp)
+_MUL_B = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]], dtype=np.intp)
+_MUL_SIGN = np.array([[1.0, -1.0, -1.0, -1.0], [1.0, 1.0, 1.0, -1.0], [1.0, -1.0, 1.0, 1.0], [1.0, 1.0, -1.0, 1.0]])
+_MUL_FLAT = (4 * _MUL_A + _MUL_B).reshape(16)  # index into the (4 x 4) outer product a_i b_j, flattened
+
+
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b`` (apply b, then a), broadcasting."""
+    """Hamilton product ``a * b`` (apply b, then a), broadcasting.
+
+    ``(aw bw - ax bx - ay by - az bz, aw bx + ax bw + ay bz - az by, aw by - ax bz + ay bw + az bx,
+    aw bz + ax by - ay bx + az bw)``, summed left to right, from one outer product (few numpy calls).
+    """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
-    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack(
-        (
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ),
-        axis=-1,
-    )
+    outer = a[..., :, None] * b[..., None, :]
+    t = np.take(outer.reshape(outer.shape[:-2] + (16,)), _MUL_FLAT, axis=-1).reshape(outer.shape)
+    t *= _MUL_SIGN
+    out = t[..., 0] + t[..., 1]
+    out += t[..., 2]
+    out += t[..., 3]
+    return out
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
@@ -98,11 +106,18 @@ def quat_inv(q: np.ndarray) -> np.ndarray:
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """Unit quaternion(s); a zero quaternion becomes the identity."""
     q = np.asarray(q, dtype=np.float64)
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    n = _norm(q)
+    if (n > 0).all():
+        return q / n
     out = np.divide(q, n, out=np.zeros_like(q), where=n > 0)
-    if np.any(n == 0):
-        out[..., 0] = np.where(n[..., 0] == 0, 1.0, out[..., 0])
-    return np.asarray(out)
+    out[..., 0] = np.where(n[..., 0] == 0, 1.0, out[..., 0])
+    return out
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis, kept as a length-1 axis: what ``np.linalg.norm(v, axis=-1, keepdims=True)``
+    computes (the same sum of squares), without its overhead."""
+    return np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True))
 
 
 def quat_canonical(q: np.ndarray) -> np.ndarray:
@@ -128,35 +143,44 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * _cross(u, v)
-    return np.asarray(v + w * t + _cross(u, t))
+    t = _cross(u, v)
+    t *= 2.0
+    out = w * t
+    out += v  # v + w t, then + u x t
+    out += _cross(u, t)
+    return out
+
+
+_CROSS_1 = np.array([1, 2, 0], dtype=np.intp)
+_CROSS_2 = np.array([2, 0, 1], dtype=np.intp)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product over the last axis (np.cross costs ~20 us of overhead a call)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+    """Cross product over the last axis, ``(a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0)`` (np.cross costs ~20 us of
+    overhead a call)."""
+    out = np.take(a, _CROSS_1, axis=-1) * np.take(b, _CROSS_2, axis=-1)
+    out -= np.take(a, _CROSS_2, axis=-1) * np.take(b, _CROSS_1, axis=-1)
+    return out
+
+
+# R(q)'s nine entries from the (4 x 4) outer product P = q_i q_j (flattened, w x y z): entry e is
+# 2 (P[_M_A[e]] + _M_SIGN[e] P[_M_B[e]]), less from 1 on the diagonal, e.g. R00 = 1 - 2 (yy + zz), R01 = 2 (xy - wz).
+_M_A = np.array([10, 6, 7, 6, 5, 11, 7, 11, 5], dtype=np.intp)  # yy xy xz | xy xx yz | xz yz xx
+_M_B = np.array([15, 3, 2, 3, 15, 1, 2, 1, 10], dtype=np.intp)  # zz wz wy | wz zz wx | wy wx yy
+_M_SIGN = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
+_M_DIAG = np.array([0, 4, 8], dtype=np.intp)
 
 
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices ``R(q)`` (..., 3, 3) of unit quaternions, ``v' = R @ v``."""
     q = np.asarray(q, dtype=np.float64)
-    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    m = np.empty(q.shape[:-1] + (3, 3))
-    m[..., 0, 0] = 1 - 2 * (yy + zz)
-    m[..., 0, 1] = 2 * (xy - wz)
-    m[..., 0, 2] = 2 * (xz + wy)
-    m[..., 1, 0] = 2 * (xy + wz)
-    m[..., 1, 1] = 1 - 2 * (xx + zz)
-    m[..., 1, 2] = 2 * (yz - wx)
-    m[..., 2, 0] = 2 * (xz - wy)
-    m[..., 2, 1] = 2 * (yz + wx)
-    m[..., 2, 2] = 1 - 2 * (xx + yy)
-    return m
+    p = (q[..., :, None] * q[..., None, :]).reshape(q.shape[:-1] + (16,))
+    m = np.take(p, _M_B, axis=-1)
+    m *= _M_SIGN
+    m += np.take(p, _M_A, axis=-1)
+    m *= 2.0
+    m[..., _M_DIAG] = 1.0 - m[..., _M_DIAG]
+    return m.reshape(q.shape[:-1] + (3, 3))
 
 
 def quat_to_dcm(q: np.ndarray) -> np.ndarray:
