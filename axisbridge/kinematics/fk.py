@@ -568,6 +568,14 @@ def chain_matrix(skeleton: Skeleton) -> np.ndarray:
     return m
 
 
+@lru_cache(maxsize=128)
+def _offset_plan(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The non-root joints, their parents and their offsets (cm), for :func:`positions_from_globals`."""
+    parents = np.asarray(skeleton.parents)
+    child = np.flatnonzero(parents >= 0)
+    return child, parents[child], skeleton.offsets[child]
+
+
 def positions_from_globals(
     skeleton: Skeleton, global_quats: np.ndarray, chain: np.ndarray | None = None, root: np.ndarray | None = None
 ) -> np.ndarray:
@@ -577,10 +585,9 @@ def positions_from_globals(
     down the chains with :func:`chain_matrix` (one matrix product, no loop over joints).
     ``root``: (..., 3) position added to every joint (default: the root at 0).
     """
-    parents = np.asarray(skeleton.parents)
+    child, child_parents, child_offsets = _offset_plan(skeleton)
     rotated = np.zeros(global_quats.shape[:-1] + (3,))
-    child = parents >= 0
-    rotated[..., child, :] = quat_rotate(global_quats[..., parents[child], :], skeleton.offsets[child])
+    rotated[..., child, :] = quat_rotate(global_quats[..., child_parents, :], child_offsets)
     pos = (chain if chain is not None else chain_matrix(skeleton)) @ rotated
     if root is not None:
         pos += np.asarray(root)[..., None, :]

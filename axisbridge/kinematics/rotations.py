@@ -67,29 +67,47 @@ def quat_identity(shape: tuple[int, ...] = ()) -> np.ndarray:
     return q
 
 
-# The Hamilton product's 16 terms: component c is ((T[c,0] + T[c,1]) + T[c,2]) + T[c,3] with T[c,n] = SIGN[c,n] *
-# a[A[c,n]] * b[B[c,n]], the same products and sums, in the same order, as the textbook formula (a - b == a + (-b)).
+# The Hamilton product's 16 terms (the gathered form of quat_mul): component c is ((T[c,0] + T[c,1]) + T[c,2]) + T[c,3]
+# with T[c,n] = SIGN[c,n] a[A[c,n]] b[B[c,n]], the textbook formula's products and sums in its order (a - b == a + (-b)).
 _MUL_A = np.array([[0, 1, 2, 3], [0, 1, 2, 3], [0, 1, 2, 3], [0, 1, 2, 3]], dtype=np.intp)
 _MUL_B = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]], dtype=np.intp)
 _MUL_SIGN = np.array([[1.0, -1.0, -1.0, -1.0], [1.0, 1.0, 1.0, -1.0], [1.0, -1.0, 1.0, 1.0], [1.0, 1.0, -1.0, 1.0]])
 _MUL_FLAT = (4 * _MUL_A + _MUL_B).reshape(16)  # index into the (4 x 4) outer product a_i b_j, flattened
 
 
+_SMALL = 256
+"""Arrays of at most this many elements take the gathered form of :func:`quat_mul`, :func:`_cross` and
+:func:`quat_to_matrix` (a few numpy calls; per-call overhead is their cost), larger ones the column form (a pass per
+term; memory traffic is their cost). Both compute the same products and sums in the same order: the same bits."""
+
+
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product ``a * b`` (apply b, then a), broadcasting.
 
     ``(aw bw - ax bx - ay by - az bz, aw bx + ax bw + ay bz - az by, aw by - ax bz + ay bw + az bx,
-    aw bz + ax by - ay bx + az bw)``, summed left to right, from one outer product (few numpy calls).
+    aw bz + ax by - ay bx + az bw)``, summed left to right.
     """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
-    outer = a[..., :, None] * b[..., None, :]
-    t = np.take(outer.reshape(outer.shape[:-2] + (16,)), _MUL_FLAT, axis=-1).reshape(outer.shape)
-    t *= _MUL_SIGN
-    out = t[..., 0] + t[..., 1]
-    out += t[..., 2]
-    out += t[..., 3]
-    return out
+    if a.size <= _SMALL and b.size <= _SMALL:
+        outer = a[..., :, None] * b[..., None, :]
+        t = outer.reshape(outer.shape[:-2] + (16,)).take(_MUL_FLAT, axis=-1).reshape(outer.shape)
+        t *= _MUL_SIGN
+        out = t[..., 0] + t[..., 1]
+        out += t[..., 2]
+        out += t[..., 3]
+        return out
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return np.stack(
+        (
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ),
+        axis=-1,
+    )
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
@@ -158,13 +176,18 @@ _CROSS_2 = np.array([2, 0, 1], dtype=np.intp)
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product over the last axis, ``(a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0)`` (np.cross costs ~20 us of
     overhead a call)."""
-    out = np.take(a, _CROSS_1, axis=-1) * np.take(b, _CROSS_2, axis=-1)
-    out -= np.take(a, _CROSS_2, axis=-1) * np.take(b, _CROSS_1, axis=-1)
-    return out
+    if a.size <= _SMALL and b.size <= _SMALL:
+        out = a.take(_CROSS_1, axis=-1) * b.take(_CROSS_2, axis=-1)
+        out -= a.take(_CROSS_2, axis=-1) * b.take(_CROSS_1, axis=-1)
+        return out
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
 
 
-# R(q)'s nine entries from the (4 x 4) outer product P = q_i q_j (flattened, w x y z): entry e is
-# 2 (P[_M_A[e]] + _M_SIGN[e] P[_M_B[e]]), less from 1 on the diagonal, e.g. R00 = 1 - 2 (yy + zz), R01 = 2 (xy - wz).
+# R(q)'s nine entries (the gathered form of quat_to_matrix) from the (4 x 4) outer product P = q_i q_j (flattened,
+# w x y z): entry e is 2 (P[_M_A[e]] + _M_SIGN[e] P[_M_B[e]]), taken from 1 on the diagonal: R00 = 1 - 2 (yy + zz),
+# R01 = 2 (xy - wz), as the column form writes them.
 _M_A = np.array([10, 6, 7, 6, 5, 11, 7, 11, 5], dtype=np.intp)  # yy xy xz | xy xx yz | xz yz xx
 _M_B = np.array([15, 3, 2, 3, 15, 1, 2, 1, 10], dtype=np.intp)  # zz wz wy | wz zz wx | wy wx yy
 _M_SIGN = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
@@ -174,13 +197,29 @@ _M_DIAG = np.array([0, 4, 8], dtype=np.intp)
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices ``R(q)`` (..., 3, 3) of unit quaternions, ``v' = R @ v``."""
     q = np.asarray(q, dtype=np.float64)
-    p = (q[..., :, None] * q[..., None, :]).reshape(q.shape[:-1] + (16,))
-    m = np.take(p, _M_B, axis=-1)
-    m *= _M_SIGN
-    m += np.take(p, _M_A, axis=-1)
-    m *= 2.0
-    m[..., _M_DIAG] = 1.0 - m[..., _M_DIAG]
-    return m.reshape(q.shape[:-1] + (3, 3))
+    if q.size <= _SMALL:
+        p = (q[..., :, None] * q[..., None, :]).reshape(q.shape[:-1] + (16,))
+        e = p.take(_M_B, axis=-1)
+        e *= _M_SIGN
+        e += p.take(_M_A, axis=-1)
+        e *= 2.0
+        e[..., _M_DIAG] = 1.0 - e[..., _M_DIAG]
+        return e.reshape(q.shape[:-1] + (3, 3))
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    m = np.empty(q.shape[:-1] + (3, 3))
+    m[..., 0, 0] = 1 - 2 * (yy + zz)
+    m[..., 0, 1] = 2 * (xy - wz)
+    m[..., 0, 2] = 2 * (xz + wy)
+    m[..., 1, 0] = 2 * (xy + wz)
+    m[..., 1, 1] = 1 - 2 * (xx + zz)
+    m[..., 1, 2] = 2 * (yz - wx)
+    m[..., 2, 0] = 2 * (xz - wy)
+    m[..., 2, 1] = 2 * (yz + wx)
+    m[..., 2, 2] = 1 - 2 * (xx + yy)
+    return m
 
 
 def quat_to_dcm(q: np.ndarray) -> np.ndarray:

@@ -105,7 +105,8 @@ class SegmentPlan:
     slerp_from: np.ndarray
     slerp_to: np.ndarray
     slerp_frac: np.ndarray
-    inherit_levels: tuple[tuple[np.ndarray, np.ndarray], ...]  # (joints, parents) by depth: identity local
+    inherit_joints: np.ndarray  # joints with the identity local rotation: the global of ...
+    inherit_from: np.ndarray  # ... their nearest ancestor that is sensored, interpolated or the root
 
     @classmethod
     def build(cls, skeleton: Skeleton, bones: Sequence[str]) -> SegmentPlan:
@@ -146,19 +147,21 @@ class SegmentPlan:
                 s_f.append(up / (up + down))
             elif skeleton.parents[j] >= 0:
                 inherit.append(j)
-        depth = np.zeros(skeleton.n_joints, dtype=int)
-        for j, p in enumerate(skeleton.parents):
-            depth[j] = 0 if p < 0 else depth[p] + 1
-        parents = np.asarray(skeleton.parents)
-        inh = np.array(inherit, dtype=np.intp)
-        inherit_levels = tuple((inh[depth[inh] == k], parents[inh[depth[inh] == k]]) for k in sorted(set(depth[inh].tolist())))
+        inherited = set(inherit)
+        source = []
+        for j in inherit:
+            a = skeleton.parents[j]
+            while a in inherited:
+                a = skeleton.parents[a]
+            source.append(a)
         return cls(
             np.array(sensor, dtype=np.intp),
             np.array(s_j, dtype=np.intp),
             np.array(s_a, dtype=np.intp),
             np.array(s_d, dtype=np.intp),
             np.array(s_f),
-            inherit_levels,
+            np.array(inherit, dtype=np.intp),
+            np.array(source, dtype=np.intp),
         )
 
     def globals_from_segments(self, segment_quats: np.ndarray, n_joints: int, root_quat: np.ndarray | None = None) -> np.ndarray:
@@ -168,8 +171,8 @@ class SegmentPlan:
         g[self.sensor_joints] = segment_quats
         if self.slerp_joints.size:
             g[self.slerp_joints] = slerp(g[self.slerp_from], g[self.slerp_to], self.slerp_frac)
-        for joints, parents in self.inherit_levels:
-            g[joints] = g[parents]
+        if self.inherit_joints.size:
+            g[self.inherit_joints] = g[self.inherit_from]
         return g
 
 

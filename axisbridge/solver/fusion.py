@@ -254,21 +254,28 @@ class ModuleFusion:
             mag = np.ascontiguousarray(mag, dtype=np.float64)
         out = self._quats
         gated = self._gate(out) if use_mag and self._gated and self._up_ref is not None else None
+        n = self.n_modules
+        fuse = [True] * n if present is None else np.asarray(present, dtype=bool).tolist()
+        # per module: 0 no sample, 1 6D, 2 9D with the magnetometer fused, 3 9D gated (VQF skips a zero field)
+        kind = np.where(np.isfinite(mag).all(axis=1), np.where(gated, 3, 2) if gated is not None else 2, 1) if use_mag else np.ones(n, int)
+        kinds = kind.tolist()
+        rows_g, rows_a, rows_m = list(gyro), list(acc), list(mag) if use_mag else None  # type: ignore[arg-type]
+        done = []
         for k, f in enumerate(self._filters):
-            if present is not None and not present[k]:
+            if not fuse[k]:
                 continue
-            if use_mag and np.all(np.isfinite(mag[k])):  # type: ignore[index]
-                if gated is not None and gated[k]:
-                    f.update(gyro[k], acc[k], _NO_MAG)
-                else:
-                    f.update(gyro[k], acc[k], mag[k])  # type: ignore[index]
-                    self.mag_fused[k] += 1
-                out[k] = f.getQuat9D()
-                self.nine_d[k] = True
-            else:
-                f.update(gyro[k], acc[k])
+            c = kinds[k]
+            if c == 1:
+                f.update(rows_g[k], rows_a[k])
                 out[k] = f.getQuat6D()
-                self.nine_d[k] = False
+            else:
+                f.update(rows_g[k], rows_a[k], _NO_MAG if c == 3 else rows_m[k])  # type: ignore[index]
+                out[k] = f.getQuat9D()
+            done.append(k)
+        if done:
+            sel = kind[done]
+            self.nine_d[done] = sel != 1
+            self.mag_fused[done] += sel == 2
         self.samples += 1
         self._replayed = False
         return quat_mul(EARTH_TO_BVH, out)
