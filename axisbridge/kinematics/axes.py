@@ -23,13 +23,21 @@ UP_BVH = np.array([0.0, 1.0, 0.0])
 def bvh_vector_to_ned(v: np.ndarray) -> np.ndarray:
     """Re-express vectors (..., 3) from BVH axes (X north, Y up, Z east) in N-E-D, same unit."""
     v = np.asarray(v, dtype=np.float64)
-    return np.stack((v[..., 0], v[..., 2], -v[..., 1]), axis=-1)
+    out = np.empty(v.shape)
+    out[..., 0] = v[..., 0]
+    out[..., 1] = v[..., 2]
+    np.negative(v[..., 1], out=out[..., 2])
+    return out
 
 
 def ned_vector_to_bvh(v: np.ndarray) -> np.ndarray:
     """Re-express vectors (..., 3) from N-E-D in BVH axes, same unit."""
     v = np.asarray(v, dtype=np.float64)
-    return np.stack((v[..., 0], -v[..., 2], v[..., 1]), axis=-1)
+    out = np.empty(v.shape)
+    out[..., 0] = v[..., 0]
+    np.negative(v[..., 2], out=out[..., 1])
+    out[..., 2] = v[..., 1]
+    return out
 
 
 def bvh_to_ned(p_cm: np.ndarray) -> np.ndarray:

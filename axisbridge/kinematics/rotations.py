@@ -93,7 +93,7 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         outer = a[..., :, None] * b[..., None, :]
         t = outer.reshape(outer.shape[:-2] + (16,)).take(_MUL_FLAT, axis=-1).reshape(outer.shape)
         t *= _MUL_SIGN
-        out = t[..., 0] + t[..., 1]
+        out: np.ndarray = t[..., 0] + t[..., 1]
         out += t[..., 2]
         out += t[..., 3]
         return out
@@ -110,10 +110,13 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+_CONJ = np.array([1.0, -1.0, -1.0, -1.0])
+
+
 def quat_conj(q: np.ndarray) -> np.ndarray:
     """Conjugate; the inverse of a unit quaternion."""
     q = np.asarray(q, dtype=np.float64)
-    return np.asarray(q * np.array([1.0, -1.0, -1.0, -1.0]))
+    return np.asarray(q * _CONJ)
 
 
 def quat_inv(q: np.ndarray) -> np.ndarray:
@@ -126,8 +129,9 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     n = _norm(q)
     if (n > 0).all():
-        return q / n
-    out = np.divide(q, n, out=np.zeros_like(q), where=n > 0)
+        unit: np.ndarray = q / n
+        return unit
+    out: np.ndarray = np.divide(q, n, out=np.zeros_like(q), where=n > 0)
     out[..., 0] = np.where(n[..., 0] == 0, 1.0, out[..., 0])
     return out
 
@@ -135,7 +139,8 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 def _norm(v: np.ndarray) -> np.ndarray:
     """Euclidean norm over the last axis, kept as a length-1 axis: what ``np.linalg.norm(v, axis=-1, keepdims=True)``
     computes (the same sum of squares), without its overhead."""
-    return np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True))
+    n: np.ndarray = np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True))
+    return n
 
 
 def quat_canonical(q: np.ndarray) -> np.ndarray:
@@ -163,7 +168,7 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     u = q[..., 1:]
     t = _cross(u, v)
     t *= 2.0
-    out = w * t
+    out: np.ndarray = w * t
     out += v  # v + w t, then + u x t
     out += _cross(u, t)
     return out
@@ -177,7 +182,7 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product over the last axis, ``(a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0)`` (np.cross costs ~20 us of
     overhead a call)."""
     if a.size <= _SMALL and b.size <= _SMALL:
-        out = a.take(_CROSS_1, axis=-1) * b.take(_CROSS_2, axis=-1)
+        out: np.ndarray = a.take(_CROSS_1, axis=-1) * b.take(_CROSS_2, axis=-1)
         out -= a.take(_CROSS_2, axis=-1) * b.take(_CROSS_1, axis=-1)
         return out
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
@@ -199,7 +204,7 @@ def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     if q.size <= _SMALL:
         p = (q[..., :, None] * q[..., None, :]).reshape(q.shape[:-1] + (16,))
-        e = p.take(_M_B, axis=-1)
+        e: np.ndarray = p.take(_M_B, axis=-1)
         e *= _M_SIGN
         e += p.take(_M_A, axis=-1)
         e *= 2.0

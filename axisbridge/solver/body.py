@@ -84,6 +84,9 @@ magnetic heading by an amount that depends on the attitude; the calibration abso
 passes near that attitude every step. The other modules fuse every sample.
 """
 
+_NO_READING = np.full(3, np.nan)
+"""The magnetometer row of a record that carries none."""
+
 MISSING_MODULE_WARN_S = 5.0
 """While some of the 17 modules has never reported, the solver publishes nothing; it says which every this many seconds."""
 
@@ -357,15 +360,30 @@ class BodySolver:
     def _read(self, packet: SensorPacket) -> np.ndarray:
         """Copy the packet's records into the per-module arrays; returns the presence mask."""
         present = np.zeros(len(self.bones), dtype=bool)
+        slots: list[int] = []
+        accel: list[np.ndarray] = []
+        gyro: list[np.ndarray] = []
+        mag: list[np.ndarray] = []
+        slot = self._slot
         for r in packet.records:
-            k = self._slot.get(r.module_id)
+            k = slot.get(r.module_id)
             if k is None:
                 self.counters["unknown_modules"] += 1
                 continue
-            self._accel[k] = r.accel
-            self._gyro[k] = r.gyro
-            self._mag[k] = np.nan if r.mag is None else r.mag
-            present[k] = True
+            slots.append(k)
+            accel.append(r.accel)
+            gyro.append(r.gyro)
+            mag.append(_NO_READING if r.mag is None else r.mag)
+        if len(set(slots)) < len(slots):  # a module twice in a packet: its last record counts
+            last = {k: i for i, k in enumerate(slots)}
+            keep = sorted(last.values())
+            slots = [slots[i] for i in keep]
+            accel, gyro, mag = ([rows[i] for i in keep] for rows in (accel, gyro, mag))
+        if slots:
+            self._accel[slots] = np.array(accel, dtype=np.float64).reshape(-1, 3)
+            self._gyro[slots] = np.array(gyro, dtype=np.float64).reshape(-1, 3)
+            self._mag[slots] = np.array(mag, dtype=np.float64).reshape(-1, 3)
+            present[slots] = True
         lost = ~present & self._seen
         missing = int(np.count_nonzero(lost))
         if missing:

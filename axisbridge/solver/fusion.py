@@ -249,30 +249,35 @@ class ModuleFusion:
         acc = np.ascontiguousarray(accel_g, dtype=np.float64) * GRAVITY
         if gyro.shape != (self.n_modules, 3) or acc.shape != (self.n_modules, 3):
             raise SkeletonMismatchError(f"fusion expects ({self.n_modules}, 3) gyro and accel, got {gyro.shape} and {acc.shape}")
-        use_mag = self.use_mag and mag is not None
-        if use_mag:
-            mag = np.ascontiguousarray(mag, dtype=np.float64)
         out = self._quats
-        gated = self._gate(out) if use_mag and self._gated and self._up_ref is not None else None
         n = self.n_modules
         fuse = [True] * n if present is None else np.asarray(present, dtype=bool).tolist()
-        # per module: 0 no sample, 1 6D, 2 9D with the magnetometer fused, 3 9D gated (VQF skips a zero field)
-        kind = np.where(np.isfinite(mag).all(axis=1), np.where(gated, 3, 2) if gated is not None else 2, 1) if use_mag else np.ones(n, int)
+        kind = np.ones(n, dtype=np.intp)  # per module: 1 6D, 2 9D with the magnetometer fused, 3 9D gated (a zero field)
+        rows_m: list[np.ndarray] = []
+        if self.use_mag and mag is not None:
+            m = np.ascontiguousarray(mag, dtype=np.float64)
+            nine = np.isfinite(m).all(axis=1)
+            kind[nine] = 2
+            if self._gated and self._up_ref is not None:
+                kind[nine & self._gate(out)] = 3
+            rows_m = list(m)
         kinds = kind.tolist()
-        rows_g, rows_a, rows_m = list(gyro), list(acc), list(mag) if use_mag else None  # type: ignore[arg-type]
-        done = []
+        rows_g, rows_a = list(gyro), list(acc)
+        done: list[int] = []
+        quats: list[np.ndarray] = []
         for k, f in enumerate(self._filters):
             if not fuse[k]:
                 continue
             c = kinds[k]
             if c == 1:
                 f.update(rows_g[k], rows_a[k])
-                out[k] = f.getQuat6D()
+                quats.append(f.getQuat6D())
             else:
-                f.update(rows_g[k], rows_a[k], _NO_MAG if c == 3 else rows_m[k])  # type: ignore[index]
-                out[k] = f.getQuat9D()
+                f.update(rows_g[k], rows_a[k], _NO_MAG if c == 3 else rows_m[k])
+                quats.append(f.getQuat9D())
             done.append(k)
         if done:
+            out[done] = quats
             sel = kind[done]
             self.nine_d[done] = sel != 1
             self.mag_fused[done] += sel == 2
