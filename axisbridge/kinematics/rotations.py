@@ -380,12 +380,15 @@ def matrix_to_euler(m: np.ndarray, order: str = "YXZ") -> np.ndarray:
     a = np.arctan2(-sign * m[..., j, k], m[..., k, k])
     c = np.arctan2(-sign * m[..., i, j], m[..., i, i])
     lock = cos_b < 1e-9
-    if np.any(lock):
+    if lock.any():
         # R = R_i(a) R_j(+-90) with c = 0: a from the j-k block of rows j, k.
         a_lock = np.arctan2(sign * m[..., k, j], m[..., j, j])
         a = np.where(lock, a_lock, a)
         c = np.where(lock, 0.0, c)
-    return np.asarray(np.degrees(np.stack((a, b, c), axis=-1)))
+    out = np.empty(np.shape(a) + (3,))
+    for n, angle in enumerate((a, b, c)):
+        np.degrees(angle, out=out[..., n])
+    return out
 
 
 def quat_to_euler(q: np.ndarray, order: str = "YXZ") -> np.ndarray:
@@ -413,11 +416,18 @@ def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
 def quat_from_rotvec(r: np.ndarray) -> np.ndarray:
     """Unit quaternions of rotation vectors (rad)."""
     r = np.asarray(r, dtype=np.float64)
-    angle = np.linalg.norm(r, axis=-1)
+    angle = _norm(r)[..., 0]
     half = 0.5 * angle
     # sin(half)/angle, with its limit 1/2 at 0
-    k = np.where(angle > 1e-12, np.sin(half) / np.where(angle > 1e-12, angle, 1.0), 0.5 - angle**2 / 48.0)
-    return np.concatenate((np.cos(half)[..., None], r * k[..., None]), axis=-1)
+    turning = angle > 1e-12
+    if turning.all():
+        k = np.sin(half) / angle
+    else:
+        k = np.where(turning, np.sin(half) / np.where(turning, angle, 1.0), 0.5 - angle**2 / 48.0)
+    out = np.empty(r.shape[:-1] + (4,))
+    out[..., 0] = np.cos(half)
+    np.multiply(r, k[..., None], out=out[..., 1:])
+    return out
 
 
 def quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -450,15 +460,23 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     q0 = quat_normalize(q0)
     q1 = quat_normalize(q1)
     t = np.asarray(t, dtype=np.float64)
-    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.add.reduce(q0 * q1, axis=-1, keepdims=True)
+    flip = dot < 0
+    if flip.shape[:-1] == q1.shape[:-1]:
+        np.negative(q1, out=q1, where=flip)  # q1 is quat_normalize's own array
+    else:
+        q1 = np.where(flip, -q1, q1)
     dot = np.abs(dot)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    theta = np.arccos(np.minimum(np.maximum(dot, -1.0), 1.0))
     sin_t = np.sin(theta)
     small = sin_t < 1e-9
     tt = t[..., None] if t.ndim else t
-    w0 = np.where(small, 1.0 - tt, np.sin((1.0 - tt) * theta) / np.where(small, 1.0, sin_t))
-    w1 = np.where(small, tt, np.sin(tt * theta) / np.where(small, 1.0, sin_t))
+    if small.any():
+        w0 = np.where(small, 1.0 - tt, np.sin((1.0 - tt) * theta) / np.where(small, 1.0, sin_t))
+        w1 = np.where(small, tt, np.sin(tt * theta) / np.where(small, 1.0, sin_t))
+    else:
+        w0 = np.sin((1.0 - tt) * theta) / sin_t
+        w1 = np.sin(tt * theta) / sin_t
     return quat_normalize(w0 * q0 + w1 * q1)
 
 
