@@ -696,17 +696,19 @@ class BodySolver:
             self._origin = pos[self.skeleton.parents.index(-1)].copy()
         X = bvh_to_ned(pos[idx] - self._origin)
         V = np.zeros_like(X) if self._prev_X is None else (X - self._prev_X) / dt
-        Q = g[idx]
-        if self._prev_Q is not None:
-            Q = np.where(np.sum(Q * self._prev_Q, axis=-1, keepdims=True) < 0, -Q, Q)
-        else:
-            Q = np.where(Q[:, :1] < 0, -Q, Q)
+        Q = g[idx]  # a copy: signed in place, the hemisphere of the previous frame's (of s >= 0 on the first)
+        flip = np.add.reduce(Q * self._prev_Q, axis=-1, keepdims=True) < 0 if self._prev_Q is not None else Q[:, :1] < 0
+        np.negative(Q, out=Q, where=flip)
         A = np.zeros((n, 3))
         W = np.zeros((n, 3))
         A[self._calc_sensor] = self._accel
         W[self._calc_sensor] = self._gyro
         points = contact_cm / CM_PER_M  # m
-        speeds = np.zeros(4) if self._prev_points is None else np.linalg.norm(points - self._prev_points, axis=-1) / dt
+        if self._prev_points is None:
+            speeds = np.zeros(4)
+        else:
+            step = points - self._prev_points
+            speeds = np.sqrt(np.add.reduce(step * step, axis=-1)) / dt
         contact = feet_contact(contact_cm[None, :, 1], speeds[None], self.stance.floor_cm)
         self._prev_X, self._prev_Q, self._prev_points = X, Q, points
         return CalcData(

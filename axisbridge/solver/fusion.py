@@ -251,7 +251,8 @@ class ModuleFusion:
             raise SkeletonMismatchError(f"fusion expects ({self.n_modules}, 3) gyro and accel, got {gyro.shape} and {acc.shape}")
         out = self._quats
         n = self.n_modules
-        fuse = [True] * n if present is None else np.asarray(present, dtype=bool).tolist()
+        mask = np.ones(n, dtype=bool) if present is None else np.asarray(present, dtype=bool).reshape(n)
+        fuse = mask.tolist()
         kind = np.ones(n, dtype=np.intp)  # per module: 1 6D, 2 9D with the magnetometer fused, 3 9D gated (a zero field)
         rows_m: list[np.ndarray] = []
         if self.use_mag and mag is not None:
@@ -263,7 +264,6 @@ class ModuleFusion:
             rows_m = list(m)
         kinds = kind.tolist()
         rows_g, rows_a = list(gyro), list(acc)
-        done: list[int] = []
         quats: list[np.ndarray] = []
         for k, f in enumerate(self._filters):
             if not fuse[k]:
@@ -275,12 +275,14 @@ class ModuleFusion:
             else:
                 f.update(rows_g[k], rows_a[k], _NO_MAG if c == 3 else rows_m[k])
                 quats.append(f.getQuat9D())
-            done.append(k)
-        if done:
-            out[done] = quats
-            sel = kind[done]
-            self.nine_d[done] = sel != 1
-            self.mag_fused[done] += sel == 2
+        if len(quats) == n:
+            out[:] = quats
+            self.nine_d[:] = kind != 1
+            self.mag_fused += kind == 2
+        elif quats:
+            out[mask] = quats
+            self.nine_d[mask] = kind[mask] != 1
+            self.mag_fused += (kind == 2) & mask
         self.samples += 1
         self._replayed = False
         return quat_mul(EARTH_TO_BVH, out)

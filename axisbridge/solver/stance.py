@@ -80,6 +80,8 @@ stays bounded, it does not run away); stairs are not modelled.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from axisbridge.kinematics.axes import CM_PER_M, GRAVITY
@@ -246,10 +248,10 @@ class StanceTracker:
         """
         c = self.points_rel = self.points(pos_rel, quats)
         y = c[:, 1]
-        low = float(np.min(y))
+        low = float(y.min())
         accel = None if hip_accel is None else np.asarray(hip_accel, dtype=np.float64)
         if self.pin is None:
-            self.pin = int(np.argmin(y))
+            self.pin = int(y.argmin())
             self.hip[1] = self.floor_cm - low
         else:
             predicted = self.velocity + self._accel * dt
@@ -266,7 +268,7 @@ class StanceTracker:
         """The specific force (``accel`` plus gravity's reaction, cm/s^2), low-passed over :data:`FORCE_TAU_S`, is
         below the free-fall limit: nothing carries the body; a flight goes on while it stays under 1.5 times the limit."""
         self._force += (accel + _UP * _G_CM_S2 - self._force) * min(1.0, dt / FORCE_TAU_S)
-        return float(np.linalg.norm(self._force)) < self.free_fall_cm_s2 * (1.5 if self.mode == "flight" else 1.0)
+        return _length(self._force) < self.free_fall_cm_s2 * (1.5 if self.mode == "flight" else 1.0)
 
     def _fly(self, predicted: np.ndarray, low: float, dt: float) -> None:
         """A flight step: the hip moves on at the predicted velocity (the accelerometer's free fall on the held
@@ -299,9 +301,11 @@ class StanceTracker:
             predicted = np.zeros(3)
         implied = (self._last_points - c) / dt  # (4, 3) the hip's velocity if point k is still
         above = c[:, 1] - low
-        score = np.linalg.norm(implied - predicted, axis=1) + self.height_cm_s * above
+        off = implied - predicted
+        score = np.sqrt(np.add.reduce(off * off, axis=1))  # per point, cm/s
+        score += self.height_cm_s * above
         score[above > self.gate_cm] = np.inf
-        best = int(np.argmin(score))
+        best = int(score.argmin())
         pin = self.pin
         assert pin is not None
         if best != pin and (landing or score[best] < score[pin] - self.switch_cm_s):
@@ -332,4 +336,9 @@ class StanceTracker:
 
 def _still(accel: np.ndarray, gyro: np.ndarray) -> bool:
     """The pelvis holds still: its acceleration (cm/s^2, gravity removed) and its rate (rad/s) under the limits."""
-    return bool(np.linalg.norm(accel) < STILL_ACCEL_CM_S2 and np.linalg.norm(gyro) < STILL_RATE_RAD_S)
+    return _length(accel) < STILL_ACCEL_CM_S2 and _length(gyro) < STILL_RATE_RAD_S
+
+
+def _length(v: np.ndarray) -> float:
+    """The length of the vector ``v`` (3,), as ``np.linalg.norm(v)`` computes it (the square root of ``v . v``)."""
+    return math.sqrt(float(v.dot(v)))
