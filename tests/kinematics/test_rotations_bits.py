@@ -88,7 +88,7 @@ def test_the_two_forms_agree_on_batched_shapes(n: int) -> None:
 
 def _unit(rng: np.random.Generator, n: int) -> np.ndarray:
     q = rng.standard_normal((n, 4))
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.asarray(q / np.linalg.norm(q, axis=-1, keepdims=True))
 
 
 def _slerp_ref(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
