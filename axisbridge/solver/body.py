@@ -389,7 +389,7 @@ class BodySolver:
         if missing:
             self.counters["missing_records"] += missing
         self._seen |= present
-        self._absent = np.where(lost, self._absent + 1, 0)
+        self._absent = (self._absent + 1) * lost  # packets in a row without a record; 0 once one came
         if missing or self._silent.any():
             self._tell_silent()
         return present
@@ -421,7 +421,7 @@ class BodySolver:
         """
         self.counters["packets"] += 1
         present = self._read(packet)
-        if not np.all(self._seen):
+        if not self._seen.all():
             self._wait_for_modules(packet.sequence)
             return None
         if self.guide.state == "waiting":

@@ -329,7 +329,7 @@ class StanceTracker:
         self.mode = "contact"
         step = implied[pin]
         self.velocity = predicted + (step - predicted) * min(1.0, dt / self.tau_s)
-        self.hip[[0, 2]] += step[[0, 2]] * dt
+        self.hip[::2] += step[::2] * dt  # X and Z
         self._lift *= max(0.0, 1.0 - dt / LAND_TAU_S)
         self.hip[1] = self.floor_cm - low + self._lift
 

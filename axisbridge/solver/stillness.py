@@ -31,12 +31,12 @@ class StillnessDetector:
         """Feed one sample (modules, 3) of each; returns the current still run length (samples)."""
         w2 = np.einsum("ij,ij->i", gyro, gyro)
         an = np.sqrt(np.einsum("ij,ij->i", accel_g, accel_g))
-        still = bool(np.all(w2 < self.gyro_rad_s**2) and np.all(np.abs(an - 1.0) < self.accel_tol_g))
+        still = bool((w2 < self.gyro_rad_s**2).all() and (np.abs(an - 1.0) < self.accel_tol_g).all())
         if still:
             unit = accel_g / an[:, None]
             if self._ref is None:
                 self._ref = unit
-            elif np.any(np.einsum("ij,ij->i", unit, self._ref) < self.cos_tilt):
+            elif (np.einsum("ij,ij->i", unit, self._ref) < self.cos_tilt).any():
                 self._ref = unit
                 self.run = 0
         if not still:
