@@ -310,9 +310,10 @@ def local_rotations(skeleton: Skeleton, global_quats: np.ndarray) -> np.ndarray:
 class _IkPlan:
     """Per skeleton, what :func:`motion_from_pose` writes where (built once, cached)."""
 
-    child: np.ndarray  # joints with a parent
+    child: np.ndarray | slice  # joints with a parent (a slice when they are consecutive)
     child_parents: np.ndarray
-    groups: tuple[tuple[str, np.ndarray, np.ndarray], ...]  # (order, joints, flat columns) of 3-channel joints
+    groups: tuple[tuple[str, np.ndarray | slice, np.ndarray | slice, int], ...]  # (order, joints, flat columns, count of
+    # columns) of 3-channel joints; slices when consecutive
     partial: tuple[tuple[int, str, np.ndarray], ...]  # (joint, full order, columns) of 1-2 channel joints
     root_cols: np.ndarray  # MOTION columns of root position channels
     root_axes: np.ndarray  # their axes (0..2)
@@ -321,11 +322,22 @@ class _IkPlan:
     off_values: np.ndarray  # their offset values
 
 
+def _run(idx: np.ndarray) -> np.ndarray | slice:
+    """``idx`` as a slice when it is a run of consecutive indices (a view, no gather), else itself."""
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
+
+
 @lru_cache(maxsize=128)
 def _ik_plan(skeleton: Skeleton) -> _IkPlan:
     parents = np.asarray(skeleton.parents)
     by_order, partial = _rotation_order_groups(skeleton)
-    groups = tuple((o, np.array(js, dtype=np.intp), skeleton.rotation_columns[js].reshape(-1).copy()) for o, js in by_order.items())
+    groups = tuple(
+        (o, _run(np.array(js, dtype=np.intp)), _run(cols), cols.size)
+        for o, js in by_order.items()
+        for cols in (skeleton.rotation_columns[js].reshape(-1).copy(),)
+    )
     rc, ra, rv, oc, ov = [], [], [], [], []
     for j, parent in enumerate(skeleton.parents):
         for axis in range(3):
@@ -341,7 +353,7 @@ def _ik_plan(skeleton: Skeleton) -> _IkPlan:
                 ov.append(float(skeleton.offsets[j][axis]))
     child = np.nonzero(parents >= 0)[0]
     return _IkPlan(
-        child,
+        _run(child),
         parents[child],
         groups,
         tuple(partial),
@@ -381,14 +393,14 @@ def motion_from_pose(
     plan = _ik_plan(skeleton)
     n_frames = g.shape[0]
     local = g.copy()
-    if plan.child.size:
+    if plan.child_parents.size:
         local[:, plan.child] = quat_mul(quat_conj(g[:, plan.child_parents]), g[:, plan.child])
     motion = np.zeros((n_frames, skeleton.n_channels))
     if template is not None:
         motion[:] = template
     # Rotations, grouped by order.
-    for order, joints, cols in plan.groups:
-        motion[:, cols] = quat_to_euler(local[:, joints], order).reshape(n_frames, cols.size)
+    for order, joints, cols, n_cols in plan.groups:
+        motion[:, cols] = quat_to_euler(local[:, joints], order).reshape(n_frames, n_cols)
     for j, full, cols in plan.partial:
         motion[:, cols] = quat_to_euler(local[:, j], full)[:, : cols.size]
     # Positions: the root from root_position, the others from the template or offsets.
