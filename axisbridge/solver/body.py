@@ -360,30 +360,23 @@ class BodySolver:
     def _read(self, packet: SensorPacket) -> np.ndarray:
         """Copy the packet's records into the per-module arrays; returns the presence mask."""
         present = np.zeros(len(self.bones), dtype=bool)
-        slots: list[int] = []
-        accel: list[np.ndarray] = []
-        gyro: list[np.ndarray] = []
-        mag: list[np.ndarray] = []
+        records = packet.records
         slot = self._slot
-        for r in packet.records:
-            k = slot.get(r.module_id)
-            if k is None:
-                self.counters["unknown_modules"] += 1
-                continue
-            slots.append(k)
-            accel.append(r.accel)
-            gyro.append(r.gyro)
-            mag.append(_NO_READING if r.mag is None else r.mag)
-        if len(set(slots)) < len(slots):  # a module twice in a packet: its last record counts
-            last = {k: i for i, k in enumerate(slots)}
-            keep = sorted(last.values())
-            slots = [slots[i] for i in keep]
-            accel, gyro, mag = ([rows[i] for i in keep] for rows in (accel, gyro, mag))
-        if slots:
-            self._accel[slots] = np.array(accel, dtype=np.float64).reshape(-1, 3)
-            self._gyro[slots] = np.array(gyro, dtype=np.float64).reshape(-1, 3)
-            self._mag[slots] = np.array(mag, dtype=np.float64).reshape(-1, 3)
-            present[slots] = True
+        found = [slot.get(r.module_id, -1) for r in records]
+        if -1 in found or len(set(found)) < len(found):  # unknown modules are counted; a module twice: its last record
+            last: dict[int, int] = {}
+            for i, k in enumerate(found):
+                if k < 0:
+                    self.counters["unknown_modules"] += 1
+                else:
+                    last[k] = i
+            records = [records[i] for i in sorted(last.values())]
+            found = [slot[r.module_id] for r in records]
+        if records:
+            self._accel[found] = np.array([r.accel for r in records], dtype=np.float64).reshape(-1, 3)
+            self._gyro[found] = np.array([r.gyro for r in records], dtype=np.float64).reshape(-1, 3)
+            self._mag[found] = np.array([_NO_READING if r.mag is None else r.mag for r in records], dtype=np.float64).reshape(-1, 3)
+            present[found] = True
         lost = ~present & self._seen
         missing = int(np.count_nonzero(lost))
         if missing:
