@@ -166,9 +166,20 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     w = q[..., :1]
     u = q[..., 1:]
+    if u.size <= _SMALL and v.size <= _SMALL:  # the gathered form, u's two gathers shared by both cross products
+        u1, u2 = u.take(_CROSS_1, axis=-1), u.take(_CROSS_2, axis=-1)
+        t = u1 * v.take(_CROSS_2, axis=-1)
+        t -= u2 * v.take(_CROSS_1, axis=-1)
+        t *= 2.0
+        out: np.ndarray = w * t
+        out += v
+        c = u1 * t.take(_CROSS_2, axis=-1)
+        c -= u2 * t.take(_CROSS_1, axis=-1)
+        out += c
+        return out
     t = _cross(u, v)
     t *= 2.0
-    out: np.ndarray = w * t
+    out = w * t
     out += v  # v + w t, then + u x t
     out += _cross(u, t)
     return out

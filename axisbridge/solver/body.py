@@ -84,6 +84,8 @@ magnetic heading by an amount that depends on the attitude; the calibration abso
 passes near that attitude every step. The other modules fuse every sample.
 """
 
+_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+
 _NO_READING = np.full(3, np.nan)
 """The magnetometer row of a record that carries none."""
 
@@ -169,8 +171,8 @@ class SegmentPlan:
 
     def globals_from_segments(self, segment_quats: np.ndarray, n_joints: int, root_quat: np.ndarray | None = None) -> np.ndarray:
         """(joints, 4) global rotations from the (modules, 4) segment orientations."""
-        g = np.zeros((n_joints, 4))
-        g[:, 0] = 1.0
+        g = np.empty((n_joints, 4))
+        g[:] = _IDENTITY
         g[self.sensor_joints] = segment_quats
         if self.slerp_joints.size:
             g[self.slerp_joints] = slerp(g[self.slerp_from], g[self.slerp_to], self.slerp_frac)
