@@ -179,10 +179,10 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
         return out
     t = _cross(u, v)
     t *= 2.0
-    out = w * t
-    out += v  # v + w t, then + u x t
-    out += _cross(u, t)
-    return out
+    rotated: np.ndarray = w * t
+    rotated += v  # v + w t, then + u x t
+    rotated += _cross(u, t)
+    return rotated
 
 
 _CROSS_1 = np.array([1, 2, 0], dtype=np.intp)
