@@ -25,7 +25,8 @@ T-pose and the transition):
 * hip drift: change of the horizontal hip error from the start to the end
   of the take, per minute of take (cm/min), against the truth and against
   the same solver on noise-free packets (what the sensor errors add);
-* solver cost: BodySolver.solve per packet (us, in-process, no wire);
+* solver cost: BodySolver.solve per packet (us of the process's CPU time, in-process, no wire: the
+  time other jobs on the machine take from it is not counted);
 * live latency (--latency): `axisbridge simulate sensors --udp` into
   `axisbridge serve --source sensors+udp:// --sink zmq+tcp://`, a pyzmq
   subscriber: pub_ns - stamp_ns (packet decoded -> frame published) and
@@ -170,12 +171,12 @@ def evaluate(
     packets = list(sim.packets())
     solver = BodySolver(sk)
     poses_ = {}
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     for p in packets:
         pose = solver.solve(p)
         if pose is not None:
             poses_[pose.sequence] = pose
-    cost_us = (time.perf_counter() - t0) / len(packets) * 1e6
+    cost_us = (time.process_time() - t0) / len(packets) * 1e6
     frames = np.arange(sim.take_start, sim.n_frames)
     g = np.stack([poses_[i].globals for i in frames])
     pos = np.stack([poses_[i].positions for i in frames])
@@ -558,7 +559,9 @@ def main() -> None:
         lines += targets
         lines += ["", f"Hip drift vs truth by seed, {mode} (cm/min, seeds 0-{args.seeds - 1}):", ""] + by_seed + [""]
     lines.append(
-        "Solver cost (in-process `BodySolver.solve`, median us/packet): " + ", ".join(f"{m} {c:.0f}" for m, c in costs.items()) + "."
+        "Solver cost (in-process `BodySolver.solve`, CPU time, median us/packet): "
+        + ", ".join(f"{m} {c:.0f}" for m, c in costs.items())
+        + "."
     )
     if args.e2e:
         lines += [
