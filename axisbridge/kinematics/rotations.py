@@ -67,10 +67,36 @@ def quat_identity(shape: tuple[int, ...] = ()) -> np.ndarray:
     return q
 
 
+# The Hamilton product's 16 terms (the gathered form of quat_mul): component c is ((T[c,0] + T[c,1]) + T[c,2]) + T[c,3]
+# with T[c,n] = SIGN[c,n] a[A[c,n]] b[B[c,n]], the textbook formula's products and sums in its order (a - b == a + (-b)).
+_MUL_A = np.array([[0, 1, 2, 3], [0, 1, 2, 3], [0, 1, 2, 3], [0, 1, 2, 3]], dtype=np.intp)
+_MUL_B = np.array([[0, 1, 2, 3], [1, 0, 3, 2], [2, 3, 0, 1], [3, 2, 1, 0]], dtype=np.intp)
+_MUL_SIGN = np.array([[1.0, -1.0, -1.0, -1.0], [1.0, 1.0, 1.0, -1.0], [1.0, -1.0, 1.0, 1.0], [1.0, 1.0, -1.0, 1.0]])
+_MUL_FLAT = (4 * _MUL_A + _MUL_B).reshape(16)  # index into the (4 x 4) outer product a_i b_j, flattened
+
+
+_SMALL = 256
+"""Arrays of at most this many elements take the gathered form of :func:`quat_mul`, :func:`_cross` and
+:func:`quat_to_matrix` (a few numpy calls; per-call overhead is their cost), larger ones the column form (a pass per
+term; memory traffic is their cost). Both compute the same products and sums in the same order: the same bits."""
+
+
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b`` (apply b, then a), broadcasting."""
+    """Hamilton product ``a * b`` (apply b, then a), broadcasting.
+
+    ``(aw bw - ax bx - ay by - az bz, aw bx + ax bw + ay bz - az by, aw by - ax bz + ay bw + az bx,
+    aw bz + ax by - ay bx + az bw)``, summed left to right.
+    """
     a = np.asarray(a, dtype=np.float64)
     b = np.asarray(b, dtype=np.float64)
+    if a.size <= _SMALL and b.size <= _SMALL:
+        outer = a[..., :, None] * b[..., None, :]
+        t = outer.reshape(outer.shape[:-2] + (16,)).take(_MUL_FLAT, axis=-1).reshape(outer.shape)
+        t *= _MUL_SIGN
+        out: np.ndarray = t[..., 0] + t[..., 1]
+        out += t[..., 2]
+        out += t[..., 3]
+        return out
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     return np.stack(
@@ -84,10 +110,13 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
+_CONJ = np.array([1.0, -1.0, -1.0, -1.0])
+
+
 def quat_conj(q: np.ndarray) -> np.ndarray:
     """Conjugate; the inverse of a unit quaternion."""
     q = np.asarray(q, dtype=np.float64)
-    return np.asarray(q * np.array([1.0, -1.0, -1.0, -1.0]))
+    return np.asarray(q * _CONJ)
 
 
 def quat_inv(q: np.ndarray) -> np.ndarray:
@@ -98,11 +127,20 @@ def quat_inv(q: np.ndarray) -> np.ndarray:
 def quat_normalize(q: np.ndarray) -> np.ndarray:
     """Unit quaternion(s); a zero quaternion becomes the identity."""
     q = np.asarray(q, dtype=np.float64)
-    n = np.linalg.norm(q, axis=-1, keepdims=True)
-    out = np.divide(q, n, out=np.zeros_like(q), where=n > 0)
-    if np.any(n == 0):
-        out[..., 0] = np.where(n[..., 0] == 0, 1.0, out[..., 0])
-    return np.asarray(out)
+    n = _norm(q)
+    if (n > 0).all():
+        unit: np.ndarray = q / n
+        return unit
+    out: np.ndarray = np.divide(q, n, out=np.zeros_like(q), where=n > 0)
+    out[..., 0] = np.where(n[..., 0] == 0, 1.0, out[..., 0])
+    return out
+
+
+def _norm(v: np.ndarray) -> np.ndarray:
+    """Euclidean norm over the last axis, kept as a length-1 axis: what ``np.linalg.norm(v, axis=-1, keepdims=True)``
+    computes (the same sum of squares), without its overhead."""
+    n: np.ndarray = np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True))
+    return n
 
 
 def quat_canonical(q: np.ndarray) -> np.ndarray:
@@ -128,20 +166,61 @@ def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     w = q[..., :1]
     u = q[..., 1:]
-    t = 2.0 * _cross(u, v)
-    return np.asarray(v + w * t + _cross(u, t))
+    if u.size <= _SMALL and v.size <= _SMALL:  # the gathered form, u's two gathers shared by both cross products
+        u1, u2 = u.take(_CROSS_1, axis=-1), u.take(_CROSS_2, axis=-1)
+        t = u1 * v.take(_CROSS_2, axis=-1)
+        t -= u2 * v.take(_CROSS_1, axis=-1)
+        t *= 2.0
+        out: np.ndarray = w * t
+        out += v
+        c = u1 * t.take(_CROSS_2, axis=-1)
+        c -= u2 * t.take(_CROSS_1, axis=-1)
+        out += c
+        return out
+    t = _cross(u, v)
+    t *= 2.0
+    rotated: np.ndarray = w * t
+    rotated += v  # v + w t, then + u x t
+    rotated += _cross(u, t)
+    return rotated
+
+
+_CROSS_1 = np.array([1, 2, 0], dtype=np.intp)
+_CROSS_2 = np.array([2, 0, 1], dtype=np.intp)
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Cross product over the last axis (np.cross costs ~20 us of overhead a call)."""
+    """Cross product over the last axis, ``(a1 b2 - a2 b1, a2 b0 - a0 b2, a0 b1 - a1 b0)`` (np.cross costs ~20 us of
+    overhead a call)."""
+    if a.size <= _SMALL and b.size <= _SMALL:
+        out: np.ndarray = a.take(_CROSS_1, axis=-1) * b.take(_CROSS_2, axis=-1)
+        out -= a.take(_CROSS_2, axis=-1) * b.take(_CROSS_1, axis=-1)
+        return out
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
     return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
 
 
+# R(q)'s nine entries (the gathered form of quat_to_matrix) from the (4 x 4) outer product P = q_i q_j (flattened,
+# w x y z): entry e is 2 (P[_M_A[e]] + _M_SIGN[e] P[_M_B[e]]), taken from 1 on the diagonal: R00 = 1 - 2 (yy + zz),
+# R01 = 2 (xy - wz), as the column form writes them.
+_M_A = np.array([10, 6, 7, 6, 5, 11, 7, 11, 5], dtype=np.intp)  # yy xy xz | xy xx yz | xz yz xx
+_M_B = np.array([15, 3, 2, 3, 15, 1, 2, 1, 10], dtype=np.intp)  # zz wz wy | wz zz wx | wy wx yy
+_M_SIGN = np.array([1.0, -1.0, 1.0, 1.0, 1.0, -1.0, -1.0, 1.0, 1.0])
+_M_DIAG = np.array([0, 4, 8], dtype=np.intp)
+
+
 def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrices ``R(q)`` (..., 3, 3) of unit quaternions, ``v' = R @ v``."""
     q = np.asarray(q, dtype=np.float64)
+    if q.size <= _SMALL:
+        p = (q[..., :, None] * q[..., None, :]).reshape(q.shape[:-1] + (16,))
+        e: np.ndarray = p.take(_M_B, axis=-1)
+        e *= _M_SIGN
+        e += p.take(_M_A, axis=-1)
+        e *= 2.0
+        e[..., _M_DIAG] = 1.0 - e[..., _M_DIAG]
+        return e.reshape(q.shape[:-1] + (3, 3))
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     xx, yy, zz = x * x, y * y, z * z
     xy, xz, yz = x * y, x * z, y * z
@@ -312,12 +391,15 @@ def matrix_to_euler(m: np.ndarray, order: str = "YXZ") -> np.ndarray:
     a = np.arctan2(-sign * m[..., j, k], m[..., k, k])
     c = np.arctan2(-sign * m[..., i, j], m[..., i, i])
     lock = cos_b < 1e-9
-    if np.any(lock):
+    if lock.any():
         # R = R_i(a) R_j(+-90) with c = 0: a from the j-k block of rows j, k.
         a_lock = np.arctan2(sign * m[..., k, j], m[..., j, j])
         a = np.where(lock, a_lock, a)
         c = np.where(lock, 0.0, c)
-    return np.asarray(np.degrees(np.stack((a, b, c), axis=-1)))
+    out = np.empty(np.shape(a) + (3,))
+    for n, angle in enumerate((a, b, c)):
+        np.degrees(angle, out=out[..., n])
+    return out
 
 
 def quat_to_euler(q: np.ndarray, order: str = "YXZ") -> np.ndarray:
@@ -345,11 +427,18 @@ def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
 def quat_from_rotvec(r: np.ndarray) -> np.ndarray:
     """Unit quaternions of rotation vectors (rad)."""
     r = np.asarray(r, dtype=np.float64)
-    angle = np.linalg.norm(r, axis=-1)
+    angle = _norm(r)[..., 0]
     half = 0.5 * angle
     # sin(half)/angle, with its limit 1/2 at 0
-    k = np.where(angle > 1e-12, np.sin(half) / np.where(angle > 1e-12, angle, 1.0), 0.5 - angle**2 / 48.0)
-    return np.concatenate((np.cos(half)[..., None], r * k[..., None]), axis=-1)
+    turning = angle > 1e-12
+    if turning.all():
+        k = np.sin(half) / angle
+    else:
+        k = np.where(turning, np.sin(half) / np.where(turning, angle, 1.0), 0.5 - angle**2 / 48.0)
+    out = np.empty(r.shape[:-1] + (4,))
+    out[..., 0] = np.cos(half)
+    np.multiply(r, k[..., None], out=out[..., 1:])
+    return out
 
 
 def quat_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -382,15 +471,23 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray | float) -> np.ndarray:
     q0 = quat_normalize(q0)
     q1 = quat_normalize(q1)
     t = np.asarray(t, dtype=np.float64)
-    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
-    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.add.reduce(q0 * q1, axis=-1, keepdims=True)
+    flip = dot < 0
+    if flip.shape[:-1] == q1.shape[:-1]:
+        np.negative(q1, out=q1, where=flip)  # q1 is quat_normalize's own array
+    else:
+        q1 = np.where(flip, -q1, q1)
     dot = np.abs(dot)
-    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    theta = np.arccos(np.minimum(np.maximum(dot, -1.0), 1.0))
     sin_t = np.sin(theta)
     small = sin_t < 1e-9
     tt = t[..., None] if t.ndim else t
-    w0 = np.where(small, 1.0 - tt, np.sin((1.0 - tt) * theta) / np.where(small, 1.0, sin_t))
-    w1 = np.where(small, tt, np.sin(tt * theta) / np.where(small, 1.0, sin_t))
+    if small.any():
+        w0 = np.where(small, 1.0 - tt, np.sin((1.0 - tt) * theta) / np.where(small, 1.0, sin_t))
+        w1 = np.where(small, tt, np.sin(tt * theta) / np.where(small, 1.0, sin_t))
+    else:
+        w0 = np.sin((1.0 - tt) * theta) / sin_t
+        w1 = np.sin(tt * theta) / sin_t
     return quat_normalize(w0 * q0 + w1 * q1)
 
 

@@ -84,6 +84,11 @@ magnetic heading by an amount that depends on the attitude; the calibration abso
 passes near that attitude every step. The other modules fuse every sample.
 """
 
+_IDENTITY = np.array([1.0, 0.0, 0.0, 0.0])
+
+_NO_READING = np.full(3, np.nan)
+"""The magnetometer row of a record that carries none."""
+
 MISSING_MODULE_WARN_S = 5.0
 """While some of the 17 modules has never reported, the solver publishes nothing; it says which every this many seconds."""
 
@@ -105,7 +110,8 @@ class SegmentPlan:
     slerp_from: np.ndarray
     slerp_to: np.ndarray
     slerp_frac: np.ndarray
-    inherit_levels: tuple[tuple[np.ndarray, np.ndarray], ...]  # (joints, parents) by depth: identity local
+    inherit_joints: np.ndarray  # joints with the identity local rotation: the global of ...
+    inherit_from: np.ndarray  # ... their nearest ancestor that is sensored, interpolated or the root
 
     @classmethod
     def build(cls, skeleton: Skeleton, bones: Sequence[str]) -> SegmentPlan:
@@ -146,30 +152,32 @@ class SegmentPlan:
                 s_f.append(up / (up + down))
             elif skeleton.parents[j] >= 0:
                 inherit.append(j)
-        depth = np.zeros(skeleton.n_joints, dtype=int)
-        for j, p in enumerate(skeleton.parents):
-            depth[j] = 0 if p < 0 else depth[p] + 1
-        parents = np.asarray(skeleton.parents)
-        inh = np.array(inherit, dtype=np.intp)
-        inherit_levels = tuple((inh[depth[inh] == k], parents[inh[depth[inh] == k]]) for k in sorted(set(depth[inh].tolist())))
+        inherited = set(inherit)
+        source = []
+        for j in inherit:
+            a = skeleton.parents[j]
+            while a in inherited:
+                a = skeleton.parents[a]
+            source.append(a)
         return cls(
             np.array(sensor, dtype=np.intp),
             np.array(s_j, dtype=np.intp),
             np.array(s_a, dtype=np.intp),
             np.array(s_d, dtype=np.intp),
             np.array(s_f),
-            inherit_levels,
+            np.array(inherit, dtype=np.intp),
+            np.array(source, dtype=np.intp),
         )
 
     def globals_from_segments(self, segment_quats: np.ndarray, n_joints: int, root_quat: np.ndarray | None = None) -> np.ndarray:
         """(joints, 4) global rotations from the (modules, 4) segment orientations."""
-        g = np.zeros((n_joints, 4))
-        g[:, 0] = 1.0
+        g = np.empty((n_joints, 4))
+        g[:] = _IDENTITY
         g[self.sensor_joints] = segment_quats
         if self.slerp_joints.size:
             g[self.slerp_joints] = slerp(g[self.slerp_from], g[self.slerp_to], self.slerp_frac)
-        for joints, parents in self.inherit_levels:
-            g[joints] = g[parents]
+        if self.inherit_joints.size:
+            g[self.inherit_joints] = g[self.inherit_from]
         return g
 
 
@@ -354,21 +362,29 @@ class BodySolver:
     def _read(self, packet: SensorPacket) -> np.ndarray:
         """Copy the packet's records into the per-module arrays; returns the presence mask."""
         present = np.zeros(len(self.bones), dtype=bool)
-        for r in packet.records:
-            k = self._slot.get(r.module_id)
-            if k is None:
-                self.counters["unknown_modules"] += 1
-                continue
-            self._accel[k] = r.accel
-            self._gyro[k] = r.gyro
-            self._mag[k] = np.nan if r.mag is None else r.mag
-            present[k] = True
+        records = packet.records
+        slot = self._slot
+        found = [slot.get(r.module_id, -1) for r in records]
+        if -1 in found or len(set(found)) < len(found):  # unknown modules are counted; a module twice: its last record
+            last: dict[int, int] = {}
+            for i, k in enumerate(found):
+                if k < 0:
+                    self.counters["unknown_modules"] += 1
+                else:
+                    last[k] = i
+            records = [records[i] for i in sorted(last.values())]
+            found = [slot[r.module_id] for r in records]
+        if records:
+            self._accel[found] = np.array([r.accel for r in records], dtype=np.float64).reshape(-1, 3)
+            self._gyro[found] = np.array([r.gyro for r in records], dtype=np.float64).reshape(-1, 3)
+            self._mag[found] = np.array([_NO_READING if r.mag is None else r.mag for r in records], dtype=np.float64).reshape(-1, 3)
+            present[found] = True
         lost = ~present & self._seen
         missing = int(np.count_nonzero(lost))
         if missing:
             self.counters["missing_records"] += missing
         self._seen |= present
-        self._absent = np.where(lost, self._absent + 1, 0)
+        self._absent = (self._absent + 1) * lost  # packets in a row without a record; 0 once one came
         if missing or self._silent.any():
             self._tell_silent()
         return present
@@ -400,7 +416,7 @@ class BodySolver:
         """
         self.counters["packets"] += 1
         present = self._read(packet)
-        if not np.all(self._seen):
+        if not self._seen.all():
             self._wait_for_modules(packet.sequence)
             return None
         if self.guide.state == "waiting":
@@ -675,17 +691,19 @@ class BodySolver:
             self._origin = pos[self.skeleton.parents.index(-1)].copy()
         X = bvh_to_ned(pos[idx] - self._origin)
         V = np.zeros_like(X) if self._prev_X is None else (X - self._prev_X) / dt
-        Q = g[idx]
-        if self._prev_Q is not None:
-            Q = np.where(np.sum(Q * self._prev_Q, axis=-1, keepdims=True) < 0, -Q, Q)
-        else:
-            Q = np.where(Q[:, :1] < 0, -Q, Q)
+        Q = g[idx]  # a copy: signed in place, the hemisphere of the previous frame's (of s >= 0 on the first)
+        flip = np.add.reduce(Q * self._prev_Q, axis=-1, keepdims=True) < 0 if self._prev_Q is not None else Q[:, :1] < 0
+        np.negative(Q, out=Q, where=flip)
         A = np.zeros((n, 3))
         W = np.zeros((n, 3))
         A[self._calc_sensor] = self._accel
         W[self._calc_sensor] = self._gyro
         points = contact_cm / CM_PER_M  # m
-        speeds = np.zeros(4) if self._prev_points is None else np.linalg.norm(points - self._prev_points, axis=-1) / dt
+        if self._prev_points is None:
+            speeds = np.zeros(4)
+        else:
+            step = points - self._prev_points
+            speeds = np.sqrt(np.add.reduce(step * step, axis=-1)) / dt
         contact = feet_contact(contact_cm[None, :, 1], speeds[None], self.stance.floor_cm)
         self._prev_X, self._prev_Q, self._prev_points = X, Q, points
         return CalcData(

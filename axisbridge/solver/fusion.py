@@ -249,26 +249,40 @@ class ModuleFusion:
         acc = np.ascontiguousarray(accel_g, dtype=np.float64) * GRAVITY
         if gyro.shape != (self.n_modules, 3) or acc.shape != (self.n_modules, 3):
             raise SkeletonMismatchError(f"fusion expects ({self.n_modules}, 3) gyro and accel, got {gyro.shape} and {acc.shape}")
-        use_mag = self.use_mag and mag is not None
-        if use_mag:
-            mag = np.ascontiguousarray(mag, dtype=np.float64)
         out = self._quats
-        gated = self._gate(out) if use_mag and self._gated and self._up_ref is not None else None
+        n = self.n_modules
+        mask = np.ones(n, dtype=bool) if present is None else np.asarray(present, dtype=bool).reshape(n)
+        fuse = mask.tolist()
+        kind = np.ones(n, dtype=np.intp)  # per module: 1 6D, 2 9D with the magnetometer fused, 3 9D gated (a zero field)
+        rows_m: list[np.ndarray] = []
+        if self.use_mag and mag is not None:
+            m = np.ascontiguousarray(mag, dtype=np.float64)
+            nine = np.isfinite(m).all(axis=1)
+            kind[nine] = 2
+            if self._gated and self._up_ref is not None:
+                kind[nine & self._gate(out)] = 3
+            rows_m = list(m)
+        kinds = kind.tolist()
+        rows_g, rows_a = list(gyro), list(acc)
+        quats: list[np.ndarray] = []
         for k, f in enumerate(self._filters):
-            if present is not None and not present[k]:
+            if not fuse[k]:
                 continue
-            if use_mag and np.all(np.isfinite(mag[k])):  # type: ignore[index]
-                if gated is not None and gated[k]:
-                    f.update(gyro[k], acc[k], _NO_MAG)
-                else:
-                    f.update(gyro[k], acc[k], mag[k])  # type: ignore[index]
-                    self.mag_fused[k] += 1
-                out[k] = f.getQuat9D()
-                self.nine_d[k] = True
+            c = kinds[k]
+            if c == 1:
+                f.update(rows_g[k], rows_a[k])
+                quats.append(f.getQuat6D())
             else:
-                f.update(gyro[k], acc[k])
-                out[k] = f.getQuat6D()
-                self.nine_d[k] = False
+                f.update(rows_g[k], rows_a[k], _NO_MAG if c == 3 else rows_m[k])
+                quats.append(f.getQuat9D())
+        if len(quats) == n:
+            out[:] = quats
+            self.nine_d[:] = kind != 1
+            self.mag_fused += kind == 2
+        elif quats:
+            out[mask] = quats
+            self.nine_d[mask] = kind[mask] != 1
+            self.mag_fused += (kind == 2) & mask
         self.samples += 1
         self._replayed = False
         return quat_mul(EARTH_TO_BVH, out)
