@@ -194,10 +194,11 @@ def local_quaternions(skeleton: Skeleton, motion: np.ndarray) -> np.ndarray:
 def joint_offsets(skeleton: Skeleton, motion: np.ndarray) -> np.ndarray:
     """(frames, joints, 3) translation of each joint in its parent's frame (cm): position channels replace offsets."""
     motion = _check_motion(skeleton, motion)
-    plan = _plan(skeleton)
     off = np.broadcast_to(skeleton.offsets, (motion.shape[0], skeleton.n_joints, 3)).copy()
-    if plan.pos_cols.size:
-        off[:, plan.pos_joints, plan.pos_axes] = motion[:, plan.pos_cols]
+    cols = skeleton.position_columns  # (joints, 3), -1 where the joint has no such channel
+    joints, axes = np.nonzero(cols >= 0)
+    if joints.size:
+        off[:, joints, axes] = motion[:, cols[joints, axes]]
     return off
 
 
@@ -310,9 +311,10 @@ def local_rotations(skeleton: Skeleton, global_quats: np.ndarray) -> np.ndarray:
 class _IkPlan:
     """Per skeleton, what :func:`motion_from_pose` writes where (built once, cached)."""
 
-    child: np.ndarray  # joints with a parent
+    child: np.ndarray | slice  # joints with a parent (a slice when they are consecutive)
     child_parents: np.ndarray
-    groups: tuple[tuple[str, np.ndarray, np.ndarray], ...]  # (order, joints, flat columns) of 3-channel joints
+    groups: tuple[tuple[str, np.ndarray | slice, np.ndarray | slice, int], ...]  # (order, joints, flat columns, count of
+    # columns) of 3-channel joints; slices when consecutive
     partial: tuple[tuple[int, str, np.ndarray], ...]  # (joint, full order, columns) of 1-2 channel joints
     root_cols: np.ndarray  # MOTION columns of root position channels
     root_axes: np.ndarray  # their axes (0..2)
@@ -321,11 +323,22 @@ class _IkPlan:
     off_values: np.ndarray  # their offset values
 
 
+def _run(idx: np.ndarray) -> np.ndarray | slice:
+    """``idx`` as a slice when it is a run of consecutive indices (a view, no gather), else itself."""
+    if idx.size and np.array_equal(idx, np.arange(idx[0], idx[0] + idx.size)):
+        return slice(int(idx[0]), int(idx[0]) + idx.size)
+    return idx
+
+
 @lru_cache(maxsize=128)
 def _ik_plan(skeleton: Skeleton) -> _IkPlan:
     parents = np.asarray(skeleton.parents)
     by_order, partial = _rotation_order_groups(skeleton)
-    groups = tuple((o, np.array(js, dtype=np.intp), skeleton.rotation_columns[js].reshape(-1).copy()) for o, js in by_order.items())
+    groups = tuple(
+        (o, _run(np.array(js, dtype=np.intp)), _run(cols), cols.size)
+        for o, js in by_order.items()
+        for cols in (skeleton.rotation_columns[js].reshape(-1).copy(),)
+    )
     rc, ra, rv, oc, ov = [], [], [], [], []
     for j, parent in enumerate(skeleton.parents):
         for axis in range(3):
@@ -341,7 +354,7 @@ def _ik_plan(skeleton: Skeleton) -> _IkPlan:
                 ov.append(float(skeleton.offsets[j][axis]))
     child = np.nonzero(parents >= 0)[0]
     return _IkPlan(
-        child,
+        _run(child),
         parents[child],
         groups,
         tuple(partial),
@@ -381,14 +394,14 @@ def motion_from_pose(
     plan = _ik_plan(skeleton)
     n_frames = g.shape[0]
     local = g.copy()
-    if plan.child.size:
+    if plan.child_parents.size:
         local[:, plan.child] = quat_mul(quat_conj(g[:, plan.child_parents]), g[:, plan.child])
     motion = np.zeros((n_frames, skeleton.n_channels))
     if template is not None:
         motion[:] = template
     # Rotations, grouped by order.
-    for order, joints, cols in plan.groups:
-        motion[:, cols] = quat_to_euler(local[:, joints], order).reshape(n_frames, cols.size)
+    for order, joints, cols, n_cols in plan.groups:
+        motion[:, cols] = quat_to_euler(local[:, joints], order).reshape(n_frames, n_cols)
     for j, full, cols in plan.partial:
         motion[:, cols] = quat_to_euler(local[:, j], full)[:, : cols.size]
     # Positions: the root from root_position, the others from the template or offsets.
@@ -615,6 +628,14 @@ def chain_matrix(skeleton: Skeleton) -> np.ndarray:
     return m
 
 
+@lru_cache(maxsize=128)
+def _offset_plan(skeleton: Skeleton) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The non-root joints, their parents and their offsets (cm), for :func:`positions_from_globals`."""
+    parents = np.asarray(skeleton.parents)
+    child = np.flatnonzero(parents >= 0)
+    return child, parents[child], skeleton.offsets[child]
+
+
 def positions_from_globals(
     skeleton: Skeleton, global_quats: np.ndarray, chain: np.ndarray | None = None, root: np.ndarray | None = None
 ) -> np.ndarray:
@@ -624,10 +645,9 @@ def positions_from_globals(
     down the chains with :func:`chain_matrix` (one matrix product, no loop over joints).
     ``root``: (..., 3) position added to every joint (default: the root at 0).
     """
-    parents = np.asarray(skeleton.parents)
+    child, child_parents, child_offsets = _offset_plan(skeleton)
     rotated = np.zeros(global_quats.shape[:-1] + (3,))
-    child = parents >= 0
-    rotated[..., child, :] = quat_rotate(global_quats[..., parents[child], :], skeleton.offsets[child])
+    rotated[..., child, :] = quat_rotate(global_quats[..., child_parents, :], child_offsets)
     pos = (chain if chain is not None else chain_matrix(skeleton)) @ rotated
     if root is not None:
         pos += np.asarray(root)[..., None, :]
