@@ -220,13 +220,16 @@ async def test_websocket_messages_carry_the_hubs_frames() -> None:
         await wait_until(lambda: view.server._server is not None, "the view to start")
         async with connect(f"ws://127.0.0.1:{view.port}/ws") as ws:
             kinds: dict[str, Any] = {}
+            # the first status may come before the replay has read its file (a loaded machine): the status
+            # taken is the first that has the source streaming, which a status once a second soon brings
             while not {"skeleton", "status", "frames"} <= set(kinds):
                 msg = await asyncio.wait_for(ws.recv(), 10)
                 if isinstance(msg, bytes):
                     kinds.setdefault("frames", msg)
                 else:
                     d = json.loads(msg)
-                    kinds.setdefault(d["type"], d)
+                    if d["type"] != "status" or "streaming" in d["sources"].values():
+                        kinds.setdefault(d["type"], d)
         skeleton, status, data = kinds["skeleton"], kinds["status"], kinds["frames"]
         header, blocks = parse_frames(data)
         (item,) = header["actors"]
