@@ -8,8 +8,8 @@ Measured, in one run, each numpy stage against an ``@njit(cache=False)`` kernel 
   work: degrees -> radians, each joint's Euler matrix in its own rotation order, the position channels replacing
   offsets, then ``T = T_parent @ T_local`` in depth order, into a reused (frames, joints, 4, 4) buffer. It does
   NOT cover the rest of ``push_many`` (bone gathers, Shepperd quaternions, sign continuity, X / V / A / W
-  differences, foot contacts): that stays numpy, and the estimate of a fully compiled ``push_many`` is left to
-  the reader from these numbers and ``count_calc.py``.
+  differences, foot contacts): that stays numpy. Hot ``push_many`` is timed in the same run, and with it
+  ``push_many`` minus numpy FK plus the kernel: what compiling FK alone would give.
 * ``solver``: the sensor solver's globals -> positions -> BVH values step of ``BodySolver._pose``
   (``SegmentPlan.globals_from_segments``, ``positions_from_globals``, ``motion_from_pose``) for one packet of
   17 segment orientations. The kernel covers exactly those three calls (slerp of the interpolated joints,
@@ -18,7 +18,8 @@ Measured, in one run, each numpy stage against an ``@njit(cache=False)`` kernel 
   frame of ``solve`` stay numpy.
 
 Rotations must agree to 1e-12 (matrix entries, quaternions), positions to 1e-9 cm, Euler angles to 1e-9 deg.
-Reported: microseconds per call (best of ``--repeats`` means of ``--calls`` calls, hot) and numpy / kernel.
+Reported: microseconds per call (best of ``--repeats`` means of ``--calls`` calls, hot) and numpy / kernel. The
+kernels run on one thread, no ``fastmath``, no cache (``cache=False``: each process compiles them again).
 
     python benchmarks/bench_compiled.py
     python benchmarks/bench_compiled.py --json benchmarks/results/bench_compiled.json
@@ -39,6 +40,7 @@ from numba import njit
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.fk import SmallBatchFk, chain_matrix, forward_kinematics, motion_from_pose, positions_from_globals
+from axisbridge.kinematics.streaming import LiveCalc
 from axisbridge.model.presets import SENSORED_BONES, axis_neuron_skeleton
 from axisbridge.model.skeleton import Skeleton
 from axisbridge.solver.body import SegmentPlan
@@ -339,16 +341,36 @@ def measure_fk(take: Any, frames: int, calls: int, repeats: int) -> dict[str, fl
         raise SystemExit(f"fk kernel differs from SmallBatchFk: rotation {worst_rot:.3g}, position {worst_pos:.3g} cm")
     numpy_s = best_of(lambda: fk.transforms(motion), calls, repeats)
     kernel_s = best_of(lambda: fk_kernel(*args), calls, repeats)
+    push_s = measure_push_many(take, frames, calls, repeats)
     return {
+        "push_many_us": push_s * 1e6,
+        "push_many_fk_compiled_us": (push_s - numpy_s + kernel_s) * 1e6,
         "frames": frames,
         "joints": len(fk.joints),
         "numpy_us": numpy_s * 1e6,
         "kernel_us": kernel_s * 1e6,
         "ratio": numpy_s / kernel_s,
-        "jit_compile_ms": compile_s * 1e3,
+        "jit_compile_ms": compile_s * 1e3,  # 0 after the first batch size: the same argument types, compiled once
         "max_rotation_diff": worst_rot,
         "max_position_diff_cm": worst_pos,
     }
+
+
+def measure_push_many(take: Any, actors: int, calls: int, repeats: int) -> float:
+    """Seconds per hot ``LiveCalc.push_many`` of ``actors`` actors (as bench_livecalc.py: warm histories, varied rows)."""
+    live = LiveCalc(take.skeleton, frame_time=take.frame_time)
+    names = [f"actor{k}" for k in range(actors)]
+    n = take.n_frames
+    rows = [np.stack([take.motion[(i + 37 * k) % n] for k in range(actors)]) for i in range(64)]
+    for i in range(200):
+        live.push_many(names, rows[i % 64])
+    state = {"i": 0}
+
+    def call() -> None:
+        state["i"] += 1
+        live.push_many(names, rows[state["i"] & 63])
+
+    return best_of(call, calls, repeats)
 
 
 def _solver_inputs(take: Any, sk: Skeleton, plan: SegmentPlan, count: int) -> tuple[np.ndarray, np.ndarray]:
@@ -426,11 +448,23 @@ def main() -> None:
     print("| stage | numpy (us) | numba kernel (us) | numpy / kernel | JIT compile (ms) |")
     print("|---|---:|---:|---:|---:|")
     for name, r in rows:
-        print(f"| {name} | {r['numpy_us']:.1f} | {r['kernel_us']:.2f} | {r['ratio']:.0f} x | {r['jit_compile_ms']:.0f} |")
+        compile_ms = f"{r['jit_compile_ms']:.0f}" if r["jit_compile_ms"] >= 1 else "(compiled above)"
+        print(f"| {name} | {r['numpy_us']:.1f} | {r['kernel_us']:.2f} | {r['ratio']:.0f} x | {compile_ms} |")
+    print()
+    print("| actors | push_many, numpy (us) | of which FK (us) | push_many with the FK kernel (us) |")
+    print("|---:|---:|---:|---:|")
+    for _, r in rows[:-1]:
+        print(f"| {r['frames']} | {r['push_many_us']:.1f} | {r['numpy_us']:.1f} | {r['push_many_fk_compiled_us']:.1f} |")
     if args.json:
         results = {"fk": [r for n, r in rows if n.startswith("SmallBatchFk")], "solver": rows[-1][1]}
-        write_results(args.json, results, TIMING_NOTE + " JIT compile times: the first call of each kernel, once per process.",
-                      numba=numba.__version__, calls=args.calls, repeats=args.repeats)
+        write_results(
+            args.json,
+            results,
+            TIMING_NOTE + " JIT compile times: the first call of each kernel, once per process.",
+            numba=numba.__version__,
+            calls=args.calls,
+            repeats=args.repeats,
+        )
 
 
 if __name__ == "__main__":
