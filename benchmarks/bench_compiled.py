@@ -450,6 +450,14 @@ def main() -> None:
     for name, r in rows:
         compile_ms = f"{r['jit_compile_ms']:.0f}" if r["jit_compile_ms"] >= 1 else "(compiled above)"
         print(f"| {name} | {r['numpy_us']:.1f} | {r['kernel_us']:.2f} | {r['ratio']:.0f} x | {compile_ms} |")
+    fk_rows = [r for _, r in rows[:-1]]
+    print()
+    print(
+        f"checked before timing, every frame of the demo take: FK rotation entries within "
+        f"{max(r['max_rotation_diff'] for r in fk_rows):.1e}, positions {max(r['max_position_diff_cm'] for r in fk_rows):.1e} cm; "
+        f"solver globals {rows[-1][1]['max_rotation_diff']:.1e}, positions {rows[-1][1]['max_position_diff_cm']:.1e} cm, "
+        f"BVH values {rows[-1][1]['max_value_diff']:.1e} (deg, cm) over 400 poses"
+    )
     print()
     print("| actors | push_many, numpy (us) | of which FK (us) | push_many with the FK kernel (us) |")
     print("|---:|---:|---:|---:|")
