@@ -25,6 +25,7 @@ import asyncio
 import ctypes
 import math
 import os
+import sys
 import time
 
 __all__ = ["Pacer", "aligned_start"]
@@ -45,7 +46,7 @@ _TFD_TIMER_ABSTIME = 1
 
 def _libc_timerfd() -> ctypes.CDLL | None:
     """libc with ``timerfd_create`` / ``timerfd_settime`` (Linux), else None."""
-    if not hasattr(os, "sched_getaffinity"):  # not Linux
+    if not sys.platform.startswith("linux"):
         return None
     try:
         libc = ctypes.CDLL(None, use_errno=True)
