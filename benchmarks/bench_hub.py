@@ -194,6 +194,10 @@ async def measure_floor(take: Take, actors: int, rate: float, seconds: float) ->
     return _result(cpu, wall, frames, q.get(), 0)
 
 
+CPU_TARGET = 2.0
+"""The project's target: the hub's CPU at most this multiple of the floor's, 8 actors at 120 Hz."""
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--actors", type=int, default=8)
@@ -205,7 +209,7 @@ def main() -> None:
     rows = []
     r = floor = asyncio.run(measure_floor(take, args.actors, args.rate, args.seconds))
     rows.append(
-        f"| floor: bare asyncio + pyzmq, no hub (pre-encoded payloads) | {r['fps']:.0f} | {r['cpu_pct']:.1f} % | {r['us_per_frame']:.0f} | {r['received']} | {r['dropped']} |"
+        f"| floor: bare asyncio + pyzmq, no hub (pre-encoded payloads) | {r['fps']:.0f} | {r['cpu_pct']:.1f} % | {r['us_per_frame']:.0f} | | {r['received']} | {r['dropped']} |"
     )
     numbers = [{"case": "floor", "frames_carry": "pre-encoded payloads, no hub", **_units(r)}]
     cases = (
@@ -215,7 +219,11 @@ def main() -> None:
     )
     for label, with_calc, body_only in cases:
         r = asyncio.run(measure(take, args.actors, args.rate, with_calc, args.seconds, body_only))
-        rows.append(f"| {label} | {r['fps']:.0f} | {r['cpu_pct']:.1f} % | {r['us_per_frame']:.0f} | {r['received']} | {r['dropped']} |")
+        ratio = r["cpu_pct"] / floor["cpu_pct"]
+        verdict = f" (<= {CPU_TARGET:g}x {'PASS' if ratio <= CPU_TARGET else 'FAIL'})"
+        rows.append(
+            f"| {label} | {r['fps']:.0f} | {r['cpu_pct']:.1f} % | {r['us_per_frame']:.0f} | {ratio:.2f}x{verdict} | {r['received']} | {r['dropped']} |"
+        )
         numbers.append({"case": "hub", "frames_carry": label, **_units(r), "cpu_over_floor": r["cpu_pct"] / floor["cpu_pct"]})
     text = "\n".join(
         [
@@ -223,12 +231,12 @@ def main() -> None:
             "",
             f"`python benchmarks/bench_hub.py` on {platform.machine()} {platform.python_implementation()} {platform.python_version()}, "
             f"{mp.cpu_count()} cores; {args.seconds:.0f} s measured after 1 s warm-up; demo take (59 joints); one ZeroMQ PUB sink with one SUB "
-            "subscriber in another process (not counted). CPU = hub process user+sys time / wall time (one core = 100 %). Budget: < 10 %. "
+            "subscriber in another process (not counted). CPU = hub process user+sys time / wall time (one core = 100 %). "
             "The floor row is the skeleton of any asyncio publisher of this rate (wake-ups on one grid, a queue, two ZeroMQ sends a "
             "frame of payloads encoded once ahead), measured in the same run.",
             "",
-            "| frames carry | frames/s | CPU (one core) | us CPU / frame | messages received | dropped |",
-            "|---|---|---|---|---|---|",
+            "| frames carry | frames/s | CPU (one core) | us CPU / frame | CPU / floor | messages received | dropped |",
+            "|---|---|---|---|---|---|---|",
             *rows,
             "",
         ]
