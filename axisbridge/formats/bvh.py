@@ -498,7 +498,8 @@ def _parse_lines(raw: list[bytes], first_line: int, count: int, h: _Header, n_ch
         fault, _, _ = _diagnose_motion(raw, first_line, h, n_channels, path, count)
         if fault is not None:
             raise fault
-        rows = [tok for tok in (line.split() for line in raw) if tok]
+        # the rows as the scan read them: latin-1 text split on any whitespace (NBSP too), each token Python's float()
+        rows = [tok for tok in (line.decode("latin-1").split() for line in raw) if tok]
         motion = np.array([[float(v) for v in tok] for tok in rows], dtype=np.float64).reshape(len(rows), n_channels)
     return motion
 

@@ -189,3 +189,9 @@ def test_a_motion_line_beyond_the_cap_is_named(tmp_path: Path, monkeypatch: pyte
     with pytest.raises(BvhFormatError, match="longer than 1000 bytes") as info:
         read_bvh(path)
     assert info.value.line == 11
+
+
+def test_a_row_the_fast_parsers_refuse_reads_as_the_line_scan_reads_it(tmp_path: Path) -> None:
+    """latin-1 NBSP (0xa0) is whitespace to the line scan and ``1_0`` is float()'s 10: no bare ValueError escapes."""
+    path = _motion_file(tmp_path, ["1_0 1_0 \xa01"])
+    assert read_bvh(path).motion.tolist() == [[10.0, 10.0, 1.0]]
