@@ -40,7 +40,7 @@ class _Itimerspec(ctypes.Structure):
 
 
 _CLOCK_MONOTONIC = 1
-_TFD_FLAGS = 0o4000 | 0o2000000  # TFD_NONBLOCK | TFD_CLOEXEC
+_TFD_FLAGS = getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)  # TFD_NONBLOCK | TFD_CLOEXEC are defined as these
 _TFD_TIMER_ABSTIME = 1
 
 
@@ -71,7 +71,11 @@ class _FdTimer:
         self._libc = libc
         self._spec = _Itimerspec()
         self._fired: asyncio.Future[None] | None = None
-        loop.add_reader(fd, self._on_readable)
+        try:
+            loop.add_reader(fd, self._on_readable)
+        except BaseException:
+            os.close(fd)
+            raise
 
     def _on_readable(self) -> None:
         try:
