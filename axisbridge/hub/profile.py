@@ -37,7 +37,7 @@ import numpy as np
 __all__ = ["CAPACITY", "StageProfile", "format_summary"]
 
 CAPACITY = 1 << 16
-"""Frames whose marks are kept (about 9 minutes of one actor at 120 Hz; 8 columns of int64 plus 1 a sink)."""
+"""Frames whose marks are kept (about 9 minutes of one actor at 120 Hz; 6 columns of int64 plus 1 a sink: 4 MB with 2 sinks)."""
 
 DUE, STAMP, INGEST, DEQUEUE, FILL, ENCODE = range(6)
 _FIXED = ("due", "stamp", "ingest", "dequeue", "fill", "encode")
