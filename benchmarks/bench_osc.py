@@ -70,8 +70,7 @@ def main() -> None:
 
     mapping = VmcMapping.from_skeleton(sk)
     vmc = VmcEncoder(mapping)
-    root, bones = mapping.unity_poses(values)
-    root, bones = root[0], bones[0]
+    root, bones = mapping.unity_pose(values)  # the OSC sink's per-frame path
     native = NativeEncoder("demo", sk)
     native_rows = native.poses(values)
 
@@ -89,7 +88,7 @@ def main() -> None:
     ours_native = per_call_us(lambda: pack_elements(native._rows.encode(native_rows), 1472))
     theirs_native = per_call_us(lambda: pythonosc_bundle(native_msgs), min_time=1.0)
     rows.append(("native frame, 59 messages, split into 1472-byte bundles", ours_native, theirs_native))
-    pose_vmc = per_call_us(lambda: mapping.unity_poses(values))
+    pose_vmc = per_call_us(lambda: mapping.unity_pose(values))
     pose_native = per_call_us(lambda: native.poses(values))
 
     sizes = [len(d) for d in pack_elements(vmc.encode_pose(root, bones, 1.5), 1472)]

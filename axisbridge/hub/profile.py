@@ -127,11 +127,10 @@ class StageProfile:
             add(name, span(m[:, a], m[:, b]))
         for k, sink in enumerate(self.sinks):
             add(sink, span(m[:, ENCODE], m[:, self.sink_column(k)]))
+        to_hub = m[:, INGEST] - m[:, STAMP]
+        start = np.where((m[:, STAMP] > 0) & (to_hub >= 0) & (to_hub < _LIVE_NS), m[:, STAMP], m[:, INGEST])
         for k, sink in enumerate(self.sinks):
-            sent = m[:, self.sink_column(k)]
-            live = (m[:, STAMP] > 0) & (m[:, INGEST] - m[:, STAMP] >= 0) & (m[:, INGEST] - m[:, STAMP] < _LIVE_NS)
-            start = np.where(live, m[:, STAMP], m[:, INGEST])
-            add(f"stamp -> {sink}", span(start, sent))
+            add(f"stamp -> {sink}", span(start, m[:, self.sink_column(k)]))
         return {"frames": int(m.shape[0]), "stages_us": stages}
 
     def report(self) -> dict[str, Any]:

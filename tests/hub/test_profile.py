@@ -74,7 +74,8 @@ def test_report_covers_the_rows_since_the_last_report() -> None:
 @pytest.mark.asyncio
 async def test_a_profiled_hub_marks_every_stage_in_order_and_reports_it_in_status() -> None:
     statuses: list[dict] = []
-    zmq_sink = ZmqSink(port=free_port())
+    port = free_port()
+    zmq_sink = ZmqSink(port=port)
     osc_sink = OscSink(port=free_port(socket.SOCK_DGRAM))
     hub = Hub(
         [ReplaySource(str(demo_path()), loop=True)], [zmq_sink, osc_sink], status_interval=0.25, on_status=statuses.append, profile=True
@@ -95,13 +96,9 @@ async def test_a_profiled_hub_marks_every_stage_in_order_and_reports_it_in_statu
     reported = [s["profile"] for s in statuses if "profile" in s]
     assert reported and sum(r["frames"] for r in reported) <= prof.rows
     stages = reported[-1]["stages_us"]
-    names = [zmq_sink_name(hub), osc_sink.name]
+    names = [f"zmq+tcp://127.0.0.1:{port}", osc_sink.name]  # as the hub named its sinks when it was built
     assert list(stages) == [*FIXED_STAGES, *names, *(f"stamp -> {n}" for n in names)]
     assert all(s["p50"] <= s["p99"] <= s["max"] for s in stages.values())
-
-
-def zmq_sink_name(hub: Hub) -> str:
-    return hub.profile.sinks[0] if hub.profile is not None else ""
 
 
 def test_serve_profile_prints_the_stage_table_at_exit() -> None:
