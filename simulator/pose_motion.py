@@ -2,7 +2,7 @@
 
 Rotations are quaternions (s, x, y, z) in BVH axes (Y up, the avatar facing +Z at rest, its left +X), positions in
 cm. A blend slerps every joint's *local* (parent-relative) rotation, so no joint bends beyond the range of its two
-endpoint poses; the hip is placed by a rule of the caller (:func:`toe_mid_hip`, or a path of its own).
+endpoint poses; the hip is placed by a rule of the caller.
 
 :func:`quarter_turn` turns an upright pose 90 deg to the left about the vertical in two steps, as a subject turns on
 the spot: first the pelvis turns 45 deg over the planted left leg (it stays still, its hip joint rotating) while the
@@ -30,7 +30,6 @@ __all__ = [
     "reach_leg",
     "run_in",
     "smoothstep",
-    "toe_mid_hip",
     "toe_points",
     "velocity_blend",
     "yaw",
@@ -53,21 +52,6 @@ def smoothstep(n: int) -> np.ndarray:
 def yaw(angle_rad: np.ndarray | float) -> np.ndarray:
     """(..., 4) rotations about the vertical (+Y) by ``angle_rad``: positive turns the facing +Z towards +X (left)."""
     return quat_from_axis_angle(_UP, np.asarray(angle_rad, dtype=np.float64))
-
-
-def toe_mid_hip(skeleton: Any, g: np.ndarray, t_hip: np.ndarray) -> np.ndarray:
-    """(..., 3) hip position that keeps the midpoint of the two toes (End Sites) where the T-pose (hip at
-    ``t_hip``) has it, for global rotations ``g`` (..., joints, 4)."""
-    feet = [skeleton.index(n) for n in ("LeftFoot", "RightFoot")]
-    toes = np.stack([skeleton.end_sites.get(n, np.zeros(3)) for n in ("LeftFoot", "RightFoot")])
-
-    def toe_mid(q: np.ndarray) -> np.ndarray:
-        out: np.ndarray = (positions_from_globals(skeleton, q)[..., feet, :] + quat_rotate(q[..., feet, :], toes)).mean(axis=-2)
-        return out
-
-    ident = np.zeros((skeleton.n_joints, 4))
-    ident[:, 0] = 1.0
-    return t_hip + toe_mid(ident) - toe_mid(g)
 
 
 def blend_local(skeleton: Any, a: np.ndarray, b: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -156,7 +140,7 @@ def pinned_blend(
     return g, np.broadcast_to(place, point.shape) - point
 
 
-def run_in(local: np.ndarray, hip: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray, int]:
+def run_in(local: np.ndarray, hip: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """A take's first frames played from rest: (n, joints, 4) local rotations and (n, 3) hips, and the take frame the
     run-in reaches after its last frame.
 
@@ -174,7 +158,7 @@ def run_in(local: np.ndarray, hip: np.ndarray, n: int) -> tuple[np.ndarray, np.n
     f = tau - i0
     q = slerp(local[i0], local[i1], np.broadcast_to(f[:, None], (n, local.shape[1])))
     h = hip[i0] * (1 - f[:, None]) + hip[i1] * f[:, None]
-    return q, h, n // 2
+    return q, h
 
 
 MATCH_DEG = 1.0

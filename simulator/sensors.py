@@ -567,7 +567,7 @@ class SensorSimulation:
             g_b, h_b = pinned_blend(sk, local_rotations(sk, last_q), local[0], w, foot, c_o[c], last_pt)
             parts_q.append(g_b)
             parts_h.append(h_b)
-            q_w, h_w, _ = run_in(local, hip, n_w)
+            q_w, h_w = run_in(local, hip, n_w)
             parts_q.append(global_rotations(sk, q_w))
             parts_h.append(h_w)
         quat, hip, local = quat[k:], hip[k:], local[k:]

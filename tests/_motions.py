@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from axisbridge.kinematics.calc_convert import contact_points
-from axisbridge.kinematics.fk import global_rotations, motion_from_pose
+from axisbridge.kinematics.fk import forward_kinematics, global_rotations, motion_from_pose
 from axisbridge.kinematics.rotations import matrix_to_quat, quat_from_axis_angle, quat_identity, quat_mul, quat_rotate
 from axisbridge.model.presets import axis_neuron_skeleton
 from axisbridge.model.skeleton import Skeleton
@@ -179,10 +179,8 @@ def hop_take(hops: int = 1, up_cm_s: float = 180.0, forward_cm_s: float = 120.0,
     return _pose(sk, pelvis, local, ankles)
 
 
-def hop_flights(take: Take, up_cm_s: float = 180.0) -> list[tuple[int, int]]:
+def hop_flights(take: Take) -> list[tuple[int, int]]:
     """The (first, last) frame of each flight of a :func:`hop_take`: where every contact point is off the floor."""
-    from axisbridge.kinematics.fk import forward_kinematics
-
     sk = take.skeleton
     pos, quat = forward_kinematics(sk, take.motion)
     joints, offsets = contact_points(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))

@@ -74,10 +74,11 @@ def test_a_still_subject_does_not_move_and_the_pin_does_not_hop() -> None:
     assert tracker.stance in ("left", "right")
 
 
-def test_a_bad_time_constant_is_refused() -> None:
+@pytest.mark.parametrize("name", ["tau_s", "hold_tau_s"])
+def test_a_bad_time_constant_is_refused(name: str) -> None:
     sk = axis_neuron_skeleton()
-    with pytest.raises(ValueError, match="tau_s"):
-        StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")), tau_s=0.0)
+    with pytest.raises(ValueError, match=name):
+        StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")), **{name: 0.0})
 
 
 def _feed(take: Take, gyro: bool = True) -> tuple[np.ndarray, np.ndarray, StanceTracker]:
@@ -93,7 +94,7 @@ def _feed(take: Take, gyro: bool = True) -> tuple[np.ndarray, np.ndarray, Stance
     rate[1:] = quat_to_rotvec(quat_mul(quat_conj(quat[:-1, 0]), quat[1:, 0])) / dt
     tracker = StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))
     tracker.reset((float(hip[0, 0]), float(hip[0, 2])))
-    placed = [tracker.update(pos[i] - hip[i], quat[i], dt, accel[i], *((rate[i],) if gyro else ())) for i in range(len(hip))]
+    placed = [tracker.update(pos[i] - hip[i], quat[i], dt, accel[i], rate[i] if gyro else None) for i in range(len(hip))]
     return np.array(placed), hip, tracker
 
 
