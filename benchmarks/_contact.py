@@ -75,8 +75,30 @@ def flights_of(contact: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in edges.reshape(-1, 2) if a > 0 and b < contact.size]
 
 
-def oracle_hip(steps: np.ndarray, hip: np.ndarray, contact: np.ndarray) -> np.ndarray:
-    """(frames, 2) hip X, Z of the least-moving-point oracle: the truth's hip less the pinned points' motion over
-    the contact steps (both frames in contact); over the other steps it follows the truth (a ballistic hip)."""
-    motion = steps[np.arange(steps.shape[0]), least_moving(steps)] * (contact[1:] & contact[:-1])[:, None]
-    return hip - np.vstack([np.zeros((1, 2)), np.cumsum(motion, axis=0)])
+def contact_offsets(take: Take, pos: np.ndarray | None = None, quat: np.ndarray | None = None) -> np.ndarray:
+    """(frames, 4, 2) X, Z (cm) of the 4 contact points relative to the hip, of the take's truth or of a solved pose's
+    world joint positions ``pos`` (frames, joints, 3) and global rotations ``quat`` (frames, joints, 4)."""
+    sk = take.skeleton
+    feet = foot_joints(sk)
+    if feet is None:
+        raise SystemExit(f"{take.name}: no feet")
+    if pos is None or quat is None:
+        pos, quat = forward_kinematics(sk, take.motion)
+    points = StanceTracker(sk, feet).points(pos - pos[:, :1], quat)
+    return points[..., [0, 2]]
+
+
+def oracle_hip(steps: np.ndarray, hip: np.ndarray, contact: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """(frames, 2) hip X, Z of the least-moving-point oracle over a pose whose contact points sit at ``offsets``
+    (frames, 4, 2) from the hip: over each contact step (both frames in contact) the hip moves so that the point
+    that moves least in the truth (``steps``) holds still in that pose; over the other steps it follows the truth's
+    ``hip`` (a ballistic hip).
+
+    With the truth's own offsets this is the truth's hip less the pinned points' world motion: the oracle that knows
+    every orientation. With a solver's offsets it is what a perfect contact model does with that solver's
+    orientations: how far their errors alone carry the hip.
+    """
+    n = steps.shape[0]
+    moved = np.diff(offsets, axis=0)[np.arange(n), least_moving(steps)]
+    both = (contact[1:] & contact[:-1])[:, None]
+    return hip[0] + np.vstack([np.zeros((1, 2)), np.cumsum(np.where(both, -moved, np.diff(hip, axis=0)), axis=0)])

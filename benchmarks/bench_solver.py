@@ -52,7 +52,7 @@ from importlib.metadata import version
 from pathlib import Path
 
 import numpy as np
-from _contact import contact_frames, flights_of, oracle_hip, truth_steps  # benchmarks/_contact.py
+from _contact import contact_frames, contact_offsets, flights_of, oracle_hip, truth_steps  # benchmarks/_contact.py
 from _motion_set import motion_takes  # benchmarks/_motion_set.py
 from _results import DETERMINISTIC_NOTE, add_json_option, write_results  # benchmarks/_results.py
 from _timing import free_port
@@ -116,26 +116,37 @@ _SENSORED = [CALC_BONES_21.index(b) for b in SENSORED_BONES]
 _INTERPOLATED = [CALC_BONES_21.index(b) for b in INTERPOLATED_BONES]
 
 
-def contact_scores(truth: Take, solved_hip: np.ndarray) -> dict[str, object]:
-    """Hip drift beyond the least-moving-point oracle while in contact (cm/min) and each flight's landing error (cm).
+def contact_scores(truth: Take, solved_hip: np.ndarray, solved_offsets: np.ndarray) -> dict[str, object]:
+    """Hip drift beyond the least-moving-point oracles while in contact (cm/min) and each flight's landing error (cm).
 
-    ``truth``: the truth frames the solved hip positions ``solved_hip`` (frames, 3) are of. Beyond the oracle: the
-    change of the solved hip's horizontal offset from the oracle's hip (benchmarks/_contact.py) summed over the steps
-    in contact, per minute in contact. Landing: per flight, the solved hip's displacement from the last frame in
-    contact to the first one again, less the truth's (3D): the truth's hip is the ballistic path.
+    ``truth``: the truth frames the solved hip positions ``solved_hip`` (frames, 3) are of; ``solved_offsets``
+    (frames, 4, 2): the solved pose's contact points relative to its hip (X, Z, cm). Beyond an oracle: the change of
+    one hip path's horizontal offset from the oracle's hip (benchmarks/_contact.py) summed over the steps in contact,
+    per minute in contact. ``beyond_oracle``: the solved hip beyond the oracle that knows every orientation (the
+    issue's score); ``orientation_floor``: the oracle on the solved orientations beyond that one (what the
+    orientation errors alone cost a perfect contact model); ``beyond_orientation_oracle``: the solved hip beyond the
+    oracle on its own orientations (what the stance tracker adds). Landing: per flight, the solved hip's displacement
+    from the last frame in contact to the first one again, less the truth's (3D): the truth's hip is the ballistic path.
     """
     steps, heights, hip = truth_steps(truth)
     contact = contact_frames(heights, truth.frame_time)
-    oracle = oracle_hip(steps, hip, contact)
+    oracle = oracle_hip(steps, hip, contact, contact_offsets(truth))
+    on_solved = oracle_hip(steps, hip, contact, solved_offsets)
     both = contact[1:] & contact[:-1]
-    change = np.diff(solved_hip[:, [0, 2]] - oracle, axis=0)[both].sum(axis=0)
     minutes = both.sum() * truth.frame_time / 60
+
+    def beyond(path: np.ndarray, reference: np.ndarray) -> float:
+        change = np.diff(path - reference, axis=0)[both].sum(axis=0)
+        return float(np.linalg.norm(change) / minutes) if minutes > 0 else 0.0
+
     true_hip = forward_kinematics(truth.skeleton, truth.motion)[0][:, 0]
     landings = [
         float(np.linalg.norm((solved_hip[b] - solved_hip[a - 1]) - (true_hip[b] - true_hip[a - 1]))) for a, b in flights_of(contact)
     ]
     return {
-        "beyond_oracle": float(np.linalg.norm(change) / minutes) if minutes > 0 else 0.0,
+        "beyond_oracle": beyond(solved_hip[:, [0, 2]], oracle),
+        "orientation_floor": beyond(on_solved, oracle),
+        "beyond_orientation_oracle": beyond(solved_hip[:, [0, 2]], on_solved),
         "contact_fraction": float(contact.mean()),
         "landings": landings,
     }
@@ -146,8 +157,9 @@ def score(sk, truth_motion: np.ndarray, frames: np.ndarray, g: np.ndarray, pos: 
     truth_fk = forward_kinematics(sk, truth_motion)
     orient, ee = pose_errors(sk, truth_motion, frames, g, pos, truth_fk=truth_fk)
     drift = hip_drift(pos[:, 0], truth_fk[0][frames, 0], (frames[-1] - frames[0] + 1) * frame_time)
+    truth = Take(sk, truth_motion[frames], frame_time)
     return {
-        **contact_scores(Take(sk, truth_motion[frames], frame_time), pos[:, 0]),
+        **contact_scores(truth, pos[:, 0], contact_offsets(truth, pos, g)),
         "orient": orient,
         "ee": ee,
         "drift": drift,
@@ -371,6 +383,8 @@ def _per_seed(r: dict[str, object]) -> dict[str, float]:
         "interpolated_mean_deg": float(r["orient"][:, _INTERPOLATED].mean()),  # type: ignore[index]
         "interpolated_p95_deg": float(np.percentile(r["orient"][:, _INTERPOLATED], 95)),  # type: ignore[index]
         "hip_drift_beyond_oracle_cm_per_min": float(r["beyond_oracle"]),  # type: ignore[arg-type]
+        "orientation_floor_cm_per_min": float(r["orientation_floor"]),  # type: ignore[arg-type]
+        "hip_drift_beyond_orientation_oracle_cm_per_min": float(r["beyond_orientation_oracle"]),  # type: ignore[arg-type]
         "landing_worst_cm": max(r["landings"], default=0.0),  # type: ignore[call-overload]
         "flights": len(r["landings"]),  # type: ignore[arg-type]
         "contact_fraction": float(r["contact_fraction"]),  # type: ignore[arg-type]
@@ -403,8 +417,9 @@ TARGETS = {
 TARGETS_HEADER = [
     "| take | sensored mean (deg) <= 2 | sensored p95 (deg) <= 6 | end effector mean (cm) <= 2 | "
     "hip drift beyond oracle, in contact (cm/min) <= 10 | landing, worst flight (cm) <= 5 | "
-    "interpolated mean / p95 (deg) | hip drift vs truth (cm/min) | in contact | flights |",
-    "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    "interpolated mean / p95 (deg) | hip drift vs truth (cm/min) | in contact | flights | "
+    "orientation floor (cm/min) | beyond the oracle on the solved orientations (cm/min) |",
+    "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
 ]
 
 
@@ -424,7 +439,14 @@ def _targets_row(label: str, rows: list[dict[str, object]]) -> str:
     interp = f"{m['interpolated_mean_deg']['mean']:.2f} / {m['interpolated_p95_deg']['mean']:.2f}"
     dr = m["hip_drift_cm_per_min"]
     contact = f"{100 * m['contact_fraction']['mean']:.0f} %"
-    return f"| {label} | {' | '.join(cells)} | {interp} | {dr['mean']:.1f} ({dr['worst']:.1f}) | {contact} | {m['flights']['worst']:.0f} |"
+    floors = " | ".join(
+        f"{m[k]['mean']:.2f} ({m[k]['worst']:.2f})"
+        for k in ("orientation_floor_cm_per_min", "hip_drift_beyond_orientation_oracle_cm_per_min")
+    )
+    return (
+        f"| {label} | {' | '.join(cells)} | {interp} | {dr['mean']:.1f} ({dr['worst']:.1f}) | {contact} | "
+        f"{m['flights']['worst']:.0f} | {floors} |"
+    )
 
 
 def _row(label: str, rows: list[dict[str, object]], extra: str = "") -> str:
