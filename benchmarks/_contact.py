@@ -2,7 +2,7 @@
 
 Shared by bench_solver.py and bench_drift_floor.py. The four contact points
 are the stance tracker's (left heel, left toe, right heel, right toe:
-axisbridge.solver.stance). Every frame step t-1 -> t, an oracle rule pins
+axisbridge.kinematics.calc_convert.contact_points). Every frame step t-1 -> t, an oracle rule pins
 one point and is charged that point's world motion over the step in the
 truth: a hip placed so that the pinned point stays still ends the step
 that far from the truth's hip, however exact the orientations.
@@ -12,9 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from axisbridge.kinematics.calc_convert import foot_joints
+from axisbridge.kinematics.calc_convert import contact_points, foot_joints, place_points
 from axisbridge.kinematics.fk import forward_kinematics
-from axisbridge.solver.stance import StanceTracker
 from axisbridge.take import Take
 
 FLOOR_CM = 5.0
@@ -23,16 +22,20 @@ MIN_FLIGHT_S = 0.1
 """Runs of frames without contact shorter than this are not flights (a foot's roll-off, capture noise)."""
 
 
-def truth_steps(take: Take) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def truth_steps(take: Take, fk: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(frames - 1, 4, 2) world X, Z motion (cm) of the 4 contact points over each step, (frames, 4) their heights
-    and (frames, 2) the hip's world X, Z."""
-    sk = take.skeleton
-    feet = foot_joints(sk)
+    and (frames, 2) the hip's world X, Z; ``fk``: the take's forward kinematics, if at hand."""
+    pos, quat = forward_kinematics(take.skeleton, take.motion) if fk is None else fk
+    points = _points(take, pos, quat)
+    return np.diff(points[..., [0, 2]], axis=0), points[..., 1], pos[:, 0, [0, 2]]
+
+
+def _points(take: Take, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """(frames, 4, 3) the contact points (cm) of joint positions (frames, joints, 3) and rotations (frames, joints, 4)."""
+    feet = foot_joints(take.skeleton)
     if feet is None:
         raise SystemExit(f"{take.name}: no feet")
-    pos, quat = forward_kinematics(sk, take.motion)
-    points = StanceTracker(sk, feet).points(pos, quat)
-    return np.diff(points[..., [0, 2]], axis=0), points[..., 1], pos[:, 0, [0, 2]]
+    return place_points(pos, quat, *contact_points(take.skeleton, feet))
 
 
 def charge(steps: np.ndarray, pins: np.ndarray, seconds: float) -> dict[str, float]:
@@ -75,17 +78,10 @@ def flights_of(contact: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in edges.reshape(-1, 2) if a > 0 and b < contact.size]
 
 
-def contact_offsets(take: Take, pos: np.ndarray | None = None, quat: np.ndarray | None = None) -> np.ndarray:
-    """(frames, 4, 2) X, Z (cm) of the 4 contact points relative to the hip, of the take's truth or of a solved pose's
-    world joint positions ``pos`` (frames, joints, 3) and global rotations ``quat`` (frames, joints, 4)."""
-    sk = take.skeleton
-    feet = foot_joints(sk)
-    if feet is None:
-        raise SystemExit(f"{take.name}: no feet")
-    if pos is None or quat is None:
-        pos, quat = forward_kinematics(sk, take.motion)
-    points = StanceTracker(sk, feet).points(pos - pos[:, :1], quat)
-    return points[..., [0, 2]]
+def contact_offsets(take: Take, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """(frames, 4, 2) X, Z (cm) of the 4 contact points relative to the hip, of the take's (or a solved pose's) world
+    joint positions ``pos`` (frames, joints, 3) and global rotations ``quat`` (frames, joints, 4)."""
+    return _points(take, pos - pos[:, :1], quat)[..., [0, 2]]
 
 
 def oracle_hip(steps: np.ndarray, hip: np.ndarray, contact: np.ndarray, offsets: np.ndarray) -> np.ndarray:

@@ -116,21 +116,24 @@ _SENSORED = [CALC_BONES_21.index(b) for b in SENSORED_BONES]
 _INTERPOLATED = [CALC_BONES_21.index(b) for b in INTERPOLATED_BONES]
 
 
-def contact_scores(truth: Take, solved_hip: np.ndarray, solved_offsets: np.ndarray) -> dict[str, object]:
+def contact_scores(
+    truth: Take, truth_fk: tuple[np.ndarray, np.ndarray], solved_hip: np.ndarray, solved_offsets: np.ndarray
+) -> dict[str, object]:
     """Hip drift beyond the least-moving-point oracles while in contact (cm/min) and each flight's landing error (cm).
 
-    ``truth``: the truth frames the solved hip positions ``solved_hip`` (frames, 3) are of; ``solved_offsets``
-    (frames, 4, 2): the solved pose's contact points relative to its hip (X, Z, cm). Beyond an oracle: the change of
-    one hip path's horizontal offset from the oracle's hip (benchmarks/_contact.py) summed over the steps in contact,
-    per minute in contact. ``beyond_oracle``: the solved hip beyond the oracle that knows every orientation (the
-    issue's score); ``orientation_floor``: the oracle on the solved orientations beyond that one (what the
-    orientation errors alone cost a perfect contact model); ``beyond_orientation_oracle``: the solved hip beyond the
-    oracle on its own orientations (what the stance tracker adds). Landing: per flight, the solved hip's displacement
-    from the last frame in contact to the first one again, less the truth's (3D): the truth's hip is the ballistic path.
+    ``truth``: the truth frames the solved hip positions ``solved_hip`` (frames, 3) are of, ``truth_fk`` their
+    forward kinematics; ``solved_offsets`` (frames, 4, 2): the solved pose's contact points relative to its hip (X, Z,
+    cm). Beyond an oracle: the change of one hip path's horizontal offset from the oracle's hip
+    (benchmarks/_contact.py) summed over the steps in contact, per minute in contact. ``beyond_oracle``: the solved
+    hip beyond the oracle that knows every orientation (the issue's score); ``orientation_floor``: the oracle on the
+    solved orientations beyond that one (what the orientation errors alone cost a perfect contact model);
+    ``beyond_orientation_oracle``: the solved hip beyond the oracle on its own orientations (what the stance tracker
+    adds). Landing: per flight, the solved hip's displacement from the last frame in contact to the first one again,
+    less the truth's (3D): the truth's hip is the ballistic path.
     """
-    steps, heights, hip = truth_steps(truth)
+    steps, heights, hip = truth_steps(truth, truth_fk)
     contact = contact_frames(heights, truth.frame_time)
-    oracle = oracle_hip(steps, hip, contact, contact_offsets(truth))
+    oracle = oracle_hip(steps, hip, contact, contact_offsets(truth, *truth_fk))
     on_solved = oracle_hip(steps, hip, contact, solved_offsets)
     both = contact[1:] & contact[:-1]
     minutes = both.sum() * truth.frame_time / 60
@@ -139,7 +142,7 @@ def contact_scores(truth: Take, solved_hip: np.ndarray, solved_offsets: np.ndarr
         change = np.diff(path - reference, axis=0)[both].sum(axis=0)
         return float(np.linalg.norm(change) / minutes) if minutes > 0 else 0.0
 
-    true_hip = forward_kinematics(truth.skeleton, truth.motion)[0][:, 0]
+    true_hip = truth_fk[0][:, 0]
     landings = [
         float(np.linalg.norm((solved_hip[b] - solved_hip[a - 1]) - (true_hip[b] - true_hip[a - 1]))) for a, b in flights_of(contact)
     ]
@@ -158,8 +161,9 @@ def score(sk, truth_motion: np.ndarray, frames: np.ndarray, g: np.ndarray, pos: 
     orient, ee = pose_errors(sk, truth_motion, frames, g, pos, truth_fk=truth_fk)
     drift = hip_drift(pos[:, 0], truth_fk[0][frames, 0], (frames[-1] - frames[0] + 1) * frame_time)
     truth = Take(sk, truth_motion[frames], frame_time)
+    scored_fk = (truth_fk[0][frames], truth_fk[1][frames])
     return {
-        **contact_scores(truth, pos[:, 0], contact_offsets(truth, pos, g)),
+        **contact_scores(truth, scored_fk, pos[:, 0], contact_offsets(truth, pos, g)),
         "orient": orient,
         "ee": ee,
         "drift": drift,

@@ -1,8 +1,10 @@
 """Test takes of motion that is not walking, on the Axis Neuron template, whose truth is known exactly.
 
 * :func:`hop_take`: standing, then forward hops: a crouch, a push-off with both feet flat and still, a flight
-  on which the hip follows a ballistic path (gravity 981 cm/s^2 down, its take-off velocity held) while the legs
-  swing forward and tuck, a landing on both feet flat and still, and a recovery;
+  on which the body's centre of mass (adult segment masses, :data:`SEGMENT_MASSES`) follows a
+  ballistic path (gravity 981 cm/s^2 down, its take-off velocity held) while the legs swing forward and back and
+  tuck (the hip moving against the centre as they do), a landing on both feet flat and still under the hip, and
+  a recovery;
 * :func:`sit_take`: seated on a high stool, the hip still in the air, both legs dangling and swinging (no point of
   either foot is still or near the floor's height for long);
 * :func:`flail_take`: standing on both feet flat and still, the trunk twisting and bending and the arms swinging
@@ -27,6 +29,40 @@ from axisbridge.take import Take
 RATE_HZ = 120.0
 G_CM_S2 = 981.0
 _X, _Y, _Z = np.eye(3)
+
+SEGMENT_MASSES = (
+    # (proximal joint, distal joint ("*": its End Site), share of the body's mass, centre's way from the proximal end)
+    # de Leva, J. Biomech. 29(9) 1996, table 4 (adult males), on the Axis Neuron joints nearest to its landmarks
+    ("Neck", "Head*", 0.0694, 0.4024),
+    ("Hips", "Spine", 0.1117, 0.3885),
+    ("Spine", "Spine2", 0.1633, 0.4502),
+    ("Spine2", "Neck", 0.1596, 0.7001),
+    *(
+        row
+        for side in ("Left", "Right")
+        for row in (
+            (f"{side}Arm", f"{side}ForeArm", 0.0271, 0.5772),
+            (f"{side}ForeArm", f"{side}Hand", 0.0162, 0.4574),
+            (f"{side}Hand", f"{side}HandMiddle1", 0.0061, 0.79),
+            (f"{side}UpLeg", f"{side}Leg", 0.1416, 0.4095),
+            (f"{side}Leg", f"{side}Foot", 0.0433, 0.4459),
+            (f"{side}Foot", f"{side}Foot*", 0.0137, 0.4415),
+        )
+    ),
+)
+"""The test body's segments; the shares add up to 1."""
+
+
+def centre_of_mass(sk: Skeleton, pos: np.ndarray, quat: np.ndarray) -> np.ndarray:
+    """(frames, 3) the centre of mass (cm) of :data:`SEGMENT_MASSES` for joint positions (frames, joints, 3) and
+    global rotations (frames, joints, 4)."""
+    out = np.zeros((len(pos), 3))
+    for proximal, distal, share, along in SEGMENT_MASSES:
+        a = pos[:, sk.index(proximal)]
+        j = sk.index(distal.rstrip("*"))
+        b = pos[:, j] + quat_rotate(quat[:, j], sk.end_sites[sk.joints[j]]) if distal.endswith("*") else pos[:, j]
+        out += share * (a + along * (b - a))
+    return out
 
 
 def _turn(axis: np.ndarray, deg: np.ndarray | float) -> np.ndarray:
@@ -106,76 +142,95 @@ def _standing_geometry(sk: Skeleton, knee_margin_cm: float = 3.0) -> tuple[float
     return height, offsets
 
 
-def hop_take(hops: int = 1, up_cm_s: float = 180.0, forward_cm_s: float = 120.0, crouch_cm: float = 18.0, stand_s: float = 1.0) -> Take:
+def hop_take(
+    hops: int = 1,
+    up_cm_s: float = 180.0,
+    forward_cm_s: float = 120.0,
+    crouch_cm: float = 18.0,
+    stand_s: float = 1.0,
+    tuck_cm: float = 15.0,
+) -> Take:
     """``hops`` forward hops from standing (see the module docstring): take-off at ``up_cm_s`` up and ``forward_cm_s``
-    forward (cm/s), flight ``2 up / g`` s, landing at the take-off's hip height; ``stand_s`` s standing before, between
-    and after."""
+    forward (cm/s), flight ``2 up / g`` s, the feet pulled up to ``tuck_cm`` above their place under the hip in the
+    middle of it, landing at the take-off's hip height; ``stand_s`` s standing before, between and after."""
     sk = axis_neuron_skeleton(name="hop")
     height, ankle_off = _standing_geometry(sk)
     flight = 2.0 * up_cm_s / G_CM_S2
     crouch, push, absorb, rise = 0.5, 0.25, 0.3, 0.5
     b = 0.5 * forward_cm_s * push  # the hip's way forward over the push-off (and over the absorption)
-    seg: list[tuple[np.ndarray, dict[str, np.ndarray]]] = []
+    seg: list[tuple[np.ndarray, dict[str, np.ndarray], bool]] = []  # (hip, ankles, in the air)
     z = 0.0  # the hip's forward position where the current hop starts (cm)
-    feet_z = 0.0
 
     def phase(seconds: float) -> np.ndarray:
         return np.arange(int(round(seconds * RATE_HZ))) / RATE_HZ
 
+    def planted(p: np.ndarray, feet: np.ndarray) -> None:
+        seg.append((p, {s: np.broadcast_to(feet + [o[0], height + o[1], 0.0], p.shape) for s, o in ankle_off.items()}, False))
+
     def stand(seconds: float) -> None:
-        t = phase(seconds)
-        p = np.zeros((len(t), 3))
+        p = np.zeros((len(phase(seconds)), 3))
         p[:, 1], p[:, 2] = height, z
-        seg.append((p, {s: np.broadcast_to([o[0], 0.0, feet_z], p.shape) + [0, height + o[1], 0] for s, o in ankle_off.items()}))
+        planted(p, np.array([0.0, 0.0, z]))
 
     stand(stand_s)
     for _ in range(hops):
-        feet = {s: np.array([o[0], height + o[1], feet_z]) for s, o in ankle_off.items()}
-        t = phase(crouch)  # down and back a little (the hip over the feet)
+        feet = np.array([0.0, 0.0, z])
+        t = phase(crouch)  # down and back a little
         p = np.zeros((len(t), 3))
         p[:, 1] = height - crouch_cm * _smooth(t / crouch)
         p[:, 2] = z - b * _smooth(t / crouch)
-        seg.append((p, {s: np.broadcast_to(f, p.shape) for s, f in feet.items()}))
-        t = phase(push)  # extend to the standing height, leaving it at the take-off velocity
+        planted(p, feet)
+        t = phase(push)  # extend to the standing height over the feet, leaving it at the take-off velocity
         p = np.zeros((len(t), 3))
         p[:, 1] = _hermite(t / push, height - crouch_cm, 0.0, height, up_cm_s, push)
         p[:, 2] = _hermite(t / push, z - b, 0.0, z, forward_cm_s, push)
-        seg.append((p, {s: np.broadcast_to(f, p.shape) for s, f in feet.items()}))
-        t = phase(flight)  # ballistic; the feet swing forward and tuck up in the middle
+        planted(p, feet)
+        t = phase(flight)  # ballistic (the hip here; hop_take moves it against the centre of mass below)
         p = np.zeros((len(t), 3))
         p[:, 1] = height + up_cm_s * t - 0.5 * G_CM_S2 * t * t
         p[:, 2] = z + forward_cm_s * t
         u = t / flight
-        swing = b * _smooth(u)  # from under the hip to ahead of it
-        tuck = 15.0 * np.sin(np.pi * u) ** 2
-        ank = {}
-        for s, o in ankle_off.items():
-            a = p + o
-            a[:, 2] = p[:, 2] + swing
-            a[:, 1] += tuck
-            ank[s] = a
-        seg.append((p, ank))
+        swing, tuck = b * np.sin(np.pi * u) ** 2, tuck_cm * np.sin(np.pi * u) ** 2  # forward and up, back by the landing
+        seg.append(
+            (
+                p,
+                {
+                    s: p + o + np.array([0.0, 1.0, 0.0]) * tuck[:, None] + np.array([0.0, 0.0, 1.0]) * swing[:, None]
+                    for s, o in ankle_off.items()
+                },
+                True,
+            )
+        )
         z = z + forward_cm_s * flight
-        feet_z = z + b
-        land = {s: np.array([o[0], height + o[1], feet_z]) for s, o in ankle_off.items()}
-        t = phase(absorb)  # down at the landing velocity, to rest in a crouch over the feet
+        feet = np.array([0.0, 0.0, z])
+        t = phase(absorb)  # down at the landing velocity, on into a crouch ahead of the feet
         p = np.zeros((len(t), 3))
         p[:, 1] = _hermite(t / absorb, height, -up_cm_s, height - crouch_cm, 0.0, absorb)
         p[:, 2] = _hermite(t / absorb, z, forward_cm_s, z + b, 0.0, absorb)
-        seg.append((p, {s: np.broadcast_to(f, p.shape) for s, f in land.items()}))
-        z = z + b
-        t = phase(rise)
+        planted(p, feet)
+        t = phase(rise)  # up and back over the feet
         p = np.zeros((len(t), 3))
         p[:, 1] = height - crouch_cm * (1.0 - _smooth(t / rise))
-        p[:, 2] = z
-        seg.append((p, {s: np.broadcast_to(f, p.shape) for s, f in land.items()}))
+        p[:, 2] = z + b * (1.0 - _smooth(t / rise))
+        planted(p, feet)
         stand(stand_s)
     pelvis = np.concatenate([s[0] for s in seg])
     ankles = {side: np.concatenate([s[1][side] for s in seg]) for side in ankle_off}
+    air = np.concatenate([np.full(len(s[0]), s[2]) for s in seg])
     n = len(pelvis)
     local = _arms_down(sk, n)
     lean = 25.0 * (height - pelvis[:, 1]) / crouch_cm  # the trunk leans forward as the hip drops
-    local[:, sk.index("Spine")] = _turn(_X, np.clip(lean, 0.0, 30.0))
+    local[:, sk.index("Spine")] = _turn(_X, np.clip(np.where(air, 0.0, lean), 0.0, 30.0))
+    # in the air the centre of mass, not the hip, is ballistic: move the hip (and the feet with it) against the
+    # centre's offset from the hip, from the take-off's on (the legs' pose relative to the hip is unchanged)
+    pos, quat = forward_kinematics(sk, _pose(sk, pelvis, local, ankles).motion)
+    centre = centre_of_mass(sk, pos, quat) - pos[:, 0]
+    edges = np.flatnonzero(np.diff(air.astype(np.int8)))
+    for first, end in edges.reshape(-1, 2) + 1:
+        shift = centre[first:end] - centre[first]
+        pelvis[first:end] -= shift
+        for side in ankles:
+            ankles[side][first:end] -= shift
     return _pose(sk, pelvis, local, ankles)
 
 

@@ -50,10 +50,14 @@ When nothing is planted (:attr:`StanceTracker.mode`, counted in
   under :data:`FREE_FALL_G` (0.4 g): nothing carries the body. The hip
   moves on at the predicted velocity in 3D (the take-off velocity with the
   accelerometer's free fall added: a ballistic path), the pin does not
-  move, and no point goes below the floor; the flight ends when the force
-  is back over 1.5 times the limit (the landing), where the pin goes at
-  once to the best point and the height the hip stands above its contact
-  height decays over :data:`LAND_TAU_S`;
+  move, and no point goes below the floor. The flight ends when the force
+  is back over 1.5 times the limit with the lowest point, flown on, within
+  ``gate_cm`` of the floor (the landing), where the pin goes at once to the
+  best point and the height the hip stands above its contact height decays
+  over :data:`LAND_TAU_S`. A force back high in the air (the legs pulling
+  on the pelvis as they tuck or swing) does not end it, for at most
+  :data:`MAX_FLIGHT_S`: with the hip near still at the top of a jump, a
+  tucked foot still relative to it would otherwise read as planted, 40 cm up;
 * **hold** (a swinging or sliding foot): no point within ``gate_cm`` implies
   a velocity within ``slide_cm_s`` (60 cm/s) of the prediction. The hip
   moves at the predicted velocity, leaking to zero over ``hold_tau_s``
@@ -88,7 +92,7 @@ from axisbridge.kinematics.axes import CM_PER_M, GRAVITY, UP_BVH
 from axisbridge.kinematics.calc_convert import contact_points, place_points
 from axisbridge.model.skeleton import Skeleton
 
-__all__ = ["StanceTracker", "SLIDE_CM_S", "FREE_FALL_G", "HOLD_TAU_S", "HOLD_MAX_S"]
+__all__ = ["StanceTracker", "SLIDE_CM_S", "FREE_FALL_G", "MAX_FLIGHT_S", "HOLD_TAU_S", "HOLD_MAX_S"]
 
 _G_CM_S2 = GRAVITY * CM_PER_M
 _GRAVITY_UP_CM_S2 = UP_BVH * _G_CM_S2
@@ -99,7 +103,12 @@ SLIDE_CM_S = 60.0
 height term) exceeds this: a swinging or sliding foot."""
 
 FREE_FALL_G = 0.4
-"""A flight: the pelvis module's specific force below this (g); it ends above 1.5 times this, or when a point lands."""
+"""A flight: the pelvis module's specific force below this (g); it ends above 1.5 times this with the lowest point near
+the floor."""
+
+MAX_FLIGHT_S = 1.0
+"""A flight whose force is back goes on while the lowest point is off the floor for at most this long (s) in all: a
+jump's time in the air is under a second."""
 
 HOLD_TAU_S = 2.0
 """While no point is still, the held hip velocity leaks to zero with this time constant (s)."""
@@ -191,6 +200,7 @@ class StanceTracker:
         self._force = _GRAVITY_UP_CM_S2.copy()  # the low-passed specific force of the pelvis (cm/s^2, world)
         self._still_s = 0.0  # how long the pelvis has held still (s)
         self._hold_s = 0.0  # how long no point has been still (s)
+        self._flight_s = 0.0  # how long the current flight has lasted (s)
         self._hold_share = 0.0  # the share of recent steps held, averaged over HOLD_SHARE_S
         self._trust_s = 0.0  # how long the held velocity has followed a pinned point since a reset or a long hold (s)
 
@@ -256,7 +266,8 @@ class StanceTracker:
             self.hip[1] = self.floor_cm - low
         else:
             predicted = self.velocity + self._accel * dt
-            if accel is not None and self._free_fall(accel, dt):
+            free = accel is not None and self._free_fall(accel, dt)
+            if free or self._airborne(predicted, low, dt):
                 self._fly(predicted, low, dt)
             else:
                 self._stand(c, low, predicted, dt, accel, hip_gyro)
@@ -271,9 +282,17 @@ class StanceTracker:
         self._force += (accel + _GRAVITY_UP_CM_S2 - self._force) * min(1.0, dt / FORCE_TAU_S)
         return _length(self._force) < self.free_fall_cm_s2 * (1.5 if self.mode == "flight" else 1.0)
 
+    def _airborne(self, predicted: np.ndarray, low: float, dt: float) -> bool:
+        """In a flight, its force back: the lowest point, flown on at ``predicted`` (cm/s) over ``dt``, is still more
+        than ``gate_cm`` above the floor, and the flight has lasted under :data:`MAX_FLIGHT_S`."""
+        if self.mode != "flight" or self._flight_s >= MAX_FLIGHT_S:
+            return False
+        return float(self.hip[1] + predicted[1] * dt) - (self.floor_cm - low) > self.gate_cm
+
     def _fly(self, predicted: np.ndarray, low: float, dt: float) -> None:
         """A flight step: the hip moves on at the predicted velocity (the accelerometer's free fall on the held
         take-off velocity), in 3D (:meth:`_coast`)."""
+        self._flight_s = self._flight_s + dt if self.mode == "flight" else dt
         self.mode = "flight"
         self.velocity = predicted
         self._coast(predicted, low, dt)

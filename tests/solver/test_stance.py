@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _motions import hop_flights, hop_take, sit_take, slide_take
+from _motions import G_CM_S2, centre_of_mass, hop_flights, hop_take, sit_take, slide_take
 
 from axisbridge.data import demo_path
 from axisbridge.formats.bvh import read_bvh
@@ -81,9 +81,9 @@ def test_a_bad_time_constant_is_refused(name: str) -> None:
         StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")), **{name: 0.0})
 
 
-def _feed(take: Take, gyro: bool = True) -> tuple[np.ndarray, np.ndarray, StanceTracker]:
+def _feed(take: Take, gyro: bool = True) -> tuple[np.ndarray, np.ndarray, StanceTracker, list[str]]:
     """Feed every frame of ``take`` with the truth's hip acceleration (second difference) and, when ``gyro``, the
-    pelvis' angular rate: (hip placed, true hip) and the tracker."""
+    pelvis' angular rate: (hip placed, true hip), the tracker and its mode after each frame."""
     sk = take.skeleton
     pos, quat = forward_kinematics(sk, take.motion)
     dt = take.frame_time
@@ -94,28 +94,66 @@ def _feed(take: Take, gyro: bool = True) -> tuple[np.ndarray, np.ndarray, Stance
     rate[1:] = quat_to_rotvec(quat_mul(quat_conj(quat[:-1, 0]), quat[1:, 0])) / dt
     tracker = StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))
     tracker.reset((float(hip[0, 0]), float(hip[0, 2])))
-    placed = [tracker.update(pos[i] - hip[i], quat[i], dt, accel[i], rate[i] if gyro else None) for i in range(len(hip))]
-    return np.array(placed), hip, tracker
+    placed, modes = [], []
+    for i in range(len(hip)):
+        placed.append(tracker.update(pos[i] - hip[i], quat[i], dt, accel[i], rate[i] if gyro else None))
+        modes.append(tracker.mode)
+    return np.array(placed), hip, tracker, modes
 
 
-def test_in_a_flight_the_hip_flies_its_ballistic_path_and_lands_on_it() -> None:
-    # two forward hops (0.37 s of flight each, 44 cm forward and 16 cm up): in the air no contact point is still,
-    # the pelvis is in free fall; the hip must neither freeze nor ride the swinging feet
-    take = hop_take(hops=2)
-    placed, hip, tracker = _feed(take, gyro=False)
+@pytest.mark.parametrize(
+    ("hop", "in_air_cm"),
+    [
+        # two forward hops (0.37 s of flight each, 44 cm forward and 16 cm up), the feet swinging forward and back
+        (dict(), 3.0),
+        # two tuck jumps: the feet pulled up 35 cm, at the top the hip near still and the feet still relative to it,
+        # the legs' pull on the pelvis taking its force over the flight's limit in the air
+        (dict(tuck_cm=35.0, forward_cm_s=30.0), 3.0),
+    ],
+    ids=["hop", "tuck jump"],
+)
+def test_in_a_flight_the_hip_flies_its_ballistic_path_and_lands_on_it(hop: dict[str, float], in_air_cm: float) -> None:
+    # in the air no contact point is still and the centre of mass is in free fall, the pelvis moved by the legs;
+    # the hip must neither freeze nor ride the swinging or tucked feet, and no point is pinned in the air
+    take = hop_take(hops=2, **hop)
+    placed, hip, tracker, modes = _feed(take, gyro=False)
     err = placed - hip
     err -= err[0]
     for first, last in hop_flights(take):
         assert np.linalg.norm(err[last + 1]) < 5.0, (first, err[last + 1])  # cm, at the landing
-        assert np.abs(err[first : last + 1]).max() < 5.0, (first, np.abs(err[first : last + 1]).max(axis=0))  # in the air
+        air = np.abs(err[first : last + 1] - err[first - 1]).max(axis=0)
+        assert air.max() < in_air_cm, (first, air)
+        assert "contact" not in modes[first : last + 1], (first, modes[first : last + 1])
     path, true_path = (float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in (placed, hip))
     assert abs(path - true_path) < 0.05 * true_path, (path, true_path)
-    assert tracker.frames_by_mode["flight"] >= 0.8 * sum(b - a + 1 for a, b in hop_flights(take))
+    # the pelvis' force falls under the limit some 50 ms after the take-off (the legs still pushing on it): until
+    # then, no point being still, the hip is held; from then on it flies
+    in_air = sum(b - a + 1 for a, b in hop_flights(take))
+    assert tracker.frames_by_mode["flight"] >= 0.7 * in_air, (tracker.frames_by_mode, in_air)
+
+
+@pytest.mark.parametrize("hop", [dict(), dict(tuck_cm=35.0, forward_cm_s=30.0)], ids=["hop", "tuck jump"])
+def test_in_the_test_hops_the_centre_of_mass_is_ballistic_and_the_pelvis_is_not(hop: dict[str, float]) -> None:
+    # the takes above are physical: in the air the centre of mass falls at g with its horizontal velocity held,
+    # while the legs' swing and tuck move the pelvis against it (its acceleration tens of cm/s^2 off free fall)
+    take = hop_take(hops=1, **hop)
+    pos, quat = forward_kinematics(take.skeleton, take.motion)
+    centre = centre_of_mass(take.skeleton, pos, quat)
+    ((first, last),) = hop_flights(take)
+    t = np.arange(first, last + 1) * take.frame_time
+
+    def off_free_fall(path: np.ndarray) -> float:
+        """How far the path's acceleration over the flight (a fitted parabola) is from free fall (cm/s^2)."""
+        accel = 2.0 * np.polyfit(t, path[first : last + 1], 2)[0]
+        return float(np.abs(accel - [0.0, -G_CM_S2, 0.0]).max())
+
+    assert off_free_fall(centre) < 1.0
+    assert off_free_fall(pos[:, 0]) > 30.0
 
 
 def test_a_seated_subject_swinging_the_legs_does_not_move_the_hip() -> None:
     # seated on a stool, the feet dangling and swinging: no contact point is still, the pelvis is; the hip stays
-    placed, hip, tracker = _feed(sit_take(seconds=20.0))
+    placed, hip, tracker, _ = _feed(sit_take(seconds=20.0))
     err = placed - hip
     err -= err[0]
     assert np.abs(err[:, [0, 2]]).max() < 5.0, np.abs(err).max(axis=0)  # cm over 20 s
@@ -126,7 +164,7 @@ def test_a_seated_subject_swinging_the_legs_does_not_move_the_hip() -> None:
 def test_a_slip_of_both_feet_moves_the_hip_with_the_pelvis_accelerometer() -> None:
     # standing, then the whole body slips 30 cm sideways in 0.3 s, the feet with it: no point is still, and pinning
     # one would hold the hip where the slip began
-    placed, hip, tracker = _feed(slide_take(slide_cm=30.0, slide_s=0.3), gyro=False)
+    placed, hip, tracker, _ = _feed(slide_take(slide_cm=30.0, slide_s=0.3), gyro=False)
     err = placed - hip
     err -= err[0]
     assert np.abs(err).max() < 10.0, np.abs(err).max(axis=0)  # cm
