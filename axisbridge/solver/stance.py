@@ -47,7 +47,11 @@ When nothing is planted (:attr:`StanceTracker.mode`, counted in
 
 * **flight** (a jump, a run's flight phase): the pelvis module's specific
   force (``hip_accel`` plus gravity's reaction), low-passed over 25 ms, is
-  under :data:`FREE_FALL_G` (0.4 g): nothing carries the body. The hip
+  under :data:`FREE_FALL_G` (0.4 g): nothing carries the body; or, in a
+  hold, the hip has carried the lowest point more than ``gate_cm`` off the
+  floor (a take-off whose push still holds the pelvis' force up: the feet
+  have left the floor, nothing slides, and the hold's leak would slow the
+  flight). The hip
   moves on at the predicted velocity in 3D (the take-off velocity with the
   accelerometer's free fall added: a ballistic path), the pin does not
   move, and no point goes below the floor. The flight ends when the force
@@ -56,8 +60,9 @@ When nothing is planted (:attr:`StanceTracker.mode`, counted in
   best point and the height the hip stands above its contact height decays
   over :data:`LAND_TAU_S`. A force back high in the air (the legs pulling
   on the pelvis as they tuck or swing) does not end it, for at most
-  :data:`MAX_FLIGHT_S`: with the hip near still at the top of a jump, a
-  tucked foot still relative to it would otherwise read as planted, 40 cm up;
+  :data:`AIRBORNE_S` at a time: with the hip near still at the top of a
+  jump, a tucked foot still relative to it would otherwise read as planted,
+  40 cm up;
 * **hold** (a swinging or sliding foot): no point within ``gate_cm`` implies
   a velocity within ``slide_cm_s`` (60 cm/s) of the prediction. The hip
   moves at the predicted velocity, leaking to zero over ``hold_tau_s``
@@ -92,7 +97,7 @@ from axisbridge.kinematics.axes import CM_PER_M, GRAVITY, UP_BVH
 from axisbridge.kinematics.calc_convert import contact_points, place_points
 from axisbridge.model.skeleton import Skeleton
 
-__all__ = ["StanceTracker", "SLIDE_CM_S", "FREE_FALL_G", "MAX_FLIGHT_S", "HOLD_TAU_S", "HOLD_MAX_S"]
+__all__ = ["StanceTracker", "SLIDE_CM_S", "FREE_FALL_G", "AIRBORNE_S", "HOLD_TAU_S", "HOLD_MAX_S"]
 
 _G_CM_S2 = GRAVITY * CM_PER_M
 _GRAVITY_UP_CM_S2 = UP_BVH * _G_CM_S2
@@ -106,9 +111,9 @@ FREE_FALL_G = 0.4
 """A flight: the pelvis module's specific force below this (g); it ends above 1.5 times this with the lowest point near
 the floor."""
 
-MAX_FLIGHT_S = 1.0
-"""A flight whose force is back goes on while the lowest point is off the floor for at most this long (s) in all: a
-jump's time in the air is under a second."""
+AIRBORNE_S = 0.15
+"""A flight goes on with the pelvis' force over the free-fall limit (a take-off's push, the legs pulling on the pelvis in
+the air) for at most this long (s) at a time while the lowest point is off the floor; then the force decides."""
 
 HOLD_TAU_S = 2.0
 """While no point is still, the held hip velocity leaks to zero with this time constant (s)."""
@@ -200,7 +205,7 @@ class StanceTracker:
         self._force = _GRAVITY_UP_CM_S2.copy()  # the low-passed specific force of the pelvis (cm/s^2, world)
         self._still_s = 0.0  # how long the pelvis has held still (s)
         self._hold_s = 0.0  # how long no point has been still (s)
-        self._flight_s = 0.0  # how long the current flight has lasted (s)
+        self._airborne_s = 0.0  # how long the hip has flown with the pelvis' force over the free-fall limit (s)
         self._hold_share = 0.0  # the share of recent steps held, averaged over HOLD_SHARE_S
         self._trust_s = 0.0  # how long the held velocity has followed a pinned point since a reset or a long hold (s)
 
@@ -218,7 +223,7 @@ class StanceTracker:
         self.mode = "contact"
         self._lift = 0.0
         self._force = _GRAVITY_UP_CM_S2.copy()
-        self._still_s = self._hold_s = self._trust_s = self._hold_share = 0.0
+        self._still_s = self._hold_s = self._trust_s = self._hold_share = self._airborne_s = 0.0
 
     def settle(self) -> None:
         """The subject holds still now (a calibration): the held hip velocity is zero; the pin and the hip stay.
@@ -267,7 +272,11 @@ class StanceTracker:
         else:
             predicted = self.velocity + self._accel * dt
             free = accel is not None and self._free_fall(accel, dt)
-            if free or self._airborne(predicted, low, dt):
+            if free:
+                self._airborne_s = 0.0
+                self._fly(predicted, low, dt)
+            elif self._airborne(predicted, low, dt):
+                self._airborne_s += dt
                 self._fly(predicted, low, dt)
             else:
                 self._stand(c, low, predicted, dt, accel, hip_gyro)
@@ -283,16 +292,16 @@ class StanceTracker:
         return _length(self._force) < self.free_fall_cm_s2 * (1.5 if self.mode == "flight" else 1.0)
 
     def _airborne(self, predicted: np.ndarray, low: float, dt: float) -> bool:
-        """In a flight, its force back: the lowest point, flown on at ``predicted`` (cm/s) over ``dt``, is still more
-        than ``gate_cm`` above the floor, and the flight has lasted under :data:`MAX_FLIGHT_S`."""
-        if self.mode != "flight" or self._flight_s >= MAX_FLIGHT_S:
+        """In a flight or a hold, the pelvis' force over the free-fall limit: the lowest point, flown on at
+        ``predicted`` (cm/s) over ``dt``, is more than ``gate_cm`` above the floor (the feet have left it), for at most
+        :data:`AIRBORNE_S` at a time."""
+        if self.mode == "contact" or self._airborne_s >= AIRBORNE_S:
             return False
         return float(self.hip[1] + predicted[1] * dt) - (self.floor_cm - low) > self.gate_cm
 
     def _fly(self, predicted: np.ndarray, low: float, dt: float) -> None:
         """A flight step: the hip moves on at the predicted velocity (the accelerometer's free fall on the held
         take-off velocity), in 3D (:meth:`_coast`)."""
-        self._flight_s = self._flight_s + dt if self.mode == "flight" else dt
         self.mode = "flight"
         self.velocity = predicted
         self._coast(predicted, low, dt)
@@ -345,7 +354,7 @@ class StanceTracker:
         if self._hold_s >= HOLD_MAX_S:
             self._trust_s = 0.0  # a long hold: the velocity held is no judge until the pinned point has set it again
         self._trust_s += dt
-        self._hold_s = 0.0
+        self._hold_s = self._airborne_s = 0.0
         self.mode = "contact"
         step = implied[pin]
         self.velocity = predicted + (step - predicted) * min(1.0, dt / self.tau_s)

@@ -19,7 +19,7 @@ from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.fk import forward_kinematics
 from axisbridge.kinematics.rotations import quat_conj, quat_mul, quat_to_rotvec
 from axisbridge.model.presets import axis_neuron_skeleton
-from axisbridge.solver.stance import StanceTracker
+from axisbridge.solver.stance import AIRBORNE_S, StanceTracker
 from axisbridge.take import Take
 from axisbridge_simulator.gait import walk_take
 
@@ -102,34 +102,50 @@ def _feed(take: Take, gyro: bool = True) -> tuple[np.ndarray, np.ndarray, Stance
 
 
 @pytest.mark.parametrize(
-    ("hop", "in_air_cm"),
+    "hop",
     [
         # two forward hops (0.37 s of flight each, 44 cm forward and 16 cm up), the feet swinging forward and back
-        (dict(), 3.0),
+        dict(),
         # two tuck jumps: the feet pulled up 35 cm, at the top the hip near still and the feet still relative to it,
         # the legs' pull on the pelvis taking its force over the flight's limit in the air
-        (dict(tuck_cm=35.0, forward_cm_s=30.0), 3.0),
+        dict(tuck_cm=35.0, forward_cm_s=30.0),
     ],
     ids=["hop", "tuck jump"],
 )
-def test_in_a_flight_the_hip_flies_its_ballistic_path_and_lands_on_it(hop: dict[str, float], in_air_cm: float) -> None:
+def test_in_a_flight_the_hip_flies_its_ballistic_path_and_lands_on_it(hop: dict[str, float]) -> None:
     # in the air no contact point is still and the centre of mass is in free fall, the pelvis moved by the legs;
-    # the hip must neither freeze nor ride the swinging or tucked feet, and no point is pinned in the air
+    # the hip must neither freeze nor ride the swinging or tucked feet, no point is pinned in the air, and the
+    # take-off's push (the pelvis' force still over the flight's limit as the feet leave the floor) does not slow it
     take = hop_take(hops=2, **hop)
     placed, hip, tracker, modes = _feed(take, gyro=False)
     err = placed - hip
     err -= err[0]
     for first, last in hop_flights(take):
-        assert np.linalg.norm(err[last + 1]) < 5.0, (first, err[last + 1])  # cm, at the landing
+        landing = err[last + 1] - err[first - 1]
+        assert np.linalg.norm(landing) < 1.0, (first, landing)  # cm
         air = np.abs(err[first : last + 1] - err[first - 1]).max(axis=0)
-        assert air.max() < in_air_cm, (first, air)
+        assert air.max() < 1.0, (first, air)
         assert "contact" not in modes[first : last + 1], (first, modes[first : last + 1])
     path, true_path = (float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in (placed, hip))
     assert abs(path - true_path) < 0.05 * true_path, (path, true_path)
-    # the pelvis' force falls under the limit some 50 ms after the take-off (the legs still pushing on it): until
-    # then, no point being still, the hip is held; from then on it flies
     in_air = sum(b - a + 1 for a, b in hop_flights(take))
-    assert tracker.frames_by_mode["flight"] >= 0.7 * in_air, (tracker.frames_by_mode, in_air)
+    assert tracker.frames_by_mode["flight"] >= 0.9 * in_air, (tracker.frames_by_mode, in_air)
+
+
+def test_an_accelerometer_kick_while_standing_does_not_fly_the_hip_away() -> None:
+    # standing still, the pelvis accelerometer reads 1 g up for 0.1 s (a knock): the held velocity carries the hip
+    # up and off the floor; a hold whose feet are off the floor flies on only while the force would let it
+    # (stance.AIRBORNE_S at most), then the still points bring it back down
+    sk = axis_neuron_skeleton()
+    pos, quat = forward_kinematics(sk, np.zeros((1, sk.n_channels)))
+    rel = pos[0] - pos[0, 0]
+    tracker = StanceTracker(sk, (sk.index("LeftFoot"), sk.index("RightFoot")))
+    dt = 1 / 120
+    kick = np.array([0.0, G_CM_S2, 0.0])
+    height = np.array([tracker.update(rel, quat[0], dt, kick if 120 <= i < 132 else np.zeros(3))[1] for i in range(600)])
+    height -= height[0]
+    assert tracker.frames_by_mode["flight"] <= AIRBORNE_S / dt + 1, tracker.frames_by_mode
+    assert np.abs(height[132 + int(1.5 / dt) :]).max() < 0.5, height[132:].max()  # back on the floor within 1.5 s
 
 
 @pytest.mark.parametrize("hop", [dict(), dict(tuck_cm=35.0, forward_cm_s=30.0)], ids=["hop", "tuck jump"])
