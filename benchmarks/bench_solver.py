@@ -125,10 +125,14 @@ def contact_scores(
     forward kinematics; ``solved_offsets`` (frames, 4, 2): the solved pose's contact points relative to its hip (X, Z,
     cm). Beyond an oracle: the change of one hip path's horizontal offset from the oracle's hip
     (benchmarks/_contact.py) summed over the steps in contact, per minute in contact. ``beyond_oracle``: the solved
-    hip beyond the oracle that knows every orientation (the issue's score); ``orientation_floor``: the oracle on the
-    solved orientations beyond that one (what the orientation errors alone cost a perfect contact model);
-    ``beyond_orientation_oracle``: the solved hip beyond the oracle on its own orientations (what the stance tracker
-    adds). Landing: per flight, the solved hip's displacement from the last frame in contact to the first one again,
+    hip beyond the oracle that knows every orientation (the issue's score); ``drift_in_contact`` and
+    ``oracle_drift_in_contact``: the solved hip and that oracle's against the truth's, the same way (on a capture
+    whose feet skate the oracle's path is not the truth's, and a solved hip can be nearer the truth than it);
+    ``orientation_part``: the oracle's pins on the solved orientations beyond the first oracle (what the orientation
+    errors cost a contact model that pins the oracle's points); ``tracker_part``: the solved hip beyond that (what
+    the stance tracker's own pins add). The two parts add up to ``beyond_oracle`` as vectors, not as lengths, and
+    neither is a floor: the oracle moves its pin some 15-45 times a second, and each move adds the difference of two
+    points' orientation errors, where the tracker's pin, held through a stance, lets them cancel. Landing: per flight, the solved hip's displacement from the last frame in contact to the first one again,
     less the truth's (3D): the truth's hip is the ballistic path.
     """
     steps, heights, hip = truth_steps(truth, truth_fk)
@@ -148,8 +152,10 @@ def contact_scores(
     ]
     return {
         "beyond_oracle": beyond(solved_hip[:, [0, 2]], oracle),
-        "orientation_floor": beyond(on_solved, oracle),
-        "beyond_orientation_oracle": beyond(solved_hip[:, [0, 2]], on_solved),
+        "drift_in_contact": beyond(solved_hip[:, [0, 2]], hip),
+        "oracle_drift_in_contact": beyond(oracle, hip),
+        "orientation_part": beyond(on_solved, oracle),
+        "tracker_part": beyond(solved_hip[:, [0, 2]], on_solved),
         "contact_fraction": float(contact.mean()),
         "landings": landings,
     }
@@ -387,8 +393,11 @@ def _per_seed(r: dict[str, object]) -> dict[str, float]:
         "interpolated_mean_deg": float(r["orient"][:, _INTERPOLATED].mean()),  # type: ignore[index]
         "interpolated_p95_deg": float(np.percentile(r["orient"][:, _INTERPOLATED], 95)),  # type: ignore[index]
         "hip_drift_beyond_oracle_cm_per_min": float(r["beyond_oracle"]),  # type: ignore[arg-type]
-        "orientation_floor_cm_per_min": float(r["orientation_floor"]),  # type: ignore[arg-type]
-        "hip_drift_beyond_orientation_oracle_cm_per_min": float(r["beyond_orientation_oracle"]),  # type: ignore[arg-type]
+        "hip_drift_in_contact_cm_per_min": float(r["drift_in_contact"]),  # type: ignore[arg-type]
+        "oracle_drift_in_contact_cm_per_min": float(r["oracle_drift_in_contact"]),  # type: ignore[arg-type]
+        "hip_drift_over_the_oracles_cm_per_min": float(r["drift_in_contact"]) - float(r["oracle_drift_in_contact"]),  # type: ignore[arg-type]
+        "hip_drift_orientation_part_cm_per_min": float(r["orientation_part"]),  # type: ignore[arg-type]
+        "hip_drift_tracker_part_cm_per_min": float(r["tracker_part"]),  # type: ignore[arg-type]
         "landing_worst_cm": max(r["landings"], default=0.0),  # type: ignore[call-overload]
         "flights": len(r["landings"]),  # type: ignore[arg-type]
         "contact_fraction": float(r["contact_fraction"]),  # type: ignore[arg-type]
@@ -422,8 +431,9 @@ TARGETS_HEADER = [
     "| take | sensored mean (deg) <= 2 | sensored p95 (deg) <= 6 | end effector mean (cm) <= 2 | "
     "hip drift beyond oracle, in contact (cm/min) <= 10 | landing, worst flight (cm) <= 5 | "
     "interpolated mean / p95 (deg) | hip drift vs truth (cm/min) | in contact | flights | "
-    "orientation floor (cm/min) | beyond the oracle on the solved orientations (cm/min) |",
-    "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    "of which orientation errors on the oracle's pins (cm/min) | of which the tracker's pins (cm/min) | "
+    "in contact against the truth (cm/min): solved / oracle | solved over the oracle's (cm/min) |",
+    "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
 ]
 
 
@@ -444,9 +454,12 @@ def _targets_row(label: str, rows: list[dict[str, object]]) -> str:
     dr = m["hip_drift_cm_per_min"]
     contact = f"{100 * m['contact_fraction']['mean']:.0f} %"
     floors = " | ".join(
-        f"{m[k]['mean']:.2f} ({m[k]['worst']:.2f})"
-        for k in ("orientation_floor_cm_per_min", "hip_drift_beyond_orientation_oracle_cm_per_min")
+        f"{m[k]['mean']:.2f} ({m[k]['worst']:.2f})" for k in ("hip_drift_orientation_part_cm_per_min", "hip_drift_tracker_part_cm_per_min")
     )
+    own, oracle, over = (
+        m[k] for k in ("hip_drift_in_contact_cm_per_min", "oracle_drift_in_contact_cm_per_min", "hip_drift_over_the_oracles_cm_per_min")
+    )
+    floors += f" | {own['mean']:.2f} ({own['worst']:.2f}) / {oracle['mean']:.2f} | {over['mean']:.2f} ({over['worst']:.2f})"
     return (
         f"| {label} | {' | '.join(cells)} | {interp} | {dr['mean']:.1f} ({dr['worst']:.1f}) | {contact} | "
         f"{m['flights']['worst']:.0f} | {floors} |"
