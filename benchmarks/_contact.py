@@ -2,10 +2,11 @@
 
 Shared by bench_solver.py and bench_drift_floor.py. The four contact points
 are the stance tracker's (left heel, left toe, right heel, right toe:
-axisbridge.kinematics.calc_convert.contact_points). Every frame step t-1 -> t, an oracle rule pins
-one point and is charged that point's world motion over the step in the
-truth: a hip placed so that the pinned point stays still ends the step
-that far from the truth's hip, however exact the orientations.
+axisbridge.kinematics.calc_convert.contact_points). Every frame step
+t-1 -> t, an oracle rule pins one point and is charged that point's world
+motion over the step in the truth: a hip placed so that the pinned point
+stays still ends the step that far from the truth's hip, however exact the
+orientations.
 """
 
 from __future__ import annotations
@@ -91,8 +92,8 @@ def oracle_hip(steps: np.ndarray, hip: np.ndarray, contact: np.ndarray, offsets:
     ``hip`` (a ballistic hip).
 
     With the truth's own offsets this is the truth's hip less the pinned points' world motion: the oracle that knows
-    every orientation. With a solver's offsets it is what a perfect contact model does with that solver's
-    orientations: how far their errors alone carry the hip.
+    every orientation. With a solver's offsets it is that oracle's pins on the solver's orientations: how far their
+    errors carry a hip pinned the oracle's way (not a floor: a pin held through a stance lets them cancel).
     """
     n = steps.shape[0]
     moved = np.diff(offsets, axis=0)[np.arange(n), least_moving(steps)]

@@ -132,8 +132,9 @@ def contact_scores(
     errors cost a contact model that pins the oracle's points); ``tracker_part``: the solved hip beyond that (what
     the stance tracker's own pins add). The two parts add up to ``beyond_oracle`` as vectors, not as lengths, and
     neither is a floor: the oracle moves its pin some 15-45 times a second, and each move adds the difference of two
-    points' orientation errors, where the tracker's pin, held through a stance, lets them cancel. Landing: per flight, the solved hip's displacement from the last frame in contact to the first one again,
-    less the truth's (3D): the truth's hip is the ballistic path.
+    points' orientation errors, where the tracker's pin, held through a stance, lets them cancel. Landing: per
+    flight, the solved hip's displacement from the last frame in contact to the first one again, less the truth's
+    (3D): the truth's hip is the ballistic path.
     """
     steps, heights, hip = truth_steps(truth, truth_fk)
     contact = contact_frames(heights, truth.frame_time)

@@ -51,16 +51,15 @@ When nothing is planted (:attr:`StanceTracker.mode`, counted in
   hold, the hip has carried the lowest point more than ``gate_cm`` off the
   floor (a take-off whose push still holds the pelvis' force up: the feet
   have left the floor, nothing slides, and the hold's leak would slow the
-  flight). The hip
-  moves on at the predicted velocity in 3D (the take-off velocity with the
-  accelerometer's free fall added: a ballistic path), the pin does not
-  move, and no point goes below the floor. The flight ends when the force
-  is back over 1.5 times the limit with the lowest point, flown on, within
-  ``gate_cm`` of the floor (the landing), where the pin goes at once to the
-  best point and the height the hip stands above its contact height decays
-  over :data:`LAND_TAU_S`. A force back high in the air (the legs pulling
-  on the pelvis as they tuck or swing) does not end it, for at most
-  :data:`AIRBORNE_S` at a time: with the hip near still at the top of a
+  flight). The hip moves on at the predicted velocity in 3D (the take-off
+  velocity with the accelerometer's free fall added: a ballistic path), the
+  pin does not move, and no point goes below the floor. The flight ends when
+  the force is back over 1.5 times the limit with the lowest point, flown
+  on, within ``gate_cm`` of the floor (the landing), where the pin goes at
+  once to the best point and the height the hip stands above its contact
+  height decays over :data:`LAND_TAU_S`. A force back high in the air (the
+  legs pulling on the pelvis as they tuck or swing) does not end it, for at
+  most :data:`AIRBORNE_S` at a time: with the hip near still at the top of a
   jump, a tucked foot still relative to it would otherwise read as planted,
   40 cm up;
 * **hold** (a swinging or sliding foot): no point within ``gate_cm`` implies
