@@ -10,12 +10,16 @@ from setuptools import find_packages, setup
 
 FOLDERS = {"axisbridge_plugins": "plugins", "axisbridge_simulator": "simulator"}
 
+DATA_FOLDERS = ["axisbridge_plugins.sinks.view.static", "axisbridge_plugins.sinks.view.static.three"]
+"""Folders of files, not modules (the live view's page and three.js): listed so that setuptools installs them as the
+package data pyproject.toml names, not as folders it warns it would ignore."""
+
 
 def packages() -> list[str]:
     found = find_packages(include=["axisbridge", "axisbridge.*"])
     for name, folder in FOLDERS.items():
         found += [name, *(f"{name}.{sub}" for sub in find_packages(folder))]
-    return found
+    return found + DATA_FOLDERS
 
 
 setup(packages=packages(), package_dir=FOLDERS)
