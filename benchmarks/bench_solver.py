@@ -25,6 +25,10 @@ T-pose and the transition):
 * hip drift: change of the horizontal hip error from the start to the end
   of the take, per minute of take (cm/min), against the truth and against
   the same solver on noise-free packets (what the sensor errors add);
+* targets table (issue 22; ``contact_scores``): the 17 sensored and 4
+  interpolated segments apart, end effectors, hip drift in contact beyond
+  the least-moving-point oracle (benchmarks/_contact.py) and its two parts,
+  the solved and the oracle's drift from the truth, landings per flight;
 * solver cost: BodySolver.solve per packet (us of the process's CPU time, in-process, no wire: the
   time other jobs on the machine take from it is not counted);
 * live latency (--latency): `axisbridge simulate sensors --udp` into
