@@ -63,6 +63,11 @@ def lsl_config(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Path]:
         yield cfg
 
 
+# INLETS_FIRST: each test destroys its inlets while their outlets are still up. An inlet whose outlet has gone engages
+# liblsl's stream recovery, and destroying it then can abort the whole process (sccn/liblsl#220, fixed upstream by
+# sccn/liblsl#289); a pytest worker died so once, in this file's demo test.
+
+
 def unique(tag: str) -> str:
     return f"t{tag}{uuid.uuid4().hex[:10]}"
 
@@ -290,6 +295,7 @@ async def test_hub_on_the_demo_streams_every_frame_with_labels_values_and_times(
         bvh_rows, bvh_ts = await pull(bvh_in, 120)
         calc_rows, calc_ts = await pull(calc_in, 120)
         live = sink.stats()
+        del bvh_in, calc_in  # before the outlets go (see INLETS_FIRST)
     finally:
         hub.stop()
         await asyncio.wait_for(run, 20)
@@ -385,6 +391,7 @@ async def test_a_new_skeleton_for_an_actor_makes_a_new_stream() -> None:
         inlet = pylsl.StreamInlet(new)
         await asyncio.to_thread(inlet.open_stream, 5.0)
         rows, _ts = await pull(inlet, 10)
+        del inlet  # before the outlets go (see INLETS_FIRST)
     finally:
         await asyncio.wait_for(run, 30)
     assert old.channel_count() == first.n_channels and new.channel_count() == second.n_channels
@@ -418,6 +425,7 @@ async def test_a_replayed_recording_gets_times_at_now_with_its_own_steps() -> No
             await sink.publish(Publication([], f))
         after = pylsl.local_clock()
         rows, ts = await pull(inlet, 59)
+        del inlet  # before the outlets go (see INLETS_FIRST)
     finally:
         await sink.stop()
     np.testing.assert_array_equal(rows[:, 0], np.arange(1, 60, dtype=np.float32))
@@ -446,6 +454,7 @@ def test_serve_with_the_example_config_offers_both_streams(tmp_path: Path, lsl_c
             sample, ts = inlet.pull_sample(timeout=5.0)
             assert sample is not None and len(sample) == found[0].channel_count()
             assert ts == pytest.approx(pylsl.local_clock(), abs=1.0)
+            del inlet  # before the outlets go (see INLETS_FIRST)
     finally:
         proc.terminate()
         _out, err = proc.communicate(timeout=20)
@@ -499,6 +508,7 @@ async def test_a_hub_started_again_resumes_the_same_stream_for_a_recovering_inle
 
     try:
         rows_b = await asyncio.wait_for(resumed(), 10)
+        inlet = None  # destroyed before its outlet goes (see INLETS_FIRST): it recovered once on purpose, not again
     finally:
         enough_b.set()
         id_b = await second_run
