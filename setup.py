@@ -2,8 +2,9 @@
 
 Those two are installed under the import names ``axisbridge_plugins`` and
 ``axisbridge_simulator`` (the design keeps them beside the package); every
-subpackage is found here, so none is listed by hand. Everything else is in
-pyproject.toml.
+subpackage is found here, so none is listed by hand, and the folders of the
+live view's files are added as packages of data (``DATA_FOLDERS``).
+Everything else is in pyproject.toml.
 """
 
 from setuptools import find_packages, setup

@@ -141,8 +141,7 @@ def pinned_blend(
 
 
 def run_in(local: np.ndarray, hip: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """A take's first frames played from rest: (n, joints, 4) local rotations and (n, 3) hips, and the take frame the
-    run-in reaches after its last frame.
+    """A take's first frames played from rest: (n, joints, 4) local rotations and (n, 3) hips.
 
     ``local``: (frames, joints, 4) the take's local rotations (root global), hemisphere-continuous; ``hip``: (frames, 3)
     its hip positions; ``n``: the run-in's frames (even, ``n // 2`` < frames). Frame ``i`` shows the take at the time

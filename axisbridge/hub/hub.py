@@ -596,12 +596,13 @@ class Hub:
                         slot.dropped += 1
                     q.put_nowait(publication)
                 continue
+            column = -1 if prof is None else prof.sink_column(k)
             for publication in publications:
                 try:
                     slot.sink.publish_now(publication)
                     slot.published += 1
                     if prof is not None:
-                        prof.mark(publication.trace, prof.sink_column(k))
+                        prof.mark(publication.trace, column)
                 except Exception as err:
                     slot.errors += 1
                     self._ratelog(
@@ -615,16 +616,16 @@ class Hub:
 
     async def _consume(self, slot: _SinkSlot) -> None:
         q, sink = slot.queue, slot.sink
-        column = self._sinks.index(slot)  # its column in the stage profile
+        prof = self.profile
+        column = -1 if prof is None else prof.sink_column(self._sinks.index(slot))  # its column in the stage profile
         while True:
             publication = await q.get()
             try:
                 if sink.failed is None:
                     await sink.publish(publication)
                     slot.published += 1
-                    prof = self.profile
                     if prof is not None:
-                        prof.mark(publication.trace, prof.sink_column(column))
+                        prof.mark(publication.trace, column)
                 else:
                     slot.undelivered += 1
             except asyncio.CancelledError:

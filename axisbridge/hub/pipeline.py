@@ -142,19 +142,17 @@ class _ValueBlocks:
         if not cols.size:
             return None
         block, row = self._where[i]
-        kept = self._roots.get((id(block), id(cols)))
-        if kept is None or kept[0] is not block or kept[1] is not cols:
+        kept = self._roots.get((id(block), id(cols)))  # the entry holds both, so neither id is reused while it lives
+        if kept is None:
             kept = self._roots[(id(block), id(cols))] = (block, cols, block[:, cols])
         root: np.ndarray = kept[2][row]
         return root
 
     def rows(self, idx: list[int]) -> np.ndarray:
-        """The (len(idx), channels) values of frames ``idx`` (of one skeleton)."""
+        """The (len(idx), channels) values of frames ``idx`` (of one skeleton: one channel count, so one block)."""
         block = self._where[idx[0]][0]
-        if all(self._where[i][0] is block for i in idx):
-            rows = [self._where[i][1] for i in idx]
-            return block if rows == list(range(block.shape[0])) else block[rows]
-        return np.stack([block[row] for block, row in (self._where[i] for i in idx)])
+        rows = [self._where[i][1] for i in idx]
+        return block if rows == list(range(block.shape[0])) else block[rows]
 
 
 def _calcs_publishable(frames: Sequence[Frame], idx: list[int]) -> dict[int, bool]:

@@ -11,13 +11,16 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["CM_PER_M", "bvh_to_ned", "ned_to_bvh", "bvh_vector_to_ned", "ned_vector_to_bvh", "GRAVITY", "UP_BVH"]
+__all__ = ["CM_PER_M", "bvh_to_ned", "ned_to_bvh", "bvh_vector_to_ned", "ned_vector_to_bvh", "GRAVITY", "UP_BVH", "GRAVITY_UP_CM_S2"]
 
 CM_PER_M = 100.0
 GRAVITY = 9.80665
 """Standard gravity, m/s^2 (the unit g of calc A)."""
 UP_BVH = np.array([0.0, 1.0, 0.0])
 """The up direction in global BVH axes."""
+GRAVITY_UP_CM_S2 = UP_BVH * (GRAVITY * CM_PER_M)
+"""What an accelerometer at rest reads (specific force, cm/s^2, global BVH axes): g upwards; gravity is its opposite."""
+GRAVITY_UP_CM_S2.setflags(write=False)
 
 
 def bvh_vector_to_ned(v: np.ndarray) -> np.ndarray:

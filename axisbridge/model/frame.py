@@ -63,7 +63,7 @@ class Frame:
             stream, the source's or one the pipeline detects (docs/protocol.md
             "Breaks"). No velocity or acceleration is computed across a change.
         due_ns: ``time.time_ns()`` at which a paced source's frame was due (a
-            replay's deadline; ``stamp_ns`` minus the wake-up's lateness), 0
+            replay's deadline: the wall clock at the wake-up less its lateness), 0
             for a source that is not paced. Only the hub's stage profile reads it.
     """
 

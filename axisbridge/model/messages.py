@@ -45,7 +45,7 @@ class Publication:
     """The messages of one source frame (``frame`` set) or of one status tick (``frame`` None).
 
     ``trace`` is the frame's row in the hub's stage profile (-1 when the hub
-    is not profiling): a queued sink's delivery is marked on it.
+    is not profiling): each sink's delivery is marked on it.
     """
 
     messages: list[Message] = field(default_factory=list)

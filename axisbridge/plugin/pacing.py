@@ -39,7 +39,6 @@ class _Itimerspec(ctypes.Structure):
     _fields_ = [("it_interval", _Timespec), ("it_value", _Timespec)]
 
 
-_CLOCK_MONOTONIC = 1
 _TFD_FLAGS = getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)  # TFD_NONBLOCK | TFD_CLOEXEC are defined as these
 _TFD_TIMER_ABSTIME = 1
 
@@ -64,7 +63,7 @@ class _FdTimer:
     """A timerfd on CLOCK_MONOTONIC watched by one event loop: :meth:`wait_until` re-arms it for each deadline."""
 
     def __init__(self, libc: ctypes.CDLL, loop: asyncio.AbstractEventLoop) -> None:
-        fd = libc.timerfd_create(_CLOCK_MONOTONIC, _TFD_FLAGS)
+        fd = libc.timerfd_create(time.CLOCK_MONOTONIC, _TFD_FLAGS)
         if fd < 0:
             raise OSError(ctypes.get_errno(), "timerfd_create failed")
         self.fd, self.loop = fd, loop

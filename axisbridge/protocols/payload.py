@@ -94,16 +94,6 @@ def _map_header(n: int) -> bytes:
     return b"\xdf" + struct.pack(">I", n)
 
 
-_F32 = np.dtype("<f4")
-
-
-def _f32(array: np.ndarray | Sequence[float]) -> bytes:
-    """Little-endian float32, row-major."""
-    if isinstance(array, np.ndarray):
-        return array.astype(_F32).tobytes()  # tobytes() is row-major whatever the layout
-    return np.asarray(array, dtype=_F32).tobytes()
-
-
 def _body(actor: str, seq: int, frame: int, t: float, stamp_ns: int, fields: Sequence[tuple[str, Any]]) -> bytes:
     """Map header (counting the pub_ns entry), the common keys, ``fields``, no pub_ns.
 
@@ -183,7 +173,7 @@ def encode_calc(frame: Frame, seq: int) -> bytes:
     calc = frame.calc
     if calc is None:
         raise ValueError(f"frame {frame.frame} of {frame.actor!r} has no calc data to encode")
-    tails, width = _calc_tails([calc.slice(calc.X.shape[0] - 1)], len(calc.bones))
+    tails, width = _calc_tails([calc.frame(-1)], len(calc.bones))
     return b"".join((_head(frame.actor, _CALC_ENTRIES), _middle(frame, seq), tails[:width]))
 
 

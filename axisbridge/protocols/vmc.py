@@ -201,7 +201,7 @@ class VmcMapping:
         return len(self.names)
 
     @cached_property
-    def _one_frame(self) -> _OneFramePlan | None:
+    def _one_frame(self) -> _OneFramePlan:
         return _OneFramePlan.build(self)
 
     def unity_pose(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -211,11 +211,7 @@ class VmcMapping:
         matrices: a few numpy calls on (bones, ...) arrays, for a live sink's
         frame-by-frame use.
         """
-        plan = self._one_frame
-        if plan is None:  # a joint with more than 3 rotation channels: the matrix path
-            root, bones = self.unity_poses(values)
-            return root[0], bones[0]
-        return plan.pose(np.asarray(values, dtype=np.float64))
+        return self._one_frame.pose(np.asarray(values, dtype=np.float64))
 
     def local_poses(self, motion: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Each mapped bone's pose relative to its nearest mapped ancestor, BVH axes.
@@ -321,7 +317,7 @@ class _OneFramePlan:
     chains: np.ndarray  # (bones, L) rows of the used joints; ``used`` = identity placeholder
 
     @classmethod
-    def build(cls, mapping: VmcMapping) -> _OneFramePlan | None:
+    def build(cls, mapping: VmcMapping) -> _OneFramePlan:
         sk = mapping.skeleton
         pad = sk.n_joints
         used = sorted({int(j) for j in mapping.chains.ravel() if j != pad})
@@ -331,9 +327,7 @@ class _OneFramePlan:
         forms = np.zeros((len(used), 4, 8))
         pos: list[tuple[int, int, int]] = []
         for r, j in enumerate(used):
-            rot = [(k, c[0]) for k, c in enumerate(sk.channels[j]) if c.endswith("rotation")]
-            if len(rot) > 3:
-                return None
+            rot = [(k, c[0]) for k, c in enumerate(sk.channels[j]) if c.endswith("rotation")]  # at most 3 (Skeleton)
             axes = [_AXES[a] for _k, a in rot] + [0] * (3 - len(rot))
             angle_cols[r, : len(rot)] = [starts[j] + k for k, _a in rot]
             for m in range(8):  # the cos/sin choice of each factor: bit 2 = first factor

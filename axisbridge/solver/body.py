@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from axisbridge.errors import SkeletonMismatchError
-from axisbridge.kinematics.axes import CM_PER_M, GRAVITY, bvh_to_ned
+from axisbridge.kinematics.axes import CM_PER_M, GRAVITY, GRAVITY_UP_CM_S2, bvh_to_ned
 from axisbridge.kinematics.calc_convert import feet_contact, foot_joints
 from axisbridge.kinematics.fk import chain_matrix, motion_from_pose, positions_from_globals  # the last two re-exported
 from axisbridge.kinematics.rotations import quat_conj, quat_from_rotvec, quat_mul, quat_rotate, slerp
@@ -61,9 +61,6 @@ from axisbridge.solver.stance import StanceTracker
 __all__ = ["BodySolver", "SolvedPose", "SegmentPlan", "positions_from_globals", "chain_matrix", "segment_quats_from_globals"]
 
 log = logging.getLogger(__name__)
-
-_GRAVITY_UP_CM_S2 = np.array([0.0, GRAVITY * CM_PER_M, 0.0])
-"""What an accelerometer at rest reads, in global BVH axes (Y up), cm/s^2: the specific force less it is the acceleration."""
 
 TAU_MAG_BODY = 18.0
 """Magnetometer time constant (s) of the modules above the legs (pelvis, trunk, head, arms): how slowly their heading
@@ -667,7 +664,7 @@ class BodySolver:
         k = self._hip_module
         hip_accel = hip_gyro = None  # a pelvis module that missed this packet holds its last reading: no prediction from it
         if self._absent[k] == 0:
-            hip_accel = quat_rotate(hip_module, self._accel[k] - self.accel_bias[k]) * (GRAVITY * CM_PER_M) - _GRAVITY_UP_CM_S2
+            hip_accel = quat_rotate(hip_module, self._accel[k] - self.accel_bias[k]) * (GRAVITY * CM_PER_M) - GRAVITY_UP_CM_S2
             hip_gyro = self._gyro[k]
         hip = self.stance.update(rel, g, dt, hip_accel, hip_gyro)
         pos = rel + hip

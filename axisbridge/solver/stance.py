@@ -92,15 +92,13 @@ import math
 
 import numpy as np
 
-from axisbridge.kinematics.axes import CM_PER_M, GRAVITY, UP_BVH
+from axisbridge.kinematics.axes import CM_PER_M, GRAVITY, GRAVITY_UP_CM_S2
 from axisbridge.kinematics.calc_convert import contact_points, place_points
 from axisbridge.model.skeleton import Skeleton
 
 __all__ = ["StanceTracker", "SLIDE_CM_S", "FREE_FALL_G", "AIRBORNE_S", "HOLD_TAU_S", "HOLD_MAX_S"]
 
 _G_CM_S2 = GRAVITY * CM_PER_M
-_GRAVITY_UP_CM_S2 = UP_BVH * _G_CM_S2
-"""What an accelerometer at rest reads (specific force, cm/s^2, world BVH axes): g upwards."""
 
 SLIDE_CM_S = 60.0
 """No contact point is still when the best one's score (its implied hip velocity off the prediction, cm/s, plus the
@@ -201,7 +199,7 @@ class StanceTracker:
         self._accel = np.zeros(3)  # the last pose's hip acceleration (cm/s^2): it predicts this pose's velocity
         self._last_points = np.zeros((4, 3))
         self._lift = 0.0  # cm the hip stands above its contact height, left from a flight: decays over LAND_TAU_S
-        self._force = _GRAVITY_UP_CM_S2.copy()  # the low-passed specific force of the pelvis (cm/s^2, world)
+        self._force = GRAVITY_UP_CM_S2.copy()  # the low-passed specific force of the pelvis (cm/s^2, world)
         self._still_s = 0.0  # how long the pelvis has held still (s)
         self._hold_s = 0.0  # how long no point has been still (s)
         self._airborne_s = 0.0  # how long the hip has flown with the pelvis' force over the free-fall limit (s)
@@ -221,7 +219,7 @@ class StanceTracker:
         self._accel = np.zeros(3)
         self.mode = "contact"
         self._lift = 0.0
-        self._force = _GRAVITY_UP_CM_S2.copy()
+        self._force = GRAVITY_UP_CM_S2.copy()
         self._still_s = self._hold_s = self._trust_s = self._hold_share = self._airborne_s = 0.0
 
     def settle(self) -> None:
@@ -287,7 +285,7 @@ class StanceTracker:
     def _free_fall(self, accel: np.ndarray, dt: float) -> bool:
         """The specific force (``accel`` plus gravity's reaction, cm/s^2), low-passed over :data:`FORCE_TAU_S`, is
         below the free-fall limit: nothing carries the body; a flight goes on while it stays under 1.5 times the limit."""
-        self._force += (accel + _GRAVITY_UP_CM_S2 - self._force) * min(1.0, dt / FORCE_TAU_S)
+        self._force += (accel + GRAVITY_UP_CM_S2 - self._force) * min(1.0, dt / FORCE_TAU_S)
         return _length(self._force) < self.free_fall_cm_s2 * (1.5 if self.mode == "flight" else 1.0)
 
     def _airborne(self, predicted: np.ndarray, low: float, dt: float) -> bool:

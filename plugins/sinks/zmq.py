@@ -11,9 +11,7 @@ milliseconds to leave, then drops them.
 The hub calls :meth:`ZmqSink.publish_now` straight from its pipeline step
 (``inline``: a PUB send never waits). The context's I/O thread keeps the
 normal scheduling policy, so a send wakes it at once: it writes to the
-subscribers while the hub goes on with the other sinks (under
-``SCHED_BATCH`` it waited for the hub's own work, adding milliseconds
-between the send and the subscriber on a loaded 2-core machine).
+subscribers while the hub goes on with the other sinks.
 
 CURVE (docs/security.md): with ``curve_secret`` (the server's
 ``NAME.key_secret``) the socket is a CURVE server: every link is encrypted
