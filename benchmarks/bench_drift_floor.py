@@ -67,10 +67,12 @@ def solver_pins(take: Take) -> tuple[np.ndarray, np.ndarray, Take, float]:
     )
 
 
-def pin_choice(pins: np.ndarray, velocity: np.ndarray, truth: Take) -> dict[str, float]:
+def pin_choice(
+    pins: np.ndarray, velocity: np.ndarray, truth: Take, steps: np.ndarray, heights: np.ndarray, hip: np.ndarray
+) -> dict[str, float]:
     """The second table's row (module docstring): ``pins`` (frames,) and ``velocity`` (frames, 3) of the tracker over
-    the ``truth`` frames; each step t-1 -> t is judged by the pin in force at t and the velocity held at t-1."""
-    steps, heights, hip = truth_steps(truth)
+    the ``truth`` frames, whose :func:`truth_steps` are ``steps``, ``heights``, ``hip``; each step t-1 -> t is judged by
+    the pin in force at t and the velocity held at t-1."""
     dt = truth.frame_time
     contact = contact_frames(heights, dt)
     both = contact[1:] & contact[:-1]
@@ -113,8 +115,8 @@ def main() -> None:
         rows = {label: charge(steps, pins, seconds) for label, pins in oracle_rules(steps, heights).items()}
         if args.solver:
             pins, velocity, truth, frame_time = solver_pins(take)
-            choices.append({"take": name, **pin_choice(pins, velocity, truth)})
-            steps, heights, _ = truth_steps(truth)
+            steps, heights, truth_hip = truth_steps(truth)
+            choices.append({"take": name, **pin_choice(pins, velocity, truth, steps, heights, truth_hip)})
             seconds = truth.n_frames * frame_time
             pins = pins[1:]  # the pin in force at frame t carries the hip over step t-1 -> t
             slower = (pins // 2) == slower_foot(np.linalg.norm(steps, axis=-1))

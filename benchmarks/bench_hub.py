@@ -224,7 +224,7 @@ def main() -> None:
         rows.append(
             f"| {label} | {r['fps']:.0f} | {r['cpu_pct']:.1f} % | {r['us_per_frame']:.0f} | {ratio:.2f}x{verdict} | {r['received']} | {r['dropped']} |"
         )
-        numbers.append({"case": "hub", "frames_carry": label, **_units(r), "cpu_over_floor": r["cpu_pct"] / floor["cpu_pct"]})
+        numbers.append({"case": "hub", "frames_carry": label, **_units(r), "cpu_over_floor": ratio})
     text = "\n".join(
         [
             f"## Hub CPU, {args.actors} actors x {args.rate:.0f} Hz ({time.strftime('%Y-%m-%d')})",

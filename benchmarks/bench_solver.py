@@ -436,7 +436,7 @@ TARGETS_HEADER = [
     "| take | sensored mean (deg) <= 2 | sensored p95 (deg) <= 6 | end effector mean (cm) <= 2 | "
     "hip drift beyond oracle, in contact (cm/min) <= 10 | landing, worst flight (cm) <= 5 | "
     "interpolated mean / p95 (deg) | hip drift vs truth (cm/min) | in contact | flights | "
-    "of which orientation errors on the oracle's pins (cm/min) | of which the tracker's pins (cm/min) | "
+    "part: orientation errors on the oracle's pins (cm/min) | part: the tracker's pins (cm/min; the parts add as vectors) | "
     "in contact against the truth (cm/min): solved / oracle | solved over the oracle's (cm/min) |",
     "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
 ]
@@ -458,16 +458,16 @@ def _targets_row(label: str, rows: list[dict[str, object]]) -> str:
     interp = f"{m['interpolated_mean_deg']['mean']:.2f} / {m['interpolated_p95_deg']['mean']:.2f}"
     dr = m["hip_drift_cm_per_min"]
     contact = f"{100 * m['contact_fraction']['mean']:.0f} %"
-    floors = " | ".join(
+    parts = " | ".join(
         f"{m[k]['mean']:.2f} ({m[k]['worst']:.2f})" for k in ("hip_drift_orientation_part_cm_per_min", "hip_drift_tracker_part_cm_per_min")
     )
     own, oracle, over = (
         m[k] for k in ("hip_drift_in_contact_cm_per_min", "oracle_drift_in_contact_cm_per_min", "hip_drift_over_the_oracles_cm_per_min")
     )
-    floors += f" | {own['mean']:.2f} ({own['worst']:.2f}) / {oracle['mean']:.2f} | {over['mean']:.2f} ({over['worst']:.2f})"
+    parts += f" | {own['mean']:.2f} ({own['worst']:.2f}) / {oracle['mean']:.2f} | {over['mean']:.2f} ({over['worst']:.2f})"
     return (
         f"| {label} | {' | '.join(cells)} | {interp} | {dr['mean']:.1f} ({dr['worst']:.1f}) | {contact} | "
-        f"{m['flights']['worst']:.0f} | {floors} |"
+        f"{m['flights']['worst']:.0f} | {parts} |"
     )
 
 

@@ -8,7 +8,8 @@ Workloads (demo skeleton, 59 joints; ``--actors`` frames a call, one per actor):
 
 Each workload runs under callgrind twice, with ``--calls`` and 5 x ``--calls`` calls after the same
 set-up; the difference of the two totals over the extra calls is the count per call (start-up,
-imports and set-up cancel out; the garbage collector is off, as in the hub).
+imports and set-up cancel out; the garbage collector is frozen, as the hub freezes it, and off, so that
+no collection lands in one run and not the other).
 
     python benchmarks/count_calc.py                       # every workload, 8 actors
     python benchmarks/count_calc.py livecalc --actors 1 8
@@ -76,8 +77,8 @@ def _workload(name: str, actors: int) -> Callable[[int], None]:
 
 def _child(name: str, actors: int, calls: int) -> None:
     call = _workload(name, actors)
-    gc.freeze()  # as the hub runs (freeze_gc): no collection pauses in the count
-    gc.disable()
+    gc.freeze()  # as the hub runs (freeze_gc)
+    gc.disable()  # and no collection in one run and not in the other
     for i in range(calls):
         call(300 + i)
 

@@ -163,7 +163,15 @@ def test_a_file_reads_as_float_of_each_token_or_names_the_line(tmp_path: Path, t
         return
     with pytest.raises(BvhFormatError) as info:
         read_bvh(path)
-    assert info.value.line is not None and 10 <= info.value.line <= 10 + len(table)
+
+    def bad(row: list[str]) -> bool:
+        try:
+            values = [float(t) for t in row]
+        except ValueError:
+            return True
+        return len(values) != 3 or not all(math.isfinite(v) for v in values)
+
+    assert info.value.line == 10 + next(k for k, row in enumerate(table) if bad(row))  # the first bad row's line
 
 
 def test_blocks_share_the_parser_and_name_the_line_across_chunks(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -178,6 +186,7 @@ def test_blocks_share_the_parser_and_name_the_line_across_chunks(tmp_path: Path,
             assert block.shape[0] == 7  # exactly the size asked, across chunk ends
             seen.append(block)
     assert info.value.line == 10 + 250
+    assert len(seen) == 250 // 7  # every whole block before the bad line came, across many 64-byte chunks
     got = np.concatenate(seen)
     assert _bits(got) == _bits(np.array([[float(t) for t in r.split()] for r in rows[: got.shape[0]]]))
 

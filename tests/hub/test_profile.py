@@ -30,18 +30,24 @@ FIXED_STAGES = ["wake-up", "to hub", "queue", "pipeline", "encode"]
 
 def test_the_summary_is_the_time_between_consecutive_marks() -> None:
     prof = StageProfile(["a", "b"], capacity=8)
-    for k in range(5):  # marks 10 us apart, stage by stage; sink b 25 us after the encode
+    gaps = np.array([10, 20, 30, 40, 50]) * 1_000  # ns from each mark to the next: due -> stamp, ..., fill -> encode
+    for k in range(5):  # row k's gaps are (k + 1) times those; sink a 10 us and sink b 25 us after the encode
         r = prof.begin(0, 0)
         base = 1_000_000_000 + k * 1_000_000
-        prof.marks[r, : ENCODE + 1] = base + np.arange(ENCODE + 1) * 10_000
-        prof.mark(r, prof.sink_column(0), base + 60_000)
-        prof.mark(r, prof.sink_column(1), base + 75_000)
+        prof.marks[r, : ENCODE + 1] = base + np.r_[0, np.cumsum(gaps * (k + 1))]
+        encode = int(prof.marks[r, ENCODE])
+        prof.mark(r, prof.sink_column(0), encode + 10_000)
+        prof.mark(r, prof.sink_column(1), encode + 25_000)
     stages = prof.summary()["stages_us"]
     assert list(stages) == [*FIXED_STAGES, "a", "b", "stamp -> a", "stamp -> b"]
-    for name in FIXED_STAGES:
-        assert stages[name] == {"n": 5, "p50": 10.0, "p99": 10.0, "max": 10.0}
+    for name, gap in zip(FIXED_STAGES, gaps, strict=True):
+        d = gap * np.arange(1, 6) / 1e3  # us, the five rows
+        p50, p99 = np.percentile(d, (50, 99))
+        assert stages[name] == {"n": 5, "p50": round(p50, 1), "p99": round(p99, 1), "max": round(d.max(), 1)}, name
     assert stages["a"]["p50"] == 10.0 and stages["b"]["p50"] == 25.0
-    assert stages["stamp -> a"]["p50"] == 50.0 and stages["stamp -> b"]["p50"] == 65.0
+    to_encode = (gaps[1:].sum() * np.arange(1, 6)) / 1e3  # stamp -> encode, us
+    assert stages["stamp -> a"]["p50"] == round(float(np.median(to_encode)) + 10.0, 1)
+    assert stages["stamp -> b"]["max"] == round(float(to_encode.max()) + 25.0, 1)
 
 
 def test_unset_marks_and_other_timelines_are_not_counted_and_the_ring_keeps_the_newest() -> None:
@@ -89,7 +95,7 @@ async def test_a_profiled_hub_marks_every_stage_in_order_and_reports_it_in_statu
     m = m[done]
     order = [DUE, STAMP, INGEST, DEQUEUE, FILL, ENCODE, prof.sink_column(0)]
     assert np.all(np.diff(m[:, order], axis=1) >= 0), "a mark earlier than the one before it"
-    assert np.all(m[:, prof.sink_column(1)] >= m[:, ENCODE])  # the queued OSC sink, after the encode
+    assert np.all(m[:, prof.sink_column(1)] >= m[:, prof.sink_column(0)])  # the inline OSC sink, after ZeroMQ's send
     # the replay's deadlines are 1/120 s apart: the due marks keep that step exactly (to rounding)
     steps = np.diff(m[:, DUE]) / 1e9
     assert np.median(steps) == pytest.approx(1 / 120, abs=2e-6)

@@ -16,8 +16,9 @@ from hypothesis import strategies as st
 from axisbridge.kinematics import rotations
 from axisbridge.kinematics.rotations import matrix_to_euler, quat_from_rotvec, quat_mul, quat_normalize, quat_rotate, quat_to_matrix, slerp
 
-SIZES = (1, 17, 59, rotations._SMALL // 4, rotations._SMALL // 4 + 1, 300)
-"""Quaternion counts on both sides of the gathered / column switch (17 modules, 59 joints of the live solver)."""
+SIZES = (1, 17, 59, rotations._SMALL // 4, rotations._SMALL // 4 + 1, rotations._SMALL // 3, rotations._SMALL // 3 + 1, 300)
+"""Quaternion counts on both sides of the gathered / column switches (at 4 n and at 3 n values: quaternions, vectors;
+17 modules, 59 joints of the live solver)."""
 
 
 def _mul_ref(a: np.ndarray, b: np.ndarray) -> list[float]:
@@ -80,8 +81,8 @@ def test_the_two_forms_agree_on_batched_shapes(n: int) -> None:
     """(frames, joints, 4) batches as the live path and the offline path hand them in: one form or the other, the same bits."""
     rng = np.random.default_rng(n)
     a = _quats(rng, 3 * n).reshape(3, n, 4)
-    flat = quat_mul(a.reshape(-1, 4), a[::-1].reshape(-1, 4)).reshape(3, n, 4)
-    assert np.array_equal(quat_mul(a, a[::-1]), flat)
+    per_frame_mul = np.stack([quat_mul(a[f], a[::-1][f]) for f in range(3)])  # n quaternions a call: the other form
+    assert np.array_equal(quat_mul(a, a[::-1]), per_frame_mul)
     per_frame = np.stack([quat_to_matrix(a[f]) for f in range(3)])
     assert np.array_equal(quat_to_matrix(a), per_frame)
 

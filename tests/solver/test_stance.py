@@ -19,7 +19,7 @@ from axisbridge.formats.bvh import read_bvh
 from axisbridge.kinematics.fk import forward_kinematics
 from axisbridge.kinematics.rotations import quat_conj, quat_mul, quat_to_rotvec
 from axisbridge.model.presets import axis_neuron_skeleton
-from axisbridge.solver.stance import AIRBORNE_S, StanceTracker
+from axisbridge.solver.stance import AIRBORNE_S, HOLD_MAX_S, StanceTracker
 from axisbridge.take import Take
 from axisbridge_simulator.gait import walk_take
 
@@ -144,14 +144,17 @@ def test_an_accelerometer_kick_while_standing_does_not_fly_the_hip_away() -> Non
     kick = np.array([0.0, G_CM_S2, 0.0])
     height = np.array([tracker.update(rel, quat[0], dt, kick if 120 <= i < 132 else np.zeros(3))[1] for i in range(600)])
     height -= height[0]
-    assert tracker.frames_by_mode["flight"] <= AIRBORNE_S / dt + 1, tracker.frames_by_mode
+    assert 0 < tracker.frames_by_mode["flight"] <= AIRBORNE_S / dt + 1, tracker.frames_by_mode  # it flew, not longer
+    assert tracker.frames_by_mode["hold"] <= HOLD_MAX_S / dt + 1, tracker.frames_by_mode
+    assert height.max() < 60.0, height.max()  # cm: the kick's 98 cm/s for at most a flight and a hold
     assert np.abs(height[132 + int(1.5 / dt) :]).max() < 0.5, height[132:].max()  # back on the floor within 1.5 s
 
 
 @pytest.mark.parametrize("hop", [dict(), dict(tuck_cm=35.0, forward_cm_s=30.0)], ids=["hop", "tuck jump"])
 def test_in_the_test_hops_the_centre_of_mass_is_ballistic_and_the_pelvis_is_not(hop: dict[str, float]) -> None:
-    # the takes above are physical: in the air the centre of mass falls at g with its horizontal velocity held,
-    # while the legs' swing and tuck move the pelvis against it (its acceleration tens of cm/s^2 off free fall)
+    # the takes above are physical: in the air the centre of mass falls at g with its horizontal velocity held (a
+    # check of hop_take's own construction, which moves the hip against centre_of_mass), while the legs' swing and
+    # tuck move the pelvis against it (its acceleration 2-4 m/s^2 off free fall, so the pelvis alone tells no flight)
     take = hop_take(hops=1, **hop)
     pos, quat = forward_kinematics(take.skeleton, take.motion)
     centre = centre_of_mass(take.skeleton, pos, quat)
@@ -164,7 +167,7 @@ def test_in_the_test_hops_the_centre_of_mass_is_ballistic_and_the_pelvis_is_not(
         return float(np.abs(accel - [0.0, -G_CM_S2, 0.0]).max())
 
     assert off_free_fall(centre) < 1.0
-    assert off_free_fall(pos[:, 0]) > 30.0
+    assert off_free_fall(pos[:, 0]) > 150.0
 
 
 def test_a_seated_subject_swinging_the_legs_does_not_move_the_hip() -> None:

@@ -18,8 +18,9 @@ from vqf import VQF
 from axisbridge.kinematics.axes import GRAVITY
 from axisbridge.kinematics.rotations import quat_conj, quat_mul, quat_rotate
 from axisbridge.protocols.sensor_packet import SensorPacket, SensorRecord
+from axisbridge.solver import fusion as fusion_module
 from axisbridge.solver.body import BodySolver
-from axisbridge.solver.fusion import EARTH_TO_BVH, MAG_GATE_GAP_S, ModuleFusion
+from axisbridge.solver.fusion import EARTH_TO_BVH, ModuleFusion
 
 N = 17
 DT = 1.0 / 120.0
@@ -40,6 +41,8 @@ class _ReferenceFusion:
         self.up_ref: np.ndarray | None = None
         self.near_at = [0] * N
         self.samples = 0
+        self.gated_updates = 0  # 9D updates the gate turned into 6D ones
+        self.expired_updates = 0  # 9D updates off the calibration's vertical after the gate's gap
 
     def set_attitude(self, q_bvh: np.ndarray) -> None:
         self.up_ref = quat_rotate(quat_conj(quat_mul(quat_conj(EARTH_TO_BVH), q_bvh)), UP)
@@ -47,6 +50,7 @@ class _ReferenceFusion:
 
     def update(self, gyro: np.ndarray, accel_g: np.ndarray, mag: np.ndarray, present: np.ndarray) -> np.ndarray:
         gated = [False] * N
+        expired = [False] * N
         if self.up_ref is not None:
             up = quat_rotate(quat_conj(self.quats), UP)
             dots = np.einsum("ij,ij->i", up, self.up_ref)
@@ -54,7 +58,9 @@ class _ReferenceFusion:
                 if self.gate_cos[k] > -2.0:
                     if dots[k] > self.gate_cos[k]:
                         self.near_at[k] = self.samples
-                    gated[k] = not dots[k] > self.gate_cos[k] and self.samples - self.near_at[k] < MAG_GATE_GAP_S / DT
+                    far = not dots[k] > self.gate_cos[k]
+                    gated[k] = far and self.samples - self.near_at[k] < fusion_module.MAG_GATE_GAP_S / DT
+                    expired[k] = far and not gated[k]
         for k, f in enumerate(self.filters):
             if not present[k]:
                 continue
@@ -62,6 +68,8 @@ class _ReferenceFusion:
             if np.all(np.isfinite(mag[k])):
                 f.update(g, a, np.zeros(3) if gated[k] else np.array(mag[k]))
                 self.mag_fused[k] += 0 if gated[k] else 1
+                self.gated_updates += gated[k]
+                self.expired_updates += expired[k]
                 self.quats[k] = f.getQuat9D()
                 self.nine_d[k] = True
             else:
@@ -72,8 +80,10 @@ class _ReferenceFusion:
         return quat_mul(EARTH_TO_BVH, self.quats)
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_fusion_update_is_the_per_module_loop(seed: int) -> None:
+@pytest.mark.parametrize(("seed", "gap_s"), [(0, None), (1, None), (2, 0.1), (3, 0.1)])
+def test_fusion_update_is_the_per_module_loop(seed: int, gap_s: float | None, monkeypatch: pytest.MonkeyPatch) -> None:
+    if gap_s is not None:  # a gap the run outlasts: gated modules fuse their magnetometer again
+        monkeypatch.setattr(fusion_module, "MAG_GATE_GAP_S", gap_s)
     rng = np.random.default_rng(seed)
     tau = rng.choice([9.0, 18.0, 20.0], N)
     gate = np.where(rng.random(N) < 0.5, 10.0, np.inf)
@@ -94,7 +104,10 @@ def test_fusion_update_is_the_per_module_loop(seed: int) -> None:
         assert np.array_equal(got, want), f"sample {i}"
         assert fusion.nine_d.tolist() == ref.nine_d
         assert fusion.mag_fused.tolist() == ref.mag_fused
-    assert 0 < sum(ref.mag_fused) < 400 * N  # both branches of the gate were taken
+    assert 0 < sum(ref.mag_fused) < 400 * N
+    assert ref.gated_updates > 0  # the gate closed on some updates ...
+    if gap_s is not None:
+        assert ref.expired_updates > 0  # ... and reopened after its gap
 
 
 def _read_reference(solver: BodySolver, packet: SensorPacket, state: dict[str, np.ndarray]) -> tuple[np.ndarray, int]:
