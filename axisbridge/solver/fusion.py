@@ -275,14 +275,11 @@ class ModuleFusion:
             else:
                 f.update(rows_g[k], rows_a[k], _NO_MAG if c == 3 else rows_m[k])
                 quats.append(f.getQuat9D())
-        if len(quats) == n:
-            out[:] = quats
-            self.nine_d[:] = kind != 1
-            self.mag_fused += kind == 2
-        elif quats:
-            out[mask] = quats
-            self.nine_d[mask] = kind[mask] != 1
-            self.mag_fused += (kind == 2) & mask
+        if quats:
+            fused = slice(None) if len(quats) == n else mask  # every module: a plain store
+            out[fused] = quats
+            self.nine_d[fused] = kind[fused] != 1
+            self.mag_fused[fused] += kind[fused] == 2
         self.samples += 1
         self._replayed = False
         return quat_mul(EARTH_TO_BVH, out)
